@@ -1,0 +1,119 @@
+//! The hardware abstraction layer: what a robot backend offers the services.
+//!
+//! A backend is split in two halves at start-up, so each can live on its own thread:
+//! - [`RobotHal`], owned by the PD service: read the state, apply torques or PD set-points,
+//!   advance (a simulator steps physics here; a robot does nothing), report capabilities;
+//! - [`CameraHal`], owned by the camera task: capture an RGB-D frame into a buffer the caller
+//!   provides (a shared-memory sample, so frames are never copied).
+//!
+//! Nothing here knows about any particular simulator or SDK, nor about the schedule: the
+//! backend is told how long to advance, never when.
+//!
+//! ```
+//! use doggy_hal::{Actuation, RobotHal};
+//! use doggy_contract::{LowState, NUM_JOINTS};
+//!
+//! // One PD tick, written against the trait only.
+//! fn pd_tick(hal: &mut dyn RobotHal, state: &mut LowState, tau: &[f32; NUM_JOINTS])
+//!     -> Result<(), doggy_hal::HalError> {
+//!     hal.read_state(state)?;
+//!     hal.apply(Actuation::Torque(tau))?;
+//!     hal.advance(2_000_000)
+//! }
+//! ```
+#![forbid(unsafe_code)]
+
+use doggy_contract::{CameraFrame, CameraHeader, GroundTruth, JointTargets, LowState, NUM_JOINTS};
+
+/// What went wrong talking to the robot. Backends give the detail in the message.
+#[derive(Debug, thiserror::Error)]
+pub enum HalError {
+    /// The robot or simulator could not be brought up (bad model, missing names, no link).
+    #[error("backend setup failed: {0}")]
+    Setup(String),
+    /// No fresh state could be read (link down, timeout, simulator diverged).
+    #[error("robot state unavailable: {0}")]
+    StateUnavailable(String),
+    /// The command was refused (wrong actuation kind for this backend, non-finite values).
+    #[error("command rejected: {0}")]
+    CommandRejected(String),
+    /// The simulator reported an error while advancing.
+    #[error("simulation error: {0}")]
+    Simulation(String),
+    /// A camera frame could not be produced.
+    #[error("camera error: {0}")]
+    Camera(String),
+}
+
+/// How torques reach the joints.
+#[derive(Debug, Clone, Copy)]
+pub enum Actuation<'a> {
+    /// Joint torques in N·m, contract order. The backend clamps to its torque limits.
+    Torque(&'a [f32; NUM_JOINTS]),
+    /// Position/velocity set-points with gains, for backends whose motor drivers run the PD
+    /// (the Go2's do, at a higher rate than the PD service).
+    PdSetpoints(&'a JointTargets),
+}
+
+/// Static facts about a backend, reported once.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Capabilities {
+    /// Backend name as given on the command line (`mujoco`, `go2`).
+    pub backend: &'static str,
+    /// True for simulators: `advance` moves time, and ground truth exists.
+    pub simulated: bool,
+    /// True when a [`CameraHal`] is available.
+    pub has_camera: bool,
+    /// True when [`Actuation::PdSetpoints`] is accepted.
+    pub accepts_pd_setpoints: bool,
+    /// Torque limit per joint, N·m (the smaller of the motor's and any configured cap).
+    pub torque_limit: [f32; NUM_JOINTS],
+    /// Joint position range per joint, rad (lower, upper).
+    pub joint_range: [(f32, f32); NUM_JOINTS],
+    /// Joint velocity limit per joint, rad/s.
+    pub velocity_limit: [f32; NUM_JOINTS],
+}
+
+/// The robot side of a backend. Owned by the PD service, called once per PD tick.
+///
+/// Implementations must not allocate or block in these calls once running: they are on the
+/// 500 Hz hot path.
+pub trait RobotHal: Send {
+    /// Static facts about the robot.
+    fn capabilities(&self) -> &Capabilities;
+
+    /// Fill the proprioceptive fields of `state` (q, dq, tau_est, imu, foot_force,
+    /// base_lin_vel). Sequence numbers and stamps are the caller's business.
+    fn read_state(&mut self, state: &mut LowState) -> Result<(), HalError>;
+
+    /// Set what the joints should do until the next call.
+    fn apply(&mut self, actuation: Actuation<'_>) -> Result<(), HalError>;
+
+    /// Let `dt_ns` of robot time pass. A simulator steps physics here; a real robot returns
+    /// at once (its time passes by itself).
+    fn advance(&mut self, dt_ns: u64) -> Result<(), HalError>;
+
+    /// Simulation ground truth, where the backend has it. Returns false on a real robot.
+    fn ground_truth(&self, _truth: &mut GroundTruth) -> bool {
+        false
+    }
+}
+
+/// The camera side of a backend. Owned by the camera task, on its own thread.
+pub trait CameraHal: Send {
+    /// The frame geometry this camera produces (width, height, intrinsics, depth scale);
+    /// sequence and time fields are zero.
+    fn header(&self) -> CameraHeader;
+
+    /// Capture the scene as it is now into `frame` (header geometry, colour and depth).
+    /// A simulator renders the newest state snapshot; a real camera returns its newest frame.
+    /// Returns the capture time on the executor clock if the backend knows it better than the
+    /// caller (a real camera's exposure time), else `None`.
+    fn capture(&mut self, frame: &mut CameraFrame) -> Result<Option<u64>, HalError>;
+
+    /// Modelled transport and processing latency for the frame just captured, ns: how long
+    /// after capture the frame may be delivered. Zero for real cameras, whose latency is real.
+    fn modelled_latency_ns(&mut self) -> u64 {
+        0
+    }
+}

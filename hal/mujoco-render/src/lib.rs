@@ -1,0 +1,1 @@
+//! doggy-mujoco-render (being written).

@@ -1,0 +1,1 @@
+//! doggy-bus (being written).

@@ -1,0 +1,365 @@
+//! The message contract of doggy-rt: every payload that crosses an iceoryx2 service.
+//!
+//! This crate is the only place a message type is defined. HAL backends, services, the
+//! runtime's report collector and external tools all use these types, so they agree byte for
+//! byte. Every payload is `#[repr(C)]`, plain old data, `ZeroCopySend`, and carries an explicit
+//! `#[type_name]` so a subscriber in another process (or another crate) matches it.
+//!
+//! Joint order is fixed: [`JOINT_NAMES`] (FL, FR, RL, RR; hip, thigh, calf each — the
+//! URDF/legged_gym order). Backends and policies with another order map **by name** at the
+//! edge, never by position.
+//!
+//! ```
+//! use doggy_contract::{LowState, JointTargets, joint_index, NUM_JOINTS};
+//! let mut targets = JointTargets::default();
+//! targets.q[joint_index("FR_calf").unwrap()] = -1.5;
+//! assert_eq!(targets.q.len(), NUM_JOINTS);
+//! assert_eq!(LowState::default().imu.quat, [1.0, 0.0, 0.0, 0.0]);
+//! ```
+#![forbid(unsafe_code)]
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Bumped whenever any payload's layout or meaning changes. Services are opened with this
+/// value as a required attribute, so a runtime and a tool built from different contracts
+/// refuse to talk instead of misreading each other's bytes.
+pub const CONTRACT_VERSION: u32 = 1;
+
+/// Number of actuated joints of the Go2.
+pub const NUM_JOINTS: usize = 12;
+/// Number of feet.
+pub const NUM_FEET: usize = 4;
+
+/// The contract's joint order. Index `i` of every per-joint array means `JOINT_NAMES[i]`.
+pub const JOINT_NAMES: [&str; NUM_JOINTS] = [
+    "FL_hip", "FL_thigh", "FL_calf", "FR_hip", "FR_thigh", "FR_calf", "RL_hip", "RL_thigh",
+    "RL_calf", "RR_hip", "RR_thigh", "RR_calf",
+];
+
+/// The contract's foot order (same leg order as the joints).
+pub const FOOT_NAMES: [&str; NUM_FEET] = ["FL", "FR", "RL", "RR"];
+
+/// Index of a joint in the contract order, by its name.
+pub fn joint_index(name: &str) -> Option<usize> {
+    JOINT_NAMES.iter().position(|n| *n == name)
+}
+
+/// Topics of the runtime. The service name is `<instance>/<topic>`.
+pub mod topic {
+    /// [`crate::LowState`], published by the PD service every PD tick.
+    pub const LOW_STATE: &str = "low_state";
+    /// [`crate::JointTargets`], published by the policy task.
+    pub const JOINT_TARGETS: &str = "joint_targets";
+    /// [`crate::CameraFrame`], published by the camera side of the HAL.
+    pub const CAMERA_FRAME: &str = "camera_frame";
+    /// [`crate::Target`], published by perception.
+    pub const TARGET: &str = "target";
+    /// [`crate::Command`], published by an operator or remote.
+    pub const COMMAND: &str = "command";
+    /// [`crate::TaskTiming`], one sample per task tick.
+    pub const TELEMETRY: &str = "telemetry";
+    /// [`crate::GroundTruth`], simulation only; read by tests and reports, never by a policy.
+    pub const GROUND_TRUTH: &str = "ground_truth";
+}
+
+/// IMU reading in the base frame.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct Imu {
+    /// Orientation of the base in the world, quaternion (w, x, y, z).
+    pub quat: [f32; 4],
+    /// Angular velocity, body frame, rad/s.
+    pub gyro: [f32; 3],
+    /// Specific force (accelerometer), body frame, m/s² (≈ +9.81 z at rest).
+    pub accel: [f32; 3],
+}
+
+impl Default for Imu {
+    fn default() -> Self {
+        Self { quat: [1.0, 0.0, 0.0, 0.0], gyro: [0.0; 3], accel: [0.0; 3] }
+    }
+}
+
+/// The robot's proprioceptive state, published by the PD service once per PD tick.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("doggy::LowState")]
+pub struct LowState {
+    /// Sequence number of this message on its service (starts at 1).
+    pub seq: u64,
+    /// PD tick that produced this state.
+    pub tick: u64,
+    /// Time the state was read from the robot, ns on the executor clock
+    /// (CLOCK_MONOTONIC in real time, virtual time in lockstep).
+    pub stamp_ns: u64,
+    /// Joint positions, rad, contract order.
+    pub q: [f32; NUM_JOINTS],
+    /// Joint velocities, rad/s.
+    pub dq: [f32; NUM_JOINTS],
+    /// Estimated joint torques, N·m (what was applied, after clamping, in sim).
+    pub tau_est: [f32; NUM_JOINTS],
+    /// IMU.
+    pub imu: Imu,
+    /// Foot contact normal force, N, [`FOOT_NAMES`] order.
+    pub foot_force: [f32; NUM_FEET],
+    /// Base linear velocity in the body frame, m/s, when the backend can estimate it.
+    pub base_lin_vel: [f32; 3],
+    /// 1 when `base_lin_vel` is meaningful (simulation, or a state estimator), else 0.
+    pub base_lin_vel_valid: u8,
+    /// 1 when the safety layer holds the robot in damping.
+    pub damping: u8,
+    _pad: [u8; 2],
+}
+
+/// What the PD loop should track, published by the policy task.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("doggy::JointTargets")]
+pub struct JointTargets {
+    /// Sequence number on this service (starts at 1).
+    pub seq: u64,
+    /// Time the targets were published, executor clock, ns.
+    pub stamp_ns: u64,
+    /// `LowState::seq` of the state the targets were computed from (0: none yet).
+    pub state_seq: u64,
+    /// `LowState::stamp_ns` of that state.
+    pub state_stamp_ns: u64,
+    /// `Target::capture_ns` of the newest target observation used (0: none).
+    pub target_capture_ns: u64,
+    /// `Target::publish_ns` of that observation (0: none).
+    pub target_publish_ns: u64,
+    /// Desired joint positions q*, rad.
+    pub q: [f32; NUM_JOINTS],
+    /// Desired joint velocities, rad/s (usually 0).
+    pub dq: [f32; NUM_JOINTS],
+    /// Position gain per joint, N·m/rad.
+    pub kp: [f32; NUM_JOINTS],
+    /// Velocity gain per joint, N·m·s/rad.
+    pub kd: [f32; NUM_JOINTS],
+    /// Feed-forward torque, N·m.
+    pub tau_ff: [f32; NUM_JOINTS],
+}
+
+/// Width of [`CameraFrame`] images.
+pub const CAMERA_WIDTH: usize = 640;
+/// Height of [`CameraFrame`] images.
+pub const CAMERA_HEIGHT: usize = 480;
+/// Pixels per frame.
+pub const CAMERA_PIXELS: usize = CAMERA_WIDTH * CAMERA_HEIGHT;
+
+/// Geometry and time of one RGB-D frame.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct CameraHeader {
+    /// Sequence number on this service (starts at 1).
+    pub seq: u64,
+    /// When the scene was captured (exposure), executor clock, ns.
+    pub capture_ns: u64,
+    /// When the frame became available to subscribers, executor clock, ns.
+    pub publish_ns: u64,
+    /// Valid width in pixels (≤ [`CAMERA_WIDTH`]).
+    pub width: u32,
+    /// Valid height in pixels (≤ [`CAMERA_HEIGHT`]).
+    pub height: u32,
+    /// Pinhole intrinsics, pixels; image x to the right, y down, optical axis z forward.
+    pub fx: f32,
+    /// See `fx`.
+    pub fy: f32,
+    /// Principal point x.
+    pub cx: f32,
+    /// Principal point y.
+    pub cy: f32,
+    /// Metres per depth unit (0.001: depth in mm). Depth 0 means "no measurement".
+    pub depth_scale: f32,
+    _pad: u32,
+}
+
+/// One RGB-D frame, sent zero-copy (~1.5 MB). Rows are top-down; colour is BGR8, row-major;
+/// depth is u16 along the optical axis, aligned to colour.
+#[derive(Debug, ZeroCopySend)]
+#[repr(C)]
+#[type_name("doggy::CameraFrame")]
+pub struct CameraFrame {
+    /// Geometry and timing.
+    pub header: CameraHeader,
+    /// BGR8 pixels, `width * height * 3` bytes used.
+    pub bgr: [u8; CAMERA_PIXELS * 3],
+    /// Depth, `width * height` values used, in `depth_scale` units.
+    pub depth: [u16; CAMERA_PIXELS],
+}
+
+/// The ball as perception sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("doggy::Target")]
+pub struct Target {
+    /// Sequence number on this service (starts at 1).
+    pub seq: u64,
+    /// Capture time of the frame it came from, executor clock, ns.
+    pub capture_ns: u64,
+    /// When perception published it, executor clock, ns.
+    pub publish_ns: u64,
+    /// `CameraHeader::seq` of that frame (0: no frame).
+    pub frame_seq: u64,
+    /// Target position in the gripper ("end-effector") frame, m: x forward, y left, z up.
+    pub position: [f32; 3],
+    /// Confidence in [0, 1].
+    pub confidence: f32,
+    /// 1 when the ball was detected in this frame (or predicted across a short gap).
+    pub detected: u8,
+    _pad: [u8; 7],
+}
+
+/// Operator mode carried with a [`Command`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(u8)]
+pub enum CommandMode {
+    /// Stand and hold; the policy's velocity command is ignored.
+    #[default]
+    Stand = 0,
+    /// Run the policy with this velocity command.
+    Walk = 1,
+    /// Run the policy and let it chase and catch the target.
+    Catch = 2,
+    /// Operator stop: go to damping.
+    Stop = 3,
+}
+
+impl CommandMode {
+    /// Decode a wire byte; unknown values are rejected, not guessed.
+    pub fn from_u8(v: u8) -> Option<Self> {
+        Some(match v {
+            0 => Self::Stand,
+            1 => Self::Walk,
+            2 => Self::Catch,
+            3 => Self::Stop,
+            _ => return None,
+        })
+    }
+}
+
+/// Operator velocity command.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("doggy::Command")]
+pub struct Command {
+    /// Sequence number on this service (starts at 1).
+    pub seq: u64,
+    /// Publish time, executor clock, ns.
+    pub stamp_ns: u64,
+    /// Forward velocity, body frame, m/s.
+    pub vx: f32,
+    /// Lateral velocity, body frame, m/s.
+    pub vy: f32,
+    /// Yaw rate, rad/s.
+    pub yaw_rate: f32,
+    /// A [`CommandMode`] as u8.
+    pub mode: u8,
+    _pad: [u8; 3],
+}
+
+/// Which scheduled task a [`TaskTiming`] sample describes.
+pub const MAX_TASK_NAME: usize = 16;
+
+/// Timing of one task tick, published by the executor after the tick.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("doggy::TaskTiming")]
+pub struct TaskTiming {
+    /// Tick number of the task (starts at 0).
+    pub tick: u64,
+    /// Scheduled release time, executor clock, ns.
+    pub release_ns: u64,
+    /// When the task actually started, ns (== release in lockstep).
+    pub start_ns: u64,
+    /// When the tick finished, ns.
+    pub end_ns: u64,
+    /// Wall-clock execution time of the tick, ns (measured in both modes).
+    pub exec_ns: u64,
+    /// Deadline misses of this task so far.
+    pub deadline_misses: u64,
+    /// Releases skipped so far because a tick overran past its next release.
+    pub skipped_releases: u64,
+    /// Task name, NUL-padded ASCII.
+    pub name: [u8; MAX_TASK_NAME],
+}
+
+impl TaskTiming {
+    /// The task name as text.
+    pub fn name(&self) -> &str {
+        let end = self.name.iter().position(|b| *b == 0).unwrap_or(MAX_TASK_NAME);
+        std::str::from_utf8(&self.name[..end]).unwrap_or("?")
+    }
+}
+
+/// Simulation ground truth, for tests and reports only. A policy must never subscribe to it.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("doggy::GroundTruth")]
+pub struct GroundTruth {
+    /// Sequence number on this service (starts at 1).
+    pub seq: u64,
+    /// Executor time of the state, ns.
+    pub stamp_ns: u64,
+    /// Simulated time, s.
+    pub sim_time_s: f64,
+    /// Base position in the world, m.
+    pub base_pos: [f32; 3],
+    /// Base orientation (w, x, y, z).
+    pub base_quat: [f32; 4],
+    /// Base linear velocity in the world frame, m/s.
+    pub base_lin_vel_world: [f32; 3],
+    /// Ball centre in the world, m.
+    pub ball_pos: [f32; 3],
+    /// Ball velocity in the world, m/s.
+    pub ball_vel: [f32; 3],
+    /// Mouth site in the world, m.
+    pub mouth_pos: [f32; 3],
+    /// Ball centre in the gripper frame, m (what perception should report).
+    pub ball_in_gripper: [f32; 3],
+    /// 1 while the ball is held in the mouth.
+    pub caught: u8,
+    _pad: [u8; 7],
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn joint_names_are_unique_and_indexable() {
+        for (i, name) in JOINT_NAMES.iter().enumerate() {
+            assert_eq!(joint_index(name), Some(i));
+        }
+        assert_eq!(joint_index("FL_knee"), None);
+    }
+
+    #[test]
+    fn layouts_have_no_hidden_padding() {
+        // Payloads are hashed byte for byte (trace_hash) and read by other processes:
+        // every padding byte is an explicit, zeroed field.
+        assert_eq!(std::mem::size_of::<LowState>(), 8 * 3 + 4 * (12 * 3 + 10 + 4 + 3) + 4);
+        assert_eq!(std::mem::size_of::<JointTargets>(), 8 * 6 + 4 * 12 * 5);
+        assert_eq!(std::mem::size_of::<Target>(), 8 * 4 + 4 * 4 + 8);
+        assert_eq!(std::mem::size_of::<Command>(), 8 * 2 + 4 * 3 + 4);
+        assert_eq!(std::mem::size_of::<CameraHeader>(), 8 * 3 + 4 * 8);
+        assert_eq!(
+            std::mem::size_of::<CameraFrame>(),
+            std::mem::size_of::<CameraHeader>() + CAMERA_PIXELS * 5
+        );
+        assert_eq!(std::mem::size_of::<GroundTruth>(), 8 * 3 + 4 * 22 + 8);
+    }
+
+    #[test]
+    fn command_mode_rejects_unknown_bytes() {
+        assert_eq!(CommandMode::from_u8(2), Some(CommandMode::Catch));
+        assert_eq!(CommandMode::from_u8(9), None);
+    }
+
+    #[test]
+    fn task_name_round_trips() {
+        let mut t = TaskTiming::default();
+        t.name[..2].copy_from_slice(b"pd");
+        assert_eq!(t.name(), "pd");
+    }
+}
