@@ -1,0 +1,143 @@
+//! What a task is, and what the executor tells it each tick.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+/// Which executor runs the tasks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// Pinned threads, absolute-time releases on CLOCK_MONOTONIC.
+    Realtime,
+    /// One thread, virtual time.
+    Lockstep,
+}
+
+impl Mode {
+    /// The name used in reports.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Mode::Realtime => "realtime",
+            Mode::Lockstep => "lockstep",
+        }
+    }
+}
+
+/// What a task gets each tick. Tasks take time only from here, never from a clock, so the
+/// same task code is deterministic under the lockstep executor.
+#[derive(Debug, Clone, Copy)]
+pub struct TickContext {
+    /// Tick number of this task, from 0.
+    pub tick: u64,
+    /// Scheduled release time, ns on the executor clock.
+    pub release_ns: u64,
+    /// Time the tick started, ns on the executor clock (== `release_ns` in lockstep).
+    pub now_ns: u64,
+    /// The task's period, ns.
+    pub period_ns: u64,
+    /// Executor kind.
+    pub mode: Mode,
+}
+
+/// Timing of one finished tick, as the executor measured it.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct TickRecord {
+    /// Tick number, from 0.
+    pub tick: u64,
+    /// Scheduled release, ns, executor clock.
+    pub release_ns: u64,
+    /// Start, ns, executor clock.
+    pub start_ns: u64,
+    /// End, ns, executor clock (== start in lockstep, where virtual time stands still).
+    pub end_ns: u64,
+    /// Wall-clock execution time, ns.
+    pub exec_ns: u64,
+    /// Deadline misses so far.
+    pub deadline_misses: u64,
+    /// Skipped releases so far.
+    pub skipped_releases: u64,
+}
+
+/// A task failed; the executor stops the run and reports it with the task's name.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct TaskError(pub String);
+
+impl TaskError {
+    /// An error with a message.
+    pub fn new(msg: impl Into<String>) -> Self {
+        Self(msg.into())
+    }
+}
+
+/// Periodic work. `tick` runs once per release; it must not block.
+pub trait Task {
+    /// One release. An error ends the run.
+    fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError>;
+
+    /// Called by the executor right after each tick with that tick's timing (for telemetry).
+    /// Not part of the tick's measured execution time.
+    fn observe(&mut self, _record: &TickRecord) {}
+
+    /// Called once on the task's own thread after its last tick, in shutdown order.
+    fn finish(&mut self) -> Result<(), TaskError> {
+        Ok(())
+    }
+}
+
+/// Builds a task on the thread that will run it, so thread-bound resources (shared-memory
+/// ports, GL contexts) are created where they are used, and start-up allocation happens
+/// before the first release.
+pub type TaskFactory = Box<dyn FnOnce() -> Result<Box<dyn Task>, TaskError> + Send>;
+
+/// How long a run lasts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunLimit {
+    /// Duration in ns of executor time; `None` runs until the stop flag is raised.
+    pub duration_ns: Option<u64>,
+}
+
+impl RunLimit {
+    /// Run for `seconds` of executor time.
+    pub fn duration_s(seconds: f64) -> Self {
+        Self {
+            duration_ns: Some((seconds * 1e9).round() as u64),
+        }
+    }
+    /// Run until stopped.
+    pub fn until_stopped() -> Self {
+        Self { duration_ns: None }
+    }
+    /// Number of releases a task with this phase and period gets within the limit.
+    pub fn releases(&self, phase_ns: u64, period_ns: u64) -> Option<u64> {
+        self.duration_ns.map(|d| {
+            if d <= phase_ns {
+                0
+            } else {
+                (d - phase_ns).div_ceil(period_ns)
+            }
+        })
+    }
+}
+
+/// A flag that stops a run early (Ctrl-C, SIGTERM, a failing task). Cheap to clone.
+#[derive(Debug, Clone, Default)]
+pub struct StopFlag(Arc<AtomicBool>);
+
+impl StopFlag {
+    /// A flag that is not raised.
+    pub fn new() -> Self {
+        Self::default()
+    }
+    /// Raise it.
+    pub fn raise(&self) {
+        self.0.store(true, Ordering::SeqCst);
+    }
+    /// Is it raised?
+    pub fn is_raised(&self) -> bool {
+        self.0.load(Ordering::Relaxed)
+    }
+    /// The shared flag, for signal handlers.
+    pub fn as_atomic(&self) -> Arc<AtomicBool> {
+        self.0.clone()
+    }
+}
