@@ -1,0 +1,247 @@
+//! The built-in model and the text edits that complete a user's MJCF.
+
+use crate::MujocoError;
+
+/// The built-in Go2 + mouth gripper + camera + ball model (MJCF).
+pub const GO2_DOGGYBOT_XML: &str = include_str!("../models/go2_doggybot.xml");
+
+/// What a user model lacks and the backend adds.
+#[derive(Debug, Default, Clone, PartialEq, Eq)]
+pub struct Additions {
+    /// Add a floor plane.
+    pub floor: bool,
+    /// Add the ball body.
+    pub ball: bool,
+    /// Add the gripper geoms and the mouth site to the base.
+    pub mouth: bool,
+    /// Add the camera (and its post) to the base.
+    pub camera: bool,
+    /// Add the IMU site to the base.
+    pub imu_site: bool,
+    /// Add the framequat sensor.
+    pub imu_quat: bool,
+    /// Add the gyro sensor.
+    pub imu_gyro: bool,
+    /// Add the accelerometer sensor.
+    pub imu_accel: bool,
+}
+
+impl Additions {
+    /// True if nothing has to be added.
+    pub fn is_empty(&self) -> bool {
+        *self == Additions::default()
+    }
+
+    /// Human-readable list of what is added.
+    pub fn describe(&self) -> String {
+        let mut v = Vec::new();
+        for (b, n) in [
+            (self.floor, "floor"),
+            (self.ball, "ball"),
+            (self.mouth, "mouth gripper + site"),
+            (self.camera, "camera"),
+            (self.imu_site, "IMU site"),
+            (self.imu_quat, "IMU framequat"),
+            (self.imu_gyro, "IMU gyro"),
+            (self.imu_accel, "IMU accelerometer"),
+        ] {
+            if b {
+                v.push(n);
+            }
+        }
+        v.join(", ")
+    }
+}
+
+/// Names used when adding things.
+pub struct AddNames<'a> {
+    /// Base body to attach the gripper/camera/IMU site to.
+    pub base_body: &'a str,
+    /// IMU site name.
+    pub imu_site: &'a str,
+    /// framequat sensor name.
+    pub imu_quat: &'a str,
+    /// gyro sensor name.
+    pub imu_gyro: &'a str,
+    /// accelerometer sensor name.
+    pub imu_accel: &'a str,
+    /// Mouth site name.
+    pub mouth_site: &'a str,
+    /// Camera name.
+    pub camera: &'a str,
+    /// Ball body name.
+    pub ball_body: &'a str,
+    /// Floor geom name.
+    pub floor: &'a str,
+}
+
+fn xml_attr_ok(s: &str) -> bool {
+    !s.is_empty() && !s.contains(['"', '<', '>', '&', '\''])
+}
+
+/// Find the byte offset just after the start tag of `<body ... name="NAME" ...>`.
+fn body_start_tag_end(xml: &str, name: &str) -> Option<usize> {
+    let mut from = 0;
+    while let Some(rel) = xml[from..].find("<body") {
+        let start = from + rel;
+        let after = start + 5;
+        // Must be `<body` followed by whitespace (not `<bodyx`).
+        let next = xml[after..].chars().next()?;
+        let end = start + xml[start..].find('>')?;
+        if next.is_whitespace() {
+            let tag = &xml[start..end];
+            let self_closing = tag.ends_with('/');
+            if !self_closing && tag_has_name(tag, name) {
+                return Some(end + 1);
+            }
+        }
+        from = end + 1;
+    }
+    None
+}
+
+fn tag_has_name(tag: &str, name: &str) -> bool {
+    for q in ['"', '\''] {
+        let mut from = 0;
+        let pat = format!("name={q}{name}{q}");
+        while let Some(rel) = tag[from..].find(&pat) {
+            let at = from + rel;
+            // Preceded by whitespace (so `childname="..."`-like attributes don't match).
+            if tag[..at].ends_with(char::is_whitespace) {
+                return true;
+            }
+            from = at + pat.len();
+        }
+    }
+    // Also allow spaces around '='.
+    false
+}
+
+/// Insert what `add` asks for into `xml` (a user MJCF text). Errors if the base body's start
+/// tag or the `</worldbody>` / `</mujoco>` closing tags cannot be found.
+pub fn complete_user_mjcf(
+    xml: &str,
+    add: &Additions,
+    n: &AddNames<'_>,
+) -> Result<String, MujocoError> {
+    for s in [
+        n.base_body,
+        n.imu_site,
+        n.imu_quat,
+        n.imu_gyro,
+        n.imu_accel,
+        n.mouth_site,
+        n.camera,
+        n.ball_body,
+        n.floor,
+    ] {
+        if !xml_attr_ok(s) {
+            return Err(MujocoError::Config(format!(
+                "name '{s}' cannot be used in MJCF"
+            )));
+        }
+    }
+    let mut base_insert = String::new();
+    // Explicit contype/conaffinity/group/mass so the user's default classes do not change them.
+    let solid = r#"contype="1" conaffinity="1" condim="3" group="0" mass="0""#;
+    if add.imu_site {
+        base_insert.push_str(&format!(
+            "\n<site name=\"{}\" pos=\"-0.0256 0 0.0423\" size=\"0.01\" group=\"5\"/>",
+            n.imu_site
+        ));
+    }
+    if add.mouth {
+        base_insert.push_str(&format!(
+            r#"
+<geom name="doggy_mouth_back" type="box" size="0.002 0.028 0.028" pos="0.338 0 -0.01" rgba="0.9 0.5 0.1 1" {solid}/>
+<geom name="doggy_mouth_top" type="box" size="0.02 0.028 0.002" pos="0.36 0 0.016" rgba="0.9 0.5 0.1 1" {solid}/>
+<geom name="doggy_mouth_bottom" type="box" size="0.02 0.028 0.002" pos="0.36 0 -0.036" rgba="0.9 0.5 0.1 1" {solid}/>
+<geom name="doggy_mouth_left" type="box" size="0.02 0.002 0.024" pos="0.36 0.026 -0.01" rgba="0.9 0.5 0.1 1" {solid}/>
+<geom name="doggy_mouth_right" type="box" size="0.02 0.002 0.024" pos="0.36 -0.026 -0.01" rgba="0.9 0.5 0.1 1" {solid}/>
+<site name="{}" pos="0.36 0 -0.01" size="0.005" group="5"/>"#,
+            n.mouth_site
+        ));
+    }
+    if add.camera {
+        base_insert.push_str(&format!(
+            r#"
+<geom name="doggy_camera_post" type="box" size="0.015 0.045 0.05" pos="-0.04 0 0.105" rgba="0.1 0.1 0.1 1" contype="0" conaffinity="0" group="1" mass="0"/>
+<camera name="{}" pos="-0.04 0 0.14" xyaxes="0 -1 0 0.2588 0 0.9659" fovy="58"/>"#,
+            n.camera
+        ));
+    }
+    let mut world_insert = String::new();
+    if add.floor {
+        world_insert.push_str(&format!(
+            "\n<geom name=\"{}\" type=\"plane\" size=\"0 0 0.05\" rgba=\"0.4 0.4 0.43 1\" contype=\"1\" conaffinity=\"1\" condim=\"3\" friction=\"0.8 0.02 0.01\"/>",
+            n.floor
+        ));
+    }
+    if add.ball {
+        world_insert.push_str(&format!(
+            r#"
+<body name="{}" pos="0.8 0 0.5">
+  <freejoint/>
+  <geom type="sphere" size="0.02" mass="0.04" rgba="0.1 0.9 0.1 1" contype="1" conaffinity="1" condim="3" group="0" friction="0.6 0.01 0.001"/>
+</body>"#,
+            n.ball_body
+        ));
+    }
+    let mut sensor_insert = String::new();
+    if add.imu_quat {
+        sensor_insert.push_str(&format!(
+            "\n<framequat name=\"{}\" objtype=\"site\" objname=\"{}\"/>",
+            n.imu_quat, n.imu_site
+        ));
+    }
+    if add.imu_gyro {
+        sensor_insert.push_str(&format!(
+            "\n<gyro name=\"{}\" site=\"{}\"/>",
+            n.imu_gyro, n.imu_site
+        ));
+    }
+    if add.imu_accel {
+        sensor_insert.push_str(&format!(
+            "\n<accelerometer name=\"{}\" site=\"{}\"/>",
+            n.imu_accel, n.imu_site
+        ));
+    }
+
+    let mut out = xml.to_string();
+    // Insert from the back of the text to the front so earlier offsets stay valid.
+    if !sensor_insert.is_empty() {
+        let at = out
+            .rfind("</mujoco>")
+            .ok_or_else(|| MujocoError::Config("user MJCF has no </mujoco> closing tag".into()))?;
+        out.insert_str(at, &format!("<sensor>{sensor_insert}\n</sensor>\n"));
+    }
+    if !world_insert.is_empty() {
+        let at = out.rfind("</worldbody>").ok_or_else(|| {
+            MujocoError::Config("user MJCF has no </worldbody> closing tag".into())
+        })?;
+        out.insert_str(at, &format!("{world_insert}\n"));
+    }
+    if !base_insert.is_empty() {
+        let at = body_start_tag_end(&out, n.base_body).ok_or_else(|| {
+            MujocoError::Config(format!(
+                "could not find the start tag <body name=\"{}\"> in the user MJCF text",
+                n.base_body
+            ))
+        })?;
+        out.insert_str(at, &format!("{base_insert}\n"));
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn finds_body_start_tags_by_exact_name() {
+        let xml = r#"<worldbody><body name="base_link"><body  pos="0 0 1" name='base'><geom/></body></body></worldbody>"#;
+        let at = body_start_tag_end(xml, "base").expect("found");
+        assert!(xml[..at].ends_with("name='base'>"));
+        assert!(body_start_tag_end(xml, "nope").is_none());
+    }
+}

@@ -1,0 +1,48 @@
+// Shared helpers for the integration tests (included with `mod common;`).
+#![allow(dead_code)]
+
+use doggy_contract::{JointTargets, LowState, NUM_JOINTS};
+use doggy_hal::{Actuation, RobotHal};
+use doggy_mujoco::{MujocoBackend, DEFAULT_STAND_POSE};
+
+pub const TICK_NS: u64 = 2_000_000;
+
+pub fn stand_targets(kp: f32, kd: f32) -> JointTargets {
+    let mut t = JointTargets::default();
+    for i in 0..NUM_JOINTS {
+        t.q[i] = DEFAULT_STAND_POSE[i] as f32;
+        t.kp[i] = kp;
+        t.kd[i] = kd;
+    }
+    t
+}
+
+/// Run `ticks` PD ticks with `targets` through the HAL (set-points computed by the backend).
+pub fn run_pd(sim: &mut MujocoBackend, targets: &JointTargets, ticks: usize) {
+    for _ in 0..ticks {
+        sim.apply(Actuation::PdSetpoints(targets)).expect("apply");
+        sim.advance(TICK_NS).expect("advance");
+    }
+}
+
+/// Run `ticks` PD ticks with the PD computed here and sent as torques (the PD service's way).
+pub fn run_torque_pd(sim: &mut MujocoBackend, targets: &JointTargets, ticks: usize) {
+    let mut s = LowState::default();
+    let mut tau = [0.0f32; NUM_JOINTS];
+    for _ in 0..ticks {
+        sim.read_state(&mut s).expect("read");
+        for i in 0..NUM_JOINTS {
+            tau[i] = targets.kp[i] * (targets.q[i] - s.q[i]) - targets.kd[i] * s.dq[i];
+        }
+        sim.apply(Actuation::Torque(&tau)).expect("apply");
+        sim.advance(TICK_NS).expect("advance");
+    }
+}
+
+/// Pitch (rad, + nose down) and roll from a (w, x, y, z) quaternion.
+pub fn pitch_roll(q: [f64; 4]) -> (f64, f64) {
+    let [w, x, y, z] = q;
+    let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
+    let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
+    (pitch, roll)
+}
