@@ -1,1 +1,500 @@
-//! doggy-bus (being written).
+//! Typed publish-subscribe over iceoryx2 `ipc` shared memory, scoped to a runtime instance.
+//!
+//! - Every service is named `<instance>/<topic>`, so two runtimes (or parallel tests) on one
+//!   machine never cross wires, and any other process can attach by name.
+//! - Every service is opened with a required `contract_version` attribute: a peer built from
+//!   a different message contract fails to connect with a clear error instead of misreading
+//!   bytes.
+//! - Payloads are plain old data ([`bytemuck::Pod`]), so each publisher keeps a running
+//!   hash of every byte it sent: [`Publisher::trace`]. Lockstep runs combine these into the
+//!   run's `trace_hash`.
+//! - Large payloads are written in place in a loaned shared-memory sample and read in place
+//!   from the received one: no copy between producer and consumer.
+//!
+//! This crate knows nothing about robots; the message types and their topics come from the
+//! contract crate through [`Topic`].
+//!
+//! ```
+//! use doggy_bus::{Bus, ServiceOptions, Topic};
+//! use iceoryx2::prelude::ZeroCopySend;
+//!
+//! #[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable, ZeroCopySend)]
+//! #[repr(C)]
+//! #[type_name("example::Ping")]
+//! struct Ping { seq: u64 }
+//! impl Topic for Ping {
+//!     const NAME: &'static str = "ping";
+//!     const VERSION: u32 = 1;
+//!     const OPTIONS: ServiceOptions = ServiceOptions::DEFAULT;
+//! }
+//!
+//! let bus = Bus::open(&format!("doc-{}", std::process::id())).unwrap();
+//! let mut publisher = bus.publisher::<Ping>().unwrap();
+//! let mut subscriber = bus.subscriber::<Ping>().unwrap();
+//! publisher.publish(&Ping { seq: 7 }).unwrap();
+//! let mut got = Ping::default();
+//! assert!(subscriber.latest_into(&mut got).unwrap());
+//! assert_eq!(got.seq, 7);
+//! ```
+
+use std::fmt::Debug;
+use std::marker::PhantomData;
+
+use iceoryx2::port::publisher::Publisher as IoxPublisher;
+use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample as IoxSample;
+use iceoryx2::sample_mut::SampleMut;
+use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
+
+/// The attribute every service carries.
+pub const VERSION_ATTRIBUTE: &str = "doggy.contract_version";
+
+/// Sizing of a service. Every opener of a service must use the same options, which is why
+/// they belong to the payload type ([`Topic::OPTIONS`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ServiceOptions {
+    /// Samples a subscriber can hold unread before the oldest is dropped.
+    pub subscriber_buffer: usize,
+    /// Samples delivered to a late-joining subscriber.
+    pub history: usize,
+    /// Publishers allowed at once.
+    pub max_publishers: usize,
+    /// Subscribers allowed at once.
+    pub max_subscribers: usize,
+    /// Samples a publisher may hold loaned before sending (in-flight frames, say).
+    pub max_loaned: usize,
+    /// Samples a subscriber may hold received at once.
+    pub max_borrowed: usize,
+}
+
+impl ServiceOptions {
+    /// Small messages: a few of each, a short buffer.
+    pub const DEFAULT: Self = Self {
+        subscriber_buffer: 4,
+        history: 1,
+        max_publishers: 4,
+        max_subscribers: 8,
+        max_loaned: 2,
+        max_borrowed: 2,
+    };
+}
+
+/// A payload type with its one topic.
+pub trait Topic: ZeroCopySend + bytemuck::Pod + Debug + 'static {
+    /// Topic name; the service is `<instance>/<NAME>`.
+    const NAME: &'static str;
+    /// Contract version the type belongs to (a required service attribute).
+    const VERSION: u32;
+    /// Service sizing.
+    const OPTIONS: ServiceOptions;
+}
+
+/// Why a bus operation failed. Each message names the service.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    /// The instance name is not a valid service-name prefix.
+    #[error("invalid instance name `{0}`: use letters, digits, '-' and '_'")]
+    BadInstance(String),
+    /// The iceoryx2 node could not be created (shared memory unavailable?).
+    #[error("could not create the iceoryx2 node: {0}")]
+    Node(String),
+    /// Opening or creating a service failed, including a contract version mismatch.
+    #[error("could not open service `{service}`: {reason}")]
+    Service {
+        /// Full service name.
+        service: String,
+        /// What went wrong.
+        reason: String,
+    },
+    /// Creating a publisher or subscriber failed (too many ports?).
+    #[error("could not create a {port} on `{service}`: {reason}")]
+    Port {
+        /// "publisher" or "subscriber".
+        port: &'static str,
+        /// Full service name.
+        service: String,
+        /// What went wrong.
+        reason: String,
+    },
+    /// Loan, send or receive failed.
+    #[error("{op} on `{service}` failed: {reason}")]
+    Transfer {
+        /// Operation.
+        op: &'static str,
+        /// Full service name.
+        service: String,
+        /// What went wrong.
+        reason: String,
+    },
+}
+
+/// An iceoryx2 node scoped to one runtime instance. One per thread that talks on the bus.
+pub struct Bus {
+    node: Node<ipc::Service>,
+    instance: String,
+}
+
+impl Bus {
+    /// Create a node for `instance`. Dead nodes left by crashed processes are cleaned up first.
+    pub fn open(instance: &str) -> Result<Self, BusError> {
+        let valid = !instance.is_empty()
+            && instance.len() <= 64
+            && instance.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+        if !valid {
+            return Err(BusError::BadInstance(instance.to_string()));
+        }
+        let node = NodeBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| BusError::Node(format!("{e:?}")))?;
+        Ok(Self { node, instance: instance.to_string() })
+    }
+
+    /// The runtime instance this node belongs to.
+    pub fn instance(&self) -> &str {
+        &self.instance
+    }
+
+    /// Full service name of a topic.
+    pub fn service_name(&self, topic: &str) -> String {
+        format!("{}/{}", self.instance, topic)
+    }
+
+    fn service<T: Topic>(
+        &self,
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, BusError> {
+        let name = self.service_name(T::NAME);
+        let err = |reason: String| BusError::Service { service: name.clone(), reason };
+        let service_name: ServiceName = name.as_str().try_into().map_err(|e| err(format!("bad name: {e:?}")))?;
+        let key = AttributeKey::try_from(VERSION_ATTRIBUTE).map_err(|e| err(format!("{e:?}")))?;
+        let value = AttributeValue::try_from(T::VERSION.to_string().as_str()).map_err(|e| err(format!("{e:?}")))?;
+        let verifier = AttributeVerifier::new().require(&key, &value).map_err(|e| err(format!("{e:?}")))?;
+        let o = T::OPTIONS;
+        self.node
+            .service_builder(&service_name)
+            .publish_subscribe::<T>()
+            .subscriber_max_buffer_size(o.subscriber_buffer)
+            .history_size(o.history)
+            .max_publishers(o.max_publishers)
+            .max_subscribers(o.max_subscribers)
+            .subscriber_max_borrowed_samples(o.max_borrowed)
+            .enable_safe_overflow(true)
+            .open_or_create_with_attributes(&verifier)
+            .map_err(|e| {
+                let hint = match &e {
+                    iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+                        iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError::IncompatibleAttributes,
+                    ) => format!(
+                        " (the service exists with another {VERSION_ATTRIBUTE}; this build speaks version {})",
+                        T::VERSION
+                    ),
+                    _ => String::new(),
+                };
+                err(format!("{e:?}{hint}"))
+            })
+    }
+
+    /// A publisher for `T`'s topic.
+    pub fn publisher<T: Topic>(&self) -> Result<Publisher<T>, BusError> {
+        let service = self.service::<T>()?;
+        let name = self.service_name(T::NAME);
+        let inner = service
+            .publisher_builder()
+            .max_loaned_samples(T::OPTIONS.max_loaned)
+            .create()
+            .map_err(|e| BusError::Port { port: "publisher", service: name.clone(), reason: format!("{e:?}") })?;
+        Ok(Publisher { inner, service: name, sent: 0, hash: 0 })
+    }
+
+    /// A subscriber for `T`'s topic.
+    pub fn subscriber<T: Topic>(&self) -> Result<Subscriber<T>, BusError> {
+        let service = self.service::<T>()?;
+        let name = self.service_name(T::NAME);
+        let inner = service
+            .subscriber_builder()
+            .create()
+            .map_err(|e| BusError::Port { port: "subscriber", service: name.clone(), reason: format!("{e:?}") })?;
+        Ok(Subscriber { inner, service: name, _t: PhantomData })
+    }
+}
+
+/// What a publisher has sent: count and running hash of every payload byte.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Trace {
+    /// Samples sent.
+    pub sent: u64,
+    /// xxh3 chained over every sent payload, in order.
+    pub hash: u64,
+}
+
+/// Publishers that report their [`Trace`]s, keyed by service name.
+pub trait Traced {
+    /// (service name, trace) of every publisher this component owns.
+    fn traces(&self) -> Vec<(String, Trace)>;
+}
+
+/// One hash over many publishers' traces, independent of the order they are given in
+/// (sorted by service name first). Equal iff every service saw the same bytes in the same order.
+pub fn combine_traces(traces: &[(String, Trace)]) -> u64 {
+    let mut sorted: Vec<&(String, Trace)> = traces.iter().collect();
+    sorted.sort_by(|a, b| a.0.cmp(&b.0));
+    let mut h = 0u64;
+    for (name, t) in sorted {
+        h = xxhash_rust::xxh3::xxh3_64_with_seed(name.as_bytes(), h);
+        h = xxhash_rust::xxh3::xxh3_64_with_seed(&t.sent.to_le_bytes(), h);
+        h = xxhash_rust::xxh3::xxh3_64_with_seed(&t.hash.to_le_bytes(), h);
+    }
+    h
+}
+
+/// Publishes `T` on its topic.
+pub struct Publisher<T: Topic> {
+    inner: IoxPublisher<ipc::Service, T, ()>,
+    service: String,
+    sent: u64,
+    hash: u64,
+}
+
+/// A loaned, zero-initialised shared-memory sample, written in place and then sent with
+/// [`Publisher::send`]. Can be held (for example to model a camera's latency).
+pub struct Loan<T: Topic> {
+    sample: SampleMut<ipc::Service, T, ()>,
+}
+
+impl<T: Topic> Loan<T> {
+    /// The payload, in shared memory.
+    pub fn payload_mut(&mut self) -> &mut T {
+        self.sample.payload_mut()
+    }
+    /// The payload.
+    pub fn payload(&self) -> &T {
+        self.sample.payload()
+    }
+}
+
+impl<T: Topic> Publisher<T> {
+    /// Copy a (small) message into a sample and send it.
+    pub fn publish(&mut self, msg: &T) -> Result<(), BusError> {
+        let sample = self.inner.loan_uninit().map_err(|e| self.err("loan", e))?;
+        let sample = sample.write_payload(*msg);
+        self.hash_and_send(sample)
+    }
+
+    /// Loan a zeroed sample to fill in place (for large payloads).
+    pub fn loan_zeroed(&mut self) -> Result<Loan<T>, BusError> {
+        let mut sample = self.inner.loan_uninit().map_err(|e| self.err("loan", e))?;
+        // SAFETY: `T: Pod` (so `T: Zeroable`): the all-zero bit pattern is a valid `T`, and
+        // `write_bytes` initialises the whole payload before `assume_init`.
+        let sample = unsafe {
+            sample.payload_mut().as_mut_ptr().write_bytes(0, 1);
+            sample.assume_init()
+        };
+        Ok(Loan { sample })
+    }
+
+    /// Send a loaned sample.
+    pub fn send(&mut self, loan: Loan<T>) -> Result<(), BusError> {
+        self.hash_and_send(loan.sample)
+    }
+
+    fn hash_and_send(&mut self, sample: SampleMut<ipc::Service, T, ()>) -> Result<(), BusError> {
+        self.hash = xxhash_rust::xxh3::xxh3_64_with_seed(bytemuck::bytes_of(sample.payload()), self.hash);
+        self.sent += 1;
+        sample.send().map_err(|e| self.err("send", e))?;
+        Ok(())
+    }
+
+    /// Count and hash of everything sent so far.
+    pub fn trace(&self) -> Trace {
+        Trace { sent: self.sent, hash: self.hash }
+    }
+
+    /// Full service name.
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+
+    fn err(&self, op: &'static str, e: impl Debug) -> BusError {
+        BusError::Transfer { op, service: self.service.clone(), reason: format!("{e:?}") }
+    }
+}
+
+/// A received sample, read in place in shared memory.
+pub type Sample<T> = IoxSample<ipc::Service, T, ()>;
+
+/// Receives `T` from its topic.
+pub struct Subscriber<T: Topic> {
+    inner: IoxSubscriber<ipc::Service, T, ()>,
+    service: String,
+    _t: PhantomData<T>,
+}
+
+impl<T: Topic> Subscriber<T> {
+    /// Drain everything queued and copy the newest into `dst`. Returns whether anything new
+    /// arrived. Periodic consumers want the freshest value, not a backlog.
+    pub fn latest_into(&mut self, dst: &mut T) -> Result<bool, BusError> {
+        let mut got = false;
+        while let Some(sample) = self.receive()? {
+            *dst = *sample.payload();
+            got = true;
+        }
+        Ok(got)
+    }
+
+    /// Drain everything queued and keep only the newest sample, without copying it.
+    pub fn latest_sample(&mut self) -> Result<Option<Sample<T>>, BusError> {
+        let mut newest = None;
+        while let Some(sample) = self.receive()? {
+            newest = Some(sample);
+        }
+        Ok(newest)
+    }
+
+    /// Call `f` on every queued sample in order; returns how many.
+    pub fn drain(&mut self, mut f: impl FnMut(&T)) -> Result<usize, BusError> {
+        let mut n = 0;
+        while let Some(sample) = self.receive()? {
+            f(sample.payload());
+            n += 1;
+        }
+        Ok(n)
+    }
+
+    /// The next queued sample, if any.
+    pub fn receive(&mut self) -> Result<Option<Sample<T>>, BusError> {
+        self.inner.receive().map_err(|e| BusError::Transfer {
+            op: "receive",
+            service: self.service.clone(),
+            reason: format!("{e:?}"),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable, ZeroCopySend)]
+    #[repr(C)]
+    #[type_name("test::Small")]
+    struct Small {
+        a: u64,
+        b: u64,
+    }
+    impl Topic for Small {
+        const NAME: &'static str = "small";
+        const VERSION: u32 = 1;
+        const OPTIONS: ServiceOptions = ServiceOptions::DEFAULT;
+    }
+
+    // The same layout and type name under a newer contract version.
+    #[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable, ZeroCopySend)]
+    #[repr(C)]
+    #[type_name("test::Small")]
+    struct SmallV2 {
+        a: u64,
+        b: u64,
+    }
+    impl Topic for SmallV2 {
+        const NAME: &'static str = "small";
+        const VERSION: u32 = 2;
+        const OPTIONS: ServiceOptions = ServiceOptions::DEFAULT;
+    }
+
+    #[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable, ZeroCopySend)]
+    #[repr(C)]
+    #[type_name("test::Big")]
+    struct Big {
+        seq: u64,
+        pixels: [u8; 1 << 20],
+    }
+    impl Topic for Big {
+        const NAME: &'static str = "big";
+        const VERSION: u32 = 1;
+        const OPTIONS: ServiceOptions = ServiceOptions { max_loaned: 3, ..ServiceOptions::DEFAULT };
+    }
+
+    fn instance(tag: &str) -> String {
+        format!("bustest-{tag}-{}", std::process::id())
+    }
+
+    #[test]
+    fn newest_wins_and_trace_tracks_content() {
+        let bus = Bus::open(&instance("newest")).unwrap();
+        let mut p = bus.publisher::<Small>().unwrap();
+        let mut s = bus.subscriber::<Small>().unwrap();
+        for i in 1..=3 {
+            p.publish(&Small { a: i, b: 0 }).unwrap();
+        }
+        let mut got = Small::default();
+        assert!(s.latest_into(&mut got).unwrap());
+        assert_eq!(got.a, 3);
+        assert!(!s.latest_into(&mut got).unwrap(), "nothing new");
+        let t1 = p.trace();
+        assert_eq!(t1.sent, 3);
+
+        // Same messages elsewhere give the same hash; a different byte changes it.
+        let bus2 = Bus::open(&instance("newest2")).unwrap();
+        let mut p2 = bus2.publisher::<Small>().unwrap();
+        for i in 1..=3 {
+            p2.publish(&Small { a: i, b: 0 }).unwrap();
+        }
+        assert_eq!(p2.trace(), t1);
+        p2.publish(&Small { a: 4, b: 0 }).unwrap();
+        let mut p3 = Bus::open(&instance("newest3")).unwrap().publisher::<Small>().unwrap();
+        for i in 1..=3 {
+            p3.publish(&Small { a: i, b: 0 }).unwrap();
+        }
+        p3.publish(&Small { a: 4, b: 1 }).unwrap();
+        assert_ne!(p2.trace().hash, p3.trace().hash);
+    }
+
+    #[test]
+    fn contract_version_mismatch_is_refused_by_name() {
+        let bus = Bus::open(&instance("version")).unwrap();
+        let _p = bus.publisher::<Small>().unwrap();
+        let err = bus.subscriber::<SmallV2>().err().expect("a v2 peer must be refused");
+        let msg = err.to_string();
+        assert!(msg.contains(&format!("{}/small", bus.instance())), "{msg}");
+        assert!(msg.contains("version 2"), "{msg}");
+    }
+
+    #[test]
+    fn instances_do_not_cross_wires() {
+        let a = Bus::open(&instance("a")).unwrap();
+        let b = Bus::open(&instance("b")).unwrap();
+        let mut pa = a.publisher::<Small>().unwrap();
+        let mut sb = b.subscriber::<Small>().unwrap();
+        pa.publish(&Small { a: 1, b: 1 }).unwrap();
+        let mut got = Small::default();
+        assert!(!sb.latest_into(&mut got).unwrap());
+    }
+
+    #[test]
+    fn large_payloads_travel_in_place_and_loans_can_be_held() {
+        let bus = Bus::open(&instance("big")).unwrap();
+        let mut p = bus.publisher::<Big>().unwrap();
+        let mut s = bus.subscriber::<Big>().unwrap();
+        let mut held = Vec::new();
+        for i in 0..3u64 {
+            let mut loan = p.loan_zeroed().unwrap();
+            assert!(loan.payload().pixels.iter().all(|b| *b == 0), "loans come zeroed");
+            loan.payload_mut().seq = i + 1;
+            loan.payload_mut().pixels[12345] = i as u8 + 10;
+            held.push(loan);
+        }
+        for loan in held {
+            p.send(loan).unwrap();
+        }
+        let sample = s.latest_sample().unwrap().expect("a frame");
+        assert_eq!(sample.payload().seq, 3);
+        assert_eq!(sample.payload().pixels[12345], 12);
+    }
+
+    #[test]
+    fn bad_instance_names_are_rejected() {
+        assert!(matches!(Bus::open("a/b"), Err(BusError::BadInstance(_))));
+        assert!(matches!(Bus::open(""), Err(BusError::BadInstance(_))));
+    }
+}

@@ -18,6 +18,8 @@
 //! ```
 #![forbid(unsafe_code)]
 
+use bytemuck::{Pod, Zeroable};
+use doggy_bus::{ServiceOptions, Topic};
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped whenever any payload's layout or meaning changes. Services are opened with this
@@ -63,7 +65,7 @@ pub mod topic {
 }
 
 /// IMU reading in the base frame.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 pub struct Imu {
     /// Orientation of the base in the world, quaternion (w, x, y, z).
@@ -81,7 +83,7 @@ impl Default for Imu {
 }
 
 /// The robot's proprioceptive state, published by the PD service once per PD tick.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("doggy::LowState")]
 pub struct LowState {
@@ -112,7 +114,7 @@ pub struct LowState {
 }
 
 /// What the PD loop should track, published by the policy task.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("doggy::JointTargets")]
 pub struct JointTargets {
@@ -148,14 +150,18 @@ pub const CAMERA_HEIGHT: usize = 480;
 pub const CAMERA_PIXELS: usize = CAMERA_WIDTH * CAMERA_HEIGHT;
 
 /// Geometry and time of one RGB-D frame.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 pub struct CameraHeader {
     /// Sequence number on this service (starts at 1).
     pub seq: u64,
     /// When the scene was captured (exposure), executor clock, ns.
     pub capture_ns: u64,
-    /// When the frame became available to subscribers, executor clock, ns.
+    /// Earliest time a consumer may use the frame, executor clock, ns: capture plus the
+    /// modelled camera latency in simulation (consumers must not look earlier), the arrival
+    /// time for a real camera.
+    pub ready_ns: u64,
+    /// When the frame was actually sent on the bus, executor clock, ns.
     pub publish_ns: u64,
     /// Valid width in pixels (≤ [`CAMERA_WIDTH`]).
     pub width: u32,
@@ -176,7 +182,7 @@ pub struct CameraHeader {
 
 /// One RGB-D frame, sent zero-copy (~1.5 MB). Rows are top-down; colour is BGR8, row-major;
 /// depth is u16 along the optical axis, aligned to colour.
-#[derive(Debug, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("doggy::CameraFrame")]
 pub struct CameraFrame {
@@ -189,7 +195,7 @@ pub struct CameraFrame {
 }
 
 /// The ball as perception sees it.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("doggy::Target")]
 pub struct Target {
@@ -239,7 +245,7 @@ impl CommandMode {
 }
 
 /// Operator velocity command.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("doggy::Command")]
 pub struct Command {
@@ -262,7 +268,7 @@ pub struct Command {
 pub const MAX_TASK_NAME: usize = 16;
 
 /// Timing of one task tick, published by the executor after the tick.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("doggy::TaskTiming")]
 pub struct TaskTiming {
@@ -293,7 +299,7 @@ impl TaskTiming {
 }
 
 /// Simulation ground truth, for tests and reports only. A policy must never subscribe to it.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("doggy::GroundTruth")]
 pub struct GroundTruth {
@@ -322,6 +328,40 @@ pub struct GroundTruth {
     _pad: [u8; 7],
 }
 
+macro_rules! topic {
+    ($ty:ty, $name:expr, $options:expr) => {
+        impl Topic for $ty {
+            const NAME: &'static str = $name;
+            const VERSION: u32 = CONTRACT_VERSION;
+            const OPTIONS: ServiceOptions = $options;
+        }
+    };
+}
+
+/// Readers that drain at 25 Hz (monitor, recorder) must not lose samples from 500 Hz writers.
+const STREAM: ServiceOptions = ServiceOptions { subscriber_buffer: 64, ..ServiceOptions::DEFAULT };
+
+topic!(LowState, topic::LOW_STATE, STREAM);
+topic!(JointTargets, topic::JOINT_TARGETS, ServiceOptions::DEFAULT);
+// Frames are 1.5 MB: few subscribers, short buffers; a consumer may hold up to 4 frames
+// received but not yet ready (their modelled latency has not elapsed).
+topic!(
+    CameraFrame,
+    topic::CAMERA_FRAME,
+    ServiceOptions {
+        subscriber_buffer: 2,
+        history: 0,
+        max_publishers: 1,
+        max_subscribers: 4,
+        max_loaned: 2,
+        max_borrowed: 4,
+    }
+);
+topic!(Target, topic::TARGET, STREAM);
+topic!(Command, topic::COMMAND, ServiceOptions::DEFAULT);
+topic!(TaskTiming, topic::TELEMETRY, ServiceOptions { subscriber_buffer: 256, ..ServiceOptions::DEFAULT });
+topic!(GroundTruth, topic::GROUND_TRUTH, STREAM);
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -342,7 +382,7 @@ mod tests {
         assert_eq!(std::mem::size_of::<JointTargets>(), 8 * 6 + 4 * 12 * 5);
         assert_eq!(std::mem::size_of::<Target>(), 8 * 4 + 4 * 4 + 8);
         assert_eq!(std::mem::size_of::<Command>(), 8 * 2 + 4 * 3 + 4);
-        assert_eq!(std::mem::size_of::<CameraHeader>(), 8 * 3 + 4 * 8);
+        assert_eq!(std::mem::size_of::<CameraHeader>(), 8 * 4 + 4 * 8);
         assert_eq!(
             std::mem::size_of::<CameraFrame>(),
             std::mem::size_of::<CameraHeader>() + CAMERA_PIXELS * 5
