@@ -34,10 +34,10 @@
 
 mod egl;
 mod latency;
-// mod sim_camera;
+mod sim_camera;
 
 pub use latency::LatencyModel;
-// pub use sim_camera::SimCamera;
+pub use sim_camera::SimCamera;
 
 use std::ffi::CString;
 use std::mem::MaybeUninit;

@@ -1,0 +1,101 @@
+//! The real thing: the backend's Go2 + gripper + ball model through `SimCamera`.
+
+mod common;
+
+use common::*;
+use doggy_hal::{CameraHal, RobotHal};
+use doggy_mujoco::{MujocoBackend, MujocoConfig};
+use doggy_mujoco_render::{CameraConfig, SimCamera};
+
+const BALL_RADIUS: f64 = 0.02;
+
+#[test]
+fn go2_camera_sees_the_ball_where_projection_says() {
+    let mut sim = MujocoBackend::open(&MujocoConfig::default(), 7).unwrap();
+    let mut cam = SimCamera::for_backend(&sim, &CameraConfig::default(), 1).unwrap();
+    // Let the robot settle a little so the snapshot is not the initial one.
+    for _ in 0..50 {
+        sim.apply(doggy_hal::Actuation::Torque(&[0.0; 12])).unwrap();
+        sim.advance(2_000_000).unwrap();
+    }
+    let mut frame = new_frame();
+    assert_eq!(cam.capture(&mut frame).unwrap(), None);
+    let t = cam.last_snapshot_time().unwrap();
+    assert!(
+        (t - sim.sim_time()).abs() < 1e-9,
+        "rendered {t}, sim at {}",
+        sim.sim_time()
+    );
+
+    for path in [
+        std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("doggy_go2_frame.png"),
+        std::path::PathBuf::from("/tmp/doggy_frame.png"),
+    ] {
+        write_png(&path, &frame);
+        println!("frame saved to {}", path.display());
+    }
+
+    let h = cam.header();
+    assert_eq!(frame.header.fx, h.fx);
+    let (pos, mat) = cam.renderer().camera_pose();
+    let (ball, _) = sim.ball_state();
+    let (u, v, z) = project(pos, mat, &h, ball);
+    println!("ball at {ball:?} projects to ({u:.1}, {v:.1}), z {z:.3} m");
+    assert!(
+        u > 5.0 && u < 635.0 && v > 5.0 && v < 475.0,
+        "ball off screen"
+    );
+    let (mut n, mut su, mut sv) = (0usize, 0.0, 0.0);
+    for y in 0..480 {
+        for x in 0..640 {
+            let i = (y * 640 + x) * 3;
+            if is_green(&frame.bgr[i..i + 3]) {
+                n += 1;
+                su += x as f64;
+                sv += y as f64;
+            }
+        }
+    }
+    assert!(n > 20, "only {n} green pixels");
+    let (cu, cv) = (su / n as f64, sv / n as f64);
+    println!("green centroid ({cu:.1}, {cv:.1}) over {n} px");
+    assert!((cu - u).abs() < 2.0 && (cv - v).abs() < 2.0);
+
+    let dist =
+        ((ball[0] - pos[0]).powi(2) + (ball[1] - pos[1]).powi(2) + (ball[2] - pos[2]).powi(2))
+            .sqrt();
+    let expect = (dist - BALL_RADIUS) * z / dist;
+    let got = frame.depth[(v.round() as usize) * 640 + u.round() as usize] as f64 * 0.001;
+    println!(
+        "depth at ball centre {got:.4} m, expected {expect:.4} m, error {:.4} m",
+        got - expect
+    );
+    assert!((got - expect).abs() < 0.01);
+}
+
+#[test]
+fn latency_is_seeded_and_in_range() {
+    let sim = MujocoBackend::open(&MujocoConfig::default(), 7).unwrap();
+    let cfg = CameraConfig::default();
+    let mut a = SimCamera::for_backend(&sim, &cfg, 42).unwrap();
+    let mut b = SimCamera::for_backend(&sim, &cfg, 42).unwrap();
+    let mut c = SimCamera::for_backend(&sim, &cfg, 43).unwrap();
+    let la: Vec<u64> = (0..1000).map(|_| a.modelled_latency_ns()).collect();
+    let lb: Vec<u64> = (0..1000).map(|_| b.modelled_latency_ns()).collect();
+    let lc: Vec<u64> = (0..1000).map(|_| c.modelled_latency_ns()).collect();
+    assert_eq!(la, lb);
+    assert_ne!(la, lc);
+    assert!(la.iter().all(|l| (30_000_000..=80_000_000).contains(l)));
+    let mean = la.iter().sum::<u64>() as f64 / 1000.0;
+    assert!((mean - 55e6).abs() < 2e6, "mean {mean}");
+}
+
+#[test]
+fn unknown_camera_override_is_rejected() {
+    let sim = MujocoBackend::open(&MujocoConfig::default(), 7).unwrap();
+    let cfg = CameraConfig {
+        camera: Some("no_such_camera".into()),
+        ..CameraConfig::default()
+    };
+    assert!(SimCamera::for_backend(&sim, &cfg, 1).is_err());
+}
