@@ -27,6 +27,8 @@ enum Drive {
     Qfrc { dof: usize },
 }
 
+// Stored inline on purpose: boxing the PD variant would allocate on the hot path.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy)]
 enum Mode {
     Torque([f64; NUM_JOINTS]),

@@ -63,7 +63,7 @@ impl Anchor {
             target: centre,
             speed: 0.0,
             segment_left_s: 0.0,
-            rng: SplitMix64::new(seed ^ 0xD066_1E_BA11),
+            rng: SplitMix64::new(seed ^ 0x00D0_661E_BA11),
         };
         if a.cfg.kind == ScenarioKind::Swing {
             a.new_segment();

@@ -1,4 +1,5 @@
 //! Catch physics (paper Eq. 3), the ball's return "string" and the scenarios.
+#![allow(clippy::needless_range_loop)] // index-parallel joint arrays read clearer
 mod common;
 
 use common::*;

@@ -1,5 +1,6 @@
 // Shared helpers for the integration tests (included with `mod common;`).
 #![allow(dead_code)]
+#![allow(clippy::needless_range_loop)] // index-parallel joint arrays read clearer
 
 use doggy_contract::{JointTargets, LowState, NUM_JOINTS};
 use doggy_hal::{Actuation, RobotHal};

@@ -1,4 +1,5 @@
 //! Broken or incomplete models give one clear Rust error — no panic, no stdin prompt.
+#![allow(clippy::needless_range_loop)] // index-parallel joint arrays read clearer
 use std::collections::BTreeMap;
 use std::io::Write;
 

@@ -1,4 +1,5 @@
 //! The robot stands on the default pose with the paper's PD gains.
+#![allow(clippy::needless_range_loop)] // index-parallel joint arrays read clearer
 mod common;
 
 use common::*;

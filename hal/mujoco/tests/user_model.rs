@@ -1,4 +1,5 @@
 //! A user's own Go2 MJCF with other names and SDK-ordered actuators is mapped by name.
+#![allow(clippy::needless_range_loop)] // index-parallel joint arrays read clearer
 mod common;
 
 use std::collections::BTreeMap;
