@@ -76,7 +76,7 @@
 
       <!-- D435i-like camera on a post on the back, 0.40 m behind and 0.15 m above the mouth,
            looking forward and 15 deg down. MuJoCo cameras look along -z with +y up. -->
-      <geom name="camera_post" class="visual" type="box" size="0.015 0.045 0.05" pos="-0.04 0 0.105" rgba="0.1 0.1 0.1 1"/>
+      <geom name="camera_post" class="visual" type="box" size="0.015 0.045 0.04" pos="-0.04 0 0.095" rgba="0.1 0.1 0.1 1"/>
       <camera name="depth_camera" pos="-0.04 0 0.14" xyaxes="0 -1 0 0.2588 0 0.9659" fovy="58"/>
 
       <body name="FL_hip" pos="0.1934 0.0465 0">

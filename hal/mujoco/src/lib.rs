@@ -25,8 +25,12 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+#![deny(unsafe_code)]
+#![warn(missing_docs)]
+
 pub mod backend;
 pub mod config;
+#[allow(unsafe_code)]
 pub mod ffi;
 pub mod mjcf;
 pub mod scenario;

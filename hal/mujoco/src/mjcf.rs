@@ -165,7 +165,7 @@ pub fn complete_user_mjcf(
     if add.camera {
         base_insert.push_str(&format!(
             r#"
-<geom name="doggy_camera_post" type="box" size="0.015 0.045 0.05" pos="-0.04 0 0.105" rgba="0.1 0.1 0.1 1" contype="0" conaffinity="0" group="1" mass="0"/>
+<geom name="doggy_camera_post" type="box" size="0.015 0.045 0.04" pos="-0.04 0 0.095" rgba="0.1 0.1 0.1 1" contype="0" conaffinity="0" group="1" mass="0"/>
 <camera name="{}" pos="-0.04 0 0.14" xyaxes="0 -1 0 0.2588 0 0.9659" fovy="58"/>"#,
             n.camera
         ));
@@ -224,7 +224,8 @@ pub fn complete_user_mjcf(
     if !base_insert.is_empty() {
         let at = body_start_tag_end(&out, n.base_body).ok_or_else(|| {
             MujocoError::Config(format!(
-                "could not find the start tag <body name=\"{}\"> in the user MJCF text",
+                "could not find the start tag <body name=\"{}\"> in the user MJCF text (point `mjcf` \
+                 at the file that defines the robot's base body, not at a scene that includes it)",
                 n.base_body
             ))
         })?;

@@ -162,3 +162,29 @@ fn user_model_stands_and_catches() {
         s.foot_force
     );
 }
+
+#[test]
+fn completed_user_model_still_resolves_relative_includes() {
+    // The completed MJCF is compiled as a virtual file in the user file's directory, so the
+    // user's relative <include>/asset paths keep working.
+    let dir = std::env::temp_dir().join(format!("doggy-mujoco-inc-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let text = std::fs::read_to_string(fixture("user_go2_motors.xml")).expect("fixture");
+    let text = text.replacen(
+        "<worldbody>",
+        "<include file=\"parts/extra.xml\"/>\n  <worldbody>",
+        1,
+    );
+    std::fs::write(dir.join("robot.xml"), text).expect("write");
+    std::fs::create_dir_all(dir.join("parts")).expect("parts");
+    std::fs::write(
+        dir.join("parts/extra.xml"),
+        "<mujoco><worldbody><site name=\"from_include\" pos=\"1 1 0\"/></worldbody></mujoco>",
+    )
+    .expect("write");
+    let mut cfg = user_cfg("user_go2_motors.xml", TorqueVia::Auto);
+    cfg.mjcf = Some(dir.join("robot.xml"));
+    let sim = MujocoBackend::open(&cfg, 0).expect("open with include");
+    assert!(!sim.additions().is_empty());
+    assert!(sim.model().site_id("from_include").is_some());
+}
