@@ -136,25 +136,32 @@ mod tests {
 
     #[test]
     fn concurrent_reads_never_tear() {
+        use std::sync::atomic::AtomicBool;
         let (mut w, r) = channel(64);
-        let reader = std::thread::spawn(move || {
-            let mut snap = Snapshot::default();
-            let mut ok = 0;
-            for _ in 0..200_000 {
-                if r.read_into(&mut snap) {
-                    ok += 1;
-                    let t = snap.time;
-                    assert!(snap.qpos.iter().all(|v| *v == t), "torn snapshot");
-                }
+        w.publish(0.5, &[0.5; 64]); // something to read even before the thread runs
+        let stop = Arc::new(AtomicBool::new(false));
+        let stop_w = Arc::clone(&stop);
+        let writer = std::thread::spawn(move || {
+            let mut buf = [0.0; 64];
+            let mut i = 0u32;
+            while !stop_w.load(Ordering::Relaxed) {
+                i = i.wrapping_add(1);
+                let t = f64::from(i);
+                buf.fill(t);
+                w.publish(t, &buf);
             }
-            ok
         });
-        let mut buf = [0.0; 64];
-        for i in 1..200_000u32 {
-            let t = f64::from(i);
-            buf.fill(t);
-            w.publish(t, &buf);
+        let mut snap = Snapshot::default();
+        for _ in 0..100_000 {
+            if r.read_into(&mut snap) {
+                let t = snap.time;
+                assert!(snap.qpos.iter().all(|v| *v == t), "torn snapshot");
+            }
         }
-        assert!(reader.join().expect("reader thread") > 0);
+        stop.store(true, Ordering::Relaxed);
+        writer.join().expect("writer thread");
+        assert!(r.read_into(&mut snap), "quiet writer: the read succeeds");
+        let t = snap.time;
+        assert!(t > 0.0 && snap.qpos.iter().all(|v| *v == t));
     }
 }
