@@ -250,3 +250,10 @@ impl Drop for GlContext {
         }
     }
 }
+
+/// Address of a GL or EGL entry point (null if unknown). With EGL 1.5 (Mesa) this also
+/// resolves core OpenGL functions.
+pub(crate) fn proc_address(name: &CStr) -> *mut c_void {
+    // SAFETY: `name` is NUL-terminated; eglGetProcAddress only reads it.
+    unsafe { eglGetProcAddress(name.as_ptr()) }
+}

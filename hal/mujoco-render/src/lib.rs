@@ -33,6 +33,7 @@
 //! ```
 
 mod egl;
+mod gl;
 mod latency;
 mod sim_camera;
 
@@ -166,6 +167,19 @@ pub fn linearize_depth(d: f32, near: f64, far: f64) -> f64 {
     near / (1.0 - d as f64 * (1.0 - near / far))
 }
 
+/// Where the time of the last [`Renderer::render`] went, ns.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RenderTimings {
+    /// Kinematics and `mjv_updateScene` (CPU).
+    pub scene_ns: u64,
+    /// `mjr_render` (the GL driver; llvmpipe rasterises here or at readout).
+    pub render_ns: u64,
+    /// Readout of colour and depth (`glReadPixels`; llvmpipe finishes rasterising here).
+    pub readout_ns: u64,
+    /// Row flip, RGB→BGR and depth linearisation into the frame.
+    pub convert_ns: u64,
+}
+
 /// Everything that needs the OpenGL context: created on the rendering thread.
 struct GlState {
     scene: Box<mj::mjvScene>,
@@ -173,6 +187,7 @@ struct GlState {
     opt: mj::mjvOption,
     cam: mj::mjvCamera,
     pert: mj::mjvPerturb,
+    readout: gl::GlReadout,
     // Dropped last (fields drop in order): the MuJoCo objects above are freed in Drop first.
     egl: egl::GlContext,
 }
@@ -202,9 +217,11 @@ pub struct Renderer {
     near: f64,
     far: f64,
     max_depth_m: f64,
-    rgb: Vec<u8>,
-    depth: Vec<f32>,
+    /// Readout scratch, allocated once: BGRA bytes and packed depth24/stencil8, bottom-up.
+    bgra: Vec<u8>,
+    zs: Vec<u32>,
     gl: Option<GlState>,
+    timings: RenderTimings,
 }
 
 // SAFETY: the model and data pointers are owned exclusively by the renderer (never shared),
@@ -248,9 +265,10 @@ impl Renderer {
             near: 0.0,
             far: 0.0,
             max_depth_m: config.max_depth_m,
-            rgb: Vec::new(),
-            depth: Vec::new(),
+            bgra: Vec::new(),
+            zs: Vec::new(),
             gl: None,
+            timings: RenderTimings::default(),
         };
         // SAFETY: `m` is a valid model we own exclusively; the name is NUL-terminated.
         let cam_id = unsafe { mj::mj_name2id(m, mj::mjtObj::mjOBJ_CAMERA as i32, cname.as_ptr()) };
@@ -292,14 +310,19 @@ impl Renderer {
             return Err(RenderError::Model("mj_makeData failed".into()));
         }
         let n = config.width as usize * config.height as usize;
-        r.rgb = vec![0; n * 3];
-        r.depth = vec![0.0; n];
+        r.bgra = vec![0; n * 4];
+        r.zs = vec![0; n];
         Ok(r)
     }
 
     /// Frame geometry (width, height, intrinsics, depth scale); seq and times are zero.
     pub fn header(&self) -> CameraHeader {
         self.header
+    }
+
+    /// Where the time of the last successful render went.
+    pub fn last_timings(&self) -> RenderTimings {
+        self.timings
     }
 
     /// Near and far clip planes, m.
@@ -346,6 +369,7 @@ impl Renderer {
     fn ensure_gl(&mut self) -> Result<(), RenderError> {
         if self.gl.is_none() {
             let egl = egl::GlContext::create_current()?;
+            let readout = gl::GlReadout::load()?;
             let m = self.model as *const mj::mjModel;
             // SAFETY: all four structs are plain C data, initialised by their mj*_default*
             // functions before use. mjr_makeContext runs with our EGL context current (MuJoCo
@@ -372,6 +396,7 @@ impl Renderer {
                     opt,
                     cam,
                     pert,
+                    readout,
                     egl,
                 }
             };
@@ -417,6 +442,7 @@ impl Renderer {
                 qpos[i]
             )));
         }
+        let t0 = std::time::Instant::now();
         // SAFETY: data is valid and owned; qpos holds exactly nq values (checked above).
         // mj_kinematics/comPos/camlight only read the model and write the data.
         unsafe {
@@ -439,10 +465,9 @@ impl Renderer {
             width: w as i32,
             height: h as i32,
         };
-        // SAFETY: our context is current on this thread (ensure_gl); scene/con/opt/cam/pert
-        // were initialised for this model; rgb/depth hold exactly w×h×3 bytes / w×h floats,
-        // which is what mjr_readPixels writes for this viewport.
-        let err = unsafe {
+        // SAFETY (this and the next blocks): our context is current on this thread
+        // (ensure_gl); scene/con/opt/cam/pert were initialised for this model.
+        unsafe {
             gl.scene.flags[mj::mjtRndFlag::mjRND_SHADOW as usize] = 0;
             gl.scene.flags[mj::mjtRndFlag::mjRND_REFLECTION as usize] = 0;
             mj::mjv_updateScene(
@@ -454,20 +479,30 @@ impl Renderer {
                 mj::mjtCatBit::mjCAT_ALL as i32,
                 &mut *gl.scene,
             );
+        }
+        let t1 = std::time::Instant::now();
+        // SAFETY: see above.
+        unsafe {
             mj::mjr_setBuffer(mj::mjtFramebuffer::mjFB_OFFSCREEN as i32, &mut *gl.con);
             mj::mjr_render(viewport, &mut *gl.scene, &*gl.con);
-            mj::mjr_readPixels(
-                self.rgb.as_mut_ptr(),
-                self.depth.as_mut_ptr(),
-                viewport,
-                &*gl.con,
-            );
-            mj::mjr_getError()
-        };
-        if err != 0 {
-            return Err(RenderError::Gl(format!("OpenGL error 0x{err:04x}")));
         }
+        let t2 = std::time::Instant::now();
+        let (wu, hu) = (w as usize, h as usize);
+        // SAFETY: see above; offFBO is MuJoCo's complete offscreen framebuffer (colour +
+        // depth-stencil), checked at creation to be at least w×h.
+        unsafe {
+            gl.readout
+                .read(gl.con.offFBO, wu, hu, &mut self.bgra, &mut self.zs)?
+        };
+        let t3 = std::time::Instant::now();
         self.convert(frame);
+        let ns = |a: std::time::Instant, b: std::time::Instant| (b - a).as_nanos() as u64;
+        self.timings = RenderTimings {
+            scene_ns: ns(t0, t1),
+            render_ns: ns(t1, t2),
+            readout_ns: ns(t2, t3),
+            convert_ns: ns(t3, std::time::Instant::now()),
+        };
         Ok(())
     }
 
@@ -482,28 +517,27 @@ impl Renderer {
         let (near, far) = (self.near, self.far);
         let max_mm = self.max_depth_m * 1000.0;
         let k = 1.0 - near / far;
+        const FAR_PLANE: u32 = 0x00ff_ffff;
+        let inv = 1.0 / FAR_PLANE as f64;
+        let near_mm = 1000.0 * near;
         for row in 0..h {
-            let src = (h - 1 - row) * w; // MuJoCo's rows are bottom-up.
+            let src = (h - 1 - row) * w; // GL's rows are bottom-up.
             let dst = row * w;
-            let rgb = &self.rgb[src * 3..(src + w) * 3];
+            let bgra = &self.bgra[src * 4..(src + w) * 4];
             let bgr = &mut frame.bgr[dst * 3..(dst + w) * 3];
-            for (o, i) in bgr.chunks_exact_mut(3).zip(rgb.chunks_exact(3)) {
-                o[0] = i[2];
-                o[1] = i[1];
-                o[2] = i[0];
+            for (o, i) in bgr.chunks_exact_mut(3).zip(bgra.chunks_exact(4)) {
+                o.copy_from_slice(&i[..3]);
             }
-            let dsrc = &self.depth[src..src + w];
+            let zsrc = &self.zs[src..src + w];
             let ddst = &mut frame.depth[dst..dst + w];
-            for (o, &dv) in ddst.iter_mut().zip(dsrc) {
-                *o = if dv >= 1.0 {
-                    0
+            for (o, &zs) in ddst.iter_mut().zip(zsrc) {
+                // Depth is the top 24 bits of each word (GL_UNSIGNED_INT_24_8).
+                let di = zs >> 8;
+                let mm = near_mm / (1.0 - di as f64 * inv * k);
+                *o = if di < FAR_PLANE && mm <= max_mm {
+                    (mm + 0.5) as u16
                 } else {
-                    let mm = 1000.0 * near / (1.0 - dv as f64 * k);
-                    if mm.is_finite() && mm <= max_mm {
-                        mm.round() as u16
-                    } else {
-                        0
-                    }
+                    0
                 };
             }
         }

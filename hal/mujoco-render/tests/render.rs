@@ -198,3 +198,41 @@ fn renderer_can_move_to_another_thread_before_first_frame() {
     .join()
     .unwrap();
 }
+
+#[test]
+fn floor_depth_matches_ray_plane_intersection() {
+    let m = TestModel::load(SCENE);
+    let mut r = renderer(&m);
+    let mut frame = new_frame();
+    r.render(&m.qpos0(), 0.0, &mut frame).unwrap();
+    let h = frame.header;
+    let (pos, mat) = r.camera_pose();
+    let mut checked = 0;
+    let mut worst = 0.0f64;
+    for u in [20usize, 60, 600, 620] {
+        for v in (250..480).step_by(10) {
+            // Pixel ray in MuJoCo camera axes (x right, y up, looking along −z), optical z = 1.
+            let c = [
+                (u as f64 - h.cx as f64) / h.fx as f64,
+                -(v as f64 - h.cy as f64) / h.fy as f64,
+                -1.0,
+            ];
+            let dir: Vec<f64> = (0..3)
+                .map(|i| (0..3).map(|j| mat[3 * i + j] * c[j]).sum())
+                .collect();
+            if dir[2] >= -1e-6 {
+                continue;
+            }
+            let t = -pos[2] / dir[2]; // optical-axis depth where the ray meets z = 0
+            if t > 4.0 {
+                continue; // beyond the 5 m floor's edge at shallow angles
+            }
+            let got = frame.depth[v * 640 + u] as f64 * 0.001;
+            worst = worst.max((got - t).abs());
+            checked += 1;
+        }
+    }
+    println!("floor: {checked} pixels, worst depth error {worst:.4} m");
+    assert!(checked > 20);
+    assert!(worst < 0.01, "worst floor depth error {worst}");
+}
