@@ -1,1 +1,140 @@
-fn main() {}
+//! `doggy-rt`: run the runtime, print and save its timing report.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use doggy_rt::config::{RuntimeConfig, DEFAULT_CONFIG};
+use doggy_rt::report::Report;
+use doggy_rt::run::{self, Backend, StartOptions};
+use doggy_sched::StopFlag;
+
+#[derive(Parser)]
+#[command(
+    name = "doggy-rt",
+    version,
+    about = "Zero-copy real-time control runtime for quadruped manipulation"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the PD, policy, perception and camera tasks on a backend.
+    Start(StartArgs),
+    /// Print the built-in default configuration.
+    DefaultConfig,
+}
+
+#[derive(clap::Args)]
+struct StartArgs {
+    /// Robot backend.
+    #[arg(long, value_enum)]
+    backend: Backend,
+    /// TOML configuration; what it names overrides the built-in default.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Seconds to run (executor time); without it, run until Ctrl-C or SIGTERM.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Lockstep: virtual time, one thread, as fast as possible, deterministic.
+    #[arg(long)]
+    lockstep: bool,
+    /// Seed for scenarios and modelled latencies.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Do not render the camera.
+    #[arg(long)]
+    no_camera: bool,
+    /// Instance prefix of every iceoryx2 service name.
+    #[arg(long, default_value = "doggy")]
+    instance: String,
+    /// Write DIR/report.json.
+    #[arg(long, value_name = "DIR")]
+    report: Option<PathBuf>,
+    /// Robot MJCF to use instead of the built-in model (MuJoCo backend).
+    #[arg(long, value_name = "PATH")]
+    mjcf: Option<PathBuf>,
+    /// Scenario (MuJoCo backend): hanging, swing, or one defined in the config.
+    #[arg(long)]
+    scenario: Option<String>,
+}
+
+fn start(args: StartArgs) -> Result<()> {
+    let (mut config, config_source) = match &args.config {
+        Some(path) => (RuntimeConfig::load(path)?, path.display().to_string()),
+        None => (
+            RuntimeConfig::default_config(),
+            "<built-in default>".to_string(),
+        ),
+    };
+    if let Some(mjcf) = args.mjcf {
+        config.mujoco.mjcf = Some(mjcf);
+    }
+    if let Some(scenario) = args.scenario {
+        config.mujoco.scenario = scenario;
+    }
+    let opts = StartOptions {
+        backend: args.backend,
+        config,
+        config_source,
+        duration_s: args.duration,
+        lockstep: args.lockstep,
+        seed: args.seed,
+        no_camera: args.no_camera,
+        instance: args.instance,
+        report_dir: args.report,
+    };
+    let stop = StopFlag::new();
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.raise())
+        .context("cannot install the Ctrl-C / SIGTERM handler")?;
+    eprintln!(
+        "doggy-rt: starting {} on {} ({}), instance `{}`{}",
+        run::mode_name(opts.lockstep),
+        opts.backend.as_str(),
+        opts.config_source,
+        opts.instance,
+        opts.duration_s
+            .map_or(" until Ctrl-C".to_string(), |d| format!(", {d} s"))
+    );
+    let outcome = run::start(&opts, &stop)?;
+    let report = Report::new(&opts, &outcome);
+    print!("{}", report.table());
+    if let Some(dir) = &opts.report_dir {
+        let path = report.write(dir)?;
+        println!("report: {}", path.display());
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("DOGGY_LOG")
+                .unwrap_or_else(|_| "warn".into()),
+        )
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .without_time()
+        .init();
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Start(args) => start(args),
+        Command::DefaultConfig => {
+            print!("{DEFAULT_CONFIG}");
+            Ok(())
+        }
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -38,6 +38,17 @@ pub struct TickContext {
     pub mode: Mode,
 }
 
+impl TickContext {
+    /// The executor clock now, ns: CLOCK_MONOTONIC in real time, the (frozen) virtual time in
+    /// lockstep. For stamping events inside a long tick (a frame sent after rendering).
+    pub fn clock_ns(&self) -> u64 {
+        match self.mode {
+            Mode::Realtime => crate::realtime::monotonic_ns(),
+            Mode::Lockstep => self.now_ns,
+        }
+    }
+}
+
 /// Timing of one finished tick, as the executor measured it.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct TickRecord {

@@ -78,7 +78,11 @@ pub struct Imu {
 
 impl Default for Imu {
     fn default() -> Self {
-        Self { quat: [1.0, 0.0, 0.0, 0.0], gyro: [0.0; 3], accel: [0.0; 3] }
+        Self {
+            quat: [1.0, 0.0, 0.0, 0.0],
+            gyro: [0.0; 3],
+            accel: [0.0; 3],
+        }
     }
 }
 
@@ -293,7 +297,11 @@ pub struct TaskTiming {
 impl TaskTiming {
     /// The task name as text.
     pub fn name(&self) -> &str {
-        let end = self.name.iter().position(|b| *b == 0).unwrap_or(MAX_TASK_NAME);
+        let end = self
+            .name
+            .iter()
+            .position(|b| *b == 0)
+            .unwrap_or(MAX_TASK_NAME);
         std::str::from_utf8(&self.name[..end]).unwrap_or("?")
     }
 }
@@ -339,7 +347,10 @@ macro_rules! topic {
 }
 
 /// Readers that drain at 25 Hz (monitor, recorder) must not lose samples from 500 Hz writers.
-const STREAM: ServiceOptions = ServiceOptions { subscriber_buffer: 64, ..ServiceOptions::DEFAULT };
+const STREAM: ServiceOptions = ServiceOptions {
+    subscriber_buffer: 64,
+    ..ServiceOptions::DEFAULT
+};
 
 topic!(LowState, topic::LOW_STATE, STREAM);
 topic!(JointTargets, topic::JOINT_TARGETS, ServiceOptions::DEFAULT);
@@ -359,7 +370,16 @@ topic!(
 );
 topic!(Target, topic::TARGET, STREAM);
 topic!(Command, topic::COMMAND, ServiceOptions::DEFAULT);
-topic!(TaskTiming, topic::TELEMETRY, ServiceOptions { subscriber_buffer: 256, ..ServiceOptions::DEFAULT });
+// Every task publishes its own timing.
+topic!(
+    TaskTiming,
+    topic::TELEMETRY,
+    ServiceOptions {
+        subscriber_buffer: 256,
+        max_publishers: 16,
+        ..ServiceOptions::DEFAULT
+    }
+);
 topic!(GroundTruth, topic::GROUND_TRUTH, STREAM);
 
 #[cfg(test)]
@@ -378,7 +398,10 @@ mod tests {
     fn layouts_have_no_hidden_padding() {
         // Payloads are hashed byte for byte (trace_hash) and read by other processes:
         // every padding byte is an explicit, zeroed field.
-        assert_eq!(std::mem::size_of::<LowState>(), 8 * 3 + 4 * (12 * 3 + 10 + 4 + 3) + 4);
+        assert_eq!(
+            std::mem::size_of::<LowState>(),
+            8 * 3 + 4 * (12 * 3 + 10 + 4 + 3) + 4
+        );
         assert_eq!(std::mem::size_of::<JointTargets>(), 8 * 6 + 4 * 12 * 5);
         assert_eq!(std::mem::size_of::<Target>(), 8 * 4 + 4 * 4 + 8);
         assert_eq!(std::mem::size_of::<Command>(), 8 * 2 + 4 * 3 + 4);

@@ -1,0 +1,193 @@
+//! The runtime configuration: one TOML document, a default embedded in the binary.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use doggy_sched::TaskConfig;
+use serde::Deserialize;
+
+/// The embedded default configuration.
+pub const DEFAULT_CONFIG: &str = include_str!("../default.toml");
+
+/// Tasks the runtime knows how to build.
+pub const KNOWN_TASKS: [&str; 5] = ["pd", "policy", "perception", "camera", "monitor"];
+
+/// Robot watch settings (`[robot]`): what counts as a fall.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotWatch {
+    /// Time from start after which the robot must be standing, s.
+    pub settle_s: f64,
+    /// A base lower than this after settling is a fall, m.
+    pub fell_height_m: f64,
+    /// A base tilted more than this after settling is a fall, degrees.
+    pub fell_tilt_deg: f64,
+}
+
+impl Default for RobotWatch {
+    fn default() -> Self {
+        Self {
+            settle_s: 2.5,
+            fell_height_m: 0.15,
+            fell_tilt_deg: 45.0,
+        }
+    }
+}
+
+/// The whole configuration.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RuntimeConfig {
+    /// Tasks by name.
+    #[serde(default)]
+    pub schedule: BTreeMap<String, TaskConfig>,
+    /// PD service.
+    #[serde(default)]
+    pub pd: doggy_pd::PdConfig,
+    /// Stand policy.
+    #[serde(default)]
+    pub stand: doggy_stand::StandConfig,
+    /// Fall detection.
+    #[serde(default)]
+    pub robot: RobotWatch,
+    /// MuJoCo backend.
+    #[serde(default)]
+    pub mujoco: doggy_mujoco::MujocoConfig,
+    /// Simulated camera.
+    #[serde(default)]
+    pub camera: doggy_mujoco_render::CameraConfig,
+}
+
+/// A configuration that could not be used. The message names the file and, from the TOML
+/// parser, the key and line.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config file {path}: {source}")]
+    Read {
+        /// File.
+        path: String,
+        /// OS error.
+        source: std::io::Error,
+    },
+    /// Syntax, unknown key or wrong type.
+    #[error("config file {path}: {message}")]
+    Parse {
+        /// File (or "<built-in default>").
+        path: String,
+        /// The TOML parser's message, with line, column and key.
+        message: String,
+    },
+    /// A schedule entry for a task the runtime does not have.
+    #[error("config file {path}: [schedule.{task}] is not a task of doggy-rt (tasks: {known})")]
+    UnknownTask {
+        /// File.
+        path: String,
+        /// Offending name.
+        task: String,
+        /// Known names.
+        known: String,
+    },
+}
+
+impl RuntimeConfig {
+    /// The embedded default.
+    pub fn default_config() -> Self {
+        Self::parse(DEFAULT_CONFIG, "<built-in default>")
+            .expect("the embedded default config is valid")
+    }
+
+    /// Parse a document; tasks it does not schedule keep their default entries.
+    pub fn parse(text: &str, path: &str) -> Result<Self, ConfigError> {
+        let mut config: RuntimeConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: path.to_string(),
+            message: e.to_string(),
+        })?;
+        if let Some(task) = config
+            .schedule
+            .keys()
+            .find(|k| !KNOWN_TASKS.contains(&k.as_str()))
+        {
+            return Err(ConfigError::UnknownTask {
+                path: path.to_string(),
+                task: task.clone(),
+                known: KNOWN_TASKS.join(", "),
+            });
+        }
+        if path != "<built-in default>" {
+            let defaults = Self::default_config();
+            for (name, task) in defaults.schedule {
+                config.schedule.entry(name).or_insert(task);
+            }
+        }
+        Ok(config)
+    }
+
+    /// Read and parse a file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let shown = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: shown.clone(),
+            source,
+        })?;
+        Self::parse(&text, &shown)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_schedules_the_papers_rates() {
+        let c = RuntimeConfig::default_config();
+        assert_eq!(c.schedule["pd"].rate_hz, 500.0);
+        assert_eq!(c.schedule["policy"].rate_hz, 50.0);
+        assert_eq!(c.schedule["perception"].rate_hz, 30.0);
+        assert_eq!(c.stand.kp, 35.0);
+        assert_eq!(c.stand.kd, 0.6);
+        assert_eq!(c.mujoco.torque_cap_nm, 30.0);
+    }
+
+    #[test]
+    fn a_partial_file_keeps_the_other_tasks() {
+        let c = RuntimeConfig::parse(
+            "[schedule.pd]\nrate_hz = 1000\ncore = 0\npriority = 90\nphase_us = 250\n",
+            "x.toml",
+        )
+        .unwrap();
+        assert_eq!(c.schedule["pd"].rate_hz, 1000.0);
+        assert_eq!(c.schedule["policy"].rate_hz, 50.0);
+    }
+
+    #[test]
+    fn unknown_keys_and_wrong_types_name_file_key_and_line() {
+        let err = RuntimeConfig::parse("[stand]\nkp = 35.0\nkpp = 3\n", "my.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("my.toml") && err.contains("kpp") && err.contains("line 3"),
+            "{err}"
+        );
+        let err = RuntimeConfig::parse(
+            "[schedule.pd]\nrate_hz = \"fast\"\ncore = 1\npriority = 80\n",
+            "my.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("my.toml") && err.contains("line 2") && err.contains("rate_hz"),
+            "{err}"
+        );
+        let err = RuntimeConfig::parse(
+            "[schedule.planner]\nrate_hz = 5\ncore = 1\npriority = 8\n",
+            "my.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("planner") && err.contains("pd, policy"),
+            "{err}"
+        );
+    }
+}

@@ -1,0 +1,25 @@
+//! The doggy-rt runtime as a library: configuration, wiring and reports behind the
+//! `doggy-rt` command. This is the composition root, the one crate that names concrete
+//! backends and services; everything below it knows only traits and messages.
+//!
+//! ```no_run
+//! use doggy_rt::{config::RuntimeConfig, run::{start, Backend, StartOptions}};
+//! let opts = StartOptions {
+//!     backend: Backend::Mujoco,
+//!     config: RuntimeConfig::default_config(),
+//!     config_source: "<built-in default>".into(),
+//!     duration_s: Some(5.0),
+//!     lockstep: true,
+//!     seed: 1,
+//!     no_camera: true,
+//!     instance: "example".into(),
+//!     report_dir: None,
+//! };
+//! let outcome = start(&opts, &doggy_sched::StopFlag::new()).unwrap();
+//! println!("trace_hash {:016x}", outcome.trace_hash);
+//! ```
+
+pub mod config;
+pub mod monitor;
+pub mod report;
+pub mod run;

@@ -1,0 +1,175 @@
+//! The monitor task: watches simulation ground truth for the run's robot summary.
+
+use std::sync::{Arc, Mutex};
+
+use doggy_bus::{Bus, Subscriber, Trace, Traced};
+use doggy_contract::GroundTruth;
+use doggy_sched::{Task, TaskError, TickContext};
+use serde::Serialize;
+
+use crate::config::RobotWatch;
+
+/// What the robot did during the run (simulation: from ground truth).
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct RobotSummary {
+    /// Ground-truth samples seen.
+    pub samples: u64,
+    /// Lowest base height after settling, m (`null` before any sample after settling).
+    pub base_height_min_m: Option<f64>,
+    /// Base height at the end, m.
+    pub base_height_final_m: Option<f64>,
+    /// Largest |pitch| after settling, degrees.
+    pub pitch_max_deg: Option<f64>,
+    /// Largest tilt (angle between body z and world z) after settling, degrees.
+    pub tilt_max_deg: Option<f64>,
+    /// True if the base went below the fall height or beyond the fall tilt after settling.
+    pub fell: bool,
+    /// Simulated seconds with the ball held in the mouth.
+    pub caught_s: f64,
+}
+
+/// Reads every ground-truth sample (the service buffers 64, the monitor drains at 25 Hz).
+pub struct MonitorTask {
+    truth_in: Subscriber<GroundTruth>,
+    watch: RobotWatch,
+    summary: RobotSummary,
+    out: Arc<Mutex<RobotSummary>>,
+    first_ns: Option<u64>,
+    last_caught_ns: Option<u64>,
+    _bus: Bus,
+}
+
+impl MonitorTask {
+    /// Subscribe on `instance`; the summary is written to `out` when the task finishes.
+    pub fn new(
+        instance: &str,
+        watch: &RobotWatch,
+        out: Arc<Mutex<RobotSummary>>,
+    ) -> Result<Self, TaskError> {
+        let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
+        Ok(Self {
+            truth_in: bus
+                .subscriber()
+                .map_err(|e| TaskError::new(e.to_string()))?,
+            watch: watch.clone(),
+            summary: RobotSummary::default(),
+            out,
+            first_ns: None,
+            last_caught_ns: None,
+            _bus: bus,
+        })
+    }
+
+    fn observe_truth(&mut self, t: &GroundTruth) {
+        let s = &mut self.summary;
+        s.samples += 1;
+        let first = *self.first_ns.get_or_insert(t.stamp_ns);
+        let z = t.base_pos[2] as f64;
+        s.base_height_final_m = Some(z);
+        if t.caught != 0 {
+            if let Some(prev) = self.last_caught_ns {
+                s.caught_s += (t.stamp_ns - prev) as f64 * 1e-9;
+            }
+            self.last_caught_ns = Some(t.stamp_ns);
+        } else {
+            self.last_caught_ns = None;
+        }
+        if (t.stamp_ns - first) as f64 * 1e-9 < self.watch.settle_s {
+            return;
+        }
+        let [w, x, y, zq] = t.base_quat.map(|v| v as f64);
+        // Pitch about body y; tilt from the body z axis's world z component.
+        let pitch = (2.0 * (w * y - zq * x))
+            .clamp(-1.0, 1.0)
+            .asin()
+            .to_degrees();
+        let up_z = 1.0 - 2.0 * (x * x + y * y);
+        let tilt = up_z.clamp(-1.0, 1.0).acos().to_degrees();
+        s.base_height_min_m = Some(s.base_height_min_m.map_or(z, |m| m.min(z)));
+        s.pitch_max_deg = Some(s.pitch_max_deg.map_or(pitch.abs(), |m| m.max(pitch.abs())));
+        s.tilt_max_deg = Some(s.tilt_max_deg.map_or(tilt, |m| m.max(tilt)));
+        if z < self.watch.fell_height_m || tilt > self.watch.fell_tilt_deg {
+            s.fell = true;
+        }
+    }
+}
+
+impl Task for MonitorTask {
+    fn tick(&mut self, _ctx: &TickContext) -> Result<(), TaskError> {
+        while let Some(sample) = self
+            .truth_in
+            .receive()
+            .map_err(|e| TaskError::new(e.to_string()))?
+        {
+            let truth = *sample.payload();
+            self.observe_truth(&truth);
+        }
+        Ok(())
+    }
+
+    fn finish(&mut self) -> Result<(), TaskError> {
+        // Samples published after the last tick (the PD loop stops after the monitor).
+        self.tick(&TickContext {
+            tick: 0,
+            release_ns: 0,
+            now_ns: 0,
+            period_ns: 0,
+            mode: doggy_sched::Mode::Lockstep,
+        })?;
+        *self.out.lock().unwrap_or_else(|p| p.into_inner()) = self.summary.clone();
+        Ok(())
+    }
+}
+
+impl Traced for MonitorTask {
+    fn traces(&self) -> Vec<(String, Trace)> {
+        Vec::new()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn truth(t_s: f64, z: f32, quat: [f32; 4]) -> GroundTruth {
+        let mut g = GroundTruth::default();
+        g.stamp_ns = (t_s * 1e9) as u64;
+        g.base_pos = [0.0, 0.0, z];
+        g.base_quat = quat;
+        g
+    }
+
+    fn monitor() -> MonitorTask {
+        MonitorTask::new(
+            &format!("montest-{}", std::process::id()),
+            &RobotWatch::default(),
+            Arc::default(),
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn low_base_after_settling_is_a_fall_but_not_before() {
+        let mut m = monitor();
+        m.observe_truth(&truth(0.0, 0.05, [1.0, 0.0, 0.0, 0.0]));
+        m.observe_truth(&truth(3.0, 0.28, [1.0, 0.0, 0.0, 0.0]));
+        assert!(!m.summary.fell);
+        assert_eq!(m.summary.base_height_min_m, Some(0.28f32 as f64));
+        m.observe_truth(&truth(4.0, 0.10, [1.0, 0.0, 0.0, 0.0]));
+        assert!(m.summary.fell);
+    }
+
+    #[test]
+    fn pitch_and_tilt_from_the_quaternion() {
+        let mut m = monitor();
+        let half = (10.0f64.to_radians() / 2.0) as f32;
+        // 10° nose-down pitch about body y.
+        m.observe_truth(&truth(0.0, 0.3, [1.0, 0.0, 0.0, 0.0]));
+        m.observe_truth(&truth(3.0, 0.3, [half.cos(), 0.0, half.sin(), 0.0]));
+        assert!((m.summary.pitch_max_deg.unwrap() - 10.0).abs() < 1e-3);
+        assert!((m.summary.tilt_max_deg.unwrap() - 10.0).abs() < 1e-3);
+        // Upside down is a fall at any height.
+        m.observe_truth(&truth(4.0, 0.3, [0.0, 1.0, 0.0, 0.0]));
+        assert!(m.summary.fell);
+    }
+}

@@ -1,0 +1,259 @@
+//! `doggy-rt start`: build the backend, wire the services to the schedule, run, report.
+
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+
+use anyhow::{bail, Context, Result};
+use doggy_bus::{Bus, Publisher, Trace, Traced};
+use doggy_contract::{TaskTiming, MAX_TASK_NAME};
+use doggy_sched::{
+    Mode, RunLimit, RunStats, Schedule, StopFlag, Task, TaskError, TaskFactory, TickContext,
+    TickRecord,
+};
+
+use crate::config::RuntimeConfig;
+use crate::monitor::{MonitorTask, RobotSummary};
+
+/// Robot backends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Backend {
+    /// MuJoCo 2.2.2 simulation of the Go2 with gripper, camera and ball.
+    Mujoco,
+    /// A real Go2 over unitree_sdk2's DDS protocol.
+    Go2,
+}
+
+impl Backend {
+    /// Name in reports.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Backend::Mujoco => "mujoco",
+            Backend::Go2 => "go2",
+        }
+    }
+}
+
+/// Everything `start` needs, from the command line.
+#[derive(Debug, Clone)]
+pub struct StartOptions {
+    /// Backend.
+    pub backend: Backend,
+    /// Configuration (already loaded).
+    pub config: RuntimeConfig,
+    /// Where the configuration came from, for the report.
+    pub config_source: String,
+    /// Executor time to run, s; `None` until Ctrl-C / SIGTERM.
+    pub duration_s: Option<f64>,
+    /// Lockstep (virtual time) instead of real time.
+    pub lockstep: bool,
+    /// Seed for every random choice (scenario, camera latency).
+    pub seed: u64,
+    /// Run without camera rendering.
+    pub no_camera: bool,
+    /// Instance prefix of every service name.
+    pub instance: String,
+    /// Directory for `report.json`.
+    pub report_dir: Option<PathBuf>,
+}
+
+/// The outcome of a run.
+#[derive(Debug, Clone)]
+pub struct RunOutcome {
+    /// Executor statistics.
+    pub stats: RunStats,
+    /// Robot summary from the monitor.
+    pub robot: RobotSummary,
+    /// Every publisher's trace, by service name.
+    pub traces: Vec<(String, Trace)>,
+    /// Hash over all traces.
+    pub trace_hash: u64,
+    /// The schedule that ran.
+    pub schedule: Schedule,
+}
+
+type TraceSink = Arc<Mutex<Vec<(String, Trace)>>>;
+
+/// Wraps a service: publishes its per-tick timing as telemetry and hands its publishers'
+/// traces to the run when it finishes.
+struct Wired<T: Task + Traced> {
+    inner: T,
+    telemetry: Publisher<TaskTiming>,
+    timing: TaskTiming,
+    sink: TraceSink,
+    _bus: Bus,
+}
+
+impl<T: Task + Traced> Wired<T> {
+    fn new(name: &str, instance: &str, inner: T, sink: TraceSink) -> Result<Self, TaskError> {
+        let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
+        let telemetry = bus.publisher().map_err(|e| TaskError::new(e.to_string()))?;
+        let mut timing = TaskTiming::default();
+        let n = name.len().min(MAX_TASK_NAME);
+        timing.name[..n].copy_from_slice(&name.as_bytes()[..n]);
+        Ok(Self {
+            inner,
+            telemetry,
+            timing,
+            sink,
+            _bus: bus,
+        })
+    }
+}
+
+impl<T: Task + Traced> Task for Wired<T> {
+    fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
+        self.inner.tick(ctx)
+    }
+
+    fn observe(&mut self, r: &TickRecord) {
+        let t = &mut self.timing;
+        t.tick = r.tick;
+        t.release_ns = r.release_ns;
+        t.start_ns = r.start_ns;
+        t.end_ns = r.end_ns;
+        t.exec_ns = r.exec_ns;
+        t.deadline_misses = r.deadline_misses;
+        t.skipped_releases = r.skipped_releases;
+        // Telemetry is best effort: a full buffer never stops a control task.
+        let _ = self.telemetry.publish(&self.timing);
+    }
+
+    fn finish(&mut self) -> Result<(), TaskError> {
+        self.inner.finish()?;
+        self.sink
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .extend(self.inner.traces());
+        Ok(())
+    }
+}
+
+fn wired<T: Task + Traced + 'static>(
+    name: &'static str,
+    instance: String,
+    sink: &TraceSink,
+    build: impl FnOnce(&str) -> Result<T, TaskError> + Send + 'static,
+) -> (String, TaskFactory) {
+    let sink = sink.clone();
+    let factory: TaskFactory = Box::new(move || {
+        let inner = build(&instance)?;
+        Ok(Box::new(Wired::new(name, &instance, inner, sink)?) as Box<dyn Task>)
+    });
+    (name.to_string(), factory)
+}
+
+/// Cores this process may run on.
+pub fn usable_cores() -> Vec<usize> {
+    let mut ids: Vec<usize> = core_affinity::get_core_ids()
+        .unwrap_or_default()
+        .into_iter()
+        .map(|c| c.id)
+        .collect();
+    ids.sort_unstable();
+    ids
+}
+
+/// Run the runtime until the duration ends or `stop` is raised.
+pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
+    let cfg = &opts.config;
+    cfg.stand.validate()?;
+    let mut schedule = Schedule::from_configs(cfg.schedule.iter().map(|(k, v)| (k.as_str(), v)))
+        .with_context(|| format!("schedule in {}", opts.config_source))?;
+    schedule
+        .check_cores(&usable_cores())
+        .with_context(|| format!("schedule in {}", opts.config_source))?;
+    if let Some(d) = opts.duration_s {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("--duration must be a positive number of seconds, got {d}");
+        }
+    }
+
+    let backend = match opts.backend {
+        Backend::Mujoco => doggy_mujoco::MujocoBackend::open(&cfg.mujoco, opts.seed).context("MuJoCo backend")?,
+        Backend::Go2 => bail!(
+            "backend `go2` is not available in this build yet: the unitree_sdk2 DDS backend is still being written; use --backend mujoco"
+        ),
+    };
+    let camera_parts = if opts.no_camera || schedule.task("camera").is_none() {
+        None
+    } else {
+        cfg.camera.validate().context("[camera] config")?;
+        let name = cfg
+            .camera
+            .camera
+            .clone()
+            .unwrap_or_else(|| backend.camera_name().to_string());
+        Some((backend.model(), backend.snapshots(), name))
+    };
+    if camera_parts.is_none() && schedule.task("camera").is_some() {
+        schedule = schedule.without("camera")?;
+    }
+
+    let sink: TraceSink = Arc::default();
+    let robot_summary: Arc<Mutex<RobotSummary>> = Arc::default();
+    let instance = opts.instance.clone();
+    let mut factories: Vec<(String, TaskFactory)> = Vec::new();
+    let pd_config = cfg.pd.clone();
+    let hal: Box<dyn doggy_hal::RobotHal> = Box::new(backend);
+    factories.push(wired("pd", instance.clone(), &sink, move |i| {
+        doggy_pd::PdTask::new(i, hal, &pd_config)
+    }));
+    let stand = cfg.stand.clone();
+    factories.push(wired("policy", instance.clone(), &sink, move |i| {
+        doggy_stand::StandTask::new(i, &stand)
+    }));
+    factories.push(wired(
+        "perception",
+        instance.clone(),
+        &sink,
+        doggy_perception::PerceptionTask::new,
+    ));
+    if let Some((model, snapshots, name)) = camera_parts {
+        let camera_cfg = cfg.camera.clone();
+        let seed = opts.seed;
+        factories.push(wired("camera", instance.clone(), &sink, move |i| {
+            let camera =
+                doggy_mujoco_render::SimCamera::new(model, snapshots, &name, &camera_cfg, seed)
+                    .map_err(|e| TaskError::new(format!("camera: {e}")))?;
+            doggy_camera::CameraTask::new(i, Box::new(camera))
+        }));
+    }
+    let watch = cfg.robot.clone();
+    let out = robot_summary.clone();
+    factories.push(wired("monitor", instance.clone(), &sink, move |i| {
+        MonitorTask::new(i, &watch, out)
+    }));
+    // Tasks the config disabled are not in the schedule: drop their factories.
+    factories.retain(|(name, _)| schedule.task(name).is_some());
+
+    let limit = opts
+        .duration_s
+        .map_or(RunLimit::until_stopped(), RunLimit::duration_s);
+    let stats = if opts.lockstep {
+        doggy_sched::lockstep::run_until(&schedule, factories, limit, stop)?
+    } else {
+        doggy_sched::realtime::run(&schedule, factories, limit, stop)?
+    };
+    let traces = std::mem::take(&mut *sink.lock().unwrap_or_else(|p| p.into_inner()));
+    let trace_hash = doggy_bus::combine_traces(&traces);
+    let robot = robot_summary
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .clone();
+    Ok(RunOutcome {
+        stats,
+        robot,
+        traces,
+        trace_hash,
+        schedule,
+    })
+}
+
+/// The mode name for reports.
+pub fn mode_name(lockstep: bool) -> &'static str {
+    if lockstep {
+        Mode::Lockstep.as_str()
+    } else {
+        Mode::Realtime.as_str()
+    }
+}

@@ -1,0 +1,77 @@
+//! The camera service: one RGB-D frame per release, captured by the HAL's camera side
+//! directly into a loaned shared-memory sample and sent without a copy.
+//!
+//! Each frame carries three stamps: `capture_ns` (the scene instant), `ready_ns` (capture
+//! plus the backend's modelled latency: the simulator's stand-in for a real camera's
+//! transport delay; consumers must not use a frame before it) and `publish_ns` (when it was
+//! actually sent). Rendering never runs on the PD thread: the simulator renders a state
+//! snapshot here, on the camera task's own thread.
+//!
+//! ```
+//! // Built on the camera task's own thread, from the backend's camera half.
+//! fn start(camera: Box<dyn doggy_hal::CameraHal>) -> Result<doggy_camera::CameraTask, doggy_sched::TaskError> {
+//!     doggy_camera::CameraTask::new("doggy", camera)
+//! }
+//! ```
+
+use doggy_bus::{Bus, Publisher, Trace, Traced};
+use doggy_contract::CameraFrame;
+use doggy_hal::CameraHal;
+use doggy_sched::{Task, TaskError, TickContext};
+
+/// The camera task.
+pub struct CameraTask {
+    camera: Box<dyn CameraHal>,
+    frames_out: Publisher<CameraFrame>,
+    seq: u64,
+    _bus: Bus,
+}
+
+impl CameraTask {
+    /// Open the frame publisher on `instance`.
+    pub fn new(instance: &str, camera: Box<dyn CameraHal>) -> Result<Self, TaskError> {
+        let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
+        let frames_out = bus.publisher().map_err(|e| TaskError::new(e.to_string()))?;
+        Ok(Self {
+            camera,
+            frames_out,
+            seq: 0,
+            _bus: bus,
+        })
+    }
+}
+
+impl Task for CameraTask {
+    fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
+        let mut loan = self
+            .frames_out
+            .loan_zeroed()
+            .map_err(|e| TaskError::new(e.to_string()))?;
+        let frame = loan.payload_mut();
+        let capture_ns = self
+            .camera
+            .capture(frame)
+            .map_err(|e| TaskError::new(e.to_string()))?
+            .unwrap_or(ctx.now_ns);
+        let latency_ns = self.camera.modelled_latency_ns();
+        self.seq += 1;
+        let publish_ns = ctx.clock_ns();
+        let h = &mut frame.header;
+        h.seq = self.seq;
+        h.capture_ns = capture_ns;
+        h.publish_ns = publish_ns;
+        h.ready_ns = (capture_ns + latency_ns).max(publish_ns);
+        self.frames_out
+            .send(loan)
+            .map_err(|e| TaskError::new(e.to_string()))
+    }
+}
+
+impl Traced for CameraTask {
+    fn traces(&self) -> Vec<(String, Trace)> {
+        vec![(
+            self.frames_out.service().to_string(),
+            self.frames_out.trace(),
+        )]
+    }
+}
