@@ -67,6 +67,17 @@ struct Layout {
 /// It implements [`RobotHal`] directly; take [`MujocoBackend::model`],
 /// [`MujocoBackend::snapshots`] and [`MujocoBackend::camera_name`] for the renderer before
 /// boxing it as `Box<dyn RobotHal>`.
+///
+/// Stepping: each physics step is `mj_step2` (forces, contacts, integration) followed by
+/// `mj_step1` of the new state, so between steps kinematics and position/velocity sensors
+/// are current: `read_state` returns q, dq, IMU orientation and gyro of *now*; the
+/// accelerometer and foot forces come from the step that led here. `advance(dt_ns)` runs
+/// `ceil(dt / timestep)` steps (one per 2 ms PD tick with the built-in model); torques are
+/// computed per step (PD set-points are re-evaluated every step, like a motor driver), the
+/// catch/return forces and pushes are rewritten into `xfrc_applied` every step. Foot force =
+/// summed contact normal force on each calf body (foot sphere included), so any model works
+/// without foot names. After a `HalError::Simulation` (MuJoCo resets its state on bad-qacc
+/// warnings) call [`MujocoBackend::reset`].
 pub struct MujocoBackend {
     model: Arc<Model>,
     data: Data,

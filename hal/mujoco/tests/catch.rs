@@ -206,3 +206,25 @@ fn configured_scenarios_and_unknown_names() {
     let unknown_key = toml::from_str::<MujocoConfig>("torque_cap = 3.0");
     assert!(unknown_key.is_err(), "unknown keys are rejected");
 }
+
+#[test]
+fn fast_ball_flying_into_the_mouth_is_caught_and_kept() {
+    let mut sim = standing();
+    let m = sim.mouth_pos();
+    // Thrown straight into the opening at 3 m/s from 15 cm in front of the mouth.
+    sim.set_ball_state([m[0] + 0.15, m[1], m[2]], [-3.0, 0.0, 0.0])
+        .expect("throw");
+    let mut caught_at = None;
+    for k in 0..1000 {
+        run_pd(&mut sim, &stand_targets(35.0, 0.6), 1);
+        if sim.caught() && caught_at.is_none() {
+            caught_at = Some(k);
+        }
+        if caught_at.is_some() {
+            assert!(sim.caught(), "ball escaped at tick {k}");
+        }
+    }
+    assert!(caught_at.is_some(), "never caught");
+    let d = dist(sim.ball_state().0, sim.mouth_pos());
+    assert!(d < 0.01, "held ball settles at the mouth centre ({d:.3} m)");
+}
