@@ -12,6 +12,7 @@
 //! - [`SimCamera`] is the [`doggy_hal::CameraHal`] of the MuJoCo backend: it reads the newest
 //!   snapshot from the physics thread and renders it; it also models camera latency.
 //! - [`LatencyModel`] draws a deterministic, seeded, uniform latency per frame.
+//! - [`VideoRecorder`] pipes frames into `ffmpeg` to write a video file (for recording runs).
 //!
 //! The OpenGL context is created lazily on the thread that first renders and stays current
 //! there; a renderer may be moved to another thread before its first frame (it is `Send`), but
@@ -36,9 +37,11 @@ mod egl;
 mod gl;
 mod latency;
 mod sim_camera;
+mod video;
 
 pub use latency::LatencyModel;
 pub use sim_camera::SimCamera;
+pub use video::{VideoError, VideoOptions, VideoRecorder};
 
 use std::ffi::CString;
 use std::mem::MaybeUninit;
