@@ -62,7 +62,7 @@ impl VideoRecorder {
         height: u32,
         options: &VideoOptions,
     ) -> Result<Self, VideoError> {
-        if width == 0 || height == 0 || width % 2 != 0 || height % 2 != 0 {
+        if width == 0 || height == 0 || !width.is_multiple_of(2) || !height.is_multiple_of(2) {
             return Err(VideoError::Invalid(format!(
                 "{width}x{height}: width and height must be even and non-zero (yuv420p)"
             )));
