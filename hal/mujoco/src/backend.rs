@@ -407,8 +407,8 @@ fn resolve(model: &mut Model, cfg: &MujocoConfig) -> Result<Layout, MujocoError>
 
 impl MujocoBackend {
     /// Load the model described by `cfg`, map it, place robot and ball, and compute the
-    /// initial state. `seed` drives the scenario's PRNG (swing); the same seed gives the same
-    /// run bit for bit.
+    /// initial state. `seed` drives the initial joint perturbation and the scenario's PRNG
+    /// (swing); the same seed gives the same run bit for bit.
     pub fn open(cfg: &MujocoConfig, seed: u64) -> Result<MujocoBackend, MujocoError> {
         crate::ffi::init()?;
         cfg.validate()?;
@@ -476,7 +476,12 @@ impl MujocoBackend {
         self.anchor = Anchor::new(&self.scenario, [0.0, 0.0], self.seed);
         let l = &self.lay;
         let h = self.cfg.initial_base_height_m;
-        let pose = self.cfg.initial_joint_pos;
+        let mut pose = self.cfg.initial_joint_pos;
+        let noise = self.cfg.initial_joint_noise_rad;
+        let mut rng = crate::scenario::SplitMix64::new(self.seed ^ 0x1A17_0F05_E000);
+        for q in &mut pose {
+            *q += rng.range(-noise, noise);
+        }
         let anchor = self.anchor.pos;
         {
             let qpos = self.data.qpos_mut();

@@ -57,6 +57,9 @@ pub struct MujocoConfig {
     pub initial_joint_pos: [f64; 12],
     /// Initial base height, m (the robot is dropped from here onto its feet).
     pub initial_base_height_m: f64,
+    /// Seeded perturbation of the initial joint angles, rad (uniform in ±this per joint), the
+    /// reset randomisation legged_gym-style training uses; 0 starts every run identically.
+    pub initial_joint_noise_rad: f64,
 }
 
 impl Default for MujocoConfig {
@@ -71,6 +74,7 @@ impl Default for MujocoConfig {
             scenarios: BTreeMap::new(),
             initial_joint_pos: DEFAULT_STAND_POSE,
             initial_base_height_m: 0.34,
+            initial_joint_noise_rad: 0.02,
         }
     }
 }
@@ -115,6 +119,9 @@ impl MujocoConfig {
         }
         if !self.initial_joint_pos.iter().all(|v| v.is_finite()) {
             return bad("initial_joint_pos must be finite");
+        }
+        if !(self.initial_joint_noise_rad.is_finite() && (0.0..=0.5).contains(&self.initial_joint_noise_rad)) {
+            return bad("initial_joint_noise_rad must be in 0..=0.5");
         }
         if !(self.initial_base_height_m.is_finite() && self.initial_base_height_m > 0.0) {
             return bad("initial_base_height_m must be positive");

@@ -140,7 +140,9 @@ impl Bus {
     pub fn open(instance: &str) -> Result<Self, BusError> {
         let valid = !instance.is_empty()
             && instance.len() <= 64
-            && instance.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+            && instance
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
         if !valid {
             return Err(BusError::BadInstance(instance.to_string()));
         }
@@ -148,7 +150,10 @@ impl Bus {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| BusError::Node(format!("{e:?}")))?;
-        Ok(Self { node, instance: instance.to_string() })
+        Ok(Self {
+            node,
+            instance: instance.to_string(),
+        })
     }
 
     /// The runtime instance this node belongs to.
@@ -163,13 +168,25 @@ impl Bus {
 
     fn service<T: Topic>(
         &self,
-    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, BusError> {
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+        BusError,
+    > {
         let name = self.service_name(T::NAME);
-        let err = |reason: String| BusError::Service { service: name.clone(), reason };
-        let service_name: ServiceName = name.as_str().try_into().map_err(|e| err(format!("bad name: {e:?}")))?;
+        let err = |reason: String| BusError::Service {
+            service: name.clone(),
+            reason,
+        };
+        let service_name: ServiceName = name
+            .as_str()
+            .try_into()
+            .map_err(|e| err(format!("bad name: {e:?}")))?;
         let key = AttributeKey::try_from(VERSION_ATTRIBUTE).map_err(|e| err(format!("{e:?}")))?;
-        let value = AttributeValue::try_from(T::VERSION.to_string().as_str()).map_err(|e| err(format!("{e:?}")))?;
-        let verifier = AttributeVerifier::new().require(&key, &value).map_err(|e| err(format!("{e:?}")))?;
+        let value = AttributeValue::try_from(T::VERSION.to_string().as_str())
+            .map_err(|e| err(format!("{e:?}")))?;
+        let verifier = AttributeVerifier::new()
+            .require(&key, &value)
+            .map_err(|e| err(format!("{e:?}")))?;
         let o = T::OPTIONS;
         self.node
             .service_builder(&service_name)
@@ -203,8 +220,17 @@ impl Bus {
             .publisher_builder()
             .max_loaned_samples(T::OPTIONS.max_loaned)
             .create()
-            .map_err(|e| BusError::Port { port: "publisher", service: name.clone(), reason: format!("{e:?}") })?;
-        Ok(Publisher { inner, service: name, sent: 0, hash: 0 })
+            .map_err(|e| BusError::Port {
+                port: "publisher",
+                service: name.clone(),
+                reason: format!("{e:?}"),
+            })?;
+        Ok(Publisher {
+            inner,
+            service: name,
+            sent: 0,
+            hash: 0,
+        })
     }
 
     /// A subscriber for `T`'s topic.
@@ -214,8 +240,16 @@ impl Bus {
         let inner = service
             .subscriber_builder()
             .create()
-            .map_err(|e| BusError::Port { port: "subscriber", service: name.clone(), reason: format!("{e:?}") })?;
-        Ok(Subscriber { inner, service: name, _t: PhantomData })
+            .map_err(|e| BusError::Port {
+                port: "subscriber",
+                service: name.clone(),
+                reason: format!("{e:?}"),
+            })?;
+        Ok(Subscriber {
+            inner,
+            service: name,
+            _t: PhantomData,
+        })
     }
 }
 
@@ -299,7 +333,8 @@ impl<T: Topic> Publisher<T> {
     }
 
     fn hash_and_send(&mut self, sample: SampleMut<ipc::Service, T, ()>) -> Result<(), BusError> {
-        self.hash = xxhash_rust::xxh3::xxh3_64_with_seed(bytemuck::bytes_of(sample.payload()), self.hash);
+        self.hash =
+            xxhash_rust::xxh3::xxh3_64_with_seed(bytemuck::bytes_of(sample.payload()), self.hash);
         self.sent += 1;
         sample.send().map_err(|e| self.err("send", e))?;
         Ok(())
@@ -307,7 +342,10 @@ impl<T: Topic> Publisher<T> {
 
     /// Count and hash of everything sent so far.
     pub fn trace(&self) -> Trace {
-        Trace { sent: self.sent, hash: self.hash }
+        Trace {
+            sent: self.sent,
+            hash: self.hash,
+        }
     }
 
     /// Full service name.
@@ -316,7 +354,11 @@ impl<T: Topic> Publisher<T> {
     }
 
     fn err(&self, op: &'static str, e: impl Debug) -> BusError {
-        BusError::Transfer { op, service: self.service.clone(), reason: format!("{e:?}") }
+        BusError::Transfer {
+            op,
+            service: self.service.clone(),
+            reason: format!("{e:?}"),
+        }
     }
 }
 
@@ -412,7 +454,10 @@ mod tests {
     impl Topic for Big {
         const NAME: &'static str = "big";
         const VERSION: u32 = 1;
-        const OPTIONS: ServiceOptions = ServiceOptions { max_loaned: 3, ..ServiceOptions::DEFAULT };
+        const OPTIONS: ServiceOptions = ServiceOptions {
+            max_loaned: 3,
+            ..ServiceOptions::DEFAULT
+        };
     }
 
     fn instance(tag: &str) -> String {
@@ -442,7 +487,10 @@ mod tests {
         }
         assert_eq!(p2.trace(), t1);
         p2.publish(&Small { a: 4, b: 0 }).unwrap();
-        let mut p3 = Bus::open(&instance("newest3")).unwrap().publisher::<Small>().unwrap();
+        let mut p3 = Bus::open(&instance("newest3"))
+            .unwrap()
+            .publisher::<Small>()
+            .unwrap();
         for i in 1..=3 {
             p3.publish(&Small { a: i, b: 0 }).unwrap();
         }
@@ -454,7 +502,10 @@ mod tests {
     fn contract_version_mismatch_is_refused_by_name() {
         let bus = Bus::open(&instance("version")).unwrap();
         let _p = bus.publisher::<Small>().unwrap();
-        let err = bus.subscriber::<SmallV2>().err().expect("a v2 peer must be refused");
+        let err = bus
+            .subscriber::<SmallV2>()
+            .err()
+            .expect("a v2 peer must be refused");
         let msg = err.to_string();
         assert!(msg.contains(&format!("{}/small", bus.instance())), "{msg}");
         assert!(msg.contains("version 2"), "{msg}");
@@ -479,7 +530,10 @@ mod tests {
         let mut held = Vec::new();
         for i in 0..3u64 {
             let mut loan = p.loan_zeroed().unwrap();
-            assert!(loan.payload().pixels.iter().all(|b| *b == 0), "loans come zeroed");
+            assert!(
+                loan.payload().pixels.iter().all(|b| *b == 0),
+                "loans come zeroed"
+            );
             loan.payload_mut().seq = i + 1;
             loan.payload_mut().pixels[12345] = i as u8 + 10;
             held.push(loan);

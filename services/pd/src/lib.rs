@@ -52,7 +52,11 @@ pub fn pd_torque(
         let t = targets.kp[i] * (targets.q[i] - state.q[i])
             + targets.kd[i] * (targets.dq[i] - state.dq[i])
             + targets.tau_ff[i];
-        tau[i] = if t.is_finite() { t.clamp(-limit[i], limit[i]) } else { 0.0 };
+        tau[i] = if t.is_finite() {
+            t.clamp(-limit[i], limit[i])
+        } else {
+            0.0
+        };
     }
 }
 
@@ -75,7 +79,11 @@ pub struct PdTask {
 
 impl PdTask {
     /// Open the PD service's ports on `instance` and take ownership of the robot.
-    pub fn new(instance: &str, hal: Box<dyn RobotHal>, config: &PdConfig) -> Result<Self, TaskError> {
+    pub fn new(
+        instance: &str,
+        hal: Box<dyn RobotHal>,
+        config: &PdConfig,
+    ) -> Result<Self, TaskError> {
         let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
         let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
         let caps = hal.capabilities().clone();
@@ -83,7 +91,11 @@ impl PdTask {
         idle.kd = [config.idle_kd; NUM_JOINTS];
         Ok(Self {
             state_out: bus.publisher().map_err(err)?,
-            truth_out: if caps.simulated { Some(bus.publisher().map_err(err)?) } else { None },
+            truth_out: if caps.simulated {
+                Some(bus.publisher().map_err(err)?)
+            } else {
+                None
+            },
             targets_in: bus.subscriber().map_err(err)?,
             targets: JointTargets::default(),
             have_targets: false,
@@ -101,7 +113,6 @@ impl PdTask {
     pub fn last_torque(&self) -> &[f32; NUM_JOINTS] {
         &self.torque
     }
-
 }
 
 impl doggy_bus::Traced for PdTask {
@@ -117,7 +128,9 @@ impl doggy_bus::Traced for PdTask {
 impl Task for PdTask {
     fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
         let e = |e: doggy_bus::BusError| TaskError::new(e.to_string());
-        self.hal.read_state(&mut self.state).map_err(|e| TaskError::new(e.to_string()))?;
+        self.hal
+            .read_state(&mut self.state)
+            .map_err(|e| TaskError::new(e.to_string()))?;
         self.state.seq += 1;
         self.state.tick = ctx.tick;
         self.state.stamp_ns = ctx.now_ns;
@@ -132,10 +145,18 @@ impl Task for PdTask {
         if self.targets_in.latest_into(&mut self.targets).map_err(e)? {
             self.have_targets = true;
         }
-        let targets = if self.have_targets { &self.targets } else { &self.idle };
+        let targets = if self.have_targets {
+            &self.targets
+        } else {
+            &self.idle
+        };
         pd_torque(targets, &self.state, &self.limit, &mut self.torque);
-        self.hal.apply(Actuation::Torque(&self.torque)).map_err(|e| TaskError::new(e.to_string()))?;
-        self.hal.advance(ctx.period_ns).map_err(|e| TaskError::new(e.to_string()))?;
+        self.hal
+            .apply(Actuation::Torque(&self.torque))
+            .map_err(|e| TaskError::new(e.to_string()))?;
+        self.hal
+            .advance(ctx.period_ns)
+            .map_err(|e| TaskError::new(e.to_string()))?;
         Ok(())
     }
 }

@@ -77,7 +77,11 @@ impl StandConfig {
                 return Err(StandError::Bad(name, v));
             }
         }
-        if let Some(bad) = self.pose.keys().find(|k| !JOINT_NAMES.contains(&k.as_str())) {
+        if let Some(bad) = self
+            .pose
+            .keys()
+            .find(|k| !JOINT_NAMES.contains(&k.as_str()))
+        {
             return Err(StandError::UnknownJoint(bad.clone()));
         }
         Ok(())
@@ -103,8 +107,16 @@ impl StandConfig {
 }
 
 /// Joint targets `elapsed_s` after the ramp started from `start`.
-pub fn stand_targets(config: &StandConfig, start: &[f32; NUM_JOINTS], elapsed_s: f32) -> [f32; NUM_JOINTS] {
-    let alpha = if config.ramp_s <= 0.0 { 1.0 } else { (elapsed_s / config.ramp_s).clamp(0.0, 1.0) };
+pub fn stand_targets(
+    config: &StandConfig,
+    start: &[f32; NUM_JOINTS],
+    elapsed_s: f32,
+) -> [f32; NUM_JOINTS] {
+    let alpha = if config.ramp_s <= 0.0 {
+        1.0
+    } else {
+        (elapsed_s / config.ramp_s).clamp(0.0, 1.0)
+    };
     let goal = config.default_pose();
     let mut q = [0.0; NUM_JOINTS];
     for i in 0..NUM_JOINTS {
@@ -129,7 +141,9 @@ pub struct StandTask {
 impl StandTask {
     /// Open the ports on `instance`.
     pub fn new(instance: &str, config: &StandConfig) -> Result<Self, TaskError> {
-        config.validate().map_err(|e| TaskError::new(e.to_string()))?;
+        config
+            .validate()
+            .map_err(|e| TaskError::new(e.to_string()))?;
         let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
         let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
         let mut targets = JointTargets::default();
@@ -172,7 +186,10 @@ impl Task for StandTask {
 
 impl Traced for StandTask {
     fn traces(&self) -> Vec<(String, Trace)> {
-        vec![(self.targets_out.service().to_string(), self.targets_out.trace())]
+        vec![(
+            self.targets_out.service().to_string(),
+            self.targets_out.trace(),
+        )]
     }
 }
 
@@ -210,7 +227,10 @@ mod tests {
         assert_eq!(c.default_pose()[joint_index("FL_calf").unwrap()], -1.6);
         assert_eq!(c.kp, 40.0);
         let c: StandConfig = toml::from_str("[pose]\nFL_knee = -1.6\n").unwrap();
-        assert_eq!(c.validate(), Err(StandError::UnknownJoint("FL_knee".into())));
+        assert_eq!(
+            c.validate(),
+            Err(StandError::UnknownJoint("FL_knee".into()))
+        );
         let c: StandConfig = toml::from_str("kd = -1.0").unwrap();
         assert!(c.validate().is_err());
     }
