@@ -471,8 +471,17 @@ impl Renderer {
         // SAFETY (this and the next blocks): our context is current on this thread
         // (ensure_gl); scene/con/opt/cam/pert were initialised for this model.
         unsafe {
-            gl.scene.flags[mj::mjtRndFlag::mjRND_SHADOW as usize] = 0;
-            gl.scene.flags[mj::mjtRndFlag::mjRND_REFLECTION as usize] = 0;
+            // Speed on llvmpipe (shadows and reflections cost ~10x; haze, skybox and fog
+            // another ~25%): none of them helps perception.
+            for f in [
+                mj::mjtRndFlag::mjRND_SHADOW,
+                mj::mjtRndFlag::mjRND_REFLECTION,
+                mj::mjtRndFlag::mjRND_HAZE,
+                mj::mjtRndFlag::mjRND_SKYBOX,
+                mj::mjtRndFlag::mjRND_FOG,
+            ] {
+                gl.scene.flags[f as usize] = 0;
+            }
             mj::mjv_updateScene(
                 m,
                 d,
