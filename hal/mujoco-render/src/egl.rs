@@ -238,16 +238,23 @@ impl GlContext {
     }
 }
 
+impl GlContext {
+    /// Releases the context from the calling thread if it is current here, so that any
+    /// thread may make it current next.
+    pub(crate) fn release(&self) {
+        if self.is_current() {
+            // SAFETY: dpy is live; releasing (no context, no surfaces) is always valid.
+            unsafe { eglMakeCurrent(self.dpy, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT) };
+        }
+    }
+}
+
 impl Drop for GlContext {
     fn drop(&mut self) {
-        // SAFETY: handles are owned by self. Releasing only if current here; destroying a
-        // context current elsewhere is deferred by EGL until it is released.
-        unsafe {
-            if self.is_current() {
-                eglMakeCurrent(self.dpy, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT);
-            }
-            eglDestroyContext(self.dpy, self.ctx);
-        }
+        self.release();
+        // SAFETY: handles are owned by self; destroying a context still current elsewhere is
+        // deferred by EGL until it is released.
+        unsafe { eglDestroyContext(self.dpy, self.ctx) };
     }
 }
 

@@ -14,9 +14,9 @@
 //! - [`LatencyModel`] draws a deterministic, seeded, uniform latency per frame.
 //! - [`VideoRecorder`] pipes frames into `ffmpeg` to write a video file (for recording runs).
 //!
-//! The OpenGL context is created lazily on the thread that first renders and stays current
-//! there; a renderer may be moved to another thread before its first frame (it is `Send`), but
-//! is meant to be used from one thread.
+//! The OpenGL context is created lazily on the first render, made current for each frame and
+//! released after it, so a renderer (`Send`, not `Sync`) may render from any thread, one
+//! frame at a time; in practice it lives on the camera task's thread.
 //!
 //! Pixel convention: pixel `(u, v)` has its centre at integer coordinates (OpenCV's), so the
 //! principal point is `cx = (W − 1)/2`, `cy = (H − 1)/2`; `fx = fy = (H/2)/tan(fovy/2)`.
@@ -228,14 +228,15 @@ pub struct Renderer {
 }
 
 // SAFETY: the model and data pointers are owned exclusively by the renderer (never shared),
-// and MuJoCo objects carry no thread affinity. The OpenGL context is only used after
-// `make_current` on the calling thread succeeds, which EGL refuses while it is current on
-// another thread — so moving a renderer between threads cannot race on GL state.
+// and MuJoCo objects carry no thread affinity. The OpenGL context is only used between
+// `make_current` on the calling thread (which EGL refuses while it is current on another
+// thread) and `release` at the end of the same frame, so moving a renderer between threads
+// cannot race on GL state; `&mut self` on every GL path rules out concurrent use.
 unsafe impl Send for Renderer {}
 
 impl Renderer {
     /// Prepares a renderer for camera `camera` of `model` (no GL yet: that is created on the
-    /// first [`Renderer::render`], on the thread that calls it).
+    /// first [`Renderer::render`]).
     ///
     /// The model is deep-copied, and the copy's visual settings are changed for speed and
     /// size: offscreen buffer at least `config.width`×`config.height`, no multisampling.
@@ -502,10 +503,13 @@ impl Renderer {
         let (wu, hu) = (w as usize, h as usize);
         // SAFETY: see above; offFBO is MuJoCo's complete offscreen framebuffer (colour +
         // depth-stencil), checked at creation to be at least w×h.
-        unsafe {
+        let read = unsafe {
             gl.readout
-                .read(gl.con.offFBO, wu, hu, &mut self.bgra, &mut self.zs)?
+                .read(gl.con.offFBO, wu, hu, &mut self.bgra, &mut self.zs)
         };
+        // Leave no context current: the next frame may come from another thread.
+        gl.egl.release();
+        read?;
         let t3 = std::time::Instant::now();
         self.convert(frame);
         let ns = |a: std::time::Instant, b: std::time::Instant| (b - a).as_nanos() as u64;

@@ -182,6 +182,26 @@ fn bad_input_is_an_error_not_a_panic() {
 }
 
 #[test]
+fn renderer_can_move_between_threads_after_rendering() {
+    let m = TestModel::load(SCENE);
+    let mut r = renderer(&m);
+    let q = m.qpos0();
+    let mut frame = new_frame();
+    r.render(&q, 0.0, &mut frame).unwrap();
+    let first = frame.bgr.to_vec();
+    let (r, q) = std::thread::spawn(move || {
+        let mut frame = new_frame();
+        r.render(&q, 0.0, &mut frame).unwrap();
+        assert!(frame.bgr[..] == first[..], "same state, same image");
+        (r, q)
+    })
+    .join()
+    .unwrap();
+    let mut r = r;
+    r.render(&q, 0.0, &mut frame).unwrap();
+}
+
+#[test]
 fn renderer_can_move_to_another_thread_before_first_frame() {
     let m = TestModel::load(SCENE);
     let mut r = renderer(&m);
