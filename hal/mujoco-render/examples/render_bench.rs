@@ -5,7 +5,6 @@
 
 use std::time::Instant;
 
-use doggy_contract::CameraFrame;
 use doggy_hal::{Actuation, CameraHal, RobotHal};
 use doggy_mujoco::{MujocoBackend, MujocoConfig};
 use doggy_mujoco_render::{CameraConfig, SimCamera};
@@ -18,16 +17,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .unwrap_or(300);
     let mut sim = MujocoBackend::open(&MujocoConfig::default(), 1)?;
     let mut cam = SimCamera::for_backend(&sim, &CameraConfig::default(), 1)?;
-    let layout = std::alloc::Layout::new::<CameraFrame>();
-    // SAFETY: CameraFrame is plain integers (all-zero is valid); the allocation has its
-    // layout and is owned by the Box from here on.
-    let mut frame: Box<CameraFrame> = unsafe {
-        let p = std::alloc::alloc_zeroed(layout) as *mut CameraFrame;
-        if p.is_null() {
-            std::alloc::handle_alloc_error(layout);
-        }
-        Box::from_raw(p)
-    };
+    let mut frame = doggy_mujoco_render::new_boxed_frame();
     cam.capture(&mut frame)?; // warm-up: creates the GL context
     let mut render_s = 0.0;
     let mut parts = [0u64; 4];

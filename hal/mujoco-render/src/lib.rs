@@ -21,17 +21,24 @@
 //! Pixel convention: pixel `(u, v)` has its centre at integer coordinates (OpenCV's), so the
 //! principal point is `cx = (W − 1)/2`, `cy = (H − 1)/2`; `fx = fy = (H/2)/tan(fovy/2)`.
 //!
-//! ```no_run
-//! use doggy_mujoco_render::{CameraConfig, Renderer};
-//! # fn demo(model: *const mujoco_sys::mjModel, qpos: &[f64],
-//! #         frame: &mut doggy_contract::CameraFrame) -> Result<(), doggy_mujoco_render::RenderError> {
-//! // SAFETY: `model` is a live mjModel; the renderer copies it and keeps no reference.
-//! let mut r = unsafe { Renderer::from_raw_model(model, "depth_camera", &CameraConfig::default())? };
-//! r.render(qpos, 0.0, frame)?; // frame.bgr / frame.depth / frame.header geometry are filled
-//! let h = r.header();
-//! assert_eq!((h.width, h.height), (640, 480));
-//! # Ok(()) }
 //! ```
+//! use doggy_hal::CameraHal;
+//! use doggy_mujoco::{MujocoBackend, MujocoConfig};
+//! use doggy_mujoco_render::{CameraConfig, SimCamera};
+//!
+//! let sim = MujocoBackend::open(&MujocoConfig::default(), 7)?;
+//! let mut camera = SimCamera::for_backend(&sim, &CameraConfig::default(), 7)?;
+//! // A CameraFrame is 1.5 MB: in the runtime it is a shared-memory sample written in place.
+//! let mut frame = doggy_mujoco_render::new_boxed_frame();
+//! camera.capture(&mut frame)?; // header geometry, BGR8 and depth (mm) are filled
+//! assert_eq!((frame.header.width, frame.header.height), (640, 480));
+//! assert!(camera.modelled_latency_ns() >= 30_000_000);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+#![warn(missing_docs)]
+#![deny(unsafe_op_in_unsafe_fn)]
+#![warn(clippy::undocumented_unsafe_blocks)]
 
 mod egl;
 mod gl;
@@ -144,6 +151,22 @@ impl CameraConfig {
     }
 }
 
+/// A zeroed [`CameraFrame`] on the heap (1.5 MB: never on the stack), for tests and tools;
+/// the runtime writes into shared-memory samples instead.
+pub fn new_boxed_frame() -> Box<CameraFrame> {
+    let layout = std::alloc::Layout::new::<CameraFrame>();
+    // SAFETY: CameraFrame is `repr(C)` plain integers, for which all-zero bytes are a valid
+    // value; the allocation has CameraFrame's layout and is handed to Box, which frees it
+    // with the same layout.
+    unsafe {
+        let p = std::alloc::alloc_zeroed(layout) as *mut CameraFrame;
+        if p.is_null() {
+            std::alloc::handle_alloc_error(layout);
+        }
+        Box::from_raw(p)
+    }
+}
+
 /// Depth scale of the frames: metres per unit (millimetres).
 pub const DEPTH_SCALE: f32 = 0.001;
 
@@ -235,6 +258,16 @@ pub struct Renderer {
 unsafe impl Send for Renderer {}
 
 impl Renderer {
+    /// Prepares a renderer for camera `camera` of `model` (see [`Renderer::from_raw_model`]).
+    pub fn new(
+        model: &doggy_mujoco::Model,
+        camera: &str,
+        config: &CameraConfig,
+    ) -> Result<Self, RenderError> {
+        // SAFETY: a `Model` owns a valid compiled mjModel for as long as it is borrowed here.
+        unsafe { Self::from_raw_model(model.as_ptr(), camera, config) }
+    }
+
     /// Prepares a renderer for camera `camera` of `model` (no GL yet: that is created on the
     /// first [`Renderer::render`]).
     ///
@@ -250,6 +283,9 @@ impl Renderer {
         config: &CameraConfig,
     ) -> Result<Self, RenderError> {
         config.validate()?;
+        // MuJoCo's own error handler would wait on stdin and exit: make sure doggy-mujoco's
+        // (report and abort) is installed before any MuJoCo call that can fail.
+        doggy_mujoco::init().map_err(|e| RenderError::Model(e.to_string()))?;
         if model.is_null() {
             return Err(RenderError::Model("null model".into()));
         }
@@ -469,8 +505,9 @@ impl Renderer {
             width: w as i32,
             height: h as i32,
         };
-        // SAFETY (this and the next blocks): our context is current on this thread
-        // (ensure_gl); scene/con/opt/cam/pert were initialised for this model.
+        // SAFETY: our context is current on this thread (ensure_gl); scene/con/opt/cam/pert
+        // were initialised for this model, whose data `d` was just updated (the same holds
+        // for the next two blocks).
         unsafe {
             // Speed on llvmpipe (shadows and reflections cost ~10x; haze, skybox and fog
             // another ~25%): none of them helps perception.

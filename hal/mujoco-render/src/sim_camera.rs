@@ -47,9 +47,7 @@ impl SimCamera {
         if model.camera_id(camera).is_none() {
             return Err(RenderError::UnknownCamera(camera.into()));
         }
-        // SAFETY: `model` is a live compiled model kept alive by the Arc for this call; the
-        // renderer copies it and keeps no reference.
-        let renderer = unsafe { Renderer::from_raw_model(model.as_ptr(), camera, config)? };
+        let renderer = Renderer::new(&model, camera, config)?;
         if snapshots.nq() != renderer.nq() {
             return Err(RenderError::BadState(format!(
                 "snapshots carry {} qpos values, the model has {}",

@@ -72,14 +72,7 @@ impl Drop for TestModel {
 
 /// A heap-allocated zeroed frame (1.5 MB: never on the stack).
 pub fn new_frame() -> Box<CameraFrame> {
-    let layout = std::alloc::Layout::new::<CameraFrame>();
-    // SAFETY: CameraFrame is plain old data (integers only): all-zero bytes are a valid value;
-    // the allocation has CameraFrame's layout and is handed to Box, which frees it with it.
-    unsafe {
-        let p = std::alloc::alloc_zeroed(layout) as *mut CameraFrame;
-        assert!(!p.is_null());
-        Box::from_raw(p)
-    }
+    doggy_mujoco_render::new_boxed_frame()
 }
 
 /// Projects a world point through the camera pose (MuJoCo: camera looks along −z, y up) and
