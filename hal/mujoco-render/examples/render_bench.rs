@@ -18,7 +18,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut sim = MujocoBackend::open(&MujocoConfig::default(), 1)?;
     let mut cam = SimCamera::for_backend(&sim, &CameraConfig::default(), 1)?;
     let mut frame = doggy_mujoco_render::new_boxed_frame();
+    let t = Instant::now();
     cam.capture(&mut frame)?; // warm-up: creates the GL context
+    println!(
+        "first frame (EGL + MuJoCo GL context creation): {:.1} ms",
+        t.elapsed().as_secs_f64() * 1e3
+    );
     let mut render_s = 0.0;
     let mut parts = [0u64; 4];
     let t0 = Instant::now();
