@@ -120,7 +120,9 @@ impl MujocoConfig {
         if !self.initial_joint_pos.iter().all(|v| v.is_finite()) {
             return bad("initial_joint_pos must be finite");
         }
-        if !(self.initial_joint_noise_rad.is_finite() && (0.0..=0.5).contains(&self.initial_joint_noise_rad)) {
+        if !(self.initial_joint_noise_rad.is_finite()
+            && (0.0..=0.5).contains(&self.initial_joint_noise_rad))
+        {
             return bad("initial_joint_noise_rad must be in 0..=0.5");
         }
         if !(self.initial_base_height_m.is_finite() && self.initial_base_height_m > 0.0) {

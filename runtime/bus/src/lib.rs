@@ -262,14 +262,14 @@ pub struct Trace {
     pub hash: u64,
 }
 
-/// Publishers that report their [`Trace`]s, keyed by service name.
+/// Publishers that report their [`Trace`]s, keyed by topic.
 pub trait Traced {
-    /// (service name, trace) of every publisher this component owns.
+    /// (topic, trace) of every publisher this component owns.
     fn traces(&self) -> Vec<(String, Trace)>;
 }
 
 /// One hash over many publishers' traces, independent of the order they are given in
-/// (sorted by service name first). Equal iff every service saw the same bytes in the same order.
+/// (sorted by topic first). Equal iff every service saw the same bytes in the same order.
 pub fn combine_traces(traces: &[(String, Trace)]) -> u64 {
     let mut sorted: Vec<&(String, Trace)> = traces.iter().collect();
     sorted.sort_by(|a, b| a.0.cmp(&b.0));
@@ -351,6 +351,12 @@ impl<T: Topic> Publisher<T> {
     /// Full service name.
     pub fn service(&self) -> &str {
         &self.service
+    }
+
+    /// Topic (the service name without the instance prefix): what traces are keyed by, so
+    /// runs under different instance names compare equal.
+    pub fn topic(&self) -> &'static str {
+        T::NAME
     }
 
     fn err(&self, op: &'static str, e: impl Debug) -> BusError {

@@ -63,7 +63,7 @@ pub struct RunOutcome {
     pub stats: RunStats,
     /// Robot summary from the monitor.
     pub robot: RobotSummary,
-    /// Every publisher's trace, by service name.
+    /// Every publisher's trace, by topic.
     pub traces: Vec<(String, Trace)>,
     /// Hash over all traces.
     pub trace_hash: u64,

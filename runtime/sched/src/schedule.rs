@@ -245,7 +245,7 @@ impl Schedule {
         }
         let mut tasks = tasks;
         // Stable: equal priorities keep the order they were given in.
-        tasks.sort_by(|a, b| b.priority.cmp(&a.priority));
+        tasks.sort_by_key(|t| std::cmp::Reverse(t.priority));
         let schedule = Self { tasks };
         schedule.check_coincidences()?;
         Ok(schedule)

@@ -69,9 +69,6 @@ impl Task for CameraTask {
 
 impl Traced for CameraTask {
     fn traces(&self) -> Vec<(String, Trace)> {
-        vec![(
-            self.frames_out.service().to_string(),
-            self.frames_out.trace(),
-        )]
+        vec![(self.frames_out.topic().to_string(), self.frames_out.trace())]
     }
 }

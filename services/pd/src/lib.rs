@@ -117,9 +117,9 @@ impl PdTask {
 
 impl doggy_bus::Traced for PdTask {
     fn traces(&self) -> Vec<(String, doggy_bus::Trace)> {
-        let mut v = vec![(self.state_out.service().to_string(), self.state_out.trace())];
+        let mut v = vec![(self.state_out.topic().to_string(), self.state_out.trace())];
         if let Some(p) = &self.truth_out {
-            v.push((p.service().to_string(), p.trace()));
+            v.push((p.topic().to_string(), p.trace()));
         }
         v
     }

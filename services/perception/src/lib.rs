@@ -93,9 +93,6 @@ impl Task for PerceptionTask {
 
 impl Traced for PerceptionTask {
     fn traces(&self) -> Vec<(String, Trace)> {
-        vec![(
-            self.target_out.service().to_string(),
-            self.target_out.trace(),
-        )]
+        vec![(self.target_out.topic().to_string(), self.target_out.trace())]
     }
 }

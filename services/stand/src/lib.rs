@@ -187,7 +187,7 @@ impl Task for StandTask {
 impl Traced for StandTask {
     fn traces(&self) -> Vec<(String, Trace)> {
         vec![(
-            self.targets_out.service().to_string(),
+            self.targets_out.topic().to_string(),
             self.targets_out.trace(),
         )]
     }

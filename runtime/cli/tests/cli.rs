@@ -1,0 +1,298 @@
+//! `doggy-rt start` end to end: the acceptance checks of the runtime spine, run on the real
+//! binary with the MuJoCo backend.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_doggy-rt"))
+}
+
+fn instance(tag: &str) -> String {
+    format!("clitest-{tag}-{}", std::process::id())
+}
+
+fn run(args: &[&str]) -> Output {
+    bin().args(args).output().expect("doggy-rt runs")
+}
+
+fn report(dir: &Path) -> Value {
+    let text = std::fs::read_to_string(dir.join("report.json")).expect("report.json written");
+    serde_json::from_str(&text).expect("report.json is JSON")
+}
+
+fn start_lockstep(tag: &str, seed: &str, extra: &[&str]) -> Value {
+    let dir = tempfile::tempdir().unwrap();
+    let inst = instance(tag);
+    let mut args = vec![
+        "start",
+        "--backend",
+        "mujoco",
+        "--lockstep",
+        "--duration",
+        "30",
+        "--no-camera",
+        "--seed",
+        seed,
+        "--instance",
+        &inst,
+        "--report",
+    ];
+    let d = dir.path().to_str().unwrap().to_string();
+    args.push(&d);
+    args.extend_from_slice(extra);
+    let out = run(&args);
+    assert!(
+        out.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    report(dir.path())
+}
+
+#[test]
+fn lockstep_is_fast_and_bit_identical_per_seed_and_config() {
+    let a = start_lockstep("det-a", "7", &[]);
+    let b = start_lockstep("det-b", "7", &[]);
+    let other_seed = start_lockstep("det-c", "8", &[]);
+    let cfg = tempfile::NamedTempFile::new().unwrap();
+    std::fs::write(cfg.path(), "[stand]\nkp = 36.0\n").unwrap();
+    let other_config = start_lockstep("det-d", "7", &["--config", cfg.path().to_str().unwrap()]);
+
+    assert_eq!(a["mode"], "lockstep");
+    assert_eq!(
+        a["trace_hash"], b["trace_hash"],
+        "same seed and config must give the same bytes"
+    );
+    assert_eq!(a["services"], b["services"]);
+    assert_ne!(
+        a["trace_hash"], other_seed["trace_hash"],
+        "the seed must matter"
+    );
+    assert_ne!(
+        a["trace_hash"], other_config["trace_hash"],
+        "the config must matter"
+    );
+    // 30 s of virtual time: exact tick counts.
+    assert_eq!(a["tasks"]["pd"]["ticks"], 15_000);
+    assert_eq!(a["tasks"]["policy"]["ticks"], 1_500);
+    assert_eq!(a["tasks"]["perception"]["ticks"], 900);
+    assert_eq!(a["robot"]["fell"], false);
+    // Acceptance: 30 s without rendering in under 6 s of wall time (typically ~0.7 s).
+    let wall = a["wall_time_s"].as_f64().unwrap();
+    assert!(wall < 6.0, "lockstep took {wall} s");
+}
+
+#[test]
+fn realtime_run_keeps_the_rates_and_the_robot_stands() {
+    let dir = tempfile::tempdir().unwrap();
+    let inst = instance("rt");
+    let out = run(&[
+        "start",
+        "--backend",
+        "mujoco",
+        "--duration",
+        "10",
+        "--instance",
+        &inst,
+        "--report",
+        dir.path().to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("wake p99") && stdout.contains("fell: no"),
+        "{stdout}"
+    );
+    let r = report(dir.path());
+    assert_eq!(r["mode"], "realtime");
+    assert_eq!(r["backend"], "mujoco");
+    for (task, hz) in [("pd", 500.0), ("policy", 50.0), ("perception", 30.0)] {
+        let t = &r["tasks"][task];
+        let rate = t["rate_hz"].as_f64().unwrap();
+        assert!((rate - hz).abs() / hz < 0.01, "{task}: {rate} Hz");
+        assert!(t["core"].is_u64());
+        let policy = t["sched_policy"].as_str().unwrap();
+        assert!(
+            policy.starts_with("SCHED_FIFO") || policy.starts_with("SCHED_OTHER"),
+            "{policy}"
+        );
+        for key in ["p50", "p99", "p999", "max"] {
+            assert!(t["wakeup_latency_us"][key].is_f64(), "{task} {key}");
+            assert!(t["exec_time_us"][key].is_f64(), "{task} {key}");
+        }
+        assert!(t["deadline_misses"].is_u64());
+    }
+    assert_eq!(r["robot"]["fell"], false);
+    let min_height = r["robot"]["base_height_min_m"].as_f64().unwrap();
+    assert!(
+        min_height > 0.15,
+        "base height after the ramp fell to {min_height}"
+    );
+}
+
+#[test]
+fn robot_stands_for_a_minute_in_lockstep_with_a_go2_posture() {
+    let dir = tempfile::tempdir().unwrap();
+    let inst = instance("stand60");
+    let out = run(&[
+        "start",
+        "--backend",
+        "mujoco",
+        "--lockstep",
+        "--duration",
+        "60",
+        "--no-camera",
+        "--instance",
+        &inst,
+        "--report",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let robot = &report(dir.path())["robot"];
+    assert_eq!(robot["fell"], false);
+    let min = robot["base_height_min_m"].as_f64().unwrap();
+    let fin = robot["base_height_final_m"].as_f64().unwrap();
+    assert!(
+        (0.27..=0.32).contains(&min) && (0.27..=0.32).contains(&fin),
+        "height {min}..{fin}"
+    );
+    assert!(robot["pitch_max_deg"].as_f64().unwrap() < 10.0);
+}
+
+#[test]
+fn sigterm_shuts_down_in_order_and_still_reports() {
+    let dir = tempfile::tempdir().unwrap();
+    let inst = instance("term");
+    let child = bin()
+        .args([
+            "start",
+            "--backend",
+            "mujoco",
+            "--no-camera",
+            "--instance",
+            &inst,
+            "--report",
+        ])
+        .arg(dir.path())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_secs(3));
+    // SAFETY: sending a signal to our own child process.
+    unsafe { libc_kill(child.id() as i32, 15) };
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r = report(dir.path());
+    assert_eq!(r["stopped_early"], true);
+    assert!(r["tasks"]["pd"]["ticks"].as_u64().unwrap() > 500);
+}
+
+extern "C" {
+    #[link_name = "kill"]
+    fn libc_kill(pid: i32, sig: i32) -> i32;
+}
+
+/// One clear line naming the problem, a failing exit status, no panic.
+fn assert_clear_error(args: &[&str], expected: &[&str]) {
+    let out = run(args);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "should fail: {args:?}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    for e in expected {
+        assert!(stderr.contains(e), "expected `{e}` in: {stderr}");
+    }
+}
+
+fn config_file(text: &str) -> tempfile::NamedTempFile {
+    let f = tempfile::Builder::new().suffix(".toml").tempfile().unwrap();
+    std::fs::write(f.path(), text).unwrap();
+    f
+}
+
+#[test]
+fn bad_input_gets_one_clear_error() {
+    let start = ["start", "--lockstep", "--duration", "1", "--no-camera"];
+    let with = |extra: &[&str]| -> Vec<String> {
+        start.iter().chain(extra).map(|s| s.to_string()).collect()
+    };
+    let run_with = |extra: &[&str], expected: &[&str]| {
+        let v = with(extra);
+        let args: Vec<&str> = v.iter().map(String::as_str).collect();
+        assert_clear_error(&args, expected);
+    };
+    run_with(
+        &["--backend", "roomba"],
+        &["invalid value 'roomba'", "mujoco"],
+    );
+
+    let f = config_file("[stand]\nkp = 35.0\nkpp = 1.0\n");
+    let p = f.path().to_str().unwrap();
+    run_with(
+        &["--backend", "mujoco", "--config", p],
+        &[p, "kpp", "line 3"],
+    );
+
+    let f = config_file("[schedule.pd]\nrate_hz = \"fast\"\ncore = 1\npriority = 80\n");
+    let p = f.path().to_str().unwrap();
+    run_with(
+        &["--backend", "mujoco", "--config", p],
+        &[p, "rate_hz", "line 2"],
+    );
+
+    let f = config_file("[schedule.pd]\nrate_hz = 0\ncore = 1\npriority = 80\n");
+    let p = f.path().to_str().unwrap();
+    run_with(
+        &["--backend", "mujoco", "--config", p],
+        &["task `pd`", "rate_hz = 0"],
+    );
+
+    let f = config_file("[schedule.pd]\nrate_hz = 500\ncore = 64\npriority = 80\n");
+    let p = f.path().to_str().unwrap();
+    run_with(
+        &["--backend", "mujoco", "--config", p],
+        &["task `pd`", "core 64 does not exist"],
+    );
+
+    run_with(
+        &["--backend", "mujoco", "--config", "/nonexistent/doggy.toml"],
+        &["/nonexistent/doggy.toml"],
+    );
+    run_with(
+        &["--backend", "mujoco", "--mjcf", "/nonexistent/go2.xml"],
+        &["/nonexistent/go2.xml"],
+    );
+    run_with(
+        &["--backend", "mujoco", "--scenario", "juggle"],
+        &["juggle", "hanging", "swing"],
+    );
+    run_with(
+        &["--backend", "mujoco", "--instance", "a/b"],
+        &["invalid instance name"],
+    );
+    run_with(&["--backend", "go2"], &["go2", "--backend mujoco"]);
+}
+
+#[test]
+fn default_config_is_printed_and_round_trips() {
+    let out = run(&["default-config"]);
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    let parsed = doggy_rt::config::RuntimeConfig::parse(&text, "printed").unwrap();
+    assert_eq!(parsed, doggy_rt::config::RuntimeConfig::default_config());
+}
