@@ -62,7 +62,10 @@
       <freejoint name="base_free"/>
       <inertial pos="0.0211 0 -0.0054" mass="6.921" diaginertia="0.107 0.098 0.0245"/>
       <geom name="trunk" type="box" size="0.1881 0.04675 0.057" rgba="0.75 0.75 0.78 1"/>
-      <geom name="head" type="cylinder" size="0.05 0.045" pos="0.285 0 0.01" euler="1.5708 0 0" rgba="0.75 0.75 0.78 1"/>
+      <!-- Head: the gripper is mounted in front of it, so the stock head (Menagerie: a
+           cylinder r 0.05 at (0.285, 0, 0.01)) is modelled lower here, as the gripper's
+           mount: the back camera must see over it into the mouth, as on DoggyBot. -->
+      <geom name="head" type="box" size="0.045 0.04 0.025" pos="0.28 0 -0.03" rgba="0.75 0.75 0.78 1"/>
       <site name="imu" pos="-0.0256 0 0.0423" size="0.01" rgba="1 0 0 0.5"/>
 
       <!-- Passive mouth gripper: a cup open to the front, inner opening 4.8 x 4.8 cm

@@ -47,6 +47,9 @@ use iceoryx2::sample::Sample as IoxSample;
 use iceoryx2::sample_mut::SampleMut;
 use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
 
+/// How often opening a service is retried while another node is creating it (5 ms apart).
+const SERVICE_OPEN_ATTEMPTS: u32 = 400;
+
 /// The attribute every service carries.
 pub const VERSION_ATTRIBUTE: &str = "doggy.contract_version";
 
@@ -188,28 +191,54 @@ impl Bus {
             .require(&key, &value)
             .map_err(|e| err(format!("{e:?}")))?;
         let o = T::OPTIONS;
-        self.node
-            .service_builder(&service_name)
-            .publish_subscribe::<T>()
-            .subscriber_max_buffer_size(o.subscriber_buffer)
-            .history_size(o.history)
-            .max_publishers(o.max_publishers)
-            .max_subscribers(o.max_subscribers)
-            .subscriber_max_borrowed_samples(o.max_borrowed)
-            .enable_safe_overflow(true)
-            .open_or_create_with_attributes(&verifier)
-            .map_err(|e| {
-                let hint = match &e {
-                    iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
-                        iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError::IncompatibleAttributes,
-                    ) => format!(
-                        " (the service exists with another {VERSION_ATTRIBUTE}; this build speaks version {})",
-                        T::VERSION
-                    ),
-                    _ => String::new(),
-                };
-                err(format!("{e:?}{hint}"))
-            })
+        // Several tasks open the same services at start-up, each on its own thread: a peer
+        // may be half-way through creating one. That state is transient; wait it out (start-up
+        // only, never on the hot path).
+        let mut attempt = 0;
+        loop {
+            let result = self
+                .node
+                .service_builder(&service_name)
+                .publish_subscribe::<T>()
+                .subscriber_max_buffer_size(o.subscriber_buffer)
+                .history_size(o.history)
+                .max_publishers(o.max_publishers)
+                .max_subscribers(o.max_subscribers)
+                .subscriber_max_borrowed_samples(o.max_borrowed)
+                .enable_safe_overflow(true)
+                .open_or_create_with_attributes(&verifier);
+            let e = match result {
+                Ok(service) => return Ok(service),
+                Err(e) => e,
+            };
+            use iceoryx2::service::builder::publish_subscribe::{
+                PublishSubscribeCreateError as C, PublishSubscribeOpenError as O,
+                PublishSubscribeOpenOrCreateError as E,
+            };
+            let transient = matches!(
+                e,
+                E::SystemInFlux
+                    | E::PublishSubscribeOpenError(
+                        O::HangsInCreation | O::DoesNotExist | O::IsMarkedForDestruction
+                    )
+                    | E::PublishSubscribeCreateError(
+                        C::IsBeingCreatedByAnotherInstance | C::AlreadyExists | C::HangsInCreation
+                    )
+            );
+            attempt += 1;
+            if transient && attempt < SERVICE_OPEN_ATTEMPTS {
+                std::thread::sleep(std::time::Duration::from_millis(5));
+                continue;
+            }
+            let hint = match &e {
+                E::PublishSubscribeOpenError(O::IncompatibleAttributes) => format!(
+                    " (the service exists with another {VERSION_ATTRIBUTE}; this build speaks version {})",
+                    T::VERSION
+                ),
+                _ => String::new(),
+            };
+            return Err(err(format!("{e:?}{hint}")));
+        }
     }
 
     /// A publisher for `T`'s topic.

@@ -139,9 +139,9 @@ mod tests {
         g
     }
 
-    fn monitor() -> MonitorTask {
+    fn monitor(tag: &str) -> MonitorTask {
         MonitorTask::new(
-            &format!("montest-{}", std::process::id()),
+            &format!("montest-{tag}-{}", std::process::id()),
             &RobotWatch::default(),
             Arc::default(),
         )
@@ -150,7 +150,7 @@ mod tests {
 
     #[test]
     fn low_base_after_settling_is_a_fall_but_not_before() {
-        let mut m = monitor();
+        let mut m = monitor("fall");
         m.observe_truth(&truth(0.0, 0.05, [1.0, 0.0, 0.0, 0.0]));
         m.observe_truth(&truth(3.0, 0.28, [1.0, 0.0, 0.0, 0.0]));
         assert!(!m.summary.fell);
@@ -161,7 +161,7 @@ mod tests {
 
     #[test]
     fn pitch_and_tilt_from_the_quaternion() {
-        let mut m = monitor();
+        let mut m = monitor("pitch");
         let half = (10.0f64.to_radians() / 2.0) as f32;
         // 10° nose-down pitch about body y.
         m.observe_truth(&truth(0.0, 0.3, [1.0, 0.0, 0.0, 0.0]));

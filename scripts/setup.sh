@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# Installs the Debian 12 packages doggy-rt needs, if any is missing. Safe to re-run.
+# Runs apt-get as root directly, or through sudo for a normal user.
+set -euo pipefail
+
+packages=(
+  libmujoco-dev                              # MuJoCo 2.2.2 (physics, offscreen rendering)
+  libegl-dev libegl-mesa0 libgl1-mesa-dri libgl-dev   # headless EGL + llvmpipe
+  clang libclang-dev                         # C toolchain bits some -sys crates want
+  rt-tests                                   # cyclictest: the machine's jitter floor
+  ffmpeg                                     # --record-video and its tests
+)
+
+missing=()
+for p in "${packages[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+
+if ((${#missing[@]})); then
+  echo "setup: installing ${missing[*]}"
+  as_root=()
+  if [ "$(id -u)" -ne 0 ]; then
+    command -v sudo >/dev/null || { echo "setup: need root (or sudo) to install ${missing[*]}" >&2; exit 1; }
+    as_root=(sudo)
+  fi
+  export DEBIAN_FRONTEND=noninteractive
+  "${as_root[@]}" apt-get update -qq
+  "${as_root[@]}" apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+fi
+
+command -v cargo >/dev/null || { echo "setup: cargo not found: install a Rust toolchain (rustup, Rust >= 1.89)" >&2; exit 1; }
+echo "setup: all packages present"
