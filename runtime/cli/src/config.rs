@@ -10,7 +10,14 @@ use serde::Deserialize;
 pub const DEFAULT_CONFIG: &str = include_str!("../default.toml");
 
 /// Tasks the runtime knows how to build.
-pub const KNOWN_TASKS: [&str; 5] = ["pd", "policy", "perception", "camera", "monitor"];
+pub const KNOWN_TASKS: [&str; 6] = [
+    "pd",
+    "policy",
+    "perception",
+    "camera",
+    "monitor",
+    "recorder",
+];
 
 /// Robot watch settings (`[robot]`): what counts as a fall.
 #[derive(Debug, Clone, Deserialize, PartialEq)]

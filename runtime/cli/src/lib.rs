@@ -14,6 +14,7 @@
 //!     no_camera: true,
 //!     instance: "example".into(),
 //!     report_dir: None,
+//!     record_video: None,
 //! };
 //! let outcome = start(&opts, &doggy_sched::StopFlag::new()).unwrap();
 //! println!("trace_hash {:016x}", outcome.trace_hash);
@@ -21,5 +22,6 @@
 
 pub mod config;
 pub mod monitor;
+pub mod recorder;
 pub mod report;
 pub mod run;

@@ -61,6 +61,9 @@ struct StartArgs {
     /// Scenario (MuJoCo backend): hanging, swing, or one defined in the config.
     #[arg(long)]
     scenario: Option<String>,
+    /// Write the camera's frames to a video file (needs ffmpeg).
+    #[arg(long, value_name = "PATH")]
+    record_video: Option<PathBuf>,
 }
 
 fn start(args: StartArgs) -> Result<()> {
@@ -87,6 +90,7 @@ fn start(args: StartArgs) -> Result<()> {
         no_camera: args.no_camera,
         instance: args.instance,
         report_dir: args.report,
+        record_video: args.record_video,
     };
     let stop = StopFlag::new();
     let flag = stop.clone();

@@ -54,6 +54,8 @@ pub struct StartOptions {
     pub instance: String,
     /// Directory for `report.json`.
     pub report_dir: Option<PathBuf>,
+    /// Write the camera's frames to this video file.
+    pub record_video: Option<PathBuf>,
 }
 
 /// The outcome of a run.
@@ -155,7 +157,16 @@ pub fn usable_cores() -> Vec<usize> {
 
 /// Run the runtime until the duration ends or `stop` is raised.
 pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
-    let cfg = &opts.config;
+    let mut config = opts.config.clone();
+    if opts.record_video.is_some() {
+        if opts.no_camera {
+            bail!("--record-video needs the camera; drop --no-camera");
+        }
+        if let Some(recorder) = config.schedule.get_mut("recorder") {
+            recorder.enabled = true;
+        }
+    }
+    let cfg = &config;
     cfg.stand.validate()?;
     let mut schedule = Schedule::from_configs(cfg.schedule.iter().map(|(k, v)| (k.as_str(), v)))
         .with_context(|| format!("schedule in {}", opts.config_source))?;
@@ -216,6 +227,11 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
                 doggy_mujoco_render::SimCamera::new(model, snapshots, &name, &camera_cfg, seed)
                     .map_err(|e| TaskError::new(format!("camera: {e}")))?;
             doggy_camera::CameraTask::new(i, Box::new(camera))
+        }));
+    }
+    if let Some(path) = opts.record_video.clone() {
+        factories.push(wired("recorder", instance.clone(), &sink, move |i| {
+            crate::recorder::RecorderTask::new(i, &path)
         }));
     }
     let watch = cfg.robot.clone();
