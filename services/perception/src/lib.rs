@@ -1,15 +1,18 @@
 //! The perception task: reads camera frames in place from shared memory and publishes the
 //! ball as a [`Target`] in the gripper frame, stamped with the frame's capture time.
 //!
-//! Frame handling is complete: frames are received without a copy, held until their
-//! `ready_ns` (the modelled camera latency) has passed, and the newest ready frame is used.
-//! The detector itself (HSV threshold, contours, median depth, jump filter) is the subject of
-//! the perception issue; until it lands every frame is published as "not detected", which is
-//! the safe answer for the policy.
+//! Frames are received without a copy, held until their `ready_ns` (the modelled camera
+//! latency) has passed, and the newest ready frame is used. The [`Pipeline`] then runs the
+//! paper's detector on the frame in place ([`detector`]: HSV threshold, biggest contour,
+//! near-half median of the valid depths inside it), deprojects the ball with the frame's
+//! intrinsics ([`geometry`]), filters depth jumps ([`track`]) and maps the result to the
+//! gripper frame with the configured camera→gripper transform ([`config`]).
 //!
 //! ```no_run
 //! let task = doggy_perception::PerceptionTask::new("doggy").unwrap();
-//! # let _ = task;
+//! let cfg: doggy_perception::PerceptionConfig = toml::from_str("search_window_px = 200").unwrap();
+//! let tuned = doggy_perception::PerceptionTask::with_config("doggy", &cfg).unwrap();
+//! # let _ = (task, tuned);
 //! ```
 
 use std::collections::VecDeque;
@@ -17,6 +20,17 @@ use std::collections::VecDeque;
 use doggy_bus::{Bus, Publisher, Sample, Subscriber, Trace, Traced};
 use doggy_contract::{CameraFrame, Target};
 use doggy_sched::{Task, TaskError, TickContext};
+
+pub mod config;
+pub mod detector;
+mod error;
+pub mod geometry;
+pub mod pipeline;
+pub mod track;
+
+pub use config::{DepthStatistic, PerceptionConfig};
+pub use error::PerceptionError;
+pub use pipeline::{Output, Pipeline, PipelineStats};
 
 /// Frames received but not yet ready, at most (the service's borrow limit).
 const MAX_PENDING: usize = 4;
@@ -27,14 +41,26 @@ pub struct PerceptionTask {
     target_out: Publisher<Target>,
     pending: VecDeque<Sample<CameraFrame>>,
     target: Target,
+    pipeline: Pipeline,
     frames_used: u64,
     frames_dropped: u64,
     _bus: Bus,
 }
 
 impl PerceptionTask {
-    /// Open the ports on `instance`.
+    /// Open the ports on `instance`, with the default [`PerceptionConfig`].
     pub fn new(instance: &str) -> Result<Self, TaskError> {
+        Self::with_config(instance, &PerceptionConfig::default())
+    }
+
+    /// Open the ports on `instance`; the detector and filter as `config` says (validated
+    /// here; its working images are allocated here, not per frame).
+    pub fn with_config(instance: &str, config: &PerceptionConfig) -> Result<Self, TaskError> {
+        let pipeline = Pipeline::new(config).map_err(|e| TaskError::new(e.to_string()))?;
+        if config.opencv_threads > 0 {
+            opencv::core::set_num_threads(config.opencv_threads)
+                .map_err(|e| TaskError::new(format!("opencv: {e}")))?;
+        }
         let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
         let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
         Ok(Self {
@@ -42,6 +68,7 @@ impl PerceptionTask {
             target_out: bus.publisher().map_err(err)?,
             pending: VecDeque::with_capacity(MAX_PENDING),
             target: Target::default(),
+            pipeline,
             frames_used: 0,
             frames_dropped: 0,
             _bus: bus,
@@ -52,6 +79,11 @@ impl PerceptionTask {
     /// more in flight than can be held).
     pub fn frame_counts(&self) -> (u64, u64) {
         (self.frames_used, self.frames_dropped)
+    }
+
+    /// The pipeline's counters (blobs, reported, bad/stale frames, window use).
+    pub fn stats(&self) -> PipelineStats {
+        self.pipeline.stats()
     }
 }
 
@@ -78,14 +110,12 @@ impl Task for PerceptionTask {
             ready = self.pending.pop_front();
         }
         let Some(frame) = ready else { return Ok(()) };
-        let header = frame.payload().header;
         self.frames_used += 1;
         self.target.seq += 1;
-        self.target.frame_seq = header.seq;
-        self.target.capture_ns = header.capture_ns;
-        self.target.detected = 0;
-        self.target.confidence = 0.0;
-        self.target.position = [0.0; 3];
+        // In place: the detector reads the sample's shared memory.
+        self.pipeline
+            .fill_target(frame.payload(), ctx.now_ns, &mut self.target);
+        drop(frame);
         self.target.publish_ns = ctx.clock_ns();
         self.target_out.publish(&self.target).map_err(err)
     }
