@@ -1,0 +1,151 @@
+//! The policy task on the bus.
+
+use doggy_bus::{Bus, Publisher, Subscriber, Trace, Traced};
+use doggy_contract::{Command, JointTargets, LowState, Target, NUM_JOINTS};
+use doggy_sched::{Task, TaskError, TickContext};
+use doggy_stand::stand_targets;
+
+use crate::{Inputs, Policy, PolicySpec};
+
+/// Which controller produces the targets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    /// doggy-stand's ramp and hold.
+    Stand,
+    /// The learned policy.
+    Learned,
+}
+
+/// The learned-policy task: newest `LowState`, `Target` and `Command` in, `JointTargets`
+/// out, once per release (the spec's `period_s`). With `[stand]` in the spec it first runs
+/// doggy-stand's ramp for `stand.config.ramp_s` and holds for `stand.hold_s`, then resets the
+/// policy and hands over.
+pub struct PolicyTask {
+    policy: Policy,
+    state_in: Subscriber<LowState>,
+    target_in: Subscriber<Target>,
+    command_in: Subscriber<Command>,
+    targets_out: Publisher<JointTargets>,
+    state: LowState,
+    target: Target,
+    have_target: bool,
+    command: Command,
+    have_state: bool,
+    start_pose: [f32; NUM_JOINTS],
+    start_ns: u64,
+    phase: Phase,
+    stand_targets: JointTargets,
+    seq: u64,
+    _bus: Bus,
+}
+
+impl PolicyTask {
+    /// Load the spec's model (shapes checked) and open the ports on `instance`.
+    pub fn new(instance: &str, spec: &PolicySpec) -> Result<Self, TaskError> {
+        let policy = Policy::new(spec).map_err(|e| TaskError::new(e.to_string()))?;
+        Self::with_policy(instance, policy)
+    }
+
+    /// Open the ports on `instance` for an already loaded policy.
+    pub fn with_policy(instance: &str, policy: Policy) -> Result<Self, TaskError> {
+        let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
+        let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
+        let mut stand_targets = JointTargets::default();
+        if let Some(stand) = &policy.spec().stand {
+            stand_targets.kp = [stand.config.kp; NUM_JOINTS];
+            stand_targets.kd = [stand.config.kd; NUM_JOINTS];
+        }
+        let phase = if policy.spec().stand.is_some() {
+            Phase::Stand
+        } else {
+            Phase::Learned
+        };
+        Ok(Self {
+            policy,
+            state_in: bus.subscriber().map_err(err)?,
+            target_in: bus.subscriber().map_err(err)?,
+            command_in: bus.subscriber().map_err(err)?,
+            targets_out: bus.publisher().map_err(err)?,
+            state: LowState::default(),
+            target: Target::default(),
+            have_target: false,
+            command: Command::default(),
+            have_state: false,
+            start_pose: [0.0; NUM_JOINTS],
+            start_ns: 0,
+            phase,
+            stand_targets,
+            seq: 0,
+            _bus: bus,
+        })
+    }
+
+    /// The policy (counters, last observation, spec).
+    pub fn policy(&self) -> &Policy {
+        &self.policy
+    }
+
+    /// Reset the policy's recurrent state, histories and fault latch on the next tick's input.
+    pub fn reset(&mut self) {
+        self.policy.reset();
+    }
+
+    /// True once the learned policy produces the targets.
+    pub fn is_learned(&self) -> bool {
+        self.phase == Phase::Learned
+    }
+}
+
+impl Task for PolicyTask {
+    fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
+        let e = |e: doggy_bus::BusError| TaskError::new(e.to_string());
+        if self.state_in.latest_into(&mut self.state).map_err(e)? && !self.have_state {
+            self.have_state = true;
+            self.start_pose = self.state.q;
+            self.start_ns = ctx.now_ns;
+        }
+        if self.target_in.latest_into(&mut self.target).map_err(e)? {
+            self.have_target = true;
+        }
+        self.command_in.latest_into(&mut self.command).map_err(e)?;
+        if !self.have_state {
+            return Ok(()); // no robot yet: the PD loop damps until targets arrive
+        }
+        self.seq += 1;
+        if self.phase == Phase::Stand {
+            let stand = self.policy.spec().stand.as_ref().expect("stand phase");
+            let elapsed_s = (ctx.now_ns - self.start_ns) as f32 * 1e-9;
+            if elapsed_s < stand.config.ramp_s + stand.hold_s {
+                let t = &mut self.stand_targets;
+                t.q = stand_targets(&stand.config, &self.start_pose, elapsed_s);
+                t.seq = self.seq;
+                t.stamp_ns = ctx.now_ns;
+                t.state_seq = self.state.seq;
+                t.state_stamp_ns = self.state.stamp_ns;
+                return self.targets_out.publish(t).map_err(e);
+            }
+            self.phase = Phase::Learned;
+            self.policy.reset();
+        }
+        let inputs = Inputs {
+            state: &self.state,
+            target: self.have_target.then_some(&self.target),
+            command: &self.command,
+            now_ns: ctx.now_ns,
+        };
+        self.policy.step(&inputs);
+        let mut targets = *self.policy.targets();
+        targets.seq = self.seq;
+        targets.stamp_ns = ctx.now_ns;
+        self.targets_out.publish(&targets).map_err(e)
+    }
+}
+
+impl Traced for PolicyTask {
+    fn traces(&self) -> Vec<(String, Trace)> {
+        vec![(
+            self.targets_out.topic().to_string(),
+            self.targets_out.trace(),
+        )]
+    }
+}
