@@ -85,8 +85,10 @@ fn lockstep_is_fast_and_bit_identical_per_seed_and_config() {
     assert!(wall < 6.0, "lockstep took {wall} s");
 }
 
+/// The full stack (camera rendering included) in real time for a minute: the spine's rate
+/// and report checks, and the backend's "stands for 60 s with a Go2 posture".
 #[test]
-fn realtime_run_keeps_the_rates_and_the_robot_stands() {
+fn realtime_run_keeps_the_rates_and_the_robot_stands_for_a_minute() {
     let dir = tempfile::tempdir().unwrap();
     let inst = instance("rt");
     let out = run(&[
@@ -94,7 +96,7 @@ fn realtime_run_keeps_the_rates_and_the_robot_stands() {
         "--backend",
         "mujoco",
         "--duration",
-        "10",
+        "60",
         "--instance",
         &inst,
         "--report",
@@ -132,8 +134,16 @@ fn realtime_run_keeps_the_rates_and_the_robot_stands() {
     assert_eq!(r["robot"]["fell"], false);
     let min_height = r["robot"]["base_height_min_m"].as_f64().unwrap();
     assert!(
-        min_height > 0.15,
-        "base height after the ramp fell to {min_height}"
+        (0.27..=0.32).contains(&min_height),
+        "base height after the ramp: {min_height}"
+    );
+    assert!(r["robot"]["pitch_max_deg"].as_f64().unwrap() < 10.0);
+    // Rendering ran on its own thread. On llvmpipe a frame takes 15–40 ms of a 33 ms period,
+    // so under load it skips releases (counted); it must still deliver most frames.
+    let camera = r["tasks"]["camera"]["ticks"].as_u64().unwrap();
+    assert!(
+        camera > 60 * 15,
+        "camera rendered only {camera} frames in 60 s"
     );
 }
 
