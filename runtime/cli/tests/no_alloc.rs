@@ -1,58 +1,11 @@
 //! The hot loops allocate nothing after warm-up: PD ticks (state read, publish, PD law,
 //! physics step) and policy ticks (subscribe, ramp, publish), counted by a global allocator.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
+use doggy_alloc_count::{counted, CountingAllocator};
 use doggy_sched::{Mode, Task, TickContext};
 
-struct Counting;
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static COUNT: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    // `try_with`: the allocator can run while thread-locals are being torn down.
-    let _ = COUNTING.try_with(|on| {
-        if on.get() {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        }
-    });
-}
-
-// SAFETY: forwards to the system allocator; the bookkeeping touches only const-initialised
-// thread-locals, which never allocate.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        note();
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
 #[global_allocator]
-static ALLOCATOR: Counting = Counting;
-
-fn counted<R>(f: impl FnOnce() -> R) -> (R, u64) {
-    COUNT.with(|c| c.set(0));
-    COUNTING.with(|on| on.set(true));
-    let r = f();
-    COUNTING.with(|on| on.set(false));
-    (r, COUNT.with(|c| c.get()))
-}
+static ALLOCATOR: CountingAllocator = CountingAllocator;
 
 #[test]
 fn pd_and_policy_ticks_allocate_nothing_after_warm_up() {
@@ -96,12 +49,4 @@ fn pd_and_policy_ticks_allocate_nothing_after_warm_up() {
     // The loop really ran: the robot is held up by the policy's targets.
     let torque: f32 = pd.last_torque().iter().map(|t| t.abs()).sum();
     assert!(torque > 1.0, "standing needs torque, got {torque}");
-}
-
-#[test]
-fn the_counter_sees_allocations() {
-    // Guard against a counter that never counts.
-    let (v, n) = counted(|| vec![1u8; 1024]);
-    assert_eq!(v.len(), 1024);
-    assert!(n >= 1);
 }
