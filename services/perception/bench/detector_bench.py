@@ -3,7 +3,8 @@
 
 Usage: detector_bench.py DIR [--iters N]
 
-DIR holds bgr.npy (N, 480, 640, 3) uint8 and depth.npy (N, 480, 640) uint16 (mm), as
+DIR holds bgr.npy (N, 480, 640, 3) uint8, depth.npy (N, 480, 640) uint16 (mm) and
+optionally windows.npy (N, 4) int32 (x, y, width, height searched per frame), as
 written by `cargo run --release -p doggy-perception --example detector_bench`, which runs
 this script and prints the Rust/Python ratio. The steps match
 doggy_perception::detector::Detector::detect on the whole frame: BGR->HSV, inRange with the
@@ -29,7 +30,12 @@ MAX_CONTOURS = 256
 DEPTH_LO, DEPTH_HI = 100, 8000  # mm
 
 
-def detect(bgr, depth):
+def detect(bgr, depth, win=None):
+    if win is not None:
+        # The same window the Rust pipeline searched: numpy views, no copy.
+        wx, wy, ww, wh = (int(v) for v in win)
+        bgr = bgr[wy:wy + wh, wx:wx + ww]
+        depth = depth[wy:wy + wh, wx:wx + ww]
     hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
     mask = cv2.inRange(hsv, LO, HI)
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
@@ -73,24 +79,29 @@ def main():
     bgr = np.load(os.path.join(a.dir, "bgr.npy"))
     depth = np.load(os.path.join(a.dir, "depth.npy"))
     n = bgr.shape[0]
-    for i in range(min(5, n)):
-        detect(bgr[i], depth[i])
-    times = []
-    found = 0
-    for _ in range(a.iters):
-        for i in range(n):
-            f, d = bgr[i], depth[i]
-            t = time.perf_counter_ns()
-            r = detect(f, d)
-            times.append((time.perf_counter_ns() - t) / 1e6)
-            found += r is not None
-    times.sort()
-    p = lambda q: times[round((len(times) - 1) * q)]
-    print(
-        f"python opencv {cv2.__version__}, full frame: p50 {p(0.5):.3f} ms  "
-        f"p99 {p(0.99):.3f} ms  max {times[-1]:.3f} ms  ({found}/{len(times)} detected)"
-    )
-    print(f"RESULT p50_ms={p(0.5):.4f} p99_ms={p(0.99):.4f} frames={len(times)}")
+    wpath = os.path.join(a.dir, "windows.npy")
+    windows = np.load(wpath) if os.path.exists(wpath) else None
+    modes = [("full", None)] + ([("window", windows)] if windows is not None else [])
+    for mode, wins in modes:
+        for i in range(min(5, n)):
+            detect(bgr[i], depth[i])
+        times = []
+        found = 0
+        for _ in range(a.iters):
+            for i in range(n):
+                f, d = bgr[i], depth[i]
+                w = None if wins is None else wins[i]
+                t = time.perf_counter_ns()
+                r = detect(f, d, w)
+                times.append((time.perf_counter_ns() - t) / 1e6)
+                found += r is not None
+        times.sort()
+        p = lambda q: times[round((len(times) - 1) * q)]
+        print(
+            f"python opencv {cv2.__version__}, {mode:6}: p50 {p(0.5):.3f} ms  "
+            f"p99 {p(0.99):.3f} ms  max {times[-1]:.3f} ms  ({found}/{len(times)} detected)"
+        )
+        print(f"RESULT {mode} p50_ms={p(0.5):.4f} p99_ms={p(0.99):.4f} frames={len(times)}")
 
 
 if __name__ == "__main__":

@@ -6,10 +6,12 @@
 //! ```
 //!
 //! Frames are rendered by the MuJoCo backend's camera (a ball swinging 1–1.6 m in front of
-//! the mouth; `--synthetic` paints them instead), timed through [`Detector::detect`] on the
-//! whole frame (what the Python script does too) and through the [`Pipeline`] with its
-//! search window, then written to DIR as `bgr.npy` / `depth.npy` and handed to
-//! `services/perception/bench/detector_bench.py`, whose p50/p99 are compared.
+//! the mouth; `--synthetic` paints them instead). Timed: the [`Pipeline`] as the task runs
+//! it (search window around the track, filter, transform), then [`Detector::detect`] alone
+//! on the whole frame and on the windows the pipeline used. The frames and windows are
+//! written to DIR (`bgr.npy`, `depth.npy`, `windows.npy`) and handed to
+//! `services/perception/bench/detector_bench.py`, which does the same detector steps in
+//! Python OpenCV (full frame and windows); the Rust/Python ratios are printed.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -17,7 +19,7 @@ use std::time::Instant;
 
 use doggy_contract::{CameraFrame, GroundTruth, CAMERA_HEIGHT, CAMERA_WIDTH};
 use doggy_hal::{CameraHal, RobotHal};
-use doggy_perception::detector::Detector;
+use doggy_perception::detector::{Detector, PixelRect};
 use doggy_perception::{PerceptionConfig, Pipeline};
 
 struct Args {
@@ -165,7 +167,7 @@ fn write_npy(path: &Path, descr: &str, shape: &[usize], bytes: &[&[u8]]) -> std:
     f.flush()
 }
 
-fn dump(dir: &Path, frames: &[Box<CameraFrame>]) -> std::io::Result<()> {
+fn dump(dir: &Path, frames: &[Box<CameraFrame>], windows: &[[i32; 4]]) -> std::io::Result<()> {
     std::fs::create_dir_all(dir)?;
     let n = frames.len();
     let bgr: Vec<&[u8]> = frames.iter().map(|f| &f.bgr[..]).collect();
@@ -185,6 +187,11 @@ fn dump(dir: &Path, frames: &[Box<CameraFrame>]) -> std::io::Result<()> {
         &[n, CAMERA_HEIGHT, CAMERA_WIDTH],
         &depth,
     )?;
+    let win: Vec<&[u8]> = windows
+        .iter()
+        .map(|w| -> &[u8] { bytemuck::cast_slice(&w[..]) })
+        .collect();
+    write_npy(&dir.join("windows.npy"), "<i4", &[windows.len(), 4], &win)?;
     Ok(())
 }
 
@@ -220,47 +227,34 @@ fn main() {
         cfg.opencv_threads
     );
 
-    // 1. The detector on the whole frame: the same steps as the Python script.
-    let mut det = Detector::new(&cfg).expect("detector");
-    let mut times = Vec::with_capacity(frames.len() * args.iters);
-    let mut found = 0usize;
-    for f in frames.iter().take(5) {
-        let _ = det.detect(f, None);
-    }
-    for _ in 0..args.iters {
-        for f in &frames {
-            let t = Instant::now();
-            let blob = det.detect(f, None).expect("detect");
-            times.push(t.elapsed().as_secs_f64() * 1e3);
-            found += usize::from(blob.is_some());
-        }
-    }
-    times.sort_by(f64::total_cmp);
-    let (rust_p50, rust_p99) = (percentile(&times, 0.5), percentile(&times, 0.99));
-    println!(
-        "rust detector, full frame:    p50 {rust_p50:.3} ms  p99 {rust_p99:.3} ms  max {:.3} ms  ({}/{} detected)",
-        times[times.len() - 1],
-        found,
-        times.len()
-    );
-
-    // 2. The pipeline as the task runs it: search window around the track, filter, transform.
+    // 1. The pipeline as the task runs it: search window around the track, filter,
+    //    transform. Its windows are kept for the like-for-like windowed comparison.
     let mut times = Vec::with_capacity(frames.len() * args.iters);
     let mut reported = 0usize;
     let mut stats = None;
-    for _ in 0..args.iters {
+    let mut windows: Vec<[i32; 4]> = Vec::with_capacity(frames.len());
+    for iter in 0..args.iters {
         let mut p = Pipeline::new(&cfg).expect("pipeline");
         for f in &frames {
             let t = Instant::now();
             let out = p.process(f, f.header.capture_ns);
             times.push(t.elapsed().as_secs_f64() * 1e3);
             reported += usize::from(out.detected());
+            if iter == 0 {
+                let w = out.blob.map(|b| b.window).unwrap_or(PixelRect {
+                    x: 0,
+                    y: 0,
+                    width: f.header.width as i32,
+                    height: f.header.height as i32,
+                });
+                windows.push([w.x, w.y, w.width, w.height]);
+            }
         }
         stats = Some(p.stats());
     }
     times.sort_by(f64::total_cmp);
     println!(
-        "rust pipeline, search window: p50 {:.3} ms  p99 {:.3} ms  max {:.3} ms  ({}/{} reported; {:?})",
+        "rust pipeline (task path):    p50 {:.3} ms  p99 {:.3} ms  max {:.3} ms  ({}/{} reported; {:?})",
         percentile(&times, 0.5),
         percentile(&times, 0.99),
         times[times.len() - 1],
@@ -269,9 +263,44 @@ fn main() {
         stats
     );
 
-    // 3. Python OpenCV on the same frames.
+    // 2. The detector alone, on the whole frame and on the pipeline's windows: the same
+    //    steps as the Python script.
+    let mut det = Detector::new(&cfg).expect("detector");
+    let mut rust = Vec::new();
+    for (name, windowed) in [("full frame", false), ("window", true)] {
+        for f in frames.iter().take(5) {
+            let _ = det.detect(f, None);
+        }
+        let mut times = Vec::with_capacity(frames.len() * args.iters);
+        let mut found = 0usize;
+        for _ in 0..args.iters {
+            for (f, w) in frames.iter().zip(&windows) {
+                let win = windowed.then_some(PixelRect {
+                    x: w[0],
+                    y: w[1],
+                    width: w[2],
+                    height: w[3],
+                });
+                let t = Instant::now();
+                let blob = det.detect(f, win).expect("detect");
+                times.push(t.elapsed().as_secs_f64() * 1e3);
+                found += usize::from(blob.is_some());
+            }
+        }
+        times.sort_by(f64::total_cmp);
+        let (p50, p99) = (percentile(&times, 0.5), percentile(&times, 0.99));
+        println!(
+            "rust detector, {name:10}:    p50 {p50:.3} ms  p99 {p99:.3} ms  max {:.3} ms  ({}/{} detected)",
+            times[times.len() - 1],
+            found,
+            times.len()
+        );
+        rust.push((name, p50, p99));
+    }
+
+    // 3. Python OpenCV on the same frames and windows.
     let Some(python) = args.python else { return };
-    if let Err(e) = dump(&args.dump, &frames) {
+    if let Err(e) = dump(&args.dump, &frames, &windows) {
         eprintln!("could not write frames to {}: {e}", args.dump.display());
         return;
     }
@@ -299,17 +328,29 @@ fn main() {
     };
     let text = String::from_utf8_lossy(&out.stdout);
     print!("{text}");
-    let field = |name: &str| -> Option<f64> {
-        let line = text.lines().find(|l| l.starts_with("RESULT"))?;
+    let field = |mode: &str, name: &str| -> Option<f64> {
+        let line = text
+            .lines()
+            .find(|l| l.starts_with("RESULT") && l.split_whitespace().nth(1) == Some(mode))?;
         line.split_whitespace()
             .find_map(|kv| kv.strip_prefix(name)?.strip_prefix('=')?.parse().ok())
     };
-    match (field("p50_ms"), field("p99_ms")) {
-        (Some(p50), Some(p99)) => println!(
-            "ratio rust/python: p50 {:.2}x  p99 {:.2}x",
-            rust_p50 / p50,
-            rust_p99 / p99
-        ),
-        _ => eprintln!("no RESULT line from the python benchmark"),
+    let py_full = field("full", "p50_ms");
+    for &(name, p50, p99) in &rust {
+        let mode = if name == "window" { "window" } else { "full" };
+        match (field(mode, "p50_ms"), field(mode, "p99_ms")) {
+            (Some(pp50), Some(pp99)) => println!(
+                "ratio rust/python, {name:10}: p50 {:.2}x  p99 {:.2}x",
+                p50 / pp50,
+                p99 / pp99
+            ),
+            _ => eprintln!("no RESULT {mode} line from the python benchmark"),
+        }
+    }
+    if let Some(pf) = py_full {
+        println!(
+            "ratio rust window / python full frame: p50 {:.2}x",
+            rust.last().map_or(f64::NAN, |r| r.1) / pf
+        );
     }
 }
