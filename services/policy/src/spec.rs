@@ -96,12 +96,14 @@ impl PerJoint {
                 for name in order {
                     match m.get(name) {
                         Some(x) => v.push(*x),
-                        None => return Err(PolicyError::spec(
-                            field,
-                            format!(
+                        None => {
+                            return Err(PolicyError::spec(
+                                field,
+                                format!(
                                 "joint `{name}` is missing; name every joint or give one number"
                             ),
-                        )),
+                            ))
+                        }
                     }
                 }
                 v

@@ -36,8 +36,8 @@ kp = 20.0
 kd = 0.5
 {head}
 [joint_limits]
-lower = -10.0
-upper = 10.0
+lower = -100.0
+upper = 100.0
 
 [model]
 path = "{}"
