@@ -1,0 +1,147 @@
+//! Policy step time of the GRU-256 backbone in tract, and of the same ONNX file in
+//! onnxruntime from Python in the same run (if `python3 -c "import onnxruntime"` works),
+//! with their ratio. Also counts heap allocations per step.
+//!
+//! ```text
+//! cargo run --release -p doggy-policy --example bench_gru [-- SPEC [STEPS]]
+//! ```
+//! Needs for the comparison: `pip install onnxruntime numpy`.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
+
+use doggy_contract::{Command, CommandMode, LowState, Target};
+use doggy_policy::{Inputs, Policy};
+
+struct Counting;
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+
+// SAFETY: forwards to the system allocator; the counter is a plain atomic.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+fn main() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let mut args = std::env::args().skip(1);
+    let spec_path = args
+        .next()
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root.join("policies/doggybot_gru.toml"));
+    let steps: usize = args.next().and_then(|s| s.parse().ok()).unwrap_or(5000);
+    let mut policy = match Policy::load(&spec_path) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("{e}");
+            std::process::exit(1);
+        }
+    };
+    let model_path = policy.spec().model_path();
+    let mut state = LowState::default();
+    state.q = [0.1, 0.8, -1.5, -0.1, 0.8, -1.5, 0.1, 1.0, -1.5, -0.1, 1.0, -1.5];
+    let mut target = Target::default();
+    target.detected = 1;
+    target.position = [0.6, 0.1, -0.1];
+    let mut command = Command::default();
+    command.mode = CommandMode::Walk as u8;
+    command.vx = 0.5;
+    let mut times = Vec::with_capacity(steps);
+    let mut allocs = 0;
+    for k in 0..steps + 200 {
+        state.imu.gyro = [(k as f32 * 0.1).sin() * 0.3, 0.0, 0.1];
+        target.seq = k as u64 / 2 + 1;
+        let inputs = Inputs {
+            state: &state,
+            target: Some(&target),
+            command: &command,
+            now_ns: 0,
+        };
+        let a0 = ALLOCS.load(Ordering::Relaxed);
+        let t = Instant::now();
+        let out = policy.step(&inputs);
+        let dt = t.elapsed().as_secs_f64() * 1e6;
+        let a1 = ALLOCS.load(Ordering::Relaxed);
+        assert!(out.ok, "non-finite output at step {k}");
+        if k >= 200 {
+            times.push(dt);
+            allocs += a1 - a0;
+        }
+    }
+    times.sort_by(|a, b| a.total_cmp(b));
+    let (p50, p99) = (percentile(&times, 0.5), percentile(&times, 0.99));
+    println!(
+        "tract       {}: p50 {:.1} µs  p99 {:.1} µs  ({} steps, {:.1} heap allocations per step, build: {})",
+        policy.spec().name,
+        p50,
+        p99,
+        steps,
+        allocs as f64 / steps as f64,
+        if cfg!(debug_assertions) { "debug" } else { "release" }
+    );
+    let script = root.join("policies/bench_onnxruntime.py");
+    let out = std::process::Command::new("python3")
+        .arg(&script)
+        .arg(&model_path)
+        .arg(steps.to_string())
+        .output();
+    let line = match out {
+        Ok(o) if o.status.success() => String::from_utf8_lossy(&o.stdout).trim().to_string(),
+        Ok(o) => {
+            println!(
+                "onnxruntime: not measured ({})",
+                String::from_utf8_lossy(&o.stderr)
+                    .lines()
+                    .last()
+                    .unwrap_or("python failed")
+            );
+            return;
+        }
+        Err(e) => {
+            println!("onnxruntime: not measured (python3: {e})");
+            return;
+        }
+    };
+    let field = |name: &str| -> Option<f64> {
+        let rest = &line[line.find(&format!("\"{name}\":"))? + name.len() + 3..];
+        rest.trim_start()
+            .split([',', '}'])
+            .next()?
+            .trim()
+            .parse()
+            .ok()
+    };
+    match (field("p50_us"), field("p99_us")) {
+        (Some(o50), Some(o99)) => {
+            println!("onnxruntime {}: p50 {o50:.1} µs  p99 {o99:.1} µs  (Python, 1 thread)", policy.spec().name);
+            println!(
+                "ratio tract/onnxruntime: p50 {:.2}×  p99 {:.2}×  (goal ≤ 0.4×)",
+                p50 / o50,
+                p99 / o99
+            );
+        }
+        _ => println!("onnxruntime: could not parse `{line}`"),
+    }
+}
