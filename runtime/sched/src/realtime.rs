@@ -148,7 +148,16 @@ pub fn run(
             .map_err(|e| RunError::Spawn(name.clone(), e))?;
         handles.push((name, Some(handle)));
     }
+    // Wait for every task to be built. A thread that died while building (a panicking
+    // factory) never reports ready: notice it instead of waiting forever.
     while shared.ready.load(Ordering::SeqCst) < n {
+        if let Some((name, _)) = handles
+            .iter()
+            .find(|(_, h)| h.as_ref().is_some_and(|h| h.is_finished()))
+        {
+            shared.fail(RunError::Panicked(name.clone()));
+            break;
+        }
         thread::sleep(Duration::from_millis(1));
     }
     let start_ns = monotonic_ns() + START_DELAY_NS;
@@ -230,12 +239,17 @@ fn task_thread(
         if s != 0 {
             break s;
         }
+        if stop.is_raised() {
+            return stats;
+        }
         thread::sleep(Duration::from_micros(200));
     };
     let releases = limit.releases(spec.phase_ns, spec.period_ns);
     let mut k = 0u64;
     let mut prev_start = None;
-    while releases.is_none_or(|n| k < n) && !stop.is_raised() && !shared.run_stop.is_raised() {
+    // Only this task's own flag stops it early: the main thread raises them lowest priority
+    // first, so a failing task or an operator stop still shuts down in order.
+    while releases.is_none_or(|n| k < n) && !stop.is_raised() {
         let release_ns = start_ns + spec.release_ns(k);
         sleep_until_ns(release_ns);
         let now_ns = monotonic_ns();
@@ -388,5 +402,82 @@ mod tests {
             vec![("t".into(), Box::new(|| Err(TaskError::new("no robot"))))];
         let err = run(&s, f, RunLimit::duration_s(1.0), &StopFlag::new()).unwrap_err();
         assert_eq!(err.to_string(), "task `t` failed to start: no robot");
+    }
+
+    #[test]
+    fn a_panicking_factory_is_reported_not_waited_for() {
+        let s = Schedule::new(vec![
+            TaskSpec::new("ok", 100.0).priority(20).core(0),
+            TaskSpec::new("bad", 100.0)
+                .priority(10)
+                .core(0)
+                .phase_us(1000),
+        ])
+        .unwrap();
+        let f: Vec<(String, TaskFactory)> = vec![
+            (
+                "ok".into(),
+                Box::new(|| {
+                    Ok(Box::new(Sleepy {
+                        busy_ns: 0,
+                        every: 0,
+                    }) as Box<dyn Task>)
+                }),
+            ),
+            ("bad".into(), Box::new(|| panic!("factory bug"))),
+        ];
+        let err = run(&s, f, RunLimit::until_stopped(), &StopFlag::new()).unwrap_err();
+        assert_eq!(err.to_string(), "task `bad` panicked");
+    }
+
+    #[test]
+    fn a_failing_task_stops_the_others_lowest_priority_first() {
+        use std::sync::{Arc, Mutex};
+        struct Rec(&'static str, Option<u64>, Arc<Mutex<Vec<&'static str>>>);
+        impl Task for Rec {
+            fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
+                if self.1 == Some(ctx.tick) {
+                    return Err(TaskError::new("sensor lost"));
+                }
+                Ok(())
+            }
+            fn finish(&mut self) -> Result<(), TaskError> {
+                self.2.lock().unwrap().push(self.0);
+                Ok(())
+            }
+        }
+        let order = Arc::new(Mutex::new(Vec::new()));
+        let mk = |name: &'static str, fail: Option<u64>| -> (String, TaskFactory) {
+            let order = order.clone();
+            (
+                name.into(),
+                Box::new(move || Ok(Box::new(Rec(name, fail, order)) as Box<dyn Task>)),
+            )
+        };
+        let s = Schedule::new(vec![
+            TaskSpec::new("pd", 200.0).priority(80).core(0),
+            TaskSpec::new("policy", 50.0)
+                .priority(70)
+                .core(0)
+                .phase_us(500),
+            TaskSpec::new("perception", 30.0)
+                .priority(60)
+                .core(0)
+                .phase_us(1500),
+        ])
+        .unwrap();
+        let f = vec![
+            mk("pd", None),
+            mk("policy", Some(5)),
+            mk("perception", None),
+        ];
+        let err = run(&s, f, RunLimit::until_stopped(), &StopFlag::new()).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "task `policy` failed at tick 5: sensor lost"
+        );
+        let order = order.lock().unwrap().clone();
+        // The failing task ends first by itself; the rest stop lowest priority first.
+        assert_eq!(order, ["policy", "perception", "pd"]);
     }
 }
