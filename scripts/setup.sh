@@ -6,7 +6,8 @@ set -euo pipefail
 packages=(
   libmujoco-dev                              # MuJoCo 2.2.2 (physics, offscreen rendering)
   libegl-dev libegl-mesa0 libgl1-mesa-dri libgl-dev   # headless EGL + llvmpipe
-  clang libclang-dev                         # C toolchain bits some -sys crates want
+  libopencv-dev                              # OpenCV 4.6 for the ball detector
+  clang libclang-dev                         # the opencv crate's binding generator
   rt-tests                                   # cyclictest: the machine's jitter floor
   ffmpeg                                     # --record-video and its tests
 )
