@@ -61,7 +61,9 @@ fn main() {
     };
     let model_path = policy.spec().model_path();
     let mut state = LowState::default();
-    state.q = [0.1, 0.8, -1.5, -0.1, 0.8, -1.5, 0.1, 1.0, -1.5, -0.1, 1.0, -1.5];
+    state.q = [
+        0.1, 0.8, -1.5, -0.1, 0.8, -1.5, 0.1, 1.0, -1.5, -0.1, 1.0, -1.5,
+    ];
     let mut target = Target::default();
     target.detected = 1;
     target.position = [0.6, 0.1, -0.1];
@@ -135,7 +137,10 @@ fn main() {
     };
     match (field("p50_us"), field("p99_us")) {
         (Some(o50), Some(o99)) => {
-            println!("onnxruntime {}: p50 {o50:.1} µs  p99 {o99:.1} µs  (Python, 1 thread)", policy.spec().name);
+            println!(
+                "onnxruntime {}: p50 {o50:.1} µs  p99 {o99:.1} µs  (Python, 1 thread)",
+                policy.spec().name
+            );
             println!(
                 "ratio tract/onnxruntime: p50 {:.2}×  p99 {:.2}×  (goal ≤ 0.4×)",
                 p50 / o50,

@@ -490,6 +490,11 @@ impl PolicySpec {
         Ok(spec)
     }
 
+    /// The policy period, ns (what the task must be scheduled at).
+    pub fn period_ns(&self) -> u64 {
+        (self.period_s * 1e9).round() as u64
+    }
+
     /// The ONNX file's path.
     pub fn model_path(&self) -> PathBuf {
         self.base_dir.join(&self.model.path)

@@ -99,6 +99,18 @@ impl PolicyTask {
 impl Task for PolicyTask {
     fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
         let e = |e: doggy_bus::BusError| TaskError::new(e.to_string());
+        if ctx.tick == 0 {
+            // Histories, decays and gains are tuned for one rate: refuse another.
+            let want = self.policy.spec().period_ns();
+            if ctx.period_ns.abs_diff(want) * 100 > want {
+                return Err(TaskError::new(format!(
+                    "policy `{}` is specified for a {} ms period (period_s) but is scheduled every {} ms",
+                    self.policy.spec().name,
+                    want as f64 * 1e-6,
+                    ctx.period_ns as f64 * 1e-6
+                )));
+            }
+        }
         if self.state_in.latest_into(&mut self.state).map_err(e)? && !self.have_state {
             self.have_state = true;
             self.start_pose = self.state.q;

@@ -76,3 +76,20 @@ fn ramps_holds_hands_over_and_stamps_targets_with_their_inputs() {
     assert_eq!(traces[0].0, "joint_targets");
     assert_eq!(traces[0].1.sent, 20);
 }
+
+#[test]
+fn refuses_a_schedule_other_than_the_spec_period() {
+    let instance = format!("policytest-period-{}", std::process::id());
+    let spec = PolicySpec::load(shipped("doggybot_mlp.toml")).unwrap();
+    assert_eq!(spec.period_ns(), 20_000_000);
+    let mut task = PolicyTask::new(&instance, &spec).unwrap();
+    let ctx = TickContext {
+        tick: 0,
+        release_ns: 0,
+        now_ns: 0,
+        period_ns: 2_000_000,
+        mode: Mode::Lockstep,
+    };
+    let e = task.tick(&ctx).err().expect("a 500 Hz schedule is refused");
+    assert!(e.to_string().contains("20 ms"), "{e}");
+}
