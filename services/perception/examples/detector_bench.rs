@@ -2,7 +2,7 @@
 //!
 //! ```text
 //! cargo run --release -p doggy-perception --example detector_bench -- [--frames 60] [--iters 5]
-//!     [--synthetic] [--dump DIR] [--no-python] [--python python3]
+//!     [--rounds 3] [--synthetic] [--dump DIR] [--no-python] [--python python3]
 //! ```
 //!
 //! Frames are rendered by the MuJoCo backend's camera (a ball swinging 1–1.6 m in front of
@@ -25,6 +25,7 @@ use doggy_perception::{PerceptionConfig, Pipeline};
 struct Args {
     frames: usize,
     iters: usize,
+    rounds: usize,
     synthetic: bool,
     dump: PathBuf,
     python: Option<String>,
@@ -34,6 +35,7 @@ fn parse_args() -> Result<Args, String> {
     let mut a = Args {
         frames: 60,
         iters: 5,
+        rounds: 3,
         synthetic: false,
         dump: std::env::temp_dir().join("doggy_detector_bench"),
         python: Some("python3".into()),
@@ -44,6 +46,7 @@ fn parse_args() -> Result<Args, String> {
         match arg.as_str() {
             "--frames" => a.frames = val("--frames")?.parse().map_err(|e| format!("{e}"))?,
             "--iters" => a.iters = val("--iters")?.parse().map_err(|e| format!("{e}"))?,
+            "--rounds" => a.rounds = val("--rounds")?.parse().map_err(|e| format!("{e}"))?,
             "--synthetic" => a.synthetic = true,
             "--dump" => a.dump = val("--dump")?.into(),
             "--no-python" => a.python = None,
@@ -51,8 +54,8 @@ fn parse_args() -> Result<Args, String> {
             other => return Err(format!("unknown argument {other}")),
         }
     }
-    if a.frames == 0 || a.iters == 0 {
-        return Err("--frames and --iters must be > 0".into());
+    if a.frames == 0 || a.iters == 0 || a.rounds == 0 {
+        return Err("--frames, --iters and --rounds must be > 0".into());
     }
     Ok(a)
 }
@@ -263,94 +266,138 @@ fn main() {
         stats
     );
 
-    // 2. The detector alone, on the whole frame and on the pipeline's windows: the same
-    //    steps as the Python script.
-    let mut det = Detector::new(&cfg).expect("detector");
-    let mut rust = Vec::new();
-    for (name, windowed) in [("full frame", false), ("window", true)] {
-        for f in frames.iter().take(5) {
-            let _ = det.detect(f, None);
+    // 2. The detector alone, on the whole frame and on the pipeline's windows, and 3. the
+    //    same steps in Python OpenCV on the same frames and windows; alternated for
+    //    `--rounds` rounds so both see the same machine load (this machine is shared).
+    let python = args.python.clone();
+    if python.is_some() {
+        if let Err(e) = dump(&args.dump, &frames, &windows) {
+            eprintln!("could not write frames to {}: {e}", args.dump.display());
+            return;
         }
-        let mut times = Vec::with_capacity(frames.len() * args.iters);
-        let mut found = 0usize;
-        for _ in 0..args.iters {
-            for (f, w) in frames.iter().zip(&windows) {
-                let win = windowed.then_some(PixelRect {
-                    x: w[0],
-                    y: w[1],
-                    width: w[2],
-                    height: w[3],
-                });
-                let t = Instant::now();
-                let blob = det.detect(f, win).expect("detect");
-                times.push(t.elapsed().as_secs_f64() * 1e3);
-                found += usize::from(blob.is_some());
+    }
+    let mut det = Detector::new(&cfg).expect("detector");
+    // Per round: [full p50, full p99, window p50, window p99] for Rust and for Python.
+    let mut rust_rounds = Vec::new();
+    let mut py_rounds = Vec::new();
+    for round in 1..=args.rounds {
+        println!("round {round}:");
+        let mut r = [0.0; 4];
+        for (m, windowed) in [false, true].into_iter().enumerate() {
+            let times = time_detector(&mut det, &frames, &windows, windowed, args.iters);
+            let (p50, p99) = (percentile(&times, 0.5), percentile(&times, 0.99));
+            println!(
+                "  rust detector, {:6}: p50 {p50:.3} ms  p99 {p99:.3} ms  max {:.3} ms",
+                if windowed { "window" } else { "full" },
+                times[times.len() - 1],
+            );
+            r[2 * m] = p50;
+            r[2 * m + 1] = p99;
+        }
+        rust_rounds.push(r);
+        if let Some(py) = &python {
+            match run_python(py, &args.dump, args.iters) {
+                Ok(p) => py_rounds.push(p),
+                Err(e) => eprintln!("  python benchmark: {e}"),
             }
         }
-        times.sort_by(f64::total_cmp);
-        let (p50, p99) = (percentile(&times, 0.5), percentile(&times, 0.99));
-        println!(
-            "rust detector, {name:10}:    p50 {p50:.3} ms  p99 {p99:.3} ms  max {:.3} ms  ({}/{} detected)",
-            times[times.len() - 1],
-            found,
-            times.len()
-        );
-        rust.push((name, p50, p99));
     }
-
-    // 3. Python OpenCV on the same frames and windows.
-    let Some(python) = args.python else { return };
-    if let Err(e) = dump(&args.dump, &frames, &windows) {
-        eprintln!("could not write frames to {}: {e}", args.dump.display());
+    let med = |rounds: &[[f64; 4]], i: usize| {
+        let mut v: Vec<f64> = rounds.iter().map(|r| r[i]).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    println!("median over {} rounds:", rust_rounds.len());
+    let rust = [0, 1, 2, 3].map(|i| med(&rust_rounds, i));
+    println!(
+        "  rust:   full p50 {:.3} ms  p99 {:.3} ms;  window p50 {:.3} ms  p99 {:.3} ms",
+        rust[0], rust[1], rust[2], rust[3]
+    );
+    if py_rounds.is_empty() {
         return;
     }
+    let py = [0, 1, 2, 3].map(|i| med(&py_rounds, i));
+    println!(
+        "  python: full p50 {:.3} ms  p99 {:.3} ms;  window p50 {:.3} ms  p99 {:.3} ms",
+        py[0], py[1], py[2], py[3]
+    );
+    println!(
+        "ratio rust/python, same steps: full frame p50 {:.2}x p99 {:.2}x; window p50 {:.2}x p99 {:.2}x",
+        rust[0] / py[0],
+        rust[1] / py[1],
+        rust[2] / py[2],
+        rust[3] / py[3]
+    );
+    println!(
+        "ratio rust (task path, search window) / python (paper, full frame): p50 {:.2}x p99 {:.2}x",
+        rust[2] / py[0],
+        rust[3] / py[1]
+    );
+}
+
+fn time_detector(
+    det: &mut Detector,
+    frames: &[Box<CameraFrame>],
+    windows: &[[i32; 4]],
+    windowed: bool,
+    iters: usize,
+) -> Vec<f64> {
+    for f in frames.iter().take(5) {
+        let _ = det.detect(f, None);
+    }
+    let mut times = Vec::with_capacity(frames.len() * iters);
+    for _ in 0..iters {
+        for (f, w) in frames.iter().zip(windows) {
+            let win = windowed.then_some(PixelRect {
+                x: w[0],
+                y: w[1],
+                width: w[2],
+                height: w[3],
+            });
+            let t = Instant::now();
+            let blob = det.detect(f, win).expect("detect");
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+            assert!(blob.is_some(), "the detector lost the ball");
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    times
+}
+
+/// Runs the Python script; its [full p50, full p99, window p50, window p99], ms.
+fn run_python(python: &str, dir: &Path, iters: usize) -> Result<[f64; 4], String> {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("bench/detector_bench.py");
-    let out = std::process::Command::new(&python)
+    let out = std::process::Command::new(python)
         .arg(&script)
-        .arg(&args.dump)
+        .arg(dir)
         .arg("--iters")
-        .arg(args.iters.to_string())
-        .output();
-    let out = match out {
-        Ok(o) if o.status.success() => o,
-        Ok(o) => {
-            eprintln!(
-                "python benchmark failed ({}): {}",
-                o.status,
-                String::from_utf8_lossy(&o.stderr)
-            );
-            return;
-        }
-        Err(e) => {
-            eprintln!("could not run {python}: {e}");
-            return;
-        }
-    };
+        .arg(iters.to_string())
+        .output()
+        .map_err(|e| format!("could not run {python}: {e}"))?;
+    if !out.status.success() {
+        return Err(format!(
+            "failed ({}): {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        ));
+    }
     let text = String::from_utf8_lossy(&out.stdout);
-    print!("{text}");
-    let field = |mode: &str, name: &str| -> Option<f64> {
-        let line = text
-            .lines()
-            .find(|l| l.starts_with("RESULT") && l.split_whitespace().nth(1) == Some(mode))?;
-        line.split_whitespace()
-            .find_map(|kv| kv.strip_prefix(name)?.strip_prefix('=')?.parse().ok())
+    for l in text.lines().filter(|l| !l.starts_with("RESULT")) {
+        println!("  {l}");
+    }
+    let field = |mode: &str, name: &str| -> Result<f64, String> {
+        text.lines()
+            .find(|l| l.starts_with("RESULT") && l.split_whitespace().nth(1) == Some(mode))
+            .and_then(|line| {
+                line.split_whitespace()
+                    .find_map(|kv| kv.strip_prefix(name)?.strip_prefix('=')?.parse().ok())
+            })
+            .ok_or(format!("no RESULT {mode} {name} from the script"))
     };
-    let py_full = field("full", "p50_ms");
-    for &(name, p50, p99) in &rust {
-        let mode = if name == "window" { "window" } else { "full" };
-        match (field(mode, "p50_ms"), field(mode, "p99_ms")) {
-            (Some(pp50), Some(pp99)) => println!(
-                "ratio rust/python, {name:10}: p50 {:.2}x  p99 {:.2}x",
-                p50 / pp50,
-                p99 / pp99
-            ),
-            _ => eprintln!("no RESULT {mode} line from the python benchmark"),
-        }
-    }
-    if let Some(pf) = py_full {
-        println!(
-            "ratio rust window / python full frame: p50 {:.2}x",
-            rust.last().map_or(f64::NAN, |r| r.1) / pf
-        );
-    }
+    Ok([
+        field("full", "p50_ms")?,
+        field("full", "p99_ms")?,
+        field("window", "p50_ms")?,
+        field("window", "p99_ms")?,
+    ])
 }

@@ -250,6 +250,28 @@ mod tests {
     }
 
     #[test]
+    fn the_gate_follows_the_velocity_not_the_last_depth() {
+        // A gate tighter than the per-frame motion: comparing with the last depth would drop
+        // this 3 m/s ball every frame; the constant-velocity prediction keeps it...
+        let cfg = FilterConfig {
+            jump_threshold_m: 0.04,
+            ..FilterConfig::default()
+        };
+        let mut f = Tracker::new(&cfg);
+        let ball = |k: u64| [0.0, 0.0, 2.5 - 0.1 * k as f64];
+        for k in 0..12 {
+            let e = f.update(k * DT, obs(ball(k))).unwrap();
+            assert_eq!(e.kind, EstimateKind::Measured, "frame {k}");
+        }
+        // ...and still rejects a 6 cm jump against the motion.
+        let back = [0.0, 0.0, ball(12)[2] + 0.06];
+        assert_eq!(
+            f.update(12 * DT, obs(back)).unwrap().kind,
+            EstimateKind::DepthFromTrack
+        );
+    }
+
+    #[test]
     fn keeps_a_swinging_ball_that_reverses() {
         // A pendulum swinging in depth: ±0.5 m at 1 Hz (peak 3.1 m/s), direction changes.
         let mut f = Tracker::new(&FilterConfig::default());

@@ -162,3 +162,29 @@ fn a_swinging_ball_is_tracked_frame_by_frame() {
     assert!(p50 < 0.02 && max < 0.04);
     assert!(p.stats().windowed >= 40, "{:?}", p.stats());
 }
+
+#[test]
+fn default_camera_to_gripper_transform_is_the_models() {
+    // The camera's pose as the renderer placed it, expressed in the mouth frame, must be
+    // the default `[perception.camera_to_gripper]`.
+    let mut rig = Rig::new();
+    rig.shoot([1.0, 0.0, 0.0], 1, 1);
+    let (pos, mat) = rig.cam.renderer().camera_pose();
+    let q = rig.truth.base_quat.map(f64::from);
+    let inv = [q[0], -q[1], -q[2], -q[3]];
+    let mouth = rig.sim.mouth_pos();
+    let t = rotate(inv, [0, 1, 2].map(|i| pos[i] - mouth[i]));
+    // MuJoCo camera axes (columns): x right, y up, z back. Optical: x right, y down, z fwd.
+    let col = |j: usize, sign: f64| rotate(inv, [0, 1, 2].map(|i| sign * mat[3 * i + j]));
+    let optical = [col(0, 1.0), col(1, -1.0), col(2, -1.0)];
+    let want = PerceptionConfig::default()
+        .camera_to_gripper
+        .transform()
+        .unwrap();
+    println!("camera in the gripper frame: {t:?}, optical axes {optical:?}");
+    assert!(dist(t, want.translation) < 1e-4, "{t:?}");
+    for (j, axis) in optical.iter().enumerate() {
+        let w = [0, 1, 2].map(|i| want.rotation.0[i][j]);
+        assert!(dist(*axis, w) < 1e-4, "optical axis {j}: {axis:?} vs {w:?}");
+    }
+}
