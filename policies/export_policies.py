@@ -215,6 +215,32 @@ def counter_fixture():
     )
 
 
+def write_reference(model, path, steps=3):
+    """onnxruntime's outputs for seeded observations, state carried: tract must agree."""
+    try:
+        import onnxruntime as ort
+    except ImportError:
+        print("onnxruntime not installed: no reference outputs written")
+        return
+    import json
+
+    sess = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    rng = np.random.default_rng(42)
+    ins = {i.name: [d if isinstance(d, int) else 1 for d in i.shape] for i in sess.get_inputs()}
+    outs = [o.name for o in sess.get_outputs()]
+    state = {n: np.zeros(s, np.float32) for n, s in ins.items() if n != "obs"}
+    record = []
+    for _ in range(steps):
+        obs = (0.5 * rng.standard_normal(ins["obs"])).astype(np.float32)
+        res = dict(zip(outs, sess.run(outs, {"obs": obs, **state})))
+        for n in state:
+            state[n] = res[n.replace("_in", "_out")]
+        record.append({"obs": obs.ravel().tolist(), "actions": res["actions"].ravel().tolist()})
+    with open(path, "w") as f:
+        json.dump({"model": model.graph.name, "steps": record}, f)
+    print(f"{path}: onnxruntime reference, {steps} steps")
+
+
 def main():
     here = os.path.dirname(os.path.abspath(__file__))
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -229,6 +255,7 @@ def main():
         path = os.path.join(args.out, model.graph.name + ".onnx")
         onnx.save(model, path)
         print(f"{path}: {os.path.getsize(path)} bytes")
+        write_reference(model, os.path.join(args.fixtures, model.graph.name + "_reference.json"))
     for model in (
         elementwise_fixture("Identity", "identity12"),
         elementwise_fixture("Sqrt", "sqrt12"),
