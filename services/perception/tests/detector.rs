@@ -264,3 +264,26 @@ fn a_stale_frame_is_not_used() {
     assert!(!p.process(&f, T0 + 400_000_000).detected());
     assert_eq!(p.stats().stale_frames, 1);
 }
+
+#[test]
+fn a_ball_outside_the_predicted_window_is_searched_again_on_the_whole_frame() {
+    // The ball jumps sideways against the track's prediction every frame (0.2 m ≈ 60 px):
+    // the window around the prediction misses it or cuts it, and the full-frame retry must
+    // give exactly the full-frame answer.
+    let mut p = pipeline(&PerceptionConfig::default());
+    let mut full = pipeline(&PerceptionConfig {
+        search_window_px: 0,
+        ..PerceptionConfig::default()
+    });
+    for k in 0..6u64 {
+        let g = [1.0, if k % 2 == 0 { -0.1 } else { 0.1 }, 0.0];
+        let mut f = blank(GREY, 4.0);
+        paint_ball(&mut f, optical(g), BALL_RADIUS, GREEN, 0);
+        f.header.capture_ns = T0 + k * DT;
+        let out = p.process(&f, T0 + k * DT);
+        assert_eq!(out.position, full.process(&f, T0 + k * DT).position);
+        assert!(dist(out.position, g) < 0.02, "frame {k}");
+    }
+    let s = p.stats();
+    assert!(s.windowed == 5 && s.full_frame_retries >= 4, "{s:?}");
+}
