@@ -96,8 +96,8 @@ fn synthetic(
     let mut s = LowState::default();
     s.seq = k as u64 + 1;
     s.stamp_ns = k as u64 * 20_000_000;
-    for c in 0..NUM_JOINTS {
-        s.q[c] = default_q[c] + 0.3 * (t * 6.0 + c as f32).sin() + 0.02 * rng.next();
+    for (c, q0) in default_q.iter().enumerate() {
+        s.q[c] = q0 + 0.3 * (t * 6.0 + c as f32).sin() + 0.02 * rng.next();
         s.dq[c] = 1.8 * (t * 6.0 + c as f32).cos() + 0.5 * rng.next();
     }
     let (roll, pitch) = (0.15 * (t * 1.3).sin(), 0.2 * (t * 0.7).sin());
@@ -120,7 +120,7 @@ fn synthetic(
     target.confidence = target.detected as f32;
     target.position = [0.8 + 0.5 * (t * 0.5).sin(), 0.3 * (t * 0.9).sin(), -0.1];
     let mut command = Command::default();
-    command.mode = if (k / 200) % 2 == 0 {
+    command.mode = if (k / 200).is_multiple_of(2) {
         CommandMode::Walk
     } else {
         CommandMode::Catch

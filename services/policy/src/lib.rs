@@ -12,9 +12,12 @@
 //! - [`check`] is the conformance check behind `doggy-rt check --policy SPEC`.
 //!
 //! ```no_run
-//! let spec = doggy_policy::PolicySpec::load("policies/doggybot_gru.toml").unwrap();
-//! let report = doggy_policy::check(&spec.base_dir.join("doggybot_gru.toml")).unwrap();
+//! // What `doggy-rt check --policy SPEC` prints:
+//! let report = doggy_policy::check("policies/doggybot_gru.toml").unwrap();
 //! println!("{report}");
+//! // What `doggy-rt start --policy SPEC` schedules (at `spec.period_ns()`):
+//! let spec = doggy_policy::PolicySpec::load("policies/doggybot_gru.toml").unwrap();
+//! let task = doggy_policy::PolicyTask::new("my-instance", &spec).unwrap();
 //! ```
 
 mod check;

@@ -397,11 +397,12 @@ fn default_target_age() -> f64 {
 
 /// The Go2's joint ranges (facts §2), used when a spec gives no `[joint_limits]`.
 pub fn go2_joint_range(name: &str) -> (f32, f32) {
+    use std::f32::consts::{FRAC_PI_2, FRAC_PI_3, FRAC_PI_6};
     let front = name.starts_with('F');
     match &name[3..] {
-        "hip" => (-1.0472, 1.0472),
-        "thigh" if front => (-1.5708, 3.4907),
-        "thigh" => (-0.5236, 4.5379),
+        "hip" => (-FRAC_PI_3, FRAC_PI_3),
+        "thigh" if front => (-FRAC_PI_2, 3.4907),
+        "thigh" => (-FRAC_PI_6, 4.5379),
         _ => (-2.7227, -0.8378),
     }
 }
@@ -575,11 +576,11 @@ impl PolicySpec {
             ("action_clip", self.action_clip),
             ("observation_clip", self.observation_clip),
         ] {
-            if !(v > 0.0) {
+            if v.is_nan() || v <= 0.0 {
                 return Err(e(field, format!("expected a clip > 0, got {v}")));
             }
         }
-        if !(self.target_max_age_s >= 0.0) {
+        if self.target_max_age_s.is_nan() || self.target_max_age_s < 0.0 {
             return Err(e(
                 "target_max_age_s",
                 format!("expected an age ≥ 0 s, got {}", self.target_max_age_s),
@@ -669,7 +670,7 @@ impl PolicySpec {
                 return Err(e(&field("scale"), "expected finite numbers"));
             }
             let clip = t.clip.unwrap_or(f32::INFINITY);
-            if !(clip > 0.0) {
+            if clip.is_nan() || clip <= 0.0 {
                 return Err(e(
                     &field("clip"),
                     format!("expected a clip > 0, got {clip}"),

@@ -90,6 +90,6 @@ fn refuses_a_schedule_other_than_the_spec_period() {
         period_ns: 2_000_000,
         mode: Mode::Lockstep,
     };
-    let e = task.tick(&ctx).err().expect("a 500 Hz schedule is refused");
+    let e = task.tick(&ctx).expect_err("a 500 Hz schedule is refused");
     assert!(e.to_string().contains("20 ms"), "{e}");
 }
