@@ -1,7 +1,7 @@
 //! The policy task on the bus.
 
 use doggy_bus::{Bus, Publisher, Subscriber, Trace, Traced};
-use doggy_contract::{Command, JointTargets, LowState, Target, NUM_JOINTS};
+use doggy_contract::{Command, CommandMode, JointTargets, LowState, Target, NUM_JOINTS};
 use doggy_sched::{Task, TaskError, TickContext};
 use doggy_stand::stand_targets;
 
@@ -19,7 +19,8 @@ enum Phase {
 /// The learned-policy task: newest `LowState`, `Target` and `Command` in, `JointTargets`
 /// out, once per release (the spec's `period_s`). With `[stand]` in the spec it first runs
 /// doggy-stand's ramp for `stand.config.ramp_s` and holds for `stand.hold_s`, then resets the
-/// policy and hands over.
+/// policy and hands over. A `Command` in Stop mode publishes damping (kp 0, kd
+/// `fault.damping_kd`) in any phase; leaving Stop resets the policy.
 pub struct PolicyTask {
     policy: Policy,
     state_in: Subscriber<LowState>,
@@ -36,6 +37,7 @@ pub struct PolicyTask {
     phase: Phase,
     stand_targets: JointTargets,
     seq: u64,
+    stopped: bool,
     _bus: Bus,
 }
 
@@ -76,6 +78,7 @@ impl PolicyTask {
             phase,
             stand_targets,
             seq: 0,
+            stopped: false,
             _bus: bus,
         })
     }
@@ -124,9 +127,25 @@ impl Task for PolicyTask {
             return Ok(()); // no robot yet: the PD loop damps until targets arrive
         }
         self.seq += 1;
+        if self.command.mode == CommandMode::Stop as u8 {
+            // Operator stop: damping, and a fresh policy when the operator resumes.
+            self.stopped = true;
+            let mut t = JointTargets::default();
+            t.q = self.state.q;
+            t.kd = [self.policy.spec().fault.damping_kd; NUM_JOINTS];
+            t.seq = self.seq;
+            t.stamp_ns = ctx.now_ns;
+            t.state_seq = self.state.seq;
+            t.state_stamp_ns = self.state.stamp_ns;
+            return self.targets_out.publish(&t).map_err(e);
+        }
+        if self.stopped {
+            self.stopped = false;
+            self.policy.reset();
+        }
         if self.phase == Phase::Stand {
             let stand = self.policy.spec().stand.as_ref().expect("stand phase");
-            let elapsed_s = (ctx.now_ns - self.start_ns) as f32 * 1e-9;
+            let elapsed_s = ctx.now_ns.saturating_sub(self.start_ns) as f32 * 1e-9;
             if elapsed_s < stand.config.ramp_s + stand.hold_s {
                 let t = &mut self.stand_targets;
                 t.q = stand_targets(&stand.config, &self.start_pose, elapsed_s);

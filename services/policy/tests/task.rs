@@ -4,7 +4,7 @@ mod common;
 
 use common::*;
 use doggy_bus::{Bus, Traced};
-use doggy_contract::{JointTargets, LowState, Target};
+use doggy_contract::{Command, CommandMode, JointTargets, LowState, Target};
 use doggy_policy::{PolicySpec, PolicyTask};
 use doggy_sched::{Mode, Task, TickContext};
 
@@ -72,9 +72,27 @@ fn ramps_holds_hands_over_and_stamps_targets_with_their_inputs() {
     }
     assert_eq!(task.policy().counters().resets, 1, "reset at hand-over");
     assert_eq!(task.policy().counters().faults, 0);
+
+    // Operator stop: damping; resuming resets the policy.
+    let mut command_out = bus.publisher::<Command>().unwrap();
+    let mut c = Command::default();
+    c.mode = CommandMode::Stop as u8;
+    command_out.publish(&c).unwrap();
+    task.tick(&ctx(21)).unwrap();
+    assert!(targets_in.latest_into(&mut got).unwrap());
+    assert_eq!(got.kp, [0.0; 12]);
+    assert_eq!(got.kd, [8.0; 12]);
+    assert_eq!(got.q, s.q);
+    c.mode = CommandMode::Walk as u8;
+    command_out.publish(&c).unwrap();
+    task.tick(&ctx(22)).unwrap();
+    assert!(targets_in.latest_into(&mut got).unwrap());
+    assert_eq!(got.kp, [35.0; 12]);
+    assert_eq!(task.policy().counters().resets, 2, "reset after the stop");
+
     let traces = task.traces();
     assert_eq!(traces[0].0, "joint_targets");
-    assert_eq!(traces[0].1.sent, 20);
+    assert_eq!(traces[0].1.sent, 22);
 }
 
 #[test]
