@@ -19,6 +19,7 @@ fn options(tag: &str, lockstep: bool, duration_s: f64) -> StartOptions {
         instance: format!("jitter-{tag}-{}", std::process::id()),
         report_dir: None,
         record_video: None,
+        policy: None,
     }
 }
 

@@ -63,6 +63,9 @@ pub struct RuntimeConfig {
     /// Simulated camera.
     #[serde(default)]
     pub camera: doggy_mujoco_render::CameraConfig,
+    /// Ball detector and camera→gripper transform.
+    #[serde(default)]
+    pub perception: doggy_perception::PerceptionConfig,
 }
 
 /// A configuration that could not be used. The message names the file and, from the TOML

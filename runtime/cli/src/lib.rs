@@ -15,6 +15,7 @@
 //!     instance: "example".into(),
 //!     report_dir: None,
 //!     record_video: None,
+//!     policy: None,
 //! };
 //! let outcome = start(&opts, &doggy_sched::StopFlag::new()).unwrap();
 //! println!("trace_hash {:016x}", outcome.trace_hash);

@@ -27,6 +27,13 @@ enum Command {
     Start(StartArgs),
     /// Print the built-in default configuration.
     DefaultConfig,
+    /// Check a policy before a robot moves: load model and spec, run it on synthetic
+    /// observations, print shapes, per-term ranges, action ranges and step time.
+    Check {
+        /// Policy spec (TOML beside its ONNX file).
+        #[arg(long, value_name = "SPEC")]
+        policy: PathBuf,
+    },
 }
 
 #[derive(clap::Args)]
@@ -64,6 +71,10 @@ struct StartArgs {
     /// Write the camera's frames to a video file (needs ffmpeg).
     #[arg(long, value_name = "PATH")]
     record_video: Option<PathBuf>,
+    /// Learned policy spec (TOML beside its ONNX file) for the policy slot; without it the
+    /// stand policy runs.
+    #[arg(long, value_name = "SPEC")]
+    policy: Option<PathBuf>,
 }
 
 fn start(args: StartArgs) -> Result<()> {
@@ -91,6 +102,7 @@ fn start(args: StartArgs) -> Result<()> {
         instance: args.instance,
         report_dir: args.report,
         record_video: args.record_video,
+        policy: args.policy,
     };
     let stop = StopFlag::new();
     let flag = stop.clone();
@@ -133,6 +145,9 @@ fn main() -> ExitCode {
             print!("{DEFAULT_CONFIG}");
             Ok(())
         }
+        Command::Check { policy } => doggy_policy::check(&policy)
+            .map(|report| print!("{report}"))
+            .with_context(|| format!("policy check of {}", policy.display())),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

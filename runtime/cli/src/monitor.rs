@@ -1,9 +1,11 @@
-//! The monitor task: watches simulation ground truth for the run's robot summary.
+//! The monitor task: watches simulation ground truth for the run's robot summary, and scores
+//! perception's targets against it.
 
 use std::sync::{Arc, Mutex};
 
 use doggy_bus::{Bus, Subscriber, Trace, Traced};
-use doggy_contract::GroundTruth;
+use doggy_contract::{CameraFrame, GroundTruth, Target};
+use doggy_perception::evaluate::{PerceptionSummary, Scorer};
 use doggy_sched::{Task, TaskError, TickContext};
 use serde::Serialize;
 
@@ -28,29 +30,46 @@ pub struct RobotSummary {
     pub caught_s: f64,
 }
 
-/// Reads every ground-truth sample (the service buffers 64, the monitor drains at 25 Hz).
+/// What the monitor hands back at the end of a run.
+#[derive(Debug, Clone, Default)]
+pub struct MonitorReport {
+    /// The robot.
+    pub robot: RobotSummary,
+    /// Perception against ground truth.
+    pub perception: PerceptionSummary,
+}
+
+/// Reads every ground-truth sample and target (the services buffer 64, the monitor drains at
+/// 25 Hz).
 pub struct MonitorTask {
     truth_in: Subscriber<GroundTruth>,
+    targets_in: Subscriber<Target>,
+    frames_in: Subscriber<CameraFrame>,
+    scorer: Scorer,
     watch: RobotWatch,
     summary: RobotSummary,
-    out: Arc<Mutex<RobotSummary>>,
+    out: Arc<Mutex<MonitorReport>>,
     first_ns: Option<u64>,
     last_caught_ns: Option<u64>,
     _bus: Bus,
 }
 
 impl MonitorTask {
-    /// Subscribe on `instance`; the summary is written to `out` when the task finishes.
+    /// Subscribe on `instance`; the summaries are written to `out` when the task finishes.
     pub fn new(
         instance: &str,
         watch: &RobotWatch,
-        out: Arc<Mutex<RobotSummary>>,
+        perception: &doggy_perception::PerceptionConfig,
+        out: Arc<Mutex<MonitorReport>>,
     ) -> Result<Self, TaskError> {
         let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
+        let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
         Ok(Self {
-            truth_in: bus
-                .subscriber()
-                .map_err(|e| TaskError::new(e.to_string()))?,
+            truth_in: bus.subscriber().map_err(err)?,
+            targets_in: bus.subscriber().map_err(err)?,
+            frames_in: bus.subscriber().map_err(err)?,
+            scorer: Scorer::new(perception)
+                .map_err(|e| TaskError::new(format!("[perception] {e}")))?,
             watch: watch.clone(),
             summary: RobotSummary::default(),
             out,
@@ -96,14 +115,20 @@ impl MonitorTask {
 
 impl Task for MonitorTask {
     fn tick(&mut self, _ctx: &TickContext) -> Result<(), TaskError> {
-        while let Some(sample) = self
-            .truth_in
-            .receive()
-            .map_err(|e| TaskError::new(e.to_string()))?
-        {
+        let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
+        // Only the header is read: the frame stays in shared memory.
+        if let Some(frame) = self.frames_in.latest_sample().map_err(err)? {
+            self.scorer.set_camera(&frame.payload().header);
+        }
+        while let Some(sample) = self.truth_in.receive().map_err(err)? {
             let truth = *sample.payload();
             self.observe_truth(&truth);
+            self.scorer.add_truth(&truth);
         }
+        while let Some(sample) = self.targets_in.receive().map_err(err)? {
+            self.scorer.add_target(sample.payload());
+        }
+        self.scorer.score();
         Ok(())
     }
 
@@ -116,7 +141,10 @@ impl Task for MonitorTask {
             period_ns: 0,
             mode: doggy_sched::Mode::Lockstep,
         })?;
-        *self.out.lock().unwrap_or_else(|p| p.into_inner()) = self.summary.clone();
+        *self.out.lock().unwrap_or_else(|p| p.into_inner()) = MonitorReport {
+            robot: self.summary.clone(),
+            perception: self.scorer.summary(),
+        };
         Ok(())
     }
 }
@@ -143,6 +171,7 @@ mod tests {
         MonitorTask::new(
             &format!("montest-{tag}-{}", std::process::id()),
             &RobotWatch::default(),
+            &Default::default(),
             Arc::default(),
         )
         .unwrap()

@@ -119,6 +119,8 @@ pub struct Report {
     pub tasks: std::collections::BTreeMap<String, TaskReport>,
     /// Robot summary.
     pub robot: RobotSummary,
+    /// Perception against ground truth (simulation).
+    pub perception: doggy_perception::evaluate::PerceptionSummary,
     /// Per service: how many messages and their hash.
     pub services: std::collections::BTreeMap<String, ServiceTrace>,
 }
@@ -143,6 +145,7 @@ impl Report {
                 .map(|s| (s.name.clone(), TaskReport::from_stats(s)))
                 .collect(),
             robot: run.robot.clone(),
+            perception: run.perception.clone(),
             services: run
                 .traces
                 .iter()
@@ -221,6 +224,20 @@ impl Report {
             f(r.pitch_max_deg, "°"),
             if r.fell { "YES" } else { "no" }
         );
+        let p = &self.perception;
+        if p.frames > 0 {
+            let _ = writeln!(
+                s,
+                "perception: {} frames, {} with the ball in view, detection rate {}, false positives {}, error p50 {} p90 {} max {}",
+                p.frames,
+                p.in_view,
+                f(p.detection_rate, ""),
+                f(p.false_positive_rate, ""),
+                f(p.position_error_m.p50, " m"),
+                f(p.position_error_m.p90, " m"),
+                f(p.position_error_m.max, " m"),
+            );
+        }
         s
     }
 }

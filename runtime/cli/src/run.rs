@@ -12,7 +12,7 @@ use doggy_sched::{
 };
 
 use crate::config::RuntimeConfig;
-use crate::monitor::{MonitorTask, RobotSummary};
+use crate::monitor::{MonitorReport, MonitorTask, RobotSummary};
 
 /// Robot backends.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -56,6 +56,8 @@ pub struct StartOptions {
     pub report_dir: Option<PathBuf>,
     /// Write the camera's frames to this video file.
     pub record_video: Option<PathBuf>,
+    /// Policy spec (TOML beside its ONNX file); `None` runs the stand policy.
+    pub policy: Option<PathBuf>,
 }
 
 /// The outcome of a run.
@@ -65,6 +67,8 @@ pub struct RunOutcome {
     pub stats: RunStats,
     /// Robot summary from the monitor.
     pub robot: RobotSummary,
+    /// Perception scored against ground truth.
+    pub perception: doggy_perception::evaluate::PerceptionSummary,
     /// Every publisher's trace, by topic.
     pub traces: Vec<(String, Trace)>,
     /// Hash over all traces.
@@ -158,6 +162,18 @@ pub fn usable_cores() -> Vec<usize> {
 /// Run the runtime until the duration ends or `stop` is raised.
 pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
     let mut config = opts.config.clone();
+    // A learned policy runs at the period it was trained at: the spec decides the slot's rate.
+    let policy_spec = match &opts.policy {
+        Some(path) => {
+            let spec = doggy_policy::PolicySpec::load(path)
+                .with_context(|| format!("--policy {}", path.display()))?;
+            if let Some(slot) = config.schedule.get_mut("policy") {
+                slot.rate_hz = 1e9 / spec.period_ns() as f64;
+            }
+            Some(spec)
+        }
+        None => None,
+    };
     if opts.record_video.is_some() {
         if opts.no_camera {
             bail!("--record-video needs the camera; drop --no-camera");
@@ -201,7 +217,7 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
     }
 
     let sink: TraceSink = Arc::default();
-    let robot_summary: Arc<Mutex<RobotSummary>> = Arc::default();
+    let monitor_report: Arc<Mutex<MonitorReport>> = Arc::default();
     let instance = opts.instance.clone();
     let mut factories: Vec<(String, TaskFactory)> = Vec::new();
     let pd_config = cfg.pd.clone();
@@ -210,15 +226,18 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
         doggy_pd::PdTask::new(i, hal, &pd_config)
     }));
     let stand = cfg.stand.clone();
-    factories.push(wired("policy", instance.clone(), &sink, move |i| {
-        doggy_stand::StandTask::new(i, &stand)
+    match policy_spec {
+        Some(spec) => factories.push(wired("policy", instance.clone(), &sink, move |i| {
+            doggy_policy::PolicyTask::new(i, &spec)
+        })),
+        None => factories.push(wired("policy", instance.clone(), &sink, move |i| {
+            doggy_stand::StandTask::new(i, &stand)
+        })),
+    }
+    let perception = cfg.perception.clone();
+    factories.push(wired("perception", instance.clone(), &sink, move |i| {
+        doggy_perception::PerceptionTask::with_config(i, &perception)
     }));
-    factories.push(wired(
-        "perception",
-        instance.clone(),
-        &sink,
-        doggy_perception::PerceptionTask::new,
-    ));
     if let Some((model, snapshots, name)) = camera_parts {
         let camera_cfg = cfg.camera.clone();
         let seed = opts.seed;
@@ -235,9 +254,10 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
         }));
     }
     let watch = cfg.robot.clone();
-    let out = robot_summary.clone();
+    let perception = cfg.perception.clone();
+    let out = monitor_report.clone();
     factories.push(wired("monitor", instance.clone(), &sink, move |i| {
-        MonitorTask::new(i, &watch, out)
+        MonitorTask::new(i, &watch, &perception, out)
     }));
     // Tasks the config disabled are not in the schedule: drop their factories.
     factories.retain(|(name, _)| schedule.task(name).is_some());
@@ -252,13 +272,14 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
     };
     let traces = std::mem::take(&mut *sink.lock().unwrap_or_else(|p| p.into_inner()));
     let trace_hash = doggy_bus::combine_traces(&traces);
-    let robot = robot_summary
+    let MonitorReport { robot, perception } = monitor_report
         .lock()
         .unwrap_or_else(|p| p.into_inner())
         .clone();
     Ok(RunOutcome {
         stats,
         robot,
+        perception,
         traces,
         trace_hash,
         schedule,

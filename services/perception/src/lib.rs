@@ -24,6 +24,7 @@ use doggy_sched::{Task, TaskError, TickContext};
 pub mod config;
 pub mod detector;
 mod error;
+pub mod evaluate;
 pub mod geometry;
 pub mod pipeline;
 pub mod track;
