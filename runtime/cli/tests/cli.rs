@@ -306,3 +306,108 @@ fn default_config_is_printed_and_round_trips() {
     let parsed = doggy_rt::config::RuntimeConfig::parse(&text, "printed").unwrap();
     assert_eq!(parsed, doggy_rt::config::RuntimeConfig::default_config());
 }
+
+fn policies_dir() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../policies")
+}
+
+#[test]
+fn every_shipped_backbone_runs_in_the_policy_slot() {
+    for backbone in ["mlp", "gru", "transformer"] {
+        let spec = policies_dir().join(format!("doggybot_{backbone}.toml"));
+        let dir = tempfile::tempdir().unwrap();
+        let inst = instance(&format!("pol-{backbone}"));
+        let out = run(&[
+            "start",
+            "--backend",
+            "mujoco",
+            "--lockstep",
+            "--duration",
+            "3",
+            "--no-camera",
+            "--policy",
+            spec.to_str().unwrap(),
+            "--instance",
+            &inst,
+            "--report",
+            dir.path().to_str().unwrap(),
+        ]);
+        assert!(
+            out.status.success(),
+            "{backbone}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let r = report(dir.path());
+        let policy = &r["tasks"]["policy"];
+        assert_eq!(policy["ticks"], 150, "{backbone} at 50 Hz");
+        assert!(policy["exec_time_us"]["p99"].as_f64().unwrap() > 0.0);
+        assert_eq!(
+            r["services"]["joint_targets"]["sent"], 150,
+            "{backbone}: one target per tick"
+        );
+    }
+}
+
+#[test]
+fn check_reports_a_policy_before_it_runs_and_refuses_a_broken_spec() {
+    let spec = policies_dir().join("doggybot_gru.toml");
+    let out = run(&["check", "--policy", spec.to_str().unwrap()]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("step time") && stdout.contains("FR_calf"),
+        "{stdout}"
+    );
+    // A shipped spec with one unknown observation term: refused at load, naming the term.
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(policies_dir().join("doggybot_mlp.toml")).unwrap();
+    assert!(text.contains("term = \"joint_vel\""));
+    let broken = text.replace("term = \"joint_vel\"", "term = \"joint_torque\"");
+    std::fs::write(dir.path().join("bad.toml"), broken).unwrap();
+    std::fs::copy(
+        policies_dir().join("doggybot_mlp.onnx"),
+        dir.path().join("doggybot_mlp.onnx"),
+    )
+    .unwrap();
+    let bad = dir.path().join("bad.toml");
+    assert_clear_error(
+        &["check", "--policy", bad.to_str().unwrap()],
+        &["joint_torque", "observation"],
+    );
+}
+
+#[test]
+fn swinging_ball_is_scored_against_ground_truth_in_the_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let inst = instance("percep");
+    let out = run(&[
+        "start",
+        "--backend",
+        "mujoco",
+        "--lockstep",
+        "--duration",
+        "4",
+        "--scenario",
+        "swing",
+        "--instance",
+        &inst,
+        "--report",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let p = &report(dir.path())["perception"];
+    assert!(p["frames"].as_u64().unwrap() > 90, "{p}");
+    assert!(p["detection_rate"].as_f64().unwrap() >= 0.95, "{p}");
+    assert!(
+        p["position_error_m"]["p50"].as_f64().unwrap() <= 0.02,
+        "{p}"
+    );
+}
