@@ -411,3 +411,36 @@ fn swinging_ball_is_scored_against_ground_truth_in_the_report() {
         "{p}"
     );
 }
+
+#[test]
+fn a_ball_out_of_view_gives_no_phantom_targets() {
+    let dir = tempfile::tempdir().unwrap();
+    let inst = instance("phantom");
+    // The ball hangs 1 m to the robot's left: outside the camera's 87° horizontal view.
+    let cfg = config_file(
+        "[mujoco]\nscenario = \"aside\"\n[mujoco.scenarios.aside]\nkind = \"hanging\"\nheight_m = 0.4\ndistance_m = 0.3\nlateral_m = 1.0\n",
+    );
+    let out = run(&[
+        "start",
+        "--backend",
+        "mujoco",
+        "--lockstep",
+        "--duration",
+        "3",
+        "--config",
+        cfg.path().to_str().unwrap(),
+        "--instance",
+        &inst,
+        "--report",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let p = &report(dir.path())["perception"];
+    assert!(p["frames"].as_u64().unwrap() > 60, "{p}");
+    assert_eq!(p["in_view"], 0, "{p}");
+    assert_eq!(p["false_positive_rate"].as_f64(), Some(0.0), "{p}");
+}
