@@ -23,6 +23,31 @@ fn report(dir: &Path) -> Value {
     serde_json::from_str(&text).expect("report.json is JSON")
 }
 
+/// `doggy-rt start --backend mujoco ARGS --instance <unique> --report <tmp>`: must succeed;
+/// returns report.json and what the run printed.
+fn start_ok(tag: &str, args: &[&str]) -> (Value, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let inst = instance(tag);
+    let mut all = vec!["start", "--backend", "mujoco"];
+    all.extend_from_slice(args);
+    all.extend_from_slice(&[
+        "--instance",
+        &inst,
+        "--report",
+        dir.path().to_str().unwrap(),
+    ]);
+    let out = run(&all);
+    assert!(
+        out.status.success(),
+        "{tag}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (
+        report(dir.path()),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+    )
+}
+
 fn start_lockstep(tag: &str, seed: &str, extra: &[&str]) -> Value {
     let dir = tempfile::tempdir().unwrap();
     let inst = instance(tag);
@@ -89,30 +114,11 @@ fn lockstep_is_fast_and_bit_identical_per_seed_and_config() {
 /// and report checks, and the backend's "stands for 60 s with a Go2 posture".
 #[test]
 fn realtime_run_keeps_the_rates_and_the_robot_stands_for_a_minute() {
-    let dir = tempfile::tempdir().unwrap();
-    let inst = instance("rt");
-    let out = run(&[
-        "start",
-        "--backend",
-        "mujoco",
-        "--duration",
-        "60",
-        "--instance",
-        &inst,
-        "--report",
-        dir.path().to_str().unwrap(),
-    ]);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "stderr: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let (r, stdout) = start_ok("rt", &["--duration", "60"]);
     assert!(
         stdout.contains("wake p99") && stdout.contains("fell: no"),
         "{stdout}"
     );
-    let r = report(dir.path());
     assert_eq!(r["mode"], "realtime");
     assert_eq!(r["backend"], "mujoco");
     for (task, hz) in [("pd", 500.0), ("policy", 50.0), ("perception", 30.0)] {
@@ -149,27 +155,11 @@ fn realtime_run_keeps_the_rates_and_the_robot_stands_for_a_minute() {
 
 #[test]
 fn robot_stands_for_a_minute_in_lockstep_with_a_go2_posture() {
-    let dir = tempfile::tempdir().unwrap();
-    let inst = instance("stand60");
-    let out = run(&[
-        "start",
-        "--backend",
-        "mujoco",
-        "--lockstep",
-        "--duration",
-        "60",
-        "--no-camera",
-        "--instance",
-        &inst,
-        "--report",
-        dir.path().to_str().unwrap(),
-    ]);
-    assert!(
-        out.status.success(),
-        "stderr: {}",
-        String::from_utf8_lossy(&out.stderr)
+    let (r, _) = start_ok(
+        "stand60",
+        &["--lockstep", "--duration", "60", "--no-camera"],
     );
-    let robot = &report(dir.path())["robot"];
+    let robot = &r["robot"];
     assert_eq!(robot["fell"], false);
     let min = robot["base_height_min_m"].as_f64().unwrap();
     let fin = robot["base_height_final_m"].as_f64().unwrap();
@@ -315,29 +305,16 @@ fn policies_dir() -> std::path::PathBuf {
 fn every_shipped_backbone_runs_in_the_policy_slot() {
     for backbone in ["mlp", "gru", "transformer"] {
         let spec = policies_dir().join(format!("doggybot_{backbone}.toml"));
-        let dir = tempfile::tempdir().unwrap();
-        let inst = instance(&format!("pol-{backbone}"));
-        let out = run(&[
-            "start",
-            "--backend",
-            "mujoco",
+        let tag = format!("pol-{backbone}");
+        let args = [
             "--lockstep",
             "--duration",
             "3",
             "--no-camera",
             "--policy",
             spec.to_str().unwrap(),
-            "--instance",
-            &inst,
-            "--report",
-            dir.path().to_str().unwrap(),
-        ]);
-        assert!(
-            out.status.success(),
-            "{backbone}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let r = report(dir.path());
+        ];
+        let (r, _) = start_ok(&tag, &args);
         let policy = &r["tasks"]["policy"];
         assert_eq!(policy["ticks"], 150, "{backbone} at 50 Hz");
         assert!(policy["exec_time_us"]["p99"].as_f64().unwrap() > 0.0);
@@ -382,28 +359,11 @@ fn check_reports_a_policy_before_it_runs_and_refuses_a_broken_spec() {
 
 #[test]
 fn swinging_ball_is_scored_against_ground_truth_in_the_report() {
-    let dir = tempfile::tempdir().unwrap();
-    let inst = instance("percep");
-    let out = run(&[
-        "start",
-        "--backend",
-        "mujoco",
-        "--lockstep",
-        "--duration",
-        "4",
-        "--scenario",
-        "swing",
-        "--instance",
-        &inst,
-        "--report",
-        dir.path().to_str().unwrap(),
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let (r, _) = start_ok(
+        "percep",
+        &["--lockstep", "--duration", "4", "--scenario", "swing"],
     );
-    let p = &report(dir.path())["perception"];
+    let p = &r["perception"];
     assert!(p["frames"].as_u64().unwrap() > 90, "{p}");
     assert!(p["detection_rate"].as_f64().unwrap() >= 0.95, "{p}");
     assert!(
@@ -414,32 +374,21 @@ fn swinging_ball_is_scored_against_ground_truth_in_the_report() {
 
 #[test]
 fn a_ball_out_of_view_gives_no_phantom_targets() {
-    let dir = tempfile::tempdir().unwrap();
-    let inst = instance("phantom");
     // The ball hangs 1 m to the robot's left: outside the camera's 87° horizontal view.
     let cfg = config_file(
         "[mujoco]\nscenario = \"aside\"\n[mujoco.scenarios.aside]\nkind = \"hanging\"\nheight_m = 0.4\ndistance_m = 0.3\nlateral_m = 1.0\n",
     );
-    let out = run(&[
-        "start",
-        "--backend",
-        "mujoco",
-        "--lockstep",
-        "--duration",
-        "3",
-        "--config",
-        cfg.path().to_str().unwrap(),
-        "--instance",
-        &inst,
-        "--report",
-        dir.path().to_str().unwrap(),
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let (r, _) = start_ok(
+        "phantom",
+        &[
+            "--lockstep",
+            "--duration",
+            "3",
+            "--config",
+            cfg.path().to_str().unwrap(),
+        ],
     );
-    let p = &report(dir.path())["perception"];
+    let p = &r["perception"];
     assert!(p["frames"].as_u64().unwrap() > 60, "{p}");
     assert_eq!(p["in_view"], 0, "{p}");
     assert_eq!(p["false_positive_rate"].as_f64(), Some(0.0), "{p}");

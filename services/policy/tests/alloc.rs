@@ -1,4 +1,4 @@
-//! Heap allocations per policy step after warm-up, counted by a global allocator.
+//! Heap allocator calls (allocations and frees) per policy step after warm-up.
 //!
 //! The observation builder, the action mapping and the input tensors (reused in place)
 //! allocate nothing. tract's `SimpleState::run` allocates each node's output tensor every
@@ -7,66 +7,13 @@
 
 mod common;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use common::*;
+use doggy_alloc_count::{counted, CountingAllocator};
 use doggy_contract::{Command, LowState};
 use doggy_policy::{Inputs, ObservationBuilder, Policy, PolicySpec};
 
-struct Counting;
-
-thread_local! {
-    static ON: Cell<bool> = const { Cell::new(false) };
-    static COUNT: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    let _ = ON.try_with(|on| {
-        if on.get() {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        }
-    });
-}
-
-// SAFETY: forwards to the system allocator; the bookkeeping touches only const-initialised
-// thread-locals, which never allocate.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
 #[global_allocator]
-static ALLOCATOR: Counting = Counting;
-
-/// Allocations (alloc, alloc_zeroed, realloc; frees not counted) made by `f`.
-fn counted<R>(f: impl FnOnce() -> R) -> (R, u64) {
-    COUNT.with(|c| c.set(0));
-    ON.with(|on| on.set(true));
-    let r = f();
-    ON.with(|on| on.set(false));
-    (r, COUNT.with(|c| c.get()))
-}
-
-#[test]
-fn the_counter_sees_allocations() {
-    let (v, n) = counted(|| vec![1u8; 64]);
-    assert_eq!(v.len(), 64);
-    assert!(n >= 1);
-}
+static ALLOCATOR: CountingAllocator = CountingAllocator;
 
 #[test]
 fn observation_building_allocates_nothing() {
@@ -127,7 +74,7 @@ fn model_step_allocations_are_counted_and_constant() {
     for name in ["doggybot_mlp", "doggybot_gru", "doggybot_transformer"] {
         let (a, b) = per_step(name);
         println!(
-            "{name}: {} heap allocations per policy step after warm-up (tract run)",
+            "{name}: {} allocator calls (allocations + frees) per policy step after warm-up (tract run)",
             a as f64 / 100.0
         );
         assert_eq!(a, b, "{name}: allocation count must not grow");
