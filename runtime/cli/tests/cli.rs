@@ -393,3 +393,28 @@ fn a_ball_out_of_view_gives_no_phantom_targets() {
     assert_eq!(p["in_view"], 0, "{p}");
     assert_eq!(p["false_positive_rate"].as_f64(), Some(0.0), "{p}");
 }
+
+#[test]
+fn every_shipped_backbone_keeps_50_hz_in_real_time() {
+    for backbone in ["mlp", "gru", "transformer"] {
+        let spec = policies_dir().join(format!("doggybot_{backbone}.toml"));
+        let tag = format!("polrt-{backbone}");
+        let args = [
+            "--duration",
+            "4",
+            "--no-camera",
+            "--policy",
+            spec.to_str().unwrap(),
+        ];
+        let (r, _) = start_ok(&tag, &args);
+        let policy = &r["tasks"]["policy"];
+        let rate = policy["rate_hz"].as_f64().unwrap();
+        assert!((rate - 50.0).abs() < 0.5, "{backbone}: {rate} Hz");
+        assert_eq!(policy["deadline_misses"], 0, "{backbone}: {policy}");
+        // Step time is in the report, and far below the 20 ms period.
+        assert!(
+            policy["exec_time_us"]["p99"].as_f64().unwrap() < 10_000.0,
+            "{backbone}: {policy}"
+        );
+    }
+}
