@@ -34,19 +34,8 @@ fn ball_is_where_projection_says_and_depth_is_metric() {
     );
 
     // Centroid of green pixels.
-    let (mut n, mut su, mut sv) = (0usize, 0.0, 0.0);
-    for y in 0..480 {
-        for x in 0..640 {
-            let i = (y * 640 + x) * 3;
-            if is_green(&frame.bgr[i..i + 3]) {
-                n += 1;
-                su += x as f64;
-                sv += y as f64;
-            }
-        }
-    }
+    let (n, cu, cv) = green_centroid(&frame);
     assert!(n > 50, "only {n} green pixels");
-    let (cu, cv) = (su / n as f64, sv / n as f64);
     println!("green centroid ({cu:.1}, {cv:.1}) over {n} px");
     assert!(
         (cu - u).abs() < 2.0 && (cv - v).abs() < 2.0,

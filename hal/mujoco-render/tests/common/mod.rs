@@ -100,6 +100,22 @@ pub fn is_green(bgr: &[u8]) -> bool {
     g >= 25 && 2 * g > 3 * r && 2 * g > 3 * b
 }
 
+/// Number of green pixels and their centroid (u, v), px.
+pub fn green_centroid(frame: &CameraFrame) -> (usize, f64, f64) {
+    let (mut n, mut su, mut sv) = (0usize, 0.0, 0.0);
+    for y in 0..480 {
+        for x in 0..640 {
+            let i = (y * 640 + x) * 3;
+            if is_green(&frame.bgr[i..i + 3]) {
+                n += 1;
+                su += x as f64;
+                sv += y as f64;
+            }
+        }
+    }
+    (n, su / n.max(1) as f64, sv / n.max(1) as f64)
+}
+
 pub fn write_png(path: &std::path::Path, frame: &CameraFrame) {
     let (w, h) = (frame.header.width as usize, frame.header.height as usize);
     let mut rgb = Vec::with_capacity(w * h * 3);
