@@ -13,16 +13,6 @@ fn pipeline(cfg: &PerceptionConfig) -> Pipeline {
     Pipeline::new(cfg).unwrap()
 }
 
-/// The default camera→gripper transform maps this optical-frame point to `g`.
-fn optical(g: [f64; 3]) -> [f64; 3] {
-    PerceptionConfig::default()
-        .camera_to_gripper
-        .transform()
-        .unwrap()
-        .inverse()
-        .apply(g)
-}
-
 #[test]
 fn known_point_comes_back_in_the_gripper_frame() {
     for g in [

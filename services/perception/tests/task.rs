@@ -19,15 +19,6 @@ fn ctx(tick: u64, now_ns: u64) -> TickContext {
     }
 }
 
-fn optical(g: [f64; 3]) -> [f64; 3] {
-    PerceptionConfig::default()
-        .camera_to_gripper
-        .transform()
-        .unwrap()
-        .inverse()
-        .apply(g)
-}
-
 #[test]
 fn frames_in_targets_out() {
     let instance = format!("perception-test-{}", std::process::id());

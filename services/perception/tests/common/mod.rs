@@ -60,3 +60,13 @@ pub fn paint_ball(
 pub fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
     (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f64>().sqrt()
 }
+
+/// The optical-frame point that the default camera→gripper transform maps to `g`.
+pub fn optical(g: [f64; 3]) -> [f64; 3] {
+    doggy_perception::PerceptionConfig::default()
+        .camera_to_gripper
+        .transform()
+        .unwrap()
+        .inverse()
+        .apply(g)
+}
