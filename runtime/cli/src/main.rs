@@ -10,6 +10,12 @@ use doggy_rt::report::Report;
 use doggy_rt::run::{self, Backend, StartOptions};
 use doggy_sched::StopFlag;
 
+// Threads that opt in (the policy task, whose ONNX engine allocates per run) are served from
+// recycled pools: no system-allocator call in their loop after warm-up. Every other thread
+// goes straight to the system allocator.
+#[global_allocator]
+static ALLOCATOR: doggy_pool_alloc::PoolAllocator = doggy_pool_alloc::PoolAllocator;
+
 #[derive(Parser)]
 #[command(
     name = "doggy-rt",

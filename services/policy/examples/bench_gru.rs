@@ -1,44 +1,24 @@
 //! Policy step time of the GRU-256 backbone in tract, and of the same ONNX file in
 //! onnxruntime from Python in the same run (if `python3 -c "import onnxruntime"` works),
-//! with their ratio. Also counts heap allocations per step.
+//! with their ratio. Also counts, per step, the pool blocks tract takes and the calls that
+//! reach the system allocator (0 after warm-up).
 //!
 //! ```text
 //! cargo run --release -p doggy-policy --example bench_gru [-- SPEC [STEPS]]
 //! ```
 //! Needs for the comparison: `pip install onnxruntime numpy`.
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 use doggy_contract::{Command, CommandMode, LowState, Target};
 use doggy_policy::{Inputs, Policy};
+use doggy_pool_alloc::{pool_this_thread, thread_stats, PoolAllocator};
 
-struct Counting;
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-
-// SAFETY: forwards to the system allocator; the counter is a plain atomic.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
+// The runtime's allocator, as in the `doggy-rt` binary: tract's per-run tensors come from
+// recycled pool blocks on the policy thread.
 #[global_allocator]
-static ALLOCATOR: Counting = Counting;
+static ALLOCATOR: PoolAllocator = PoolAllocator;
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * p).round() as usize]
@@ -52,6 +32,7 @@ fn main() {
         .map(PathBuf::from)
         .unwrap_or_else(|| root.join("policies/doggybot_gru.toml"));
     let steps: usize = args.next().and_then(|s| s.parse().ok()).unwrap_or(5000);
+    let _pool = pool_this_thread();
     let mut policy = match Policy::load(&spec_path) {
         Ok(p) => p,
         Err(e) => {
@@ -71,7 +52,7 @@ fn main() {
     command.mode = CommandMode::Walk as u8;
     command.vx = 0.5;
     let mut times = Vec::with_capacity(steps);
-    let mut allocs = 0;
+    let (mut pool_blocks, mut system_calls) = (0, 0);
     for k in 0..steps + 200 {
         state.imu.gyro = [(k as f32 * 0.1).sin() * 0.3, 0.0, 0.1];
         target.seq = k as u64 / 2 + 1;
@@ -81,26 +62,28 @@ fn main() {
             command: &command,
             now_ns: 0,
         };
-        let a0 = ALLOCS.load(Ordering::Relaxed);
+        let a0 = thread_stats();
         let t = Instant::now();
         let out = policy.step(&inputs);
         let dt = t.elapsed().as_secs_f64() * 1e6;
-        let a1 = ALLOCS.load(Ordering::Relaxed);
+        let a1 = thread_stats();
         assert!(out.ok, "non-finite output at step {k}");
         if k >= 200 {
             times.push(dt);
-            allocs += a1 - a0;
+            pool_blocks += a1.pool_allocs - a0.pool_allocs;
+            system_calls += a1.system_calls - a0.system_calls;
         }
     }
     times.sort_by(|a, b| a.total_cmp(b));
     let (p50, p99) = (percentile(&times, 0.5), percentile(&times, 0.99));
     println!(
-        "tract       {}: p50 {:.1} µs  p99 {:.1} µs  ({} steps, {:.1} heap allocations per step, build: {})",
+        "tract       {}: p50 {:.1} µs  p99 {:.1} µs  ({} steps; per step {:.1} pool blocks, {:.2} system-allocator calls; build: {})",
         policy.spec().name,
         p50,
         p99,
         steps,
-        allocs as f64 / steps as f64,
+        pool_blocks as f64 / steps as f64,
+        system_calls as f64 / steps as f64,
         if cfg!(debug_assertions) { "debug" } else { "release" }
     );
     let script = root.join("policies/bench_onnxruntime.py");

@@ -221,6 +221,20 @@ impl Policy {
             .collect()
     }
 
+    /// Run the model `steps` times on a zero observation, then forget what it did (states,
+    /// histories; counters untouched). Done at start-up on the thread that will run the
+    /// policy, so that every buffer the engine needs per step exists before the first real
+    /// tick (see `doggy-pool-alloc`).
+    pub fn warm_up(&mut self, steps: usize) {
+        self.obs.fill(0.0);
+        let mut raw = [0.0f32; NUM_JOINTS];
+        for _ in 0..steps {
+            let _ = self.model.step(&self.obs, &mut raw);
+        }
+        self.model.reset();
+        self.builder.reset();
+    }
+
     /// Forget recurrent state, histories, previous action and target; leave damping.
     pub fn reset(&mut self) {
         self.builder.reset();

@@ -7,6 +7,9 @@ use doggy_stand::stand_targets;
 
 use crate::{Inputs, Policy, PolicySpec};
 
+/// Model runs at start-up before the first tick (see [`Policy::warm_up`]).
+pub const WARM_UP_STEPS: usize = 20;
+
 /// Which controller produces the targets.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Phase {
@@ -39,6 +42,8 @@ pub struct PolicyTask {
     seq: u64,
     stopped: bool,
     _bus: Bus,
+    /// The policy thread's allocations come from recycled pools (tract allocates per run).
+    _pool: doggy_pool_alloc::PoolGuard,
 }
 
 impl PolicyTask {
@@ -49,7 +54,11 @@ impl PolicyTask {
     }
 
     /// Open the ports on `instance` for an already loaded policy.
-    pub fn with_policy(instance: &str, policy: Policy) -> Result<Self, TaskError> {
+    pub fn with_policy(instance: &str, mut policy: Policy) -> Result<Self, TaskError> {
+        // From here on this thread's allocations are pooled; the warm-up grows the pools to
+        // the engine's per-step working set, so real ticks only recycle blocks.
+        let pool = doggy_pool_alloc::pool_this_thread();
+        policy.warm_up(WARM_UP_STEPS);
         let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
         let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
         let mut stand_targets = JointTargets::default();
@@ -80,6 +89,7 @@ impl PolicyTask {
             seq: 0,
             stopped: false,
             _bus: bus,
+            _pool: pool,
         })
     }
 

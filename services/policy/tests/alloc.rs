@@ -1,19 +1,24 @@
-//! Heap allocator calls (allocations and frees) per policy step after warm-up.
+//! Heap use of the policy tick after start-up, with the runtime's allocator
+//! (`doggy-pool-alloc`) installed as in the `doggy-rt` binary.
 //!
-//! The observation builder, the action mapping and the input tensors (reused in place)
-//! allocate nothing. tract's `SimpleState::run` allocates each node's output tensor every
-//! run; this test measures that count, requires it to be constant (no growth, no leak), and
-//! prints it.
+//! Our side (observation building, action mapping, input tensors reused in place) allocates
+//! nothing at all. tract's `SimpleState::run` allocates each node's output tensor every run;
+//! on the policy thread those requests are served from recycled pool blocks. After the
+//! task's start-up warm-up, a full `PolicyTask` tick — bus reads, observation, model run,
+//! publish — must make **no call into the system allocator** and must not grow the pools,
+//! for every shipped backbone.
 
 mod common;
 
 use common::*;
-use doggy_alloc_count::{counted, CountingAllocator};
-use doggy_contract::{Command, LowState};
-use doggy_policy::{Inputs, ObservationBuilder, Policy, PolicySpec};
+use doggy_bus::Bus;
+use doggy_contract::{Command, JointTargets, LowState, Target};
+use doggy_policy::{Inputs, ObservationBuilder, PolicySpec, PolicyTask};
+use doggy_pool_alloc::{thread_stats, PoolAllocator};
+use doggy_sched::{Mode, Task, TickContext};
 
 #[global_allocator]
-static ALLOCATOR: CountingAllocator = CountingAllocator;
+static ALLOCATOR: PoolAllocator = PoolAllocator;
 
 #[test]
 fn observation_building_allocates_nothing() {
@@ -30,54 +35,84 @@ fn observation_building_allocates_nothing() {
         now_ns: 0,
     };
     b.build(&inputs, &mut obs);
-    let ((), n) = counted(|| {
-        for _ in 0..1000 {
-            b.build(&inputs, &mut obs);
-        }
-    });
-    assert_eq!(n, 0, "1000 observations allocated {n} times");
+    let before = thread_stats();
+    for _ in 0..1000 {
+        b.build(&inputs, &mut obs);
+    }
+    let after = thread_stats();
+    assert_eq!(after.system_calls, before.system_calls);
+    assert_eq!(after.pool_allocs, before.pool_allocs, "not even a pool block");
 }
 
-fn per_step(name: &str) -> (u64, u64) {
-    let mut p = Policy::load(shipped(&format!("{name}.toml"))).unwrap();
+/// Ticks of a real `PolicyTask` (learned phase from the first tick), with fresh inputs on
+/// the bus every tick. Returns (pool blocks per tick, system calls, blocks carved) over
+/// `measured` ticks after `warm` ticks.
+fn policy_ticks(name: &str, warm: u64, measured: u64) -> (f64, u64, u64) {
+    let instance = format!("policyalloc-{name}-{}", std::process::id());
+    let mut spec = PolicySpec::load(shipped(&format!("{name}.toml"))).unwrap();
+    // No stand ramp: every tick runs the model.
+    spec.stand = None;
+    let bus = Bus::open(&instance).unwrap();
+    let mut state_out = bus.publisher::<LowState>().unwrap();
+    let mut target_out = bus.publisher::<Target>().unwrap();
+    let mut targets_in = bus.subscriber::<JointTargets>().unwrap();
+    let mut task = PolicyTask::new(&instance, &spec).unwrap();
+    let period = 20_000_000u64;
     let mut s = LowState::default();
-    let c = Command::default();
-    let mut run = |p: &mut Policy, k: usize| {
+    s.imu.quat = [1.0, 0.0, 0.0, 0.0];
+    let mut t = Target::default();
+    t.detected = 1;
+    let mut got = JointTargets::default();
+    let mut tick = |k: u64, task: &mut PolicyTask| {
+        let now = 1_000_000_000 + k * period;
+        s.seq = k + 1;
+        s.stamp_ns = now;
         s.imu.gyro[0] = (k as f32 * 0.1).sin();
-        let out = p.step(&Inputs {
-            state: &s,
-            target: None,
-            command: &c,
-            now_ns: 0,
-        });
-        assert!(out.ok);
+        s.q[2] = -1.5 + 0.1 * (k as f32 * 0.3).cos();
+        state_out.publish(&s).unwrap();
+        t.seq = k + 1;
+        t.capture_ns = now - 30_000_000;
+        t.publish_ns = now - 5_000_000;
+        t.position = [0.5, 0.05 * (k as f32 * 0.2).sin(), -0.1];
+        target_out.publish(&t).unwrap();
+        let ctx = TickContext {
+            tick: k,
+            release_ns: now,
+            now_ns: now,
+            period_ns: period,
+            mode: Mode::Lockstep,
+        };
+        task.tick(&ctx).unwrap();
+        assert!(targets_in.latest_into(&mut got).unwrap());
+        assert!(got.q.iter().all(|x| x.is_finite()));
     };
-    for k in 0..50 {
-        run(&mut p, k);
+    for k in 0..warm {
+        tick(k, &mut task);
     }
-    let ((), a) = counted(|| {
-        for k in 0..100 {
-            run(&mut p, k);
-        }
-    });
-    let ((), b) = counted(|| {
-        for k in 0..100 {
-            run(&mut p, k);
-        }
-    });
-    assert_eq!(p.model().input_reallocations(), 0, "input tensors reused");
-    (a, b)
+    let before = thread_stats();
+    for k in warm..warm + measured {
+        tick(k, &mut task);
+    }
+    let after = thread_stats();
+    assert!(task.is_learned());
+    assert_eq!(task.policy().counters().faults, 0);
+    (
+        (after.pool_allocs - before.pool_allocs) as f64 / measured as f64,
+        after.system_calls - before.system_calls,
+        after.carved - before.carved,
+    )
 }
 
 #[test]
-fn model_step_allocations_are_counted_and_constant() {
+fn a_warm_policy_tick_never_calls_the_system_allocator() {
     for name in ["doggybot_mlp", "doggybot_gru", "doggybot_transformer"] {
-        let (a, b) = per_step(name);
+        // One tick after construction: the warm-up already grew the pools.
+        let (blocks, system, carved) = policy_ticks(name, 1, 300);
         println!(
-            "{name}: {} allocator calls (allocations + frees) per policy step after warm-up (tract run)",
-            a as f64 / 100.0
+            "{name}: {blocks} pool blocks per tick (tract's per-run tensors), {system} system-allocator calls, {carved} blocks carved over 300 ticks"
         );
-        assert_eq!(a, b, "{name}: allocation count must not grow");
-        assert_eq!(a % 100, 0, "{name}: the same count every step");
+        assert_eq!(system, 0, "{name}: system allocator called after warm-up");
+        assert_eq!(carved, 0, "{name}: the pool's working set grew after warm-up");
+        assert!(blocks > 0.0, "{name}: the engine's requests really went through the pool");
     }
 }
