@@ -23,6 +23,7 @@
 
 pub mod config;
 pub mod monitor;
+pub mod record_inputs;
 pub mod recorder;
 pub mod report;
 pub mod run;

@@ -39,6 +39,25 @@ enum Command {
         /// Policy spec (TOML beside its ONNX file).
         #[arg(long, value_name = "SPEC")]
         policy: PathBuf,
+        /// Replay inputs recorded by `doggy-rt record-inputs` instead of synthetic ones.
+        #[arg(long, value_name = "FILE")]
+        inputs: Option<PathBuf>,
+    },
+    /// Record what a running runtime's policy is fed (newest LowState, Target, Command once
+    /// per period) for `doggy-rt check --inputs`.
+    RecordInputs {
+        /// Instance of the running runtime.
+        #[arg(long, default_value = "doggy")]
+        instance: String,
+        /// Seconds to record.
+        #[arg(long, default_value_t = 10.0)]
+        duration: f64,
+        /// Records per second (the policy rate).
+        #[arg(long, default_value_t = 50.0)]
+        rate: f64,
+        /// Output file.
+        #[arg(long, value_name = "FILE")]
+        out: PathBuf,
     },
 }
 
@@ -133,6 +152,32 @@ fn start(args: StartArgs) -> Result<()> {
     Ok(())
 }
 
+fn check(policy: &std::path::Path, inputs: Option<&std::path::Path>) -> Result<()> {
+    let report = match inputs {
+        None => doggy_policy::check(policy)?,
+        Some(path) => {
+            let records = doggy_policy::read_input_log(path)?;
+            let spec = doggy_policy::PolicySpec::load(policy)?;
+            doggy_policy::check_recorded(&spec, &records, &path.display().to_string())?
+        }
+    };
+    println!("{report}");
+    Ok(())
+}
+
+fn record(instance: &str, duration: f64, rate: f64, out: &std::path::Path) -> Result<()> {
+    let stop = StopFlag::new();
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.raise())
+        .context("cannot install the Ctrl-C / SIGTERM handler")?;
+    let n = doggy_rt::record_inputs::record_inputs(instance, duration, rate, out, &stop)?;
+    println!(
+        "recorded {n} periods from instance `{instance}` into {}",
+        out.display()
+    );
+    Ok(())
+}
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -151,9 +196,14 @@ fn main() -> ExitCode {
             print!("{DEFAULT_CONFIG}");
             Ok(())
         }
-        Command::Check { policy } => doggy_policy::check(&policy)
-            .map(|report| print!("{report}"))
+        Command::Check { policy, inputs } => check(&policy, inputs.as_deref())
             .with_context(|| format!("policy check of {}", policy.display())),
+        Command::RecordInputs {
+            instance,
+            duration,
+            rate,
+            out,
+        } => record(&instance, duration, rate, &out),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

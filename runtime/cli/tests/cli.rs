@@ -418,3 +418,113 @@ fn every_shipped_backbone_keeps_50_hz_in_real_time() {
         );
     }
 }
+
+/// The range line of one observation term in `doggy-rt check` output: (min, max).
+fn term_range(check_out: &str, term: &str) -> (f32, f32) {
+    let line = check_out
+        .lines()
+        .find(|l| l.split_whitespace().nth(2) == Some(term) || l.contains(&format!(") {term} ")))
+        .unwrap_or_else(|| panic!("no `{term}` line in {check_out}"));
+    let nums: Vec<f32> = line
+        .split_whitespace()
+        .filter_map(|w| w.parse().ok())
+        .collect();
+    (nums[nums.len() - 2], nums[nums.len() - 1])
+}
+
+#[test]
+fn check_replays_inputs_recorded_from_a_running_robot() {
+    let inst = instance("recin");
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("inputs.bin");
+    // A standing robot in real time, the ball hanging in view.
+    let mut runtime = bin()
+        .args([
+            "start",
+            "--backend",
+            "mujoco",
+            "--duration",
+            "7",
+            "--instance",
+            &inst,
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(2500));
+    let rec = run(&[
+        "record-inputs",
+        "--instance",
+        &inst,
+        "--duration",
+        "3",
+        "--out",
+        log.to_str().unwrap(),
+    ]);
+    let status = runtime.wait().unwrap();
+    assert!(status.success(), "runtime failed");
+    assert!(
+        rec.status.success(),
+        "{}",
+        String::from_utf8_lossy(&rec.stderr)
+    );
+    let said = String::from_utf8_lossy(&rec.stdout);
+    let n: u64 = said
+        .split_whitespace()
+        .nth(1)
+        .and_then(|w| w.parse().ok())
+        .unwrap_or_else(|| panic!("{said}"));
+    assert!((120..=151).contains(&n), "3 s at 50 Hz: {said}");
+
+    let spec = policies_dir().join("doggybot_gru.toml");
+    let out = run(&[
+        "check",
+        "--policy",
+        spec.to_str().unwrap(),
+        "--inputs",
+        log.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("inputs: recorded"), "{stdout}");
+    // What a standing robot looking at a hanging ball feeds the policy: gravity straight
+    // down in the body frame, the ball seen (the synthetic inputs tilt and lose it instead).
+    let (gmin, gmax) = term_range(&stdout, "projected_gravity");
+    assert!(
+        gmin < -0.97 && gmax < 0.1,
+        "gravity {gmin} … {gmax}\n{stdout}"
+    );
+    let (_, seen) = term_range(&stdout, "target_detected");
+    assert_eq!(seen, 1.0, "{stdout}");
+
+    // Not a log: one clear error.
+    std::fs::write(&log, "q,dq\n").unwrap();
+    assert_clear_error(
+        &[
+            "check",
+            "--policy",
+            spec.to_str().unwrap(),
+            "--inputs",
+            log.to_str().unwrap(),
+        ],
+        &["not a doggy-rt input log"],
+    );
+    // Nothing running on the instance: says so.
+    assert_clear_error(
+        &[
+            "record-inputs",
+            "--instance",
+            &instance("nobody"),
+            "--duration",
+            "5",
+            "--out",
+            log.to_str().unwrap(),
+        ],
+        &["no LowState", "doggy-rt start --instance"],
+    );
+}

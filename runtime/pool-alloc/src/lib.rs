@@ -423,8 +423,16 @@ mod tests {
         assert_eq!(class_of(l(1, 1)), Some(0), "16 B minimum");
         assert_eq!(class_bytes(class_of(l(17, 1)).unwrap()), 32);
         assert_eq!(class_bytes(class_of(l(1024, 8)).unwrap()), 1024);
-        assert_eq!(class_bytes(class_of(l(8, 128)).unwrap()), 128, "alignment rounds up");
+        assert_eq!(
+            class_bytes(class_of(l(8, 128)).unwrap()),
+            128,
+            "alignment rounds up"
+        );
         assert_eq!(class_bytes(class_of(l(16 << 20, 64)).unwrap()), 16 << 20);
-        assert_eq!(class_of(l((16 << 20) + 1, 8)), None, "beyond the largest class");
+        assert_eq!(
+            class_of(l((16 << 20) + 1, 8)),
+            None,
+            "beyond the largest class"
+        );
     }
 }

@@ -34,7 +34,10 @@ fn a_warm_pooled_loop_makes_no_system_allocator_call() {
     }
     let after = thread_stats();
     assert!(sum > 0.0);
-    assert_eq!(after.system_calls, before.system_calls, "{before:?} → {after:?}");
+    assert_eq!(
+        after.system_calls, before.system_calls,
+        "{before:?} → {after:?}"
+    );
     assert_eq!(after.carved, before.carved, "working set did not grow");
     assert_eq!(after.misses, before.misses);
     assert_eq!(
@@ -63,11 +66,18 @@ fn an_unpooled_thread_uses_the_system_allocator() {
 fn blocks_are_aligned_distinct_and_keep_their_data() {
     let _guard = pool_this_thread();
     let mut blocks = Vec::new();
-    for (i, (size, align)) in [(1, 1), (24, 8), (100, 64), (4096, 4096), (70_000, 16), (3 << 20, 128)]
-        .into_iter()
-        .cycle()
-        .take(60)
-        .enumerate()
+    for (i, (size, align)) in [
+        (1, 1),
+        (24, 8),
+        (100, 64),
+        (4096, 4096),
+        (70_000, 16),
+        (3 << 20, 128),
+    ]
+    .into_iter()
+    .cycle()
+    .take(60)
+    .enumerate()
     {
         let layout = Layout::from_size_align(size, align).unwrap();
         // SAFETY: non-zero size; freed below with the same layout.
@@ -81,7 +91,10 @@ fn blocks_are_aligned_distinct_and_keep_their_data() {
     for &(p, layout, fill) in &blocks {
         // SAFETY: each block is live and `layout.size()` bytes long.
         let bytes = unsafe { std::slice::from_raw_parts(p, layout.size()) };
-        assert!(bytes.iter().all(|b| *b == fill), "no two live blocks overlap");
+        assert!(
+            bytes.iter().all(|b| *b == fill),
+            "no two live blocks overlap"
+        );
     }
     for (p, layout, _) in blocks {
         // SAFETY: allocated above with this layout.

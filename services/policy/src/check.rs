@@ -1,5 +1,6 @@
-//! The conformance check: load a spec and its model, run it on synthetic observations and
-//! report shapes, per-term ranges, action ranges and step time, before a robot ever moves.
+//! The conformance check: load a spec and its model, run it on synthetic or recorded inputs
+//! (see [`crate::InputRecord`]) and report shapes, per-term ranges, action ranges and step
+//! time, before a robot ever moves.
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -51,6 +52,8 @@ pub struct CheckReport {
     pub target_min: [f32; NUM_JOINTS],
     /// See `target_min`.
     pub target_max: [f32; NUM_JOINTS],
+    /// What the policy was fed: `synthetic` or `recorded <file> (<n> periods)`.
+    pub inputs: String,
     /// Steps timed.
     pub steps: usize,
     /// Step time (observation + model + actions), µs.
@@ -131,16 +134,61 @@ fn synthetic(
     (s, target, command)
 }
 
-/// Run a loaded spec for `steps` steps (after 50 warm-up steps) and report.
+/// Run a loaded spec for `steps` steps on synthetic inputs (after 50 warm-up steps) and
+/// report.
 pub fn check_spec(spec: &PolicySpec, steps: usize) -> Result<CheckReport, PolicyError> {
+    let mut rng = Lcg(7);
+    let mut default_q = None;
+    run_check(spec, steps, 50, "synthetic".into(), |k, policy| {
+        let q0 = *default_q.get_or_insert_with(|| {
+            let r = policy.resolved();
+            let mut q = [0.0; NUM_JOINTS];
+            for j in 0..NUM_JOINTS {
+                q[r.to_contract[j]] = r.default_pos[j];
+            }
+            q
+        });
+        let (s, target, command) = synthetic(k, &mut rng, &q0);
+        let now = s.stamp_ns;
+        (s, Some(target), command, now)
+    })
+}
+
+/// Replay recorded inputs (every record once, in order; the first 10 % warm the model up
+/// and are not timed or ranged) and report.
+pub fn check_recorded(
+    spec: &PolicySpec,
+    records: &[crate::InputRecord],
+    source: &str,
+) -> Result<CheckReport, PolicyError> {
+    if records.len() < 10 {
+        return Err(PolicyError::Run(format!(
+            "{source} holds {} recorded periods; the check needs at least 10",
+            records.len()
+        )));
+    }
+    let warm_up = records.len() / 10;
+    let label = format!("recorded {source} ({} periods)", records.len());
+    run_check(spec, records.len() - warm_up, warm_up, label, |k, _| {
+        let r = &records[k];
+        (r.state, r.target, r.command, r.now_ns)
+    })
+}
+
+/// One period's inputs: state, target, command, executor time (ns).
+type Fed = (LowState, Option<Target>, Command, u64);
+
+fn run_check(
+    spec: &PolicySpec,
+    steps: usize,
+    warm_up: usize,
+    inputs_label: String,
+    mut feed: impl FnMut(usize, &Policy) -> Fed,
+) -> Result<CheckReport, PolicyError> {
     let t0 = Instant::now();
     let mut policy = Policy::new(spec)?;
     let load_ms = t0.elapsed().as_secs_f64() * 1e3;
     let r = policy.resolved().clone();
-    let mut default_q = [0.0; NUM_JOINTS];
-    for j in 0..NUM_JOINTS {
-        default_q[r.to_contract[j]] = r.default_pos[j];
-    }
     let layout = policy.layout();
     let mut terms: Vec<TermRange> = layout
         .iter()
@@ -156,17 +204,15 @@ pub fn check_spec(spec: &PolicySpec, steps: usize) -> Result<CheckReport, Policy
     let mut action_max = [f32::NEG_INFINITY; NUM_JOINTS];
     let mut target_min = [f32::INFINITY; NUM_JOINTS];
     let mut target_max = [f32::NEG_INFINITY; NUM_JOINTS];
-    let mut rng = Lcg(7);
-    let warm_up = 50;
     let mut times = Vec::with_capacity(steps);
     let mut all_finite = true;
     for k in 0..warm_up + steps {
-        let (s, target, command) = synthetic(k, &mut rng, &default_q);
+        let (s, target, command, now_ns) = feed(k, &policy);
         let inputs = Inputs {
             state: &s,
-            target: Some(&target),
+            target: target.as_ref(),
             command: &command,
-            now_ns: s.stamp_ns,
+            now_ns,
         };
         let t = Instant::now();
         let outcome = policy.step(&inputs);
@@ -211,6 +257,7 @@ pub fn check_spec(spec: &PolicySpec, steps: usize) -> Result<CheckReport, Policy
         load_ms,
         terms,
         joints: spec.joint_order.clone(),
+        inputs: inputs_label,
         action_min,
         action_max,
         target_min,
@@ -236,6 +283,7 @@ impl fmt::Display for CheckReport {
         for t in &self.io {
             writeln!(f, "  {:<12} {:<10} {:?}", t.role, t.name, t.shape)?;
         }
+        writeln!(f, "  inputs: {}", self.inputs)?;
         writeln!(f, "  observation: {} values", self.obs_len)?;
         for t in &self.terms {
             writeln!(

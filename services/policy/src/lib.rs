@@ -21,12 +21,14 @@
 //! ```
 
 mod check;
+mod inputs;
 mod model;
 mod obs;
 mod spec;
 mod task;
 
-pub use check::{check, check_spec, CheckReport, TermRange};
+pub use check::{check, check_recorded, check_spec, CheckReport, TermRange};
+pub use inputs::{read_input_log, InputLogError, InputLogWriter, InputRecord, INPUT_LOG_MAGIC};
 pub use model::{OnnxPolicy, TensorInfo};
 pub use obs::{
     projected_gravity, quat_rotate, quat_rotate_inverse, Inputs, ObservationBuilder, TargetUse,

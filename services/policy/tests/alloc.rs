@@ -41,7 +41,10 @@ fn observation_building_allocates_nothing() {
     }
     let after = thread_stats();
     assert_eq!(after.system_calls, before.system_calls);
-    assert_eq!(after.pool_allocs, before.pool_allocs, "not even a pool block");
+    assert_eq!(
+        after.pool_allocs, before.pool_allocs,
+        "not even a pool block"
+    );
 }
 
 /// Ticks of a real `PolicyTask` (learned phase from the first tick), with fresh inputs on
@@ -112,7 +115,13 @@ fn a_warm_policy_tick_never_calls_the_system_allocator() {
             "{name}: {blocks} pool blocks per tick (tract's per-run tensors), {system} system-allocator calls, {carved} blocks carved over 300 ticks"
         );
         assert_eq!(system, 0, "{name}: system allocator called after warm-up");
-        assert_eq!(carved, 0, "{name}: the pool's working set grew after warm-up");
-        assert!(blocks > 0.0, "{name}: the engine's requests really went through the pool");
+        assert_eq!(
+            carved, 0,
+            "{name}: the pool's working set grew after warm-up"
+        );
+        assert!(
+            blocks > 0.0,
+            "{name}: the engine's requests really went through the pool"
+        );
     }
 }
