@@ -86,6 +86,17 @@ fn main() {
         system_calls as f64 / steps as f64,
         if cfg!(debug_assertions) { "debug" } else { "release" }
     );
+    // The physical floor at batch 1: every step must read all weights once (the GRU's
+    // 2 MB do not stay in a 2 MB L2 beside everything else). Reading as many bytes as the
+    // ONNX file holds (≈ its weights), timed here in the same run, bounds any engine.
+    let weight_bytes = std::fs::metadata(&model_path).map_or(0, |m| m.len() as usize);
+    let (f50, f99) = streaming_floor(weight_bytes, steps);
+    println!(
+        "floor       {:.2} MB read once (the weights, memcpy): p50 {f50:.1} µs  p99 {f99:.1} µs  ({:.1} GB/s); tract/floor p50 {:.2}×",
+        weight_bytes as f64 / 1e6,
+        weight_bytes as f64 / f50 / 1e3,
+        p50 / f50
+    );
     let script = root.join("policies/bench_onnxruntime.py");
     let out = std::process::Command::new("python3")
         .arg(&script)
@@ -129,7 +140,34 @@ fn main() {
                 p50 / o50,
                 p99 / o99
             );
+            println!(
+                "onnxruntime/floor p50 {:.2}×: an engine at the floor would be {:.2}× of onnxruntime",
+                o50 / f50,
+                f50 / o50
+            );
         }
         _ => println!("onnxruntime: could not parse `{line}`"),
     }
+}
+
+/// p50/p99 µs to read `bytes` once from memory that does not fit the core's caches with
+/// the others (the weights of a model that is streamed every step): glibc's vectorised
+/// memcpy of 4 KiB pieces into one L1-resident buffer, so only the reads cost.
+fn streaming_floor(bytes: usize, steps: usize) -> (f64, f64) {
+    const PIECE: usize = 4096;
+    let src: Vec<u8> = (0..bytes.max(PIECE)).map(|i| (i % 251) as u8).collect();
+    let mut dst = vec![0u8; PIECE];
+    let mut times = Vec::with_capacity(steps);
+    for k in 0..steps + 200 {
+        let t = Instant::now();
+        for piece in src.chunks_exact(PIECE) {
+            dst.copy_from_slice(piece);
+            std::hint::black_box(&mut dst);
+        }
+        if k >= 200 {
+            times.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+    }
+    times.sort_by(|a, b| a.total_cmp(b));
+    (percentile(&times, 0.5), percentile(&times, 0.99))
 }
