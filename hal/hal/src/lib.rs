@@ -116,4 +116,11 @@ pub trait CameraHal: Send {
     fn modelled_latency_ns(&mut self) -> u64 {
         0
     }
+
+    /// Do the expensive one-time work of the first capture (driver contexts, shader
+    /// compilation, a real camera's stream start) now, at start-up on the capturing thread,
+    /// so that the schedule never pays it. The default does nothing.
+    fn warm_up(&mut self) -> Result<(), HalError> {
+        Ok(())
+    }
 }

@@ -406,6 +406,25 @@ impl Renderer {
         }
     }
 
+    /// Has the GL context been created (by a render or [`Renderer::warm_up`])?
+    pub fn is_warm(&self) -> bool {
+        self.gl.is_some()
+    }
+
+    /// Do the first render's one-time work now: create the EGL context and GL objects and
+    /// let the driver compile its shaders, by rendering the model's initial pose twice into
+    /// `frame`. Call it at start-up on the rendering thread, so that the first scheduled
+    /// capture costs what every other capture costs.
+    pub fn warm_up(&mut self, frame: &mut CameraFrame) -> Result<(), RenderError> {
+        let nq = self.nq();
+        // SAFETY: data is valid and owned; it holds nq qpos values (qpos0 until a render).
+        let qpos0 = unsafe { std::slice::from_raw_parts((*self.data).qpos, nq).to_vec() };
+        for _ in 0..2 {
+            self.render(&qpos0, 0.0, frame)?;
+        }
+        Ok(())
+    }
+
     fn ensure_gl(&mut self) -> Result<(), RenderError> {
         if self.gl.is_none() {
             let egl = egl::GlContext::create_current()?;

@@ -124,4 +124,11 @@ impl CameraHal for SimCamera {
     fn modelled_latency_ns(&mut self) -> u64 {
         self.latency.sample_ns()
     }
+
+    fn warm_up(&mut self) -> Result<(), HalError> {
+        let mut scratch = crate::new_boxed_frame();
+        self.renderer
+            .warm_up(&mut scratch)
+            .map_err(|e| HalError::Camera(e.to_string()))
+    }
 }

@@ -245,3 +245,23 @@ fn floor_depth_matches_ray_plane_intersection() {
     assert!(checked > 20);
     assert!(worst < 0.01, "worst floor depth error {worst}");
 }
+
+#[test]
+fn warm_up_creates_the_context_and_renders_the_initial_pose() {
+    let m = TestModel::load(SCENE);
+    let mut r = renderer(&m);
+    assert!(!r.is_warm(), "no GL before the first render");
+    let mut warm = new_frame();
+    r.warm_up(&mut warm).unwrap();
+    assert!(r.is_warm());
+    // What the warm-up drew is the model at rest: the same image a first render of qpos0
+    // gives, so the first scheduled frame has nothing left to set up.
+    let mut first = new_frame();
+    r.render(&m.qpos0(), 0.0, &mut first).unwrap();
+    assert!(
+        green_centroid(&warm).0 > 50,
+        "the ball is in the warm-up frame"
+    );
+    assert_eq!(warm.bgr[..], first.bgr[..]);
+    assert_eq!(warm.depth[..], first.depth[..]);
+}

@@ -28,8 +28,12 @@ pub struct CameraTask {
 }
 
 impl CameraTask {
-    /// Open the frame publisher on `instance`.
-    pub fn new(instance: &str, camera: Box<dyn CameraHal>) -> Result<Self, TaskError> {
+    /// Open the frame publisher on `instance` and warm the camera up (see
+    /// [`CameraHal::warm_up`]); build it on the thread that runs it.
+    pub fn new(instance: &str, mut camera: Box<dyn CameraHal>) -> Result<Self, TaskError> {
+        camera
+            .warm_up()
+            .map_err(|e| TaskError::new(format!("camera warm-up: {e}")))?;
         let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
         let frames_out = bus.publisher().map_err(|e| TaskError::new(e.to_string()))?;
         Ok(Self {
