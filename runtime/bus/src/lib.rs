@@ -11,6 +11,10 @@
 //! - Large payloads are written in place in a loaned shared-memory sample and read in place
 //!   from the received one: no copy between producer and consumer.
 //!
+//! - Crashed peers leave no trouble behind: [`cleanup_dead_nodes`] (and every [`Bus::open`])
+//!   removes what dead processes left in shared memory. iceoryx2 0.9 creates every segment
+//!   owner-only (see `docs/isolation.md`).
+//!
 //! This crate knows nothing about robots; the message types and their topics come from the
 //! contract crate through [`Topic`].
 //!
@@ -132,6 +136,37 @@ pub enum BusError {
     },
 }
 
+/// The iceoryx2 node name of every [`Bus`] of `instance`: `doggy/<instance>`.
+pub fn node_name(instance: &str) -> String {
+    format!("doggy/{instance}")
+}
+
+/// What [`cleanup_dead_nodes`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct DeadNodeCleanup {
+    /// Dead nodes whose shared memory, ports and service registrations were removed.
+    pub cleaned: u64,
+    /// Dead nodes that could not be removed (another user's, or still being cleaned).
+    pub failed: u64,
+}
+
+/// Remove everything that processes which died without cleaning up (`kill -9`, a crash, a
+/// power cut) left in shared memory: their nodes, their ports in every service, and the
+/// services no live node uses any more, so they are recreated fresh on next use. Nodes of
+/// any instance are cleaned (a dead node is dead whoever owned it); a cleanup another
+/// process is already doing is waited for, up to 1 s per node. Call it once at start-up,
+/// before the first [`Bus::open`].
+pub fn cleanup_dead_nodes() -> DeadNodeCleanup {
+    let state = Node::<ipc::Service>::blocking_cleanup_dead_nodes(
+        Config::global_config(),
+        std::time::Duration::from_secs(1),
+    );
+    DeadNodeCleanup {
+        cleaned: state.cleanups,
+        failed: state.failed_cleanups,
+    }
+}
+
 /// An iceoryx2 node scoped to one runtime instance. One per thread that talks on the bus.
 pub struct Bus {
     node: Node<ipc::Service>,
@@ -149,7 +184,14 @@ impl Bus {
         if !valid {
             return Err(BusError::BadInstance(instance.to_string()));
         }
+        // Named after the instance, so `Node::list` (and iceoryx2's tools) show which
+        // runtime a node belongs to. Creating a node also removes the stale resources of
+        // dead nodes (iceoryx2's `cleanup_dead_nodes_on_creation`, on by default), without
+        // waiting for a cleanup another process has in hand; [`cleanup_dead_nodes`] waits.
+        let node_name = NodeName::new(&node_name(instance))
+            .map_err(|e| BusError::Node(format!("node name: {e:?}")))?;
         let node = NodeBuilder::new()
+            .name(&node_name)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| BusError::Node(format!("{e:?}")))?;
@@ -227,6 +269,11 @@ impl Bus {
             );
             attempt += 1;
             if transient && attempt < SERVICE_OPEN_ATTEMPTS {
+                // Still stuck after 0.5 s: its creator may have died half-way (`kill -9`
+                // during start-up). Removing dead nodes frees what they held.
+                if attempt % 100 == 0 {
+                    Node::<ipc::Service>::try_cleanup_dead_nodes(Config::global_config());
+                }
                 std::thread::sleep(std::time::Duration::from_millis(5));
                 continue;
             }
@@ -451,6 +498,7 @@ impl<T: Topic> Subscriber<T> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use iceoryx2::node::NodeView;
 
     #[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable, ZeroCopySend)]
     #[repr(C)]
@@ -579,6 +627,36 @@ mod tests {
         let sample = s.latest_sample().unwrap().expect("a frame");
         assert_eq!(sample.payload().seq, 3);
         assert_eq!(sample.payload().pixels[12345], 12);
+    }
+
+    #[test]
+    fn nodes_are_named_after_their_instance_and_cleanup_spares_live_ones() {
+        let inst = instance("named");
+        let bus = Bus::open(&inst).unwrap();
+        let _p = bus.publisher::<Small>().unwrap();
+        let alive_named = || {
+            let mut n = 0;
+            Node::<ipc::Service>::list(Config::global_config(), |state| {
+                if let NodeState::Alive(view) = state {
+                    if view
+                        .details()
+                        .as_ref()
+                        .is_some_and(|d| d.name().as_str() == node_name(&inst))
+                    {
+                        n += 1;
+                    }
+                }
+                CallbackProgression::Continue
+            })
+            .unwrap();
+            n
+        };
+        assert_eq!(alive_named(), 1);
+        cleanup_dead_nodes();
+        assert_eq!(alive_named(), 1, "a live node must survive the cleanup");
+        drop(_p);
+        drop(bus);
+        assert_eq!(alive_named(), 0);
     }
 
     #[test]
