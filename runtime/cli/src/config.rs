@@ -66,6 +66,9 @@ pub struct RuntimeConfig {
     /// Ball detector and camera→gripper transform.
     #[serde(default)]
     pub perception: doggy_perception::PerceptionConfig,
+    /// Restart policy of `--isolate`.
+    #[serde(default)]
+    pub isolate: crate::supervisor::IsolateConfig,
 }
 
 /// A configuration that could not be used. The message names the file and, from the TOML

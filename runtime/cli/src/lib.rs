@@ -22,7 +22,10 @@
 //! ```
 
 pub mod config;
+pub mod instance_lock;
 pub mod monitor;
 pub mod recorder;
 pub mod report;
 pub mod run;
+pub mod supervisor;
+pub mod task;

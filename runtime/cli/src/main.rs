@@ -34,6 +34,24 @@ enum Command {
         #[arg(long, value_name = "SPEC")]
         policy: PathBuf,
     },
+    /// One schedule slot in a process of its own (spawned by `start --isolate`).
+    #[command(hide = true)]
+    Task {
+        /// `policy` or `perception`.
+        name: String,
+        /// Instance prefix of every iceoryx2 service name.
+        #[arg(long)]
+        instance: String,
+        /// The runtime's configuration file.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// The runtime's policy spec.
+        #[arg(long, value_name = "SPEC")]
+        policy: Option<PathBuf>,
+        /// Write the task's scheduling policy and traces here when it stops.
+        #[arg(long, value_name = "FILE")]
+        stats: Option<PathBuf>,
+    },
 }
 
 #[derive(clap::Args)]
@@ -75,6 +93,10 @@ struct StartArgs {
     /// stand policy runs.
     #[arg(long, value_name = "SPEC")]
     policy: Option<PathBuf>,
+    /// Run the policy and perception tasks as separate, supervised processes (restarted if
+    /// they die); real time only. See docs/isolation.md.
+    #[arg(long)]
+    isolate: bool,
 }
 
 fn start(args: StartArgs) -> Result<()> {
@@ -117,7 +139,16 @@ fn start(args: StartArgs) -> Result<()> {
         opts.duration_s
             .map_or(" until Ctrl-C".to_string(), |d| format!(", {d} s"))
     );
-    let outcome = run::start(&opts, &stop)?;
+    let outcome = if args.isolate {
+        let iso = doggy_rt::supervisor::IsolateOptions {
+            exe: std::env::current_exe().context("cannot find the doggy-rt executable")?,
+            config: args.config.clone(),
+            policy: opts.policy.clone(),
+        };
+        run::start_isolated(&opts, &stop, &iso)?
+    } else {
+        run::start(&opts, &stop)?
+    };
     let report = Report::new(&opts, &outcome);
     print!("{}", report.table());
     if let Some(dir) = &opts.report_dir {
@@ -145,6 +176,19 @@ fn main() -> ExitCode {
             print!("{DEFAULT_CONFIG}");
             Ok(())
         }
+        Command::Task {
+            name,
+            instance,
+            config,
+            policy,
+            stats,
+        } => doggy_rt::task::run_task(&doggy_rt::task::TaskOptions {
+            name,
+            instance,
+            config,
+            policy,
+            stats,
+        }),
         Command::Check { policy } => doggy_policy::check(&policy)
             .map(|report| print!("{report}"))
             .with_context(|| format!("policy check of {}", policy.display())),

@@ -123,6 +123,8 @@ pub struct Report {
     pub perception: doggy_perception::evaluate::PerceptionSummary,
     /// Per service: how many messages and their hash.
     pub services: std::collections::BTreeMap<String, ServiceTrace>,
+    /// `--isolate`: restarts per isolated task (empty without it).
+    pub restarts: std::collections::BTreeMap<String, u64>,
 }
 
 impl Report {
@@ -159,6 +161,7 @@ impl Report {
                     )
                 })
                 .collect(),
+            restarts: run.restarts.clone(),
         }
     }
 
@@ -224,6 +227,14 @@ impl Report {
             f(r.pitch_max_deg, "°"),
             if r.fell { "YES" } else { "no" }
         );
+        if !self.restarts.is_empty() {
+            let list: Vec<String> = self
+                .restarts
+                .iter()
+                .map(|(task, n)| format!("{task} {n}"))
+                .collect();
+            let _ = writeln!(s, "isolated tasks, restarts: {}", list.join(", "));
+        }
         let p = &self.perception;
         if p.frames > 0 {
             let _ = writeln!(

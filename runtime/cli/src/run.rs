@@ -75,9 +75,11 @@ pub struct RunOutcome {
     pub trace_hash: u64,
     /// The schedule that ran.
     pub schedule: Schedule,
+    /// `--isolate`: restarts per isolated task (empty without it).
+    pub restarts: std::collections::BTreeMap<String, u64>,
 }
 
-type TraceSink = Arc<Mutex<Vec<(String, Trace)>>>;
+pub(crate) type TraceSink = Arc<Mutex<Vec<(String, Trace)>>>;
 
 /// Wraps a service: publishes its per-tick timing as telemetry and hands its publishers'
 /// traces to the run when it finishes.
@@ -134,7 +136,7 @@ impl<T: Task + Traced> Task for Wired<T> {
     }
 }
 
-fn wired<T: Task + Traced + 'static>(
+pub(crate) fn wired<T: Task + Traced + 'static>(
     name: &'static str,
     instance: String,
     sink: &TraceSink,
@@ -161,6 +163,41 @@ pub fn usable_cores() -> Vec<usize> {
 
 /// Run the runtime until the duration ends or `stop` is raised.
 pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
+    start_impl(opts, stop, None)
+}
+
+/// [`start`] with the policy and perception tasks in supervised child processes
+/// (`--isolate`, real time only; see `supervisor`).
+pub fn start_isolated(
+    opts: &StartOptions,
+    stop: &StopFlag,
+    iso: &crate::supervisor::IsolateOptions,
+) -> Result<RunOutcome> {
+    start_impl(opts, stop, Some(iso))
+}
+
+fn start_impl(
+    opts: &StartOptions,
+    stop: &StopFlag,
+    iso: Option<&crate::supervisor::IsolateOptions>,
+) -> Result<RunOutcome> {
+    if iso.is_some() && opts.lockstep {
+        bail!("--isolate runs tasks as separate real-time processes; it cannot be combined with --lockstep (one thread, virtual time): drop one of them");
+    }
+    // One live runtime per instance; then remove what crashed runs left in shared memory.
+    let _instance_lock = crate::instance_lock::InstanceLock::acquire(&opts.instance)?;
+    let cleaned = doggy_bus::cleanup_dead_nodes();
+    if cleaned.cleaned > 0 || cleaned.failed > 0 {
+        tracing::warn!(
+            "removed the shared-memory leftovers of {} dead iceoryx2 node(s) (crashed runs){}",
+            cleaned.cleaned,
+            if cleaned.failed > 0 {
+                format!("; {} could not be removed", cleaned.failed)
+            } else {
+                String::new()
+            }
+        );
+    }
     let mut config = opts.config.clone();
     // A learned policy runs at the period it was trained at: the spec decides the slot's rate.
     let policy_spec = match &opts.policy {
@@ -259,8 +296,37 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
     factories.push(wired("monitor", instance.clone(), &sink, move |i| {
         MonitorTask::new(i, &watch, &perception, out)
     }));
+    let full_schedule = schedule.clone();
+    // --isolate: the isolated slots leave this process's schedule for child processes.
+    let mut isolated = Vec::new();
+    if iso.is_some() {
+        for name in crate::task::ISOLATABLE {
+            if let Some(spec) = schedule.task(name) {
+                isolated.push(spec.clone());
+                schedule = schedule.without(name)?;
+            }
+        }
+    }
     // Tasks the config disabled are not in the schedule: drop their factories.
     factories.retain(|(name, _)| schedule.task(name).is_some());
+    let supervisor = match iso {
+        Some(iso) => {
+            for spec in &isolated {
+                crate::task::child_schedule(&spec.name, iso.config.as_deref(), iso.policy.as_deref())?;
+            }
+            let sup = crate::supervisor::Supervisor::start(
+                isolated,
+                &instance,
+                iso,
+                &cfg.isolate,
+                stop,
+            )?;
+            sup.wait_ready(crate::supervisor::READY_TIMEOUT)?;
+            Some(sup)
+        }
+        None => None,
+    };
+    let exec_stop = supervisor.as_ref().map_or(stop, |s| s.exec_stop());
 
     let limit = opts
         .duration_s
@@ -268,9 +334,19 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
     let stats = if opts.lockstep {
         doggy_sched::lockstep::run_until(&schedule, factories, limit, stop)?
     } else {
-        doggy_sched::realtime::run(&schedule, factories, limit, stop)?
+        doggy_sched::realtime::run(&schedule, factories, limit, exec_stop)?
     };
-    let traces = std::mem::take(&mut *sink.lock().unwrap_or_else(|p| p.into_inner()));
+    let mut stats = stats;
+    let mut traces = std::mem::take(&mut *sink.lock().unwrap_or_else(|p| p.into_inner()));
+    let mut restarts = std::collections::BTreeMap::new();
+    if let Some(sup) = supervisor {
+        let iso = sup.finish();
+        stats.tasks.extend(iso.tasks);
+        traces.extend(iso.traces);
+        restarts = iso.restarts;
+        // An operator stop reached the executor through the supervisor.
+        stats.stopped_early |= stop.is_raised();
+    }
     let trace_hash = doggy_bus::combine_traces(&traces);
     let MonitorReport { robot, perception } = monitor_report
         .lock()
@@ -282,7 +358,8 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
         perception,
         traces,
         trace_hash,
-        schedule,
+        schedule: full_schedule,
+        restarts,
     })
 }
 

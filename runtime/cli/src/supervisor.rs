@@ -1,0 +1,647 @@
+//! Process isolation for `doggy-rt start --isolate`: the policy and perception tasks each run
+//! in a child process (`doggy-rt task NAME`), spawned, watched and restarted from here.
+//!
+//! - Children are started before the in-process executor, and the run starts only once each
+//!   has ticked (its first `TaskTiming` sample arrived) — a child that exits before that
+//!   fails the start with its exit status.
+//! - A child that exits later is logged with its status and restarted after a backoff
+//!   (`[isolate] restart_backoff_ms`, doubled after each exit that came sooner than
+//!   [`STABLE_AFTER`], at most `restart_backoff_max_ms`); every restart is logged and counted.
+//! - Children die with the runtime: `PR_SET_PDEATHSIG(SIGKILL)` (tied to the supervisor
+//!   thread that spawned them, which lives until they are stopped), and their own process
+//!   group, so a terminal's Ctrl-C reaches only the runtime, which then stops them in order.
+//! - On an operator stop the children are stopped first, lowest priority first (SIGTERM,
+//!   SIGKILL after [`STOP_TIMEOUT`]), and only then the in-process tasks (PD last).
+//! - Their timing comes from their `TaskTiming` telemetry, aggregated here over every
+//!   incarnation (so a killed child's ticks still count); the scheduling policy and traces
+//!   come from the stats file the last incarnation writes when it stops cleanly.
+
+use std::collections::BTreeMap;
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::PathBuf;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use doggy_bus::{Bus, Trace};
+use doggy_contract::TaskTiming;
+use doggy_sched::{StopFlag, TaskSpec, TaskStats};
+use hdrhistogram::Histogram;
+use serde::Deserialize;
+
+use crate::task::ChildStats;
+
+/// A child that ran at least this long before exiting resets the backoff.
+pub const STABLE_AFTER: Duration = Duration::from_secs(5);
+/// How long a child gets to stop after SIGTERM before SIGKILL.
+pub const STOP_TIMEOUT: Duration = Duration::from_secs(2);
+/// How long the children get to start and tick once.
+pub const READY_TIMEOUT: Duration = Duration::from_secs(30);
+/// How often the supervisor looks at its children and drains telemetry.
+const POLL: Duration = Duration::from_millis(5);
+
+/// `[isolate]`: restart policy of `--isolate`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct IsolateConfig {
+    /// Delay before restarting a child that exited, ms.
+    pub restart_backoff_ms: u64,
+    /// Largest delay after repeated quick exits, ms.
+    pub restart_backoff_max_ms: u64,
+}
+
+impl Default for IsolateConfig {
+    fn default() -> Self {
+        Self {
+            restart_backoff_ms: 100,
+            restart_backoff_max_ms: 2000,
+        }
+    }
+}
+
+/// What `--isolate` needs besides the run's options.
+#[derive(Debug, Clone)]
+pub struct IsolateOptions {
+    /// The `doggy-rt` executable the children run.
+    pub exe: PathBuf,
+    /// The runtime's `--config` file (the children read the same one).
+    pub config: Option<PathBuf>,
+    /// The runtime's `--policy` spec.
+    pub policy: Option<PathBuf>,
+}
+
+/// What the supervisor measured, for the report.
+#[derive(Debug, Clone, Default)]
+pub struct IsolationReport {
+    /// Timing of each isolated task over all its incarnations.
+    pub tasks: Vec<TaskStats>,
+    /// Restarts per isolated task.
+    pub restarts: BTreeMap<String, u64>,
+    /// Publisher traces of each task's last incarnation (when it stopped cleanly).
+    pub traces: Vec<(String, Trace)>,
+}
+
+/// One supervised child.
+struct Slot {
+    spec: TaskSpec,
+    child: Option<Child>,
+    started: Instant,
+    restart_at: Option<Instant>,
+    backoff: Duration,
+    restarts: u64,
+    ready: bool,
+    agg: Aggregate,
+}
+
+/// Per-task timing rebuilt from `TaskTiming` samples across incarnations.
+struct Aggregate {
+    stats: TaskStats,
+    last_tick: Option<u64>,
+    prev_start: Option<u64>,
+    base_misses: u64,
+    base_skipped: u64,
+    cur_misses: u64,
+    cur_skipped: u64,
+}
+
+impl Aggregate {
+    fn new(spec: &TaskSpec) -> Self {
+        let hist = || {
+            Histogram::new_with_bounds(1, 10_000_000_000, 3)
+                .expect("static histogram bounds are valid")
+        };
+        Self {
+            stats: TaskStats {
+                name: spec.name.clone(),
+                period_ns: spec.period_ns,
+                core: spec.core,
+                sched_policy: "unknown (isolated; no clean exit)".to_string(),
+                pinned: false,
+                ticks: 0,
+                deadline_misses: 0,
+                skipped_releases: 0,
+                wakeup_latency: hist(),
+                exec_time: hist(),
+                period_jitter: hist(),
+                wakeup_series: Vec::new(),
+                first_release_ns: 0,
+                last_release_ns: 0,
+            },
+            last_tick: None,
+            prev_start: None,
+            base_misses: 0,
+            base_skipped: 0,
+            cur_misses: 0,
+            cur_skipped: 0,
+        }
+    }
+
+    fn add(&mut self, t: &TaskTiming) {
+        // A tick number that does not grow starts a new incarnation: its counters restart.
+        if self.last_tick.is_some_and(|last| t.tick <= last) {
+            self.base_misses += self.cur_misses;
+            self.base_skipped += self.cur_skipped;
+            self.prev_start = None;
+        }
+        self.last_tick = Some(t.tick);
+        self.cur_misses = t.deadline_misses;
+        self.cur_skipped = t.skipped_releases;
+        let s = &mut self.stats;
+        if s.ticks == 0 {
+            s.first_release_ns = t.release_ns;
+        }
+        s.ticks += 1;
+        s.last_release_ns = t.release_ns;
+        s.deadline_misses = self.base_misses + self.cur_misses;
+        s.skipped_releases = self.base_skipped + self.cur_skipped;
+        s.wakeup_latency
+            .saturating_record(t.start_ns.saturating_sub(t.release_ns));
+        s.exec_time.saturating_record(t.exec_ns);
+        if let Some(p) = self.prev_start {
+            s.period_jitter
+                .saturating_record(t.start_ns.saturating_sub(p).abs_diff(s.period_ns));
+        }
+        self.prev_start = Some(t.start_ns);
+    }
+}
+
+struct Shared {
+    /// Raised by [`Supervisor::finish`]: stop the children and end.
+    finish: StopFlag,
+    /// Set when a child could not start.
+    failure: Mutex<Option<String>>,
+    /// Names of the children that have ticked at least once.
+    ready: Mutex<Vec<String>>,
+}
+
+/// Spawns the isolated tasks and keeps them running until [`Supervisor::finish`].
+pub struct Supervisor {
+    shared: Arc<Shared>,
+    exec_stop: StopFlag,
+    expected: usize,
+    thread: Option<JoinHandle<IsolationReport>>,
+}
+
+fn describe(status: ExitStatus) -> String {
+    if let Some(sig) = status.signal() {
+        let name = match sig {
+            libc::SIGKILL => " (SIGKILL)",
+            libc::SIGTERM => " (SIGTERM)",
+            libc::SIGSEGV => " (SIGSEGV)",
+            libc::SIGABRT => " (SIGABRT)",
+            libc::SIGINT => " (SIGINT)",
+            _ => "",
+        };
+        format!("killed by signal {sig}{name}")
+    } else {
+        match status.code() {
+            Some(0) => "exited cleanly (status 0)".to_string(),
+            Some(c) => format!("exited with status {c}"),
+            None => format!("ended ({status})"),
+        }
+    }
+}
+
+struct Launcher {
+    exe: PathBuf,
+    instance: String,
+    config: Option<PathBuf>,
+    policy: Option<PathBuf>,
+    stats_dir: PathBuf,
+}
+
+impl Launcher {
+    fn stats_file(&self, name: &str) -> PathBuf {
+        self.stats_dir.join(format!("{name}.json"))
+    }
+
+    fn spawn(&self, name: &str) -> std::io::Result<Child> {
+        let mut cmd = Command::new(&self.exe);
+        cmd.arg("task")
+            .arg(name)
+            .arg("--instance")
+            .arg(&self.instance)
+            .arg("--stats")
+            .arg(self.stats_file(name));
+        if let Some(c) = &self.config {
+            cmd.arg("--config").arg(c);
+        }
+        if let Some(p) = &self.policy {
+            cmd.arg("--policy").arg(p);
+        }
+        // SAFETY: getpid has no preconditions.
+        let parent = unsafe { libc::getpid() };
+        cmd.stdin(Stdio::null()).process_group(0);
+        // SAFETY: runs in the forked child before exec; prctl, getppid and _exit are
+        // async-signal-safe and touch no memory of the parent.
+        unsafe {
+            cmd.pre_exec(move || {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong, 0, 0, 0)
+                    != 0
+                {
+                    return Err(std::io::Error::last_os_error());
+                }
+                // The parent may have died between fork and prctl: then nobody would kill us.
+                if libc::getppid() != parent {
+                    libc::_exit(1);
+                }
+                Ok(())
+            });
+        }
+        cmd.spawn()
+    }
+}
+
+fn stop_child(name: &str, child: &mut Child) {
+    let pid = child.id() as libc::pid_t;
+    if let Ok(Some(_)) = child.try_wait() {
+        return;
+    }
+    // SAFETY: signalling our own child, which has not been reaped (try_wait said so).
+    unsafe { libc::kill(pid, libc::SIGTERM) };
+    let deadline = Instant::now() + STOP_TIMEOUT;
+    while Instant::now() < deadline {
+        if let Ok(Some(status)) = child.try_wait() {
+            tracing::info!(
+                "isolated task `{name}` (pid {pid}) stopped: {}",
+                describe(status)
+            );
+            return;
+        }
+        std::thread::sleep(POLL);
+    }
+    tracing::warn!(
+        "isolated task `{name}` (pid {pid}) did not stop within {STOP_TIMEOUT:?} of SIGTERM: killing it"
+    );
+    let _ = child.kill();
+    let _ = child.wait();
+}
+
+impl Supervisor {
+    /// Spawn one child per task in `tasks` (schedule specs of the isolated slots).
+    /// `operator_stop` is the run's Ctrl-C/SIGTERM flag: when it is raised the children are
+    /// stopped first and then [`Supervisor::exec_stop`] is raised for the in-process tasks.
+    pub fn start(
+        tasks: Vec<TaskSpec>,
+        instance: &str,
+        iso: &IsolateOptions,
+        restart: &IsolateConfig,
+        operator_stop: &StopFlag,
+    ) -> Result<Self> {
+        if restart.restart_backoff_ms == 0
+            || restart.restart_backoff_max_ms < restart.restart_backoff_ms
+        {
+            bail!(
+                "[isolate] restart_backoff_ms must be > 0 and ≤ restart_backoff_max_ms (got {} and {})",
+                restart.restart_backoff_ms,
+                restart.restart_backoff_max_ms
+            );
+        }
+        let stats_dir = crate::instance_lock::lock_dir().join(format!("{instance}.children"));
+        std::fs::create_dir_all(&stats_dir)
+            .with_context(|| format!("cannot create {}", stats_dir.display()))?;
+        let launcher = Launcher {
+            exe: iso.exe.clone(),
+            instance: instance.to_string(),
+            config: iso.config.clone(),
+            policy: iso.policy.clone(),
+            stats_dir,
+        };
+        for spec in &tasks {
+            let _ = std::fs::remove_file(launcher.stats_file(&spec.name));
+        }
+        let shared = Arc::new(Shared {
+            finish: StopFlag::new(),
+            failure: Mutex::new(None),
+            ready: Mutex::new(Vec::new()),
+        });
+        let exec_stop = StopFlag::new();
+        let expected = tasks.len();
+        let backoff = Duration::from_millis(restart.restart_backoff_ms);
+        let backoff_max = Duration::from_millis(restart.restart_backoff_max_ms);
+        // Lowest priority first: the order of spawning, and of stopping.
+        let mut tasks = tasks;
+        tasks.sort_by_key(|t| t.priority);
+        let thread = {
+            let shared = shared.clone();
+            let exec_stop = exec_stop.clone();
+            let operator_stop = operator_stop.clone();
+            let instance = instance.to_string();
+            std::thread::Builder::new()
+                .name("doggy-supervisor".into())
+                .spawn(move || {
+                    supervise(
+                        tasks,
+                        &instance,
+                        launcher,
+                        backoff,
+                        backoff_max,
+                        shared,
+                        operator_stop,
+                        exec_stop,
+                    )
+                })
+                .context("cannot spawn the supervisor thread")?
+        };
+        Ok(Self {
+            shared,
+            exec_stop,
+            expected,
+            thread: Some(thread),
+        })
+    }
+
+    /// Wait until every child has ticked once, or fail with why one did not.
+    pub fn wait_ready(&self, timeout: Duration) -> Result<()> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(why) = self
+                .shared
+                .failure
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .clone()
+            {
+                bail!("{why}");
+            }
+            let ready = self.shared.ready.lock().unwrap_or_else(|p| p.into_inner());
+            if ready.len() >= self.expected {
+                return Ok(());
+            }
+            if Instant::now() > deadline {
+                bail!(
+                    "isolated tasks did not start within {timeout:?} (ready: {})",
+                    if ready.is_empty() {
+                        "none".to_string()
+                    } else {
+                        ready.join(", ")
+                    }
+                );
+            }
+            drop(ready);
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// The stop flag the in-process executor must run with: raised after the children
+    /// stopped on an operator stop.
+    pub fn exec_stop(&self) -> &StopFlag {
+        &self.exec_stop
+    }
+
+    /// Stop the children (lowest priority first) and return what was measured.
+    pub fn finish(mut self) -> IsolationReport {
+        self.join()
+    }
+
+    fn join(&mut self) -> IsolationReport {
+        self.shared.finish.raise();
+        self.thread
+            .take()
+            .and_then(|t| t.join().ok())
+            .unwrap_or_default()
+    }
+}
+
+impl Drop for Supervisor {
+    fn drop(&mut self) {
+        if self.thread.is_some() {
+            self.join();
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn supervise(
+    tasks: Vec<TaskSpec>,
+    instance: &str,
+    launcher: Launcher,
+    backoff: Duration,
+    backoff_max: Duration,
+    shared: Arc<Shared>,
+    operator_stop: StopFlag,
+    exec_stop: StopFlag,
+) -> IsolationReport {
+    let fail = |why: String| {
+        shared
+            .failure
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .get_or_insert(why);
+    };
+    // The bus lives on this thread (an iceoryx2 node belongs to the thread that made it).
+    let bus = match Bus::open(instance) {
+        Ok(b) => b,
+        Err(e) => {
+            fail(format!("supervisor: {e}"));
+            return IsolationReport::default();
+        }
+    };
+    let mut telemetry = match bus.subscriber::<TaskTiming>() {
+        Ok(s) => s,
+        Err(e) => {
+            fail(format!("supervisor: {e}"));
+            return IsolationReport::default();
+        }
+    };
+    let now = Instant::now();
+    let mut slots: Vec<Slot> = tasks
+        .into_iter()
+        .map(|spec| Slot {
+            agg: Aggregate::new(&spec),
+            spec,
+            child: None,
+            started: now,
+            restart_at: Some(now),
+            backoff,
+            restarts: 0,
+            ready: false,
+        })
+        .collect();
+    let mut stopping = false;
+    loop {
+        let _ = telemetry.drain(|t| {
+            if let Some(slot) = slots.iter_mut().find(|s| s.spec.name == t.name()) {
+                slot.agg.add(t);
+                if !slot.ready {
+                    slot.ready = true;
+                    shared
+                        .ready
+                        .lock()
+                        .unwrap_or_else(|p| p.into_inner())
+                        .push(slot.spec.name.clone());
+                }
+            }
+        });
+        if shared.finish.is_raised() || operator_stop.is_raised() {
+            if !stopping {
+                stopping = true;
+                for slot in &mut slots {
+                    if let Some(child) = &mut slot.child {
+                        stop_child(&slot.spec.name, child);
+                    }
+                    slot.child = None;
+                }
+                exec_stop.raise();
+            }
+            if shared.finish.is_raised() {
+                break;
+            }
+            std::thread::sleep(POLL);
+            continue;
+        }
+        for slot in &mut slots {
+            let name = slot.spec.name.clone();
+            if let Some(child) = &mut slot.child {
+                let pid = child.id();
+                let status = match child.try_wait() {
+                    Ok(Some(status)) => status,
+                    _ => continue,
+                };
+                slot.child = None;
+                if !slot.ready {
+                    fail(format!(
+                        "isolated task `{name}` (pid {pid}) {} before it ticked once (its error is above)",
+                        describe(status)
+                    ));
+                    continue;
+                }
+                let lived = slot.started.elapsed();
+                slot.backoff = if lived >= STABLE_AFTER {
+                    backoff
+                } else if slot.restarts == 0 {
+                    slot.backoff
+                } else {
+                    (slot.backoff * 2).min(backoff_max)
+                };
+                tracing::warn!(
+                    "isolated task `{name}` (pid {pid}) {} after {:.2} s; restarting in {} ms",
+                    describe(status),
+                    lived.as_secs_f64(),
+                    slot.backoff.as_millis()
+                );
+                slot.restart_at = Some(Instant::now() + slot.backoff);
+            } else if let Some(at) = slot.restart_at {
+                if Instant::now() < at {
+                    continue;
+                }
+                slot.restart_at = None;
+                match launcher.spawn(&name) {
+                    Ok(child) => {
+                        if slot.ready {
+                            slot.restarts += 1;
+                            tracing::warn!(
+                                "isolated task `{name}` restarted (pid {}, restart {})",
+                                child.id(),
+                                slot.restarts
+                            );
+                        } else {
+                            tracing::info!("isolated task `{name}` started (pid {})", child.id());
+                        }
+                        slot.started = Instant::now();
+                        slot.child = Some(child);
+                    }
+                    Err(e) => {
+                        if !slot.ready {
+                            fail(format!(
+                                "cannot start isolated task `{name}` ({}): {e}",
+                                launcher.exe.display()
+                            ));
+                        } else {
+                            tracing::warn!(
+                                "cannot restart isolated task `{name}`: {e}; retrying in {} ms",
+                                slot.backoff.as_millis()
+                            );
+                            slot.restart_at = Some(Instant::now() + slot.backoff);
+                        }
+                    }
+                }
+            }
+        }
+        std::thread::sleep(POLL);
+    }
+    // Samples the children published before they stopped.
+    let _ = telemetry.drain(|t| {
+        if let Some(slot) = slots.iter_mut().find(|s| s.spec.name == t.name()) {
+            slot.agg.add(t);
+        }
+    });
+    let mut report = IsolationReport::default();
+    for slot in slots {
+        let mut stats = slot.agg.stats;
+        let file = launcher.stats_file(&slot.spec.name);
+        if let Some(child) = std::fs::read_to_string(&file)
+            .ok()
+            .and_then(|text| serde_json::from_str::<ChildStats>(&text).ok())
+        {
+            stats.sched_policy = child.sched_policy;
+            stats.pinned = child.pinned;
+            report.traces.extend(
+                child
+                    .traces
+                    .into_iter()
+                    .map(|(topic, sent, hash)| (topic, Trace { sent, hash })),
+            );
+        }
+        let _ = std::fs::remove_file(&file);
+        report.restarts.insert(slot.spec.name.clone(), slot.restarts);
+        report.tasks.push(stats);
+    }
+    let _ = std::fs::remove_dir(&launcher.stats_dir);
+    report
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn timing(tick: u64, release: u64, start: u64, misses: u64, skipped: u64) -> TaskTiming {
+        let mut t = TaskTiming::default();
+        t.tick = tick;
+        t.release_ns = release;
+        t.start_ns = start;
+        t.end_ns = start + 1000;
+        t.exec_ns = 1000;
+        t.deadline_misses = misses;
+        t.skipped_releases = skipped;
+        t
+    }
+
+    #[test]
+    fn telemetry_of_several_incarnations_adds_up() {
+        let spec = TaskSpec::new("perception", 50.0);
+        let mut agg = Aggregate::new(&spec);
+        let p = 20_000_000;
+        // First incarnation: 3 ticks, one skipped release at the end.
+        agg.add(&timing(0, 0, 10, 0, 0));
+        agg.add(&timing(1, p, p + 10, 0, 0));
+        agg.add(&timing(2, 2 * p, 2 * p + 10, 2, 1));
+        // Killed; the new one counts from tick 0 with its own counters.
+        agg.add(&timing(0, 10 * p, 10 * p + 30, 0, 0));
+        agg.add(&timing(1, 11 * p, 11 * p + 30, 1, 0));
+        let s = &agg.stats;
+        assert_eq!(s.ticks, 5);
+        assert_eq!(s.deadline_misses, 3);
+        assert_eq!(s.skipped_releases, 1);
+        assert_eq!(s.first_release_ns, 0);
+        assert_eq!(s.last_release_ns, 11 * p);
+        // Jitter only within an incarnation: 3 samples, all 0 (no 8-period gap).
+        assert_eq!(s.period_jitter.len(), 3);
+        assert_eq!(s.period_jitter.max(), 0);
+        assert_eq!(s.wakeup_latency.max(), 30);
+    }
+
+    #[test]
+    fn exit_statuses_are_described_with_the_signal() {
+        assert_eq!(
+            describe(ExitStatus::from_raw(9)),
+            "killed by signal 9 (SIGKILL)"
+        );
+        assert_eq!(
+            describe(ExitStatus::from_raw(1 << 8)),
+            "exited with status 1"
+        );
+    }
+}

@@ -1,0 +1,138 @@
+//! `doggy-rt task NAME` (hidden): one schedule slot in a process of its own, for
+//! `doggy-rt start --isolate`.
+//!
+//! The child builds the same task the in-process runtime would (same config, same spec, same
+//! `Wired` telemetry) and runs it with the real-time executor on the instance's iceoryx2
+//! services. It runs until SIGTERM/SIGINT, then writes what only it knows (the scheduling
+//! policy it got, its publishers' traces) to `--stats FILE` for the parent's report. The
+//! parent set `PR_SET_PDEATHSIG`, so the child dies with the runtime.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use anyhow::{bail, Context, Result};
+use doggy_sched::{RunLimit, Schedule, StopFlag, TaskFactory};
+use serde::{Deserialize, Serialize};
+
+use crate::config::RuntimeConfig;
+use crate::run::{wired, TraceSink};
+
+/// Tasks that can run in a process of their own.
+pub const ISOLATABLE: [&str; 2] = ["policy", "perception"];
+
+/// What a child reports when it ends cleanly.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct ChildStats {
+    /// Scheduling policy the child's task thread obtained.
+    pub sched_policy: String,
+    /// Whether its pin succeeded.
+    pub pinned: bool,
+    /// (topic, samples sent, hash) of its publishers, this incarnation only.
+    pub traces: Vec<(String, u64, u64)>,
+}
+
+/// Everything `doggy-rt task` needs.
+#[derive(Debug, Clone)]
+pub struct TaskOptions {
+    /// `policy` or `perception`.
+    pub name: String,
+    /// Runtime instance.
+    pub instance: String,
+    /// The runtime's `--config` file, if any.
+    pub config: Option<PathBuf>,
+    /// The runtime's `--policy` spec, if any.
+    pub policy: Option<PathBuf>,
+    /// Where to write [`ChildStats`] at the end.
+    pub stats: Option<PathBuf>,
+}
+
+/// The configuration and single-slot schedule a child runs (the parent checks the same
+/// before it spawns anything, so a bad config fails once, in the parent).
+pub fn child_schedule(
+    name: &str,
+    config: Option<&Path>,
+    policy: Option<&Path>,
+) -> Result<(RuntimeConfig, Schedule, Option<doggy_policy::PolicySpec>)> {
+    if !ISOLATABLE.contains(&name) {
+        bail!(
+            "task `{name}` cannot run in its own process (isolatable: {})",
+            ISOLATABLE.join(", ")
+        );
+    }
+    let (mut cfg, source) = match config {
+        Some(path) => (RuntimeConfig::load(path)?, path.display().to_string()),
+        None => (
+            RuntimeConfig::default_config(),
+            "<built-in default>".to_string(),
+        ),
+    };
+    let spec = match policy {
+        Some(path) => {
+            let spec = doggy_policy::PolicySpec::load(path)
+                .with_context(|| format!("--policy {}", path.display()))?;
+            if let Some(slot) = cfg.schedule.get_mut("policy") {
+                slot.rate_hz = 1e9 / spec.period_ns() as f64;
+            }
+            Some(spec)
+        }
+        None => None,
+    };
+    let full = Schedule::from_configs(cfg.schedule.iter().map(|(k, v)| (k.as_str(), v)))
+        .with_context(|| format!("schedule in {source}"))?;
+    let Some(slot) = full.task(name) else {
+        bail!("task `{name}` is not enabled in the schedule of {source}");
+    };
+    let schedule = Schedule::new(vec![slot.clone()])?;
+    Ok((cfg, schedule, spec))
+}
+
+/// Run one isolated task until SIGTERM/SIGINT.
+pub fn run_task(opts: &TaskOptions) -> Result<()> {
+    let (cfg, schedule, spec) =
+        child_schedule(&opts.name, opts.config.as_deref(), opts.policy.as_deref())?;
+    let stop = StopFlag::new();
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.raise()).context("cannot install the SIGTERM handler")?;
+    let sink: TraceSink = Arc::new(Mutex::new(Vec::new()));
+    let instance = opts.instance.clone();
+    let factory: (String, TaskFactory) = match (opts.name.as_str(), spec) {
+        ("policy", Some(spec)) => wired("policy", instance, &sink, move |i| {
+            doggy_policy::PolicyTask::new(i, &spec)
+        }),
+        ("policy", None) => {
+            let stand = cfg.stand.clone();
+            wired("policy", instance, &sink, move |i| {
+                doggy_stand::StandTask::new(i, &stand)
+            })
+        }
+        _ => {
+            let perception = cfg.perception.clone();
+            wired("perception", instance, &sink, move |i| {
+                doggy_perception::PerceptionTask::with_config(i, &perception)
+            })
+        }
+    };
+    let stats = doggy_sched::realtime::run(
+        &schedule,
+        vec![factory],
+        RunLimit::until_stopped(),
+        &stop,
+    )
+    .with_context(|| format!("isolated task `{}`", opts.name))?;
+    if let Some(path) = &opts.stats {
+        let task = stats.tasks.first();
+        let out = ChildStats {
+            sched_policy: task.map(|t| t.sched_policy.clone()).unwrap_or_default(),
+            pinned: task.is_some_and(|t| t.pinned),
+            traces: sink
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .iter()
+                .map(|(topic, t)| (topic.clone(), t.sent, t.hash))
+                .collect(),
+        };
+        std::fs::write(path, serde_json::to_string(&out)?)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(())
+}
