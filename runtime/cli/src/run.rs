@@ -312,15 +312,14 @@ fn start_impl(
     let supervisor = match iso {
         Some(iso) => {
             for spec in &isolated {
-                crate::task::child_schedule(&spec.name, iso.config.as_deref(), iso.policy.as_deref())?;
+                crate::task::child_schedule(
+                    &spec.name,
+                    iso.config.as_deref(),
+                    iso.policy.as_deref(),
+                )?;
             }
-            let sup = crate::supervisor::Supervisor::start(
-                isolated,
-                &instance,
-                iso,
-                &cfg.isolate,
-                stop,
-            )?;
+            let sup =
+                crate::supervisor::Supervisor::start(isolated, &instance, iso, &cfg.isolate, stop)?;
             sup.wait_ready(crate::supervisor::READY_TIMEOUT)?;
             Some(sup)
         }

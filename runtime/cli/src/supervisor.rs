@@ -238,8 +238,13 @@ impl Launcher {
         // async-signal-safe and touch no memory of the parent.
         unsafe {
             cmd.pre_exec(move || {
-                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong, 0, 0, 0)
-                    != 0
+                if libc::prctl(
+                    libc::PR_SET_PDEATHSIG,
+                    libc::SIGKILL as libc::c_ulong,
+                    0,
+                    0,
+                    0,
+                ) != 0
                 {
                     return Err(std::io::Error::last_os_error());
                 }
@@ -586,7 +591,9 @@ fn supervise(
             );
         }
         let _ = std::fs::remove_file(&file);
-        report.restarts.insert(slot.spec.name.clone(), slot.restarts);
+        report
+            .restarts
+            .insert(slot.spec.name.clone(), slot.restarts);
         report.tasks.push(stats);
     }
     let _ = std::fs::remove_dir(&launcher.stats_dir);

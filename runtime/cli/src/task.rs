@@ -112,13 +112,9 @@ pub fn run_task(opts: &TaskOptions) -> Result<()> {
             })
         }
     };
-    let stats = doggy_sched::realtime::run(
-        &schedule,
-        vec![factory],
-        RunLimit::until_stopped(),
-        &stop,
-    )
-    .with_context(|| format!("isolated task `{}`", opts.name))?;
+    let stats =
+        doggy_sched::realtime::run(&schedule, vec![factory], RunLimit::until_stopped(), &stop)
+            .with_context(|| format!("isolated task `{}`", opts.name))?;
     if let Some(path) = &opts.stats {
         let task = stats.tasks.first();
         let out = ChildStats {

@@ -47,10 +47,23 @@ struct Runtime {
 
 impl Runtime {
     fn spawn(instance: &str, args: &[&str]) -> Self {
+        Self::spawn_logging(instance, args, "warn")
+    }
+
+    /// With `DOGGY_LOG=log`.
+    fn spawn_logging(instance: &str, args: &[&str], log: &str) -> Self {
         let dir = tempfile::tempdir().unwrap();
         let stderr = std::fs::File::create(dir.path().join("stderr.txt")).unwrap();
         let child = bin()
-            .args(["start", "--backend", "mujoco", "--instance", instance, "--report"])
+            .env("DOGGY_LOG", log)
+            .args([
+                "start",
+                "--backend",
+                "mujoco",
+                "--instance",
+                instance,
+                "--report",
+            ])
             .arg(dir.path())
             .args(args)
             .stdout(Stdio::null())
@@ -106,7 +119,10 @@ fn children(pid: i32) -> Vec<i32> {
     if let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) {
         for t in tasks.flatten() {
             let text = std::fs::read_to_string(t.path().join("children")).unwrap_or_default();
-            out.extend(text.split_whitespace().filter_map(|p| p.parse::<i32>().ok()));
+            out.extend(
+                text.split_whitespace()
+                    .filter_map(|p| p.parse::<i32>().ok()),
+            );
         }
     }
     out
@@ -165,7 +181,9 @@ impl Observer {
                 joint_targets
                     .drain(|t| seen.joint_targets.push((now, t.seq, t.target_capture_ns)))
                     .unwrap();
-                state.drain(|t| seen.damping.push((now, t.damping))).unwrap();
+                state
+                    .drain(|t| seen.damping.push((now, t.damping)))
+                    .unwrap();
                 timing
                     .drain(|t| {
                         seen.timing
@@ -225,7 +243,11 @@ fn pd_skips(seen: &Seen, from: u64, to: u64) -> u64 {
         .filter(|(t, name, _, _)| name == "pd" && *t >= from && *t <= to)
         .map(|(_, _, _, skipped)| *skipped)
         .collect();
-    assert!(pd.len() > 200, "PD telemetry in the window: {} samples", pd.len());
+    assert!(
+        pd.len() > 200,
+        "PD telemetry in the window: {} samples",
+        pd.len()
+    );
     pd.last().unwrap() - pd.first().unwrap()
 }
 
@@ -237,7 +259,10 @@ fn assert_kill_left_pd_on_schedule(r: &Value, seen: &Seen, kill_ns: u64) {
     let per_s = pd["skipped_releases"].as_f64().unwrap() / r["duration_s"].as_f64().unwrap();
     let bound = (PD_SKIPS_AROUND_A_KILL as f64).max(3.0 * per_s);
     let skips = pd_skips(seen, kill_ns, kill_ns + 1_000_000_000);
-    eprintln!("PD skipped {skips} releases in the second after the kill (bound {bound:.0})");
+    let before = pd_skips(seen, kill_ns - 1_500_000_000, kill_ns - 500_000_000);
+    eprintln!(
+        "PD skipped {skips} releases in the second after the kill, {before} in a second before it (bound {bound:.0})"
+    );
     assert!(
         skips as f64 <= bound,
         "PD skipped {skips} releases in the second after the kill (bound {bound:.0}; run: {pd})"
@@ -426,7 +451,10 @@ fn perception_killed_mid_run_pd_keeps_schedule_robot_stands_and_perception_rejoi
     assert_standing(r);
     // Targets stop, then a new perception process publishes within 1 s.
     let rejoin = rejoin_ns(&seen.targets, k).expect("perception rejoined: a new Target");
-    eprintln!("perception rejoined {} ms after kill -9", (rejoin - k) / 1_000_000);
+    eprintln!(
+        "perception rejoined {} ms after kill -9",
+        (rejoin - k) / 1_000_000
+    );
     assert!(
         rejoin - k < REJOIN_NS,
         "perception rejoined {} ms after the kill",
@@ -483,7 +511,13 @@ fn shared_memory_of_a_running_instance_is_not_writable_by_other_users() {
     };
     // The runtime and its two isolated children each hold nodes of the instance.
     assert!(run.node_pids.len() >= 3, "{:?}", run.node_pids);
-    for suffix in [".data", ".dynamic", ".connection", ".service", ".node_monitor"] {
+    for suffix in [
+        ".data",
+        ".dynamic",
+        ".connection",
+        ".service",
+        ".node_monitor",
+    ] {
         assert!(count(suffix) > 0, "no {suffix} file found: {:?}", run.files);
     }
     for (path, mode, owner) in &run.files {
@@ -495,7 +529,11 @@ fn shared_memory_of_a_running_instance_is_not_writable_by_other_users() {
         );
         assert_eq!(*owner, uid, "{} is owned by uid {owner}", path.display());
     }
-    assert_eq!(run.lock_mode, 0o600, "instance lock mode {:o}", run.lock_mode);
+    assert_eq!(
+        run.lock_mode, 0o600,
+        "instance lock mode {:o}",
+        run.lock_mode
+    );
 }
 
 #[test]
@@ -505,9 +543,11 @@ fn policy_killed_mid_run_is_restarted_and_rejoins_within_a_second() {
     let rt = Runtime::spawn(&inst, &["--isolate", "--duration", "8", "--no-camera"]);
     let obs = Observer::start(&inst);
     // Past the stand ramp (2 s at 50 Hz).
-    obs.wait_for("the stand policy to ramp up", Duration::from_secs(20), |s| {
-        s.joint_targets.len() >= 125
-    });
+    obs.wait_for(
+        "the stand policy to ramp up",
+        Duration::from_secs(20),
+        |s| s.joint_targets.len() >= 125,
+    );
     kill9(rt.task_pid("policy"));
     let k = monotonic_ns();
     let (r, stderr) = rt.finish();
@@ -520,7 +560,10 @@ fn policy_killed_mid_run_is_restarted_and_rejoins_within_a_second() {
     assert_eq!(r["restarts"]["perception"], 0, "{}", r["restarts"]);
     let seqs: Vec<(u64, u64)> = seen.joint_targets.iter().map(|j| (j.0, j.1)).collect();
     let rejoin = rejoin_ns(&seqs, k).expect("policy rejoined: new JointTargets");
-    eprintln!("policy rejoined {} ms after kill -9", (rejoin - k) / 1_000_000);
+    eprintln!(
+        "policy rejoined {} ms after kill -9",
+        (rejoin - k) / 1_000_000
+    );
     assert!(
         rejoin - k < REJOIN_NS,
         "policy rejoined {} ms after the kill",
@@ -553,9 +596,11 @@ fn policy_killed_pd_holds_then_damps_until_it_rejoins() {
         ],
     );
     let obs = Observer::start(&inst);
-    obs.wait_for("the stand policy to ramp up", Duration::from_secs(20), |s| {
-        s.joint_targets.len() >= 125
-    });
+    obs.wait_for(
+        "the stand policy to ramp up",
+        Duration::from_secs(20),
+        |s| s.joint_targets.len() >= 125,
+    );
     kill9(rt.task_pid("policy"));
     let k = monotonic_ns();
     let (r, _) = rt.finish();
@@ -568,15 +613,24 @@ fn policy_killed_pd_holds_then_damps_until_it_rejoins() {
         .filter(|(t, _)| *t > k - 300_000_000 && *t <= k)
         .map(|(_, d)| *d)
         .collect();
-    assert!(before.iter().all(|d| *d == 0), "PD was not following before the kill");
+    assert!(
+        before.iter().all(|d| *d == 0),
+        "PD was not following before the kill"
+    );
     let gap: Vec<u8> = seen
         .damping
         .iter()
         .filter(|(t, _)| *t > k && *t < rejoin)
         .map(|(_, d)| *d)
         .collect();
-    let first_hold = gap.iter().position(|d| *d == 2).expect("PD held the last targets");
-    let first_damp = gap.iter().position(|d| *d == 1).expect("PD went to damping");
+    let first_hold = gap
+        .iter()
+        .position(|d| *d == 2)
+        .expect("PD held the last targets");
+    let first_damp = gap
+        .iter()
+        .position(|d| *d == 1)
+        .expect("PD went to damping");
     assert!(first_hold < first_damp, "hold must come before damping");
     assert!(
         gap[..first_hold].iter().all(|d| *d == 0),
@@ -592,9 +646,11 @@ fn after_kill_9_of_the_whole_runtime_the_next_start_works_and_a_second_live_one_
     // A runtime with its children, killed outright mid-run: every process at once.
     let mut rt = Runtime::spawn(&inst, &["--isolate"]);
     let obs = Observer::start(&inst);
-    obs.wait_for("the first run to be running", Duration::from_secs(20), |s| {
-        s.joint_targets.len() >= 25 && s.targets.len() >= 10
-    });
+    obs.wait_for(
+        "the first run to be running",
+        Duration::from_secs(20),
+        |s| s.joint_targets.len() >= 25 && s.targets.len() >= 10,
+    );
     drop(obs.stop());
     let parent = rt.child.id() as i32;
     let kids = children(parent);
@@ -613,9 +669,11 @@ fn after_kill_9_of_the_whole_runtime_the_next_start_works_and_a_second_live_one_
     // Same instance, no manual cleanup.
     let rt2 = Runtime::spawn(&inst, &["--isolate", "--duration", "7"]);
     let obs = Observer::start(&inst);
-    obs.wait_for("the second run to be running", Duration::from_secs(20), |s| {
-        s.joint_targets.len() >= 25
-    });
+    obs.wait_for(
+        "the second run to be running",
+        Duration::from_secs(20),
+        |s| s.joint_targets.len() >= 25,
+    );
     drop(obs.stop());
     // While it lives, another runtime on its instance is refused, quickly and clearly.
     let t0 = Instant::now();
@@ -638,7 +696,11 @@ fn after_kill_9_of_the_whole_runtime_the_next_start_works_and_a_second_live_one_
         err.contains("already in use") && err.contains(&inst),
         "unclear refusal: {err}"
     );
-    assert!(t0.elapsed() < Duration::from_secs(2), "refusal took {:?}", t0.elapsed());
+    assert!(
+        t0.elapsed() < Duration::from_secs(2),
+        "refusal took {:?}",
+        t0.elapsed()
+    );
     let (r, stderr) = rt2.finish();
     assert_pd_on_schedule(&r);
     assert_standing(&r);
@@ -649,4 +711,44 @@ fn after_kill_9_of_the_whole_runtime_the_next_start_works_and_a_second_live_one_
         let want = if task == "policy" { 50.0 } else { 30.0 };
         assert!((rate - want).abs() / want < 0.05, "{task} at {rate} Hz");
     }
+}
+
+#[test]
+fn sigterm_stops_the_children_first_lowest_priority_first_and_the_pd_last() {
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let inst = instance("term");
+    // Info level: the supervisor logs each child it stops.
+    let rt = Runtime::spawn_logging(&inst, &["--isolate"], "info");
+    let obs = Observer::start(&inst);
+    obs.wait_for("the run to be running", Duration::from_secs(20), |s| {
+        s.joint_targets.len() >= 25 && s.targets.len() >= 10
+    });
+    let kids = children(rt.child.id() as i32);
+    // SAFETY: signalling the runtime this test started.
+    unsafe { libc::kill(rt.child.id() as i32, libc::SIGTERM) };
+    let (r, stderr) = rt.finish();
+    let seen = obs.stop();
+    assert_eq!(r["stopped_early"], true);
+    assert!(
+        !stderr.contains("restart"),
+        "restarted during shutdown: {stderr}"
+    );
+    assert!(
+        kids.iter().all(|p| !alive(*p)),
+        "children outlived the runtime"
+    );
+    let perception = stderr.find("`perception` (pid").expect(&stderr);
+    let policy = stderr.find("`policy` (pid").expect(&stderr);
+    assert!(
+        perception < policy,
+        "perception must stop before the policy: {stderr}"
+    );
+    // The PD loop kept running after its last targets: it stops last.
+    let last_targets = seen.joint_targets.last().unwrap().0;
+    let last_state = seen.damping.last().unwrap().0;
+    assert!(
+        last_state > last_targets + 20_000_000,
+        "PD stopped {} ms after the policy",
+        (last_state as i64 - last_targets as i64) / 1_000_000
+    );
 }
