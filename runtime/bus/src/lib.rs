@@ -136,6 +136,21 @@ pub enum BusError {
     },
 }
 
+/// Check an instance name: 1–64 letters, digits, '-' and '_' (it prefixes service names and
+/// names files).
+pub fn check_instance(instance: &str) -> Result<(), BusError> {
+    let valid = !instance.is_empty()
+        && instance.len() <= 64
+        && instance
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+    if valid {
+        Ok(())
+    } else {
+        Err(BusError::BadInstance(instance.to_string()))
+    }
+}
+
 /// The iceoryx2 node name of every [`Bus`] of `instance`: `doggy/<instance>`.
 pub fn node_name(instance: &str) -> String {
     format!("doggy/{instance}")
@@ -176,14 +191,7 @@ pub struct Bus {
 impl Bus {
     /// Create a node for `instance`. Dead nodes left by crashed processes are cleaned up first.
     pub fn open(instance: &str) -> Result<Self, BusError> {
-        let valid = !instance.is_empty()
-            && instance.len() <= 64
-            && instance
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
-        if !valid {
-            return Err(BusError::BadInstance(instance.to_string()));
-        }
+        check_instance(instance)?;
         // Named after the instance, so `Node::list` (and iceoryx2's tools) show which
         // runtime a node belongs to. Creating a node also removes the stale resources of
         // dead nodes (iceoryx2's `cleanup_dead_nodes_on_creation`, on by default), without

@@ -28,7 +28,7 @@ pub enum LockError {
         path: String,
     },
     /// The lock file could not be created or locked.
-    #[error("cannot create the instance lock {path}: {source}")]
+    #[error("cannot create the instance lock {path}")]
     Io {
         /// The lock file.
         path: String,

@@ -185,6 +185,7 @@ fn start_impl(
         bail!("--isolate runs tasks as separate real-time processes; it cannot be combined with --lockstep (one thread, virtual time): drop one of them");
     }
     // One live runtime per instance; then remove what crashed runs left in shared memory.
+    doggy_bus::check_instance(&opts.instance)?;
     let _instance_lock = crate::instance_lock::InstanceLock::acquire(&opts.instance)?;
     let cleaned = doggy_bus::cleanup_dead_nodes();
     if cleaned.cleaned > 0 || cleaned.failed > 0 {
