@@ -141,17 +141,18 @@ fn alive(pid: i32) -> bool {
         .unwrap_or(false)
 }
 
-/// Everything a test process sees on the instance's services, stamped on receipt
-/// (CLOCK_MONOTONIC, the executor clock of every process).
+/// Everything a test process sees on the instance's services, each sample with the time
+/// its publisher stamped on it (CLOCK_MONOTONIC, the executor clock of every process), so a
+/// test thread that is scheduled late does not shift what it measures.
 #[derive(Default, Clone)]
 struct Seen {
-    /// (received, seq).
+    /// (published, seq).
     targets: Vec<(u64, u64)>,
-    /// (received, seq, target_capture_ns).
+    /// (published, seq, target_capture_ns).
     joint_targets: Vec<(u64, u64, u64)>,
-    /// (received, damping).
+    /// (state stamp, damping).
     damping: Vec<(u64, u8)>,
-    /// (received, task, tick, skipped releases so far).
+    /// (release, task, tick, skipped releases so far).
     timing: Vec<(u64, String, u64, u64)>,
 }
 
@@ -175,19 +176,27 @@ impl Observer {
             let mut state = bus.subscriber::<LowState>().unwrap();
             let mut timing = bus.subscriber::<TaskTiming>().unwrap();
             while !st.load(Ordering::SeqCst) {
-                let now = monotonic_ns();
                 let mut seen = s.lock().unwrap();
-                targets.drain(|t| seen.targets.push((now, t.seq))).unwrap();
+                targets
+                    .drain(|t| seen.targets.push((t.publish_ns, t.seq)))
+                    .unwrap();
                 joint_targets
-                    .drain(|t| seen.joint_targets.push((now, t.seq, t.target_capture_ns)))
+                    .drain(|t| {
+                        seen.joint_targets
+                            .push((t.stamp_ns, t.seq, t.target_capture_ns))
+                    })
                     .unwrap();
                 state
-                    .drain(|t| seen.damping.push((now, t.damping)))
+                    .drain(|t| seen.damping.push((t.stamp_ns, t.damping)))
                     .unwrap();
                 timing
                     .drain(|t| {
-                        seen.timing
-                            .push((now, t.name().to_string(), t.tick, t.skipped_releases))
+                        seen.timing.push((
+                            t.release_ns,
+                            t.name().to_string(),
+                            t.tick,
+                            t.skipped_releases,
+                        ))
                     })
                     .unwrap();
                 drop(seen);
@@ -235,7 +244,7 @@ fn rejoin_ns(seqs: &[(u64, u64)], kill_ns: u64) -> Option<u64> {
         .map(|(t, _)| *t)
 }
 
-/// PD releases skipped in [from, to] (receive time), from its telemetry.
+/// PD releases skipped in [from, to] (release time), from its telemetry.
 fn pd_skips(seen: &Seen, from: u64, to: u64) -> u64 {
     let pd: Vec<u64> = seen
         .timing
@@ -467,10 +476,7 @@ fn perception_killed_mid_run_pd_keeps_schedule_robot_stands_and_perception_rejoi
         .map(|(t, _)| *t)
         .max()
         .unwrap();
-    assert!(
-        last_old < k + 50_000_000,
-        "targets kept coming after the kill"
-    );
+    assert!(last_old <= k, "targets kept coming after the kill");
     // The policy saw "not detected" in the gap (target too old), and fresh targets after.
     let gap: Vec<u64> = seen
         .joint_targets
