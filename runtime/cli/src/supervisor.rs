@@ -372,7 +372,9 @@ impl Supervisor {
                 bail!("{why}");
             }
             let ready = self.shared.ready.lock().unwrap_or_else(|p| p.into_inner());
-            if ready.len() >= self.expected {
+            // An operator stop during start-up: the children are already stopped and the
+            // executor will see its stop flag raised at once.
+            if ready.len() >= self.expected || self.exec_stop.is_raised() {
                 return Ok(());
             }
             if Instant::now() > deadline {

@@ -758,3 +758,45 @@ fn sigterm_stops_the_children_first_lowest_priority_first_and_the_pd_last() {
         (last_state as i64 - last_targets as i64) / 1_000_000
     );
 }
+
+#[test]
+fn isolate_is_refused_with_lockstep_and_a_child_that_cannot_start_fails_the_start() {
+    let inst = instance("refuse");
+    let out = bin()
+        .args(["start", "--backend", "mujoco", "--isolate", "--lockstep"])
+        .args(["--duration", "1", "--instance", &inst])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("--isolate") && err.contains("--lockstep"),
+        "{err}"
+    );
+    // A policy whose model is not ONNX: the child fails while building its task, and the
+    // start fails naming it, instead of restarting it forever.
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let spec = standing_policy(dir.path());
+    let broken = dir.path().join("broken.onnx");
+    std::fs::write(&broken, b"not a model").unwrap();
+    let text = std::fs::read_to_string(&spec).unwrap();
+    let onnx = policies_dir().join("doggybot_mlp.onnx");
+    let text = text.replace(&onnx.display().to_string(), &broken.display().to_string());
+    std::fs::write(&spec, text).unwrap();
+    let t0 = Instant::now();
+    let out = bin()
+        .args(["start", "--backend", "mujoco", "--isolate", "--no-camera"])
+        .args(["--duration", "5", "--instance", &inst, "--policy"])
+        .arg(&spec)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("isolated task `policy`") && err.contains("before it ticked once"),
+        "{err}"
+    );
+    assert!(!err.contains("restart"), "{err}");
+    assert!(t0.elapsed() < Duration::from_secs(20));
+}
