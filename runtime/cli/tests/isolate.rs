@@ -350,7 +350,7 @@ fn instance_files(instance: &str) -> (Vec<(PathBuf, u32, u32)>, BTreeSet<i32>) {
     for id in &ids {
         let dir = node_dir.join(id.to_string());
         files.push(dir.clone());
-        for e in std::fs::read_dir(&dir).unwrap().flatten() {
+        for e in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
             let name = e.file_name().to_string_lossy().to_string();
             // iox2_<service hash>.service_tag, iox2_<port id>.port_tag
             if name.ends_with("_tag") {
@@ -360,14 +360,14 @@ fn instance_files(instance: &str) -> (Vec<(PathBuf, u32, u32)>, BTreeSet<i32>) {
             }
             files.push(e.path());
         }
-        for e in std::fs::read_dir(&node_dir).unwrap().flatten() {
+        for e in std::fs::read_dir(&node_dir).into_iter().flatten().flatten() {
             if e.file_name().to_string_lossy().contains(&id.to_string()) {
                 files.push(e.path());
             }
         }
     }
     for dir in [Path::new("/dev/shm"), service_dir.as_path()] {
-        for e in std::fs::read_dir(dir).unwrap().flatten() {
+        for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
             let name = e.file_name().to_string_lossy().to_string();
             if keys.iter().any(|k| name.contains(k.as_str())) {
                 files.push(e.path());
