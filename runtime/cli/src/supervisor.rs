@@ -5,8 +5,8 @@
 //!   has ticked (its first `TaskTiming` sample arrived) — a child that exits before that
 //!   fails the start with its exit status.
 //! - A child that exits later is logged with its status and restarted after a backoff
-//!   (`[isolate] restart_backoff_ms`, doubled after each exit that came sooner than
-//!   [`STABLE_AFTER`], at most `restart_backoff_max_ms`); every restart is logged and counted.
+//!   (`[isolate] restart_backoff_ms`; each further exit sooner than [`STABLE_AFTER`] after a
+//!   restart doubles it, up to `restart_backoff_max_ms`); every restart is logged and counted.
 //! - Children die with the runtime: `PR_SET_PDEATHSIG(SIGKILL)` (tied to the supervisor
 //!   thread that spawned them, which lives until they are stopped), and their own process
 //!   group, so a terminal's Ctrl-C reaches only the runtime, which then stops them in order.
