@@ -22,8 +22,11 @@
 //! ```
 
 pub mod config;
+pub mod instance_lock;
 pub mod monitor;
 pub mod record_inputs;
 pub mod recorder;
 pub mod report;
 pub mod run;
+pub mod supervisor;
+pub mod task;
