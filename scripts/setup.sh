@@ -10,6 +10,7 @@ packages=(
   clang libclang-dev                         # the opencv crate's binding generator
   rt-tests                                   # cyclictest: the machine's jitter floor
   ffmpeg                                     # --record-video and its tests
+  cyclonedds-dev cyclonedds-tools            # CycloneDDS 0.10.2 (the Go2 SDK's DDS) + idlc
 )
 
 missing=()
