@@ -23,6 +23,10 @@
 //! ```
 
 pub mod dds;
+pub mod deploy;
+pub mod hal;
 pub mod joints;
 pub mod remote;
 pub mod wire;
+
+pub use hal::{ActuationMode, Go2Config, Go2Error, Go2Hal, Go2Stats, StatsSink};

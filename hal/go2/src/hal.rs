@@ -1,0 +1,557 @@
+//! [`Go2Hal`]: the `RobotHal` of a Go2 over unitree_sdk2's DDS topics.
+//!
+//! Every PD tick: `read_state` takes the newest `rt/lowstate` (bad CRC: dropped and
+//! counted), maps it to the contract's joint order, feeds the remote's keys and the limits
+//! to the [`Deploy`] state machine; `apply` turns the phase's command into a sealed `LowCmd`
+//! (mode 0x01, motors 12–19 stopped) and writes it — on `rt/lowcmd` when live, on the
+//! dry-run topic otherwise; `advance` only moves the state machine's clock (the robot's
+//! time passes by itself). Dropping the HAL sends damping for `exit_damping_s`.
+
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use doggy_contract::{LowState as ContractState, NUM_JOINTS};
+use doggy_hal::{Actuation, Capabilities, HalError, RobotHal};
+use serde::{Deserialize, Serialize};
+
+use crate::dds::{DdsConfig, DdsError, Participant, Reader, Writer};
+use crate::deploy::{Deploy, DeployConfig, Fault, JointCmd, Phase, Request};
+use crate::joints::{contract_feet_to_sdk, contract_to_sdk};
+use crate::remote::Remote;
+use crate::wire::{LowCmd, LowState, MotorCmd, WirelessController, POS_STOP_F, VEL_STOP_F};
+
+/// The robot's command topic.
+pub const TOPIC_LOWCMD: &str = "rt/lowcmd";
+/// The robot's state topic.
+pub const TOPIC_LOWSTATE: &str = "rt/lowstate";
+/// The remote controller topic.
+pub const TOPIC_WIRELESS: &str = "rt/wirelesscontroller";
+/// Where a dry run publishes its LowCmd instead of `rt/lowcmd`.
+pub const TOPIC_LOWCMD_DRY_RUN: &str = "rt/doggy/lowcmd_dryrun";
+
+/// How the PD service's output reaches the motors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActuationMode {
+    /// Pure torque: kp = kd = 0, `tau` = the PD service's torque.
+    Torque,
+    /// PD set-points (q, dq, kp, kd, tau): the motor drivers run the PD.
+    PdSetpoints,
+}
+
+/// `[go2]` settings.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Go2Config {
+    /// Network interface wired to the robot (`--network-interface`).
+    pub network_interface: String,
+    /// DDS domain (`--domain`; robot 0, simulator 1).
+    pub domain: u32,
+    /// `torque` or `pd_setpoints`.
+    pub actuation: ActuationMode,
+    /// How long to wait for the first `rt/lowstate` at start, s.
+    pub connect_timeout_s: f64,
+    /// No fresh LowState for this long while running is a fault (damping), ms.
+    pub state_timeout_ms: u32,
+    /// Damping commands sent when the HAL is dropped (exit, Ctrl-C, task error), s.
+    pub exit_damping_s: f64,
+    /// Stand up as soon as the robot answers, and start the policy after
+    /// `auto_policy_after_s` of hold (the CLI's `--auto`; otherwise the remote decides).
+    pub auto: bool,
+    /// Hold time before the automatic hand-over to the policy, s.
+    pub auto_policy_after_s: f32,
+    /// Stick dead band (fraction of full stick).
+    pub stick_dead_band: f32,
+    /// Velocity at full stick: vx m/s, vy m/s, yaw rad/s.
+    pub stick_scale: [f32; 3],
+    /// The state machine.
+    pub deploy: DeployConfig,
+}
+
+impl Default for Go2Config {
+    fn default() -> Self {
+        Self {
+            network_interface: "eth0".into(),
+            domain: 0,
+            actuation: ActuationMode::Torque,
+            connect_timeout_s: 3.0,
+            state_timeout_ms: 100,
+            exit_damping_s: 1.0,
+            auto: false,
+            auto_policy_after_s: 1.0,
+            stick_dead_band: 0.1,
+            stick_scale: [1.0, 0.5, 1.0],
+            deploy: DeployConfig::default(),
+        }
+    }
+}
+
+/// What went wrong bringing the Go2 up.
+#[derive(Debug, thiserror::Error)]
+pub enum Go2Error {
+    /// DDS could not be set up (names the interface or the failing call).
+    #[error(transparent)]
+    Dds(#[from] DdsError),
+    /// Nothing valid arrived on `rt/lowstate` in time.
+    #[error("no valid rt/lowstate on interface `{interface}`, domain {domain} within {timeout_s} s ({writers} publisher(s) matched, {crc_drops} sample(s) with a bad CRC): {hint}")]
+    NoState {
+        /// Interface.
+        interface: String,
+        /// Domain.
+        domain: u32,
+        /// Timeout, s.
+        timeout_s: f64,
+        /// Writers matched on rt/lowstate.
+        writers: i32,
+        /// Samples dropped for bad CRC.
+        crc_drops: u64,
+        /// What to check.
+        hint: &'static str,
+    },
+    /// A configuration value is out of range.
+    #[error("[go2] {0}")]
+    Config(String),
+}
+
+/// Run statistics, filled when the HAL is dropped.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Go2Stats {
+    /// True when LowCmd went to `rt/lowcmd`.
+    pub live: bool,
+    /// Topic the commands went to.
+    pub lowcmd_topic: String,
+    /// LowCmd written (excluding exit damping).
+    pub lowcmd_sent: u64,
+    /// Achieved LowCmd rate, Hz: (sent − 1) / (last − first write).
+    pub lowcmd_rate_hz: f64,
+    /// LowCmd writes that failed.
+    pub lowcmd_write_errors: u64,
+    /// Damping commands sent at exit.
+    pub exit_damping_sent: u64,
+    /// Valid LowState samples taken.
+    pub lowstate_received: u64,
+    /// LowState samples dropped for a bad CRC.
+    pub lowstate_crc_drops: u64,
+    /// PD ticks that found no new LowState.
+    pub stale_ticks: u64,
+    /// Round trip LowCmd write → first LowState echoing it (needs an echoing peer such as
+    /// `doggy-rt go2-sim`), µs: samples, p50, p99, max.
+    pub round_trip_samples: u64,
+    /// p50, µs.
+    pub round_trip_p50_us: f64,
+    /// p99, µs.
+    pub round_trip_p99_us: f64,
+    /// max, µs.
+    pub round_trip_max_us: f64,
+    /// Phase at the end.
+    pub final_phase: String,
+    /// Phases entered, in order.
+    pub phases: Vec<String>,
+    /// The fault that caused damping, if any.
+    pub fault: Option<String>,
+}
+
+/// Where [`Go2Hal`] leaves its [`Go2Stats`] when dropped.
+pub type StatsSink = Arc<Mutex<Option<Go2Stats>>>;
+
+const RING: usize = 256;
+const MAX_LATENCY_SAMPLES: usize = 1 << 20;
+const MAX_PHASES: usize = 64;
+
+/// The Go2 `RobotHal`.
+pub struct Go2Hal {
+    cfg: Go2Config,
+    caps: Capabilities,
+    live: bool,
+    _participant: Participant,
+    cmd_out: Writer<LowCmd>,
+    state_in: Reader<LowState>,
+    remote_in: Reader<WirelessController>,
+    deploy: Deploy,
+    cmd: LowCmd,
+    rx: LowState,
+    latest: LowState,
+    controller: WirelessController,
+    use_controller: bool,
+    remote: Remote,
+    policy: Option<JointCmd>,
+    q: [f32; NUM_JOINTS],
+    dq: [f32; NUM_JOINTS],
+    to_sdk: [usize; NUM_JOINTS],
+    feet_to_sdk: [usize; 4],
+    epoch: Instant,
+    last_rx_ns: u64,
+    seq: u32,
+    sent_at: [u64; RING],
+    last_echo: u32,
+    latencies_ns: Vec<u32>,
+    first_tx_ns: Option<u64>,
+    last_tx_ns: u64,
+    auto_stood: bool,
+    phases: Vec<&'static str>,
+    stats: Go2Stats,
+    sink: StatsSink,
+}
+
+const HINT: &str = "is the robot (or `doggy-rt go2-sim`) running on this domain? Check the cable, that the interface has an address in the robot's subnet (Go2: 192.168.123.161; use e.g. 192.168.123.99/24), the domain id (robot: 0), that no firewall drops UDP 7400-7700, and that the robot's sport mode is released";
+
+/// Go2 joint limits from the facts (hip, thigh, calf).
+fn capabilities(mode: ActuationMode) -> Capabilities {
+    let mut torque = [0.0; NUM_JOINTS];
+    let mut range = [(0.0, 0.0); NUM_JOINTS];
+    let mut vel = [0.0; NUM_JOINTS];
+    for j in 0..NUM_JOINTS {
+        let front = j < 6;
+        let (t, r, v) = match j % 3 {
+            0 => (23.7, (-1.0472, 1.0472), 30.1),
+            1 if front => (23.7, (-1.5708, 3.4907), 30.1),
+            1 => (23.7, (-0.5236, 4.5379), 30.1),
+            _ => (45.43, (-2.7227, -0.8378), 20.07),
+        };
+        torque[j] = t;
+        range[j] = r;
+        vel[j] = v;
+    }
+    Capabilities {
+        backend: "go2",
+        simulated: false,
+        has_camera: false,
+        accepts_pd_setpoints: mode == ActuationMode::PdSetpoints,
+        torque_limit: torque,
+        joint_range: range,
+        velocity_limit: vel,
+    }
+}
+
+impl Go2Hal {
+    /// Open DDS on the configured interface and domain and wait for the first valid
+    /// `rt/lowstate`. `live`: publish on `rt/lowcmd`; otherwise on [`TOPIC_LOWCMD_DRY_RUN`].
+    pub fn connect(cfg: &Go2Config, live: bool, sink: StatsSink) -> Result<Go2Hal, Go2Error> {
+        if !(cfg.connect_timeout_s.is_finite() && cfg.connect_timeout_s > 0.0) {
+            return Err(Go2Error::Config("connect_timeout_s must be positive".into()));
+        }
+        if cfg.deploy.damping_kd < 0.0 || cfg.deploy.stand_kp < 0.0 || cfg.deploy.stand_kd < 0.0 {
+            return Err(Go2Error::Config("gains must not be negative".into()));
+        }
+        let dds = DdsConfig {
+            domain: cfg.domain,
+            interface: cfg.network_interface.clone(),
+        };
+        let participant = Participant::new(&dds)?;
+        let topic = if live { TOPIC_LOWCMD } else { TOPIC_LOWCMD_DRY_RUN };
+        let cmd_out = participant.writer::<LowCmd>(topic)?;
+        let state_in = participant.reader::<LowState>(TOPIC_LOWSTATE, 8)?;
+        let remote_in = participant.reader::<WirelessController>(TOPIC_WIRELESS, 4)?;
+        let mut hal = Go2Hal {
+            caps: capabilities(cfg.actuation),
+            live,
+            _participant: participant,
+            cmd_out,
+            state_in,
+            remote_in,
+            deploy: Deploy::new(cfg.deploy.clone()),
+            cmd: LowCmd::new(),
+            rx: LowState::new(),
+            latest: LowState::new(),
+            controller: WirelessController::default(),
+            use_controller: false,
+            remote: Remote::default(),
+            policy: None,
+            q: [0.0; NUM_JOINTS],
+            dq: [0.0; NUM_JOINTS],
+            to_sdk: contract_to_sdk(),
+            feet_to_sdk: contract_feet_to_sdk(),
+            epoch: Instant::now(),
+            last_rx_ns: 0,
+            seq: 0,
+            sent_at: [0; RING],
+            last_echo: 0,
+            latencies_ns: Vec::with_capacity(MAX_LATENCY_SAMPLES),
+            first_tx_ns: None,
+            last_tx_ns: 0,
+            auto_stood: false,
+            phases: Vec::with_capacity(MAX_PHASES),
+            stats: Go2Stats {
+                live,
+                lowcmd_topic: topic.to_string(),
+                ..Go2Stats::default()
+            },
+            sink,
+            cfg: cfg.clone(),
+        };
+        hal.phases.push(Phase::ZeroTorque.as_str());
+        let deadline = Instant::now() + Duration::from_secs_f64(cfg.connect_timeout_s);
+        while !hal.drain_state() {
+            if Instant::now() >= deadline {
+                return Err(Go2Error::NoState {
+                    interface: cfg.network_interface.clone(),
+                    domain: cfg.domain,
+                    timeout_s: cfg.connect_timeout_s,
+                    writers: hal.state_in.matched(),
+                    crc_drops: hal.stats.lowstate_crc_drops,
+                    hint: HINT,
+                });
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        Ok(hal)
+    }
+
+    /// True when publishing on `rt/lowcmd`.
+    pub fn is_live(&self) -> bool {
+        self.live
+    }
+
+    /// The current deployment phase.
+    pub fn phase(&self) -> Phase {
+        self.deploy.phase()
+    }
+
+    /// The newest valid LowState, as received.
+    pub fn latest(&self) -> &LowState {
+        &self.latest
+    }
+
+    /// The remote's velocity command (vx, vy, yaw rate) with dead band and scale.
+    pub fn stick_velocity(&self) -> [f32; 3] {
+        self.remote
+            .velocity(self.cfg.stick_dead_band, self.cfg.stick_scale)
+    }
+
+    /// Statistics so far.
+    pub fn stats(&self) -> Go2Stats {
+        let mut s = self.stats.clone();
+        if let Some(first) = self.first_tx_ns {
+            if s.lowcmd_sent > 1 && self.last_tx_ns > first {
+                s.lowcmd_rate_hz =
+                    (s.lowcmd_sent - 1) as f64 / ((self.last_tx_ns - first) as f64 * 1e-9);
+            }
+        }
+        let mut l = self.latencies_ns.clone();
+        l.sort_unstable();
+        s.round_trip_samples = l.len() as u64;
+        let pct = |p: f64| -> f64 {
+            if l.is_empty() {
+                0.0
+            } else {
+                let i = ((p * (l.len() - 1) as f64).round() as usize).min(l.len() - 1);
+                f64::from(l[i]) / 1e3
+            }
+        };
+        s.round_trip_p50_us = pct(0.5);
+        s.round_trip_p99_us = pct(0.99);
+        s.round_trip_max_us = l.last().map_or(0.0, |&v| f64::from(v) / 1e3);
+        s.final_phase = self.deploy.phase().as_str().to_string();
+        s.phases = self.phases.iter().map(|p| p.to_string()).collect();
+        s.fault = self.deploy.fault().map(|f| f.to_string());
+        s
+    }
+
+    fn now_ns(&self) -> u64 {
+        self.epoch.elapsed().as_nanos() as u64
+    }
+
+    /// Take everything waiting on rt/lowstate; true when a valid sample arrived.
+    fn drain_state(&mut self) -> bool {
+        let mut fresh = false;
+        // A DDS error here is transient (or fatal, in which case the timeout trips).
+        while let Ok(true) = self.state_in.take(&mut self.rx) {
+            if !self.rx.crc_ok() {
+                self.stats.lowstate_crc_drops += 1;
+                continue;
+            }
+            self.stats.lowstate_received += 1;
+            self.latest = self.rx;
+            fresh = true;
+            let echo = self.rx.reserve;
+            if echo != 0 && echo != self.last_echo {
+                self.last_echo = echo;
+                let age = self.seq.wrapping_sub(echo);
+                if (age as usize) < RING && self.latencies_ns.len() < MAX_LATENCY_SAMPLES {
+                    let sent = self.sent_at[echo as usize % RING];
+                    let now = self.now_ns();
+                    if sent > 0 && now >= sent {
+                        self.latencies_ns
+                            .push((now - sent).min(u64::from(u32::MAX)) as u32);
+                    }
+                }
+            }
+        }
+        while let Ok(true) = self.remote_in.take(&mut self.controller) {
+            self.use_controller = true;
+        }
+        if fresh {
+            self.last_rx_ns = self.now_ns();
+        }
+        fresh
+    }
+
+    fn note_phase(&mut self) {
+        let p = self.deploy.phase().as_str();
+        if self.phases.last() != Some(&p) && self.phases.len() < MAX_PHASES {
+            self.phases.push(p);
+        }
+    }
+
+    /// Fill `self.cmd` from a joint command (contract order) and seal it.
+    fn build_cmd(&mut self, jc: &JointCmd, torque_mode: bool) {
+        for j in 0..NUM_JOINTS {
+            let m = &mut self.cmd.motor_cmd[self.to_sdk[j]];
+            *m = MotorCmd::stopped();
+            if torque_mode {
+                // Pure torque: the driver's PD is off; the law is evaluated here.
+                let t = jc.tau[j] + jc.kp[j] * (jc.q[j] - self.q[j]) + jc.kd[j] * (jc.dq[j] - self.dq[j]);
+                let lim = self.caps.torque_limit[j];
+                m.tau = if t.is_finite() { t.clamp(-lim, lim) } else { 0.0 };
+            } else {
+                m.q = if jc.kp[j] == 0.0 { POS_STOP_F } else { jc.q[j] };
+                m.dq = if jc.kd[j] == 0.0 { VEL_STOP_F } else { jc.dq[j] };
+                m.kp = jc.kp[j];
+                m.kd = jc.kd[j];
+                m.tau = jc.tau[j];
+            }
+        }
+        self.seq = self.seq.wrapping_add(1).max(1);
+        self.cmd.reserve = self.seq;
+        self.cmd.seal();
+    }
+
+    fn send(&mut self) {
+        let now = self.now_ns();
+        self.sent_at[self.seq as usize % RING] = now;
+        match self.cmd_out.write(&self.cmd) {
+            Ok(()) => {
+                self.stats.lowcmd_sent += 1;
+                self.first_tx_ns.get_or_insert(now);
+                self.last_tx_ns = now;
+            }
+            Err(_) => self.stats.lowcmd_write_errors += 1,
+        }
+    }
+}
+
+impl RobotHal for Go2Hal {
+    fn capabilities(&self) -> &Capabilities {
+        &self.caps
+    }
+
+    fn read_state(&mut self, state: &mut ContractState) -> Result<(), HalError> {
+        if !self.drain_state() {
+            self.stats.stale_ticks += 1;
+            let age_ms = (self.now_ns() - self.last_rx_ns) / 1_000_000;
+            if age_ms > u64::from(self.cfg.state_timeout_ms) {
+                self.deploy.on_fault(Fault::StateTimeout(age_ms as u32));
+            }
+        }
+        let s = &self.latest;
+        let mut tau = [0.0; NUM_JOINTS];
+        for j in 0..NUM_JOINTS {
+            let m = &s.motor_state[self.to_sdk[j]];
+            state.q[j] = m.q;
+            state.dq[j] = m.dq;
+            state.tau_est[j] = m.tau_est;
+            tau[j] = m.tau_est;
+        }
+        state.imu.quat = s.imu_state.quaternion;
+        state.imu.gyro = s.imu_state.gyroscope;
+        state.imu.accel = s.imu_state.accelerometer;
+        for f in 0..4 {
+            state.foot_force[f] = f32::from(s.foot_force[self.feet_to_sdk[f]]);
+        }
+        state.base_lin_vel = [0.0; 3];
+        state.base_lin_vel_valid = 0;
+        self.q = state.q;
+        self.dq = state.dq;
+        self.remote = if self.use_controller {
+            Remote::from_controller(&self.controller)
+        } else {
+            Remote::from_bytes(&s.wireless_remote)
+        };
+        let q = self.q;
+        self.deploy.on_keys(self.remote.keys, &q);
+        if self.cfg.auto {
+            if !self.auto_stood {
+                self.auto_stood = true;
+                self.deploy.request(Request::Stand, &q);
+            } else if self.deploy.phase() == Phase::Hold
+                && self.deploy.time_in_phase_s() >= self.cfg.auto_policy_after_s
+                && !self.phases.contains(&Phase::Policy.as_str())
+            {
+                self.deploy.request(Request::Policy, &q);
+            }
+        }
+        self.deploy.check_state(&state.q, &state.dq, &tau);
+        self.note_phase();
+        state.damping = u8::from(self.deploy.phase() == Phase::Damping);
+        Ok(())
+    }
+
+    fn apply(&mut self, actuation: Actuation<'_>) -> Result<(), HalError> {
+        let policy = match actuation {
+            Actuation::Torque(t) => JointCmd {
+                tau: *t,
+                ..JointCmd::default()
+            },
+            Actuation::PdSetpoints(jt) => {
+                if !self.caps.accepts_pd_setpoints {
+                    return Err(HalError::CommandRejected(
+                        "PD set-points need [go2] actuation = \"pd_setpoints\"".into(),
+                    ));
+                }
+                JointCmd {
+                    q: jt.q,
+                    dq: jt.dq,
+                    kp: jt.kp,
+                    kd: jt.kd,
+                    tau: jt.tau_ff,
+                }
+            }
+        };
+        if !policy.is_finite() && self.deploy.phase() == Phase::Policy {
+            self.deploy.on_fault(Fault::NonFinite);
+        }
+        self.policy = Some(policy);
+        let jc = self.deploy.command(&self.q, self.policy.as_ref());
+        // Damping and zero torque always go to the drivers as gains (so the last command
+        // the robot keeps after we stop is safe); the other phases follow the config.
+        let torque_mode = self.cfg.actuation == ActuationMode::Torque
+            && !matches!(self.deploy.phase(), Phase::Damping | Phase::ZeroTorque);
+        self.build_cmd(&jc, torque_mode);
+        self.send();
+        self.note_phase();
+        Ok(())
+    }
+
+    fn advance(&mut self, dt_ns: u64) -> Result<(), HalError> {
+        // The robot's time passes by itself; only the state machine's clock moves.
+        self.deploy.advance_ns(dt_ns);
+        Ok(())
+    }
+}
+
+impl Drop for Go2Hal {
+    fn drop(&mut self) {
+        self.deploy.request(Request::Damp, &[0.0; NUM_JOINTS]);
+        self.note_phase();
+        let jc = self.deploy.command(&self.q, None);
+        let n = (self.cfg.exit_damping_s.max(0.0) * 500.0).round() as u64;
+        let start = Instant::now();
+        let sent_before = self.stats.lowcmd_sent;
+        let (first, last) = (self.first_tx_ns, self.last_tx_ns);
+        for k in 0..n.max(1) {
+            self.drain_state();
+            self.build_cmd(&jc, false);
+            self.send();
+            let next = start + Duration::from_micros(2000 * (k + 1));
+            if let Some(d) = next.checked_duration_since(Instant::now()) {
+                std::thread::sleep(d);
+            }
+        }
+        self.stats.exit_damping_sent = self.stats.lowcmd_sent - sent_before;
+        self.stats.lowcmd_sent = sent_before;
+        self.first_tx_ns = first;
+        self.last_tx_ns = last;
+        let stats = self.stats();
+        *self.sink.lock().unwrap_or_else(|p| p.into_inner()) = Some(stats);
+    }
+}
