@@ -43,6 +43,10 @@ pub enum ActuationMode {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Go2Config {
+    /// Publish on `rt/lowcmd` (the CLI's `--live`; never read from a file: a config
+    /// cannot make a run live).
+    #[serde(skip)]
+    pub live: bool,
     /// Network interface wired to the robot (`--network-interface`).
     pub network_interface: String,
     /// DDS domain (`--domain`; robot 0, simulator 1).
@@ -71,6 +75,7 @@ pub struct Go2Config {
 impl Default for Go2Config {
     fn default() -> Self {
         Self {
+            live: false,
             network_interface: "eth0".into(),
             domain: 0,
             actuation: ActuationMode::Torque,

@@ -66,6 +66,9 @@ pub struct RuntimeConfig {
     /// Ball detector and camera→gripper transform.
     #[serde(default)]
     pub perception: doggy_perception::PerceptionConfig,
+    /// Go2 backend (DDS domain and interface, actuation, deployment state machine).
+    #[serde(default)]
+    pub go2: doggy_go2::Go2Config,
 }
 
 /// A configuration that could not be used. The message names the file and, from the TOML

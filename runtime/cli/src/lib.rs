@@ -22,6 +22,7 @@
 //! ```
 
 pub mod config;
+pub mod go2_sim;
 pub mod monitor;
 pub mod recorder;
 pub mod report;

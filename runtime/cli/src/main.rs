@@ -34,6 +34,9 @@ enum Command {
         #[arg(long, value_name = "SPEC")]
         policy: PathBuf,
     },
+    /// Go2 emulator: the robot's side of unitree_sdk2's DDS topics (rt/lowstate out,
+    /// rt/lowcmd in), backed by the MuJoCo backend.
+    Go2Sim(doggy_rt::go2_sim::Go2SimArgs),
 }
 
 #[derive(clap::Args)]
@@ -75,6 +78,19 @@ struct StartArgs {
     /// stand policy runs.
     #[arg(long, value_name = "SPEC")]
     policy: Option<PathBuf>,
+    /// Go2: network interface wired to the robot (simulator: lo).
+    #[arg(long, value_name = "IF")]
+    network_interface: Option<String>,
+    /// Go2: DDS domain id (robot 0, simulator 1).
+    #[arg(long, value_name = "N")]
+    domain: Option<u32>,
+    /// Go2: publish LowCmd on rt/lowcmd. Without it, a dry run publishes on a dry-run topic.
+    #[arg(long)]
+    live: bool,
+    /// Go2: stand up as soon as the robot answers and hand over to the policy after the
+    /// hold, without the remote.
+    #[arg(long)]
+    auto: bool,
 }
 
 fn start(args: StartArgs) -> Result<()> {
@@ -90,6 +106,17 @@ fn start(args: StartArgs) -> Result<()> {
     }
     if let Some(scenario) = args.scenario {
         config.mujoco.scenario = scenario;
+    }
+    if let Some(interface) = args.network_interface {
+        config.go2.network_interface = interface;
+    }
+    if let Some(domain) = args.domain {
+        config.go2.domain = domain;
+    }
+    config.go2.live = args.live;
+    config.go2.auto |= args.auto;
+    if args.backend != Backend::Go2 && (args.live || args.auto) {
+        anyhow::bail!("--live and --auto are options of --backend go2");
     }
     let opts = StartOptions {
         backend: args.backend,
@@ -148,6 +175,7 @@ fn main() -> ExitCode {
         Command::Check { policy } => doggy_policy::check(&policy)
             .map(|report| print!("{report}"))
             .with_context(|| format!("policy check of {}", policy.display())),
+        Command::Go2Sim(args) => doggy_rt::go2_sim::main(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -123,6 +123,9 @@ pub struct Report {
     pub perception: doggy_perception::evaluate::PerceptionSummary,
     /// Per service: how many messages and their hash.
     pub services: std::collections::BTreeMap<String, ServiceTrace>,
+    /// Go2 backend: LowCmd rate, round trip, CRC drops, phases (docs/go2.md).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub go2: Option<doggy_go2::Go2Stats>,
 }
 
 impl Report {
@@ -159,6 +162,7 @@ impl Report {
                     )
                 })
                 .collect(),
+            go2: run.go2.clone(),
         }
     }
 
@@ -224,6 +228,23 @@ impl Report {
             f(r.pitch_max_deg, "°"),
             if r.fell { "YES" } else { "no" }
         );
+        if let Some(g) = &self.go2 {
+            let _ = writeln!(
+                s,
+                "go2: {} on {}, LowCmd {} at {:.1} Hz, round trip p50 {:.0} µs p99 {:.0} µs ({} samples), LowState {} (bad CRC {}), phases {}, fault {}",
+                if g.live { "live" } else { "dry run" },
+                g.lowcmd_topic,
+                g.lowcmd_sent,
+                g.lowcmd_rate_hz,
+                g.round_trip_p50_us,
+                g.round_trip_p99_us,
+                g.round_trip_samples,
+                g.lowstate_received,
+                g.lowstate_crc_drops,
+                g.phases.join(" → "),
+                g.fault.as_deref().unwrap_or("none")
+            );
+        }
         let p = &self.perception;
         if p.frames > 0 {
             let _ = writeln!(

@@ -75,6 +75,8 @@ pub struct RunOutcome {
     pub trace_hash: u64,
     /// The schedule that ran.
     pub schedule: Schedule,
+    /// Go2 backend statistics (LowCmd rate, round trip, CRC drops, phases).
+    pub go2: Option<doggy_go2::Go2Stats>,
 }
 
 type TraceSink = Arc<Mutex<Vec<(String, Trace)>>>;
@@ -195,22 +197,32 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
         }
     }
 
-    let backend = match opts.backend {
-        Backend::Mujoco => doggy_mujoco::MujocoBackend::open(&cfg.mujoco, opts.seed).context("MuJoCo backend")?,
-        Backend::Go2 => bail!(
-            "backend `go2` is not available in this build yet: the unitree_sdk2 DDS backend is still being written; use --backend mujoco"
-        ),
-    };
-    let camera_parts = if opts.no_camera || schedule.task("camera").is_none() {
-        None
-    } else {
-        cfg.camera.validate().context("[camera] config")?;
-        let name = cfg
-            .camera
-            .camera
-            .clone()
-            .unwrap_or_else(|| backend.camera_name().to_string());
-        Some((backend.model(), backend.snapshots(), name))
+    let mut go2_sink = None;
+    let (hal, camera_parts): (Box<dyn doggy_hal::RobotHal>, _) = match opts.backend {
+        Backend::Mujoco => {
+            let backend = doggy_mujoco::MujocoBackend::open(&cfg.mujoco, opts.seed)
+                .context("MuJoCo backend")?;
+            let camera_parts = if opts.no_camera || schedule.task("camera").is_none() {
+                None
+            } else {
+                cfg.camera.validate().context("[camera] config")?;
+                let name = cfg
+                    .camera
+                    .camera
+                    .clone()
+                    .unwrap_or_else(|| backend.camera_name().to_string());
+                Some((backend.model(), backend.snapshots(), name))
+            };
+            (Box::new(backend), camera_parts)
+        }
+        Backend::Go2 => {
+            if opts.lockstep {
+                bail!("--lockstep needs a simulator: the go2 backend runs in real time (for a robot to talk to, run `doggy-rt go2-sim`)");
+            }
+            let (hal, sink) = crate::go2_sim::connect(cfg)?;
+            go2_sink = Some(sink);
+            (hal, None)
+        }
     };
     if camera_parts.is_none() && schedule.task("camera").is_some() {
         schedule = schedule.without("camera")?;
@@ -221,7 +233,6 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
     let instance = opts.instance.clone();
     let mut factories: Vec<(String, TaskFactory)> = Vec::new();
     let pd_config = cfg.pd.clone();
-    let hal: Box<dyn doggy_hal::RobotHal> = Box::new(backend);
     factories.push(wired("pd", instance.clone(), &sink, move |i| {
         doggy_pd::PdTask::new(i, hal, &pd_config)
     }));
@@ -283,6 +294,7 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
         traces,
         trace_hash,
         schedule,
+        go2: go2_sink.and_then(|s| s.lock().unwrap_or_else(|p| p.into_inner()).take()),
     })
 }
 

@@ -1,0 +1,410 @@
+//! The Go2 pieces of the command line: `doggy-rt go2-sim` (the robot's side of the SDK's
+//! DDS topics, backed by the MuJoCo backend) and the connection of `start --backend go2`.
+//!
+//! The emulator does what Unitree's MuJoCo bridge does: it applies the newest valid
+//! `rt/lowcmd` as the motor drivers would (`tau + kp (q* − q) + kd (dq* − dq)`, PosStopF /
+//! VelStopF switching the position / velocity loop off, mode 0 limp) at every physics step,
+//! and publishes `rt/lowstate` after each step with `tick` = simulated time in ms, the CRC
+//! set, remote keys from `--press`, and `reserve` echoing the newest LowCmd's `reserve`
+//! (doggy-rt's sequence number, for round-trip measurement). The loop runs at the model's
+//! timestep (2 ms with the built-in model, where MuJoCo evaluates the PD each step) in real
+//! time.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use doggy_contract::{JointTargets, LowState as ContractState, NUM_JOINTS};
+use doggy_go2::dds::{DdsConfig, Participant};
+use doggy_go2::hal::{TOPIC_LOWCMD, TOPIC_LOWSTATE};
+use doggy_go2::joints::{contract_feet_to_sdk, contract_to_sdk};
+use doggy_go2::remote::{Key, Remote};
+use doggy_go2::wire::{LowCmd, LowState, MODE_OFF, POS_STOP_F, VEL_STOP_F};
+use doggy_hal::{Actuation, RobotHal};
+use doggy_sched::StopFlag;
+use serde::Serialize;
+
+use crate::config::RuntimeConfig;
+
+/// `doggy-rt go2-sim` arguments.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Go2SimArgs {
+    /// Network interface to serve on.
+    #[arg(long, default_value = "lo")]
+    pub network_interface: String,
+    /// DDS domain (simulator convention: 1).
+    #[arg(long, default_value_t = 1)]
+    pub domain: u32,
+    /// TOML configuration (its `[mujoco]` section sets up the model).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Seconds of simulated time to run; without it, run until Ctrl-C or SIGTERM.
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Seed of the MuJoCo backend.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Press a remote key at a simulated time for 0.2 s: `KEY@SECONDS`, e.g. `start@1`,
+    /// `a@5`, `select@9` (repeatable).
+    #[arg(long, value_name = "KEY@S")]
+    pub press: Vec<String>,
+    /// Corrupt the CRC of every Nth LowState (tests the receiver's CRC check).
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub corrupt_every: u64,
+    /// Write DIR/go2_sim.json.
+    #[arg(long, value_name = "DIR")]
+    pub report: Option<PathBuf>,
+}
+
+/// What the emulator saw, written to `go2_sim.json`.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct SimReport {
+    /// Simulated time covered, s.
+    pub sim_time_s: f64,
+    /// LowState written.
+    pub lowstate_sent: u64,
+    /// LowState written with a deliberately broken CRC.
+    pub lowstate_corrupted: u64,
+    /// Valid LowCmd received.
+    pub lowcmd_received: u64,
+    /// LowCmd dropped for a bad CRC.
+    pub lowcmd_crc_drops: u64,
+    /// LowCmd arrival rate, Hz (first to last arrival, wall clock).
+    pub lowcmd_rate_hz: f64,
+    /// Highest base height after the first LowCmd, m.
+    pub base_height_max_m: f64,
+    /// Base height at the end, m.
+    pub base_height_final_m: f64,
+    /// Simulated seconds with the base above 0.2 m after the first LowCmd.
+    pub standing_s: f64,
+    /// LowCmds asking for damping (all 12 motors kp 0, kd > 0, no torque).
+    pub damping_cmds: u64,
+    /// The last LowCmd's motor 0: mode, kp, kd.
+    pub last_cmd_mode: u8,
+    /// kp of motor 0 in the last LowCmd.
+    pub last_cmd_kp: f32,
+    /// kd of motor 0 in the last LowCmd.
+    pub last_cmd_kd: f32,
+    /// Loop steps that started more than one step late.
+    pub late_steps: u64,
+}
+
+struct Press {
+    key: Key,
+    at_s: f64,
+}
+
+fn parse_presses(args: &[String]) -> Result<Vec<Press>> {
+    args.iter()
+        .map(|a| {
+            let (k, t) = a
+                .split_once('@')
+                .with_context(|| format!("--press {a}: expected KEY@SECONDS"))?;
+            let key = Key::parse(k).with_context(|| {
+                format!("--press {a}: unknown key `{k}` (start, select, a, b, x, y, l1, l2, r1, r2, f1, f2, up, down, left, right)")
+            })?;
+            let at_s: f64 = t
+                .parse()
+                .with_context(|| format!("--press {a}: `{t}` is not a number of seconds"))?;
+            if !(at_s.is_finite() && at_s >= 0.0) {
+                bail!("--press {a}: time must be >= 0");
+            }
+            Ok(Press { key, at_s })
+        })
+        .collect()
+}
+
+/// Convert a LowCmd (SDK order) into the PD set-points the MuJoCo backend applies per step.
+pub fn cmd_to_setpoints(cmd: &LowCmd, to_sdk: &[usize; NUM_JOINTS], jt: &mut JointTargets) {
+    for j in 0..NUM_JOINTS {
+        let m = &cmd.motor_cmd[to_sdk[j]];
+        let ok = [m.q, m.dq, m.kp, m.kd, m.tau].iter().all(|v| v.is_finite());
+        if m.mode == MODE_OFF || !ok {
+            jt.q[j] = 0.0;
+            jt.dq[j] = 0.0;
+            jt.kp[j] = 0.0;
+            jt.kd[j] = 0.0;
+            jt.tau_ff[j] = 0.0;
+            continue;
+        }
+        let pos_on = m.q.abs() < 0.5 * POS_STOP_F;
+        let vel_on = m.dq.abs() < 0.5 * VEL_STOP_F;
+        jt.q[j] = if pos_on { m.q } else { 0.0 };
+        jt.kp[j] = if pos_on { m.kp.max(0.0) } else { 0.0 };
+        jt.dq[j] = if vel_on { m.dq } else { 0.0 };
+        jt.kd[j] = m.kd.max(0.0);
+        jt.tau_ff[j] = m.tau;
+    }
+}
+
+fn rpy(q: [f32; 4]) -> [f32; 3] {
+    let [w, x, y, z] = q;
+    let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
+    let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
+    let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+    [roll, pitch, yaw]
+}
+
+/// Fill a LowState (SDK order) from the contract state.
+pub fn state_to_sdk(
+    s: &ContractState,
+    to_sdk: &[usize; NUM_JOINTS],
+    feet_to_sdk: &[usize; 4],
+    out: &mut LowState,
+) {
+    for j in 0..NUM_JOINTS {
+        let m = &mut out.motor_state[to_sdk[j]];
+        m.mode = 0x01;
+        m.q = s.q[j];
+        m.dq = s.dq[j];
+        m.tau_est = s.tau_est[j];
+        m.q_raw = s.q[j];
+        m.dq_raw = s.dq[j];
+    }
+    out.imu_state.quaternion = s.imu.quat;
+    out.imu_state.gyroscope = s.imu.gyro;
+    out.imu_state.accelerometer = s.imu.accel;
+    out.imu_state.rpy = rpy(s.imu.quat);
+    for f in 0..4 {
+        out.foot_force[feet_to_sdk[f]] = s.foot_force[f].clamp(-32768.0, 32767.0) as i16;
+    }
+}
+
+/// Run the emulator until the duration ends or `stop` is raised.
+pub fn run_sim(args: &Go2SimArgs, stop: &StopFlag) -> Result<SimReport> {
+    let presses = parse_presses(&args.press)?;
+    if let Some(d) = args.duration {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("--duration must be a positive number of seconds, got {d}");
+        }
+    }
+    let config = match &args.config {
+        Some(p) => RuntimeConfig::load(p)?,
+        None => RuntimeConfig::default_config(),
+    };
+    let mut sim = doggy_mujoco::MujocoBackend::open(&config.mujoco, args.seed)
+        .context("MuJoCo backend")?;
+    let dt_s = sim.model().timestep();
+    let dt_ns = (dt_s * 1e9).round() as u64;
+    let participant = Participant::new(&DdsConfig {
+        domain: args.domain,
+        interface: args.network_interface.clone(),
+    })?;
+    let cmd_in = participant.reader::<LowCmd>(TOPIC_LOWCMD, 8)?;
+    let state_out = participant.writer::<LowState>(TOPIC_LOWSTATE)?;
+    eprintln!(
+        "doggy-rt go2-sim: serving {TOPIC_LOWSTATE} / {TOPIC_LOWCMD} on `{}`, domain {}, physics step {:.1} ms{}",
+        args.network_interface,
+        args.domain,
+        dt_s * 1e3,
+        args.duration.map_or(" until Ctrl-C".into(), |d| format!(", {d} s"))
+    );
+
+    let to_sdk = contract_to_sdk();
+    let feet = contract_feet_to_sdk();
+    let mut rep = SimReport::default();
+    let mut rx = LowCmd::new();
+    let mut cmd: Option<LowCmd> = None;
+    let mut jt = JointTargets::default();
+    let mut cs = ContractState::default();
+    let mut ls = LowState::new();
+    let (mut first_rx, mut last_rx): (Option<Instant>, Instant) = (None, Instant::now());
+    let start = Instant::now();
+    let mut next = start;
+    let mut step: u64 = 0;
+    while !stop.is_raised() {
+        let t = step as f64 * dt_s;
+        if args.duration.is_some_and(|d| t >= d) {
+            break;
+        }
+        while cmd_in.take(&mut rx)? {
+            if rx.crc_ok() {
+                rep.lowcmd_received += 1;
+                let now = Instant::now();
+                first_rx.get_or_insert(now);
+                last_rx = now;
+                let damping = (0..NUM_JOINTS).all(|j| {
+                    let m = &rx.motor_cmd[to_sdk[j]];
+                    m.kp == 0.0 && m.kd > 0.0 && m.tau == 0.0
+                });
+                rep.damping_cmds += u64::from(damping);
+                cmd = Some(rx);
+            } else {
+                rep.lowcmd_crc_drops += 1;
+            }
+        }
+        match &cmd {
+            Some(c) => cmd_to_setpoints(c, &to_sdk, &mut jt),
+            None => jt = JointTargets::default(),
+        }
+        sim.apply(Actuation::PdSetpoints(&jt))?;
+        sim.advance(dt_ns)?;
+        sim.read_state(&mut cs)?;
+        step += 1;
+        let t = step as f64 * dt_s;
+
+        state_to_sdk(&cs, &to_sdk, &feet, &mut ls);
+        ls.tick = (t * 1e3).round() as u32;
+        let keys = presses
+            .iter()
+            .filter(|p| t >= p.at_s && t < p.at_s + 0.2)
+            .fold(0u16, |k, p| k | p.key.bit());
+        ls.wireless_remote = Remote {
+            keys,
+            ..Remote::default()
+        }
+        .to_bytes();
+        ls.reserve = cmd.as_ref().map_or(0, |c| c.reserve);
+        ls.seal();
+        if args.corrupt_every > 0 && (rep.lowstate_sent + 1) % args.corrupt_every == 0 {
+            ls.crc ^= 0x0000_0100;
+            rep.lowstate_corrupted += 1;
+        }
+        state_out.write(&ls)?;
+        rep.lowstate_sent += 1;
+
+        let z = sim.base_pose().0[2];
+        if cmd.is_some() {
+            rep.base_height_max_m = rep.base_height_max_m.max(z);
+            if z > 0.2 {
+                rep.standing_s += dt_s;
+            }
+        }
+        rep.base_height_final_m = z;
+
+        next += Duration::from_nanos(dt_ns);
+        let now = Instant::now();
+        match next.checked_duration_since(now) {
+            Some(d) => std::thread::sleep(d),
+            None => {
+                if now - next > Duration::from_nanos(dt_ns) {
+                    rep.late_steps += 1;
+                    // Far behind (the machine stalled): resynchronise rather than burst.
+                    if now - next > Duration::from_millis(50) {
+                        next = now;
+                    }
+                }
+            }
+        }
+    }
+    rep.sim_time_s = step as f64 * dt_s;
+    if let (Some(first), Some(c)) = (first_rx, &cmd) {
+        let span = (last_rx - first).as_secs_f64();
+        if rep.lowcmd_received > 1 && span > 0.0 {
+            rep.lowcmd_rate_hz = (rep.lowcmd_received - 1) as f64 / span;
+        }
+        let m = &c.motor_cmd[0];
+        rep.last_cmd_mode = m.mode;
+        rep.last_cmd_kp = m.kp;
+        rep.last_cmd_kd = m.kd;
+    }
+    Ok(rep)
+}
+
+/// `doggy-rt go2-sim`.
+pub fn main(args: Go2SimArgs) -> Result<()> {
+    let stop = StopFlag::new();
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.raise())
+        .context("cannot install the Ctrl-C / SIGTERM handler")?;
+    let rep = run_sim(&args, &stop)?;
+    println!(
+        "go2-sim: {:.1} s simulated, LowCmd {} received at {:.1} Hz ({} bad CRC, {} damping), LowState {} sent ({} corrupted on purpose), base height max {:.3} m final {:.3} m, standing {:.1} s, {} late steps",
+        rep.sim_time_s,
+        rep.lowcmd_received,
+        rep.lowcmd_rate_hz,
+        rep.lowcmd_crc_drops,
+        rep.damping_cmds,
+        rep.lowstate_sent,
+        rep.lowstate_corrupted,
+        rep.base_height_max_m,
+        rep.base_height_final_m,
+        rep.standing_s,
+        rep.late_steps
+    );
+    if let Some(dir) = &args.report {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create {}", dir.display()))?;
+        let path = dir.join("go2_sim.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&rep)? + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        println!("report: {}", path.display());
+    }
+    Ok(())
+}
+
+/// Bring up the Go2 HAL for `start --backend go2`: says which mode (live or dry run) is
+/// active, waits for the robot, returns the HAL and where its statistics will land.
+pub fn connect(
+    config: &RuntimeConfig,
+) -> Result<(Box<dyn RobotHal>, doggy_go2::StatsSink)> {
+    let g = &config.go2;
+    if g.live {
+        eprintln!(
+            "doggy-rt: go2 LIVE: LowCmd goes to {TOPIC_LOWCMD} on `{}`, domain {} — the robot will move",
+            g.network_interface, g.domain
+        );
+    } else {
+        eprintln!(
+            "doggy-rt: go2 DRY RUN: nothing is published on {TOPIC_LOWCMD}; LowCmd goes to {} on `{}`, domain {} (add --live to drive the robot)",
+            doggy_go2::hal::TOPIC_LOWCMD_DRY_RUN,
+            g.network_interface,
+            g.domain
+        );
+    }
+    eprintln!(
+        "doggy-rt: go2 {}: Start = stand up, A = policy, B = hold, Select = damping",
+        if g.auto {
+            "auto (stand up now, policy after the hold)"
+        } else {
+            "waiting for the remote"
+        }
+    );
+    let sink = doggy_go2::StatsSink::default();
+    let hal = doggy_go2::Go2Hal::connect(g, g.live, sink.clone()).context("go2 backend")?;
+    Ok((Box::new(hal), sink))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stop_constants_switch_the_loops_off_and_mode_zero_is_limp() {
+        let to_sdk = contract_to_sdk();
+        let mut c = LowCmd::new();
+        let fr_calf = to_sdk[doggy_contract::joint_index("FR_calf").unwrap()];
+        c.motor_cmd[fr_calf].q = -1.5;
+        c.motor_cmd[fr_calf].kp = 40.0;
+        c.motor_cmd[fr_calf].kd = 1.0;
+        c.motor_cmd[fr_calf].dq = 0.0;
+        let fl_hip = to_sdk[0];
+        c.motor_cmd[fl_hip].kd = 8.0; // q = PosStopF, dq = VelStopF: damping only
+        let rr_hip = to_sdk[9];
+        c.motor_cmd[rr_hip].mode = MODE_OFF;
+        c.motor_cmd[rr_hip].kp = 10.0;
+        let mut jt = JointTargets::default();
+        cmd_to_setpoints(&c, &to_sdk, &mut jt);
+        let j = doggy_contract::joint_index("FR_calf").unwrap();
+        assert_eq!((jt.q[j], jt.kp[j], jt.kd[j]), (-1.5, 40.0, 1.0));
+        assert_eq!((jt.q[0], jt.kp[0], jt.dq[0], jt.kd[0]), (0.0, 0.0, 0.0, 8.0));
+        assert_eq!(jt.kp[9], 0.0);
+    }
+
+    #[test]
+    fn presses_parse_and_bad_ones_say_why() {
+        let p = parse_presses(&["start@1".into(), "A@2.5".into()]).unwrap();
+        assert_eq!((p[0].key, p[0].at_s, p[1].key, p[1].at_s), (Key::Start, 1.0, Key::A, 2.5));
+        let e = parse_presses(&["jump@1".into()]).err().unwrap().to_string();
+        assert!(e.contains("jump"), "{e}");
+        assert!(parse_presses(&["start".into()]).is_err());
+        assert!(parse_presses(&["start@x".into()]).is_err());
+    }
+
+    #[test]
+    fn rpy_of_a_pitched_quaternion() {
+        let a: f32 = 0.3;
+        let r = rpy([(a / 2.0).cos(), 0.0, (a / 2.0).sin(), 0.0]);
+        assert!((r[1] - a).abs() < 1e-5 && r[0].abs() < 1e-6 && r[2].abs() < 1e-6);
+    }
+}
