@@ -30,5 +30,15 @@ if ((${#missing[@]})); then
   "${as_root[@]}" apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
 fi
 
+# The Go2 interoperability test's independent DDS peer: Cyclone's Python binding from PyPI
+# (its wheel bundles its own libddsc), pinned, in a venv outside the clone.
+go2_venv=${DOGGY_GO2_VENV:-/var/cache/doggy-rt/venv-go2}
+if ! "$go2_venv/bin/python" -c "import cyclonedds" 2>/dev/null; then
+  echo "setup: making $go2_venv with cyclonedds 11.0.1"
+  mkdir -p "$(dirname "$go2_venv")"
+  python3 -m venv "$go2_venv"
+  "$go2_venv/bin/pip" install --quiet --only-binary=:all: cyclonedds==11.0.1
+fi
+
 command -v cargo >/dev/null || { echo "setup: cargo not found: install a Rust toolchain (rustup, Rust >= 1.89)" >&2; exit 1; }
 echo "setup: all packages present"

@@ -12,6 +12,10 @@ fn main() {
     println!("cargo:rerun-if-changed=src/shim.c");
     let idlc = std::env::var("IDLC").unwrap_or_else(|_| "idlc".into());
     let status = Command::new(&idlc)
+        // No type information in the descriptors: endpoints match by type name, and a
+        // newer peer's XTypes type objects never reach 0.10.2's type resolver, which
+        // crashed (SIGSEGV) on those of Cyclone 11 (PyPI's binding) in the interop test.
+        .arg("-t")
         .arg("-o")
         .arg(&out)
         .arg(idl)
