@@ -18,8 +18,7 @@ type Entity = i32;
 
 extern "C" {
     fn dds_create_domain(domain: u32, config: *const c_char) -> Entity;
-    fn dds_create_participant(domain: u32, qos: *const c_void, listener: *const c_void)
-        -> Entity;
+    fn dds_create_participant(domain: u32, qos: *const c_void, listener: *const c_void) -> Entity;
     fn dds_delete(entity: Entity) -> i32;
     fn dds_write(writer: Entity, data: *const c_void) -> i32;
     fn dds_strretcode(rc: i32) -> *const c_char;
@@ -194,7 +193,8 @@ impl Participant {
             })?)
         };
         // SAFETY: null QoS and listener are allowed.
-        let p = unsafe { dds_create_participant(config.domain, std::ptr::null(), std::ptr::null()) };
+        let p =
+            unsafe { dds_create_participant(config.domain, std::ptr::null(), std::ptr::null()) };
         let inner = match check(p, || {
             format!(
                 "creating a DDS participant on domain {} (`{}`)",

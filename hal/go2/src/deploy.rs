@@ -326,7 +326,9 @@ impl Deploy {
 mod tests {
     use super::*;
 
-    const LYING: [f32; NUM_JOINTS] = [0.0, 1.36, -2.65, 0.0, 1.36, -2.65, 0.0, 1.36, -2.65, 0.0, 1.36, -2.65];
+    const LYING: [f32; NUM_JOINTS] = [
+        0.0, 1.36, -2.65, 0.0, 1.36, -2.65, 0.0, 1.36, -2.65, 0.0, 1.36, -2.65,
+    ];
 
     #[test]
     fn starts_limp_and_ramps_linearly_to_the_stand_pose_in_two_seconds() {
@@ -343,7 +345,11 @@ mod tests {
         assert_eq!(d.phase(), Phase::StandUp);
         for j in 0..12 {
             let want = 0.5 * (LYING[j] + DEFAULT_POSE[j]);
-            assert!((mid.q[j] - want).abs() < 1e-3, "joint {j}: {} vs {want}", mid.q[j]);
+            assert!(
+                (mid.q[j] - want).abs() < 1e-3,
+                "joint {j}: {} vs {want}",
+                mid.q[j]
+            );
             assert_eq!(mid.kp[j], 40.0);
         }
         for _ in 0..500 {
@@ -382,7 +388,10 @@ mod tests {
         d.request(Request::Damp, &LYING);
         assert_eq!(d.phase(), Phase::Damping);
         let c = d.command(&LYING, None);
-        assert_eq!((c.kp, c.kd, c.tau, c.dq), ([0.0; 12], [8.0; 12], [0.0; 12], [0.0; 12]));
+        assert_eq!(
+            (c.kp, c.kd, c.tau, c.dq),
+            ([0.0; 12], [8.0; 12], [0.0; 12], [0.0; 12])
+        );
         d.request(Request::Stand, &LYING);
         d.on_keys(Key::Start.bit(), &LYING);
         assert_eq!(d.phase(), Phase::Damping);
@@ -412,7 +421,10 @@ mod tests {
         assert_eq!(d.check_state(&z, &dq, &z), None, "limp robot: no fault");
         d.request(Request::Stand, &z);
         assert_eq!(d.check_state(&z, &z, &z), None);
-        assert_eq!(d.check_state(&z, &dq, &z), Some(Fault::JointVelocity(7, 50.0)));
+        assert_eq!(
+            d.check_state(&z, &dq, &z),
+            Some(Fault::JointVelocity(7, 50.0))
+        );
         assert_eq!(d.phase(), Phase::Damping);
         d.on_fault(Fault::NonFinite);
         assert_eq!(d.fault(), Some(Fault::JointVelocity(7, 50.0)));
@@ -422,7 +434,10 @@ mod tests {
         d.request(Request::Stand, &z);
         let mut tau = [0.0; 12];
         tau[2] = -60.0;
-        assert!(matches!(d.check_state(&z, &z, &tau), Some(Fault::JointTorque(2, _))));
+        assert!(matches!(
+            d.check_state(&z, &z, &tau),
+            Some(Fault::JointTorque(2, _))
+        ));
         let mut d = Deploy::new(DeployConfig::default());
         d.request(Request::Stand, &z);
         let mut q = z;

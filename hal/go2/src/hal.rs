@@ -7,6 +7,7 @@
 //! dry-run topic otherwise; `advance` only moves the state machine's clock (the robot's
 //! time passes by itself). Dropping the HAL sends damping for `exit_damping_s`.
 
+use std::f32::consts::{FRAC_PI_2, FRAC_PI_3, FRAC_PI_6};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -208,9 +209,9 @@ fn capabilities(mode: ActuationMode) -> Capabilities {
     for j in 0..NUM_JOINTS {
         let front = j < 6;
         let (t, r, v) = match j % 3 {
-            0 => (23.7, (-1.0472, 1.0472), 30.1),
-            1 if front => (23.7, (-1.5708, 3.4907), 30.1),
-            1 => (23.7, (-0.5236, 4.5379), 30.1),
+            0 => (23.7, (-FRAC_PI_3, FRAC_PI_3), 30.1),
+            1 if front => (23.7, (-FRAC_PI_2, 3.4907), 30.1),
+            1 => (23.7, (-FRAC_PI_6, 4.5379), 30.1),
             _ => (45.43, (-2.7227, -0.8378), 20.07),
         };
         torque[j] = t;
@@ -233,7 +234,9 @@ impl Go2Hal {
     /// `rt/lowstate`. `live`: publish on `rt/lowcmd`; otherwise on [`TOPIC_LOWCMD_DRY_RUN`].
     pub fn connect(cfg: &Go2Config, live: bool, sink: StatsSink) -> Result<Go2Hal, Go2Error> {
         if !(cfg.connect_timeout_s.is_finite() && cfg.connect_timeout_s > 0.0) {
-            return Err(Go2Error::Config("connect_timeout_s must be positive".into()));
+            return Err(Go2Error::Config(
+                "connect_timeout_s must be positive".into(),
+            ));
         }
         if cfg.deploy.damping_kd < 0.0 || cfg.deploy.stand_kp < 0.0 || cfg.deploy.stand_kd < 0.0 {
             return Err(Go2Error::Config("gains must not be negative".into()));
@@ -243,7 +246,11 @@ impl Go2Hal {
             interface: cfg.network_interface.clone(),
         };
         let participant = Participant::new(&dds)?;
-        let topic = if live { TOPIC_LOWCMD } else { TOPIC_LOWCMD_DRY_RUN };
+        let topic = if live {
+            TOPIC_LOWCMD
+        } else {
+            TOPIC_LOWCMD_DRY_RUN
+        };
         let cmd_out = participant.writer::<LowCmd>(topic)?;
         let state_in = participant.reader::<LowState>(TOPIC_LOWSTATE, 8)?;
         let remote_in = participant.reader::<WirelessController>(TOPIC_WIRELESS, 4)?;
@@ -405,12 +412,22 @@ impl Go2Hal {
             *m = MotorCmd::stopped();
             if torque_mode {
                 // Pure torque: the driver's PD is off; the law is evaluated here.
-                let t = jc.tau[j] + jc.kp[j] * (jc.q[j] - self.q[j]) + jc.kd[j] * (jc.dq[j] - self.dq[j]);
+                let t = jc.tau[j]
+                    + jc.kp[j] * (jc.q[j] - self.q[j])
+                    + jc.kd[j] * (jc.dq[j] - self.dq[j]);
                 let lim = self.caps.torque_limit[j];
-                m.tau = if t.is_finite() { t.clamp(-lim, lim) } else { 0.0 };
+                m.tau = if t.is_finite() {
+                    t.clamp(-lim, lim)
+                } else {
+                    0.0
+                };
             } else {
                 m.q = if jc.kp[j] == 0.0 { POS_STOP_F } else { jc.q[j] };
-                m.dq = if jc.kd[j] == 0.0 { VEL_STOP_F } else { jc.dq[j] };
+                m.dq = if jc.kd[j] == 0.0 {
+                    VEL_STOP_F
+                } else {
+                    jc.dq[j]
+                };
                 m.kp = jc.kp[j];
                 m.kd = jc.kd[j];
                 m.tau = jc.tau[j];
@@ -449,13 +466,11 @@ impl RobotHal for Go2Hal {
             }
         }
         let s = &self.latest;
-        let mut tau = [0.0; NUM_JOINTS];
-        for j in 0..NUM_JOINTS {
-            let m = &s.motor_state[self.to_sdk[j]];
+        for (j, &k) in self.to_sdk.iter().enumerate() {
+            let m = &s.motor_state[k];
             state.q[j] = m.q;
             state.dq[j] = m.dq;
             state.tau_est[j] = m.tau_est;
-            tau[j] = m.tau_est;
         }
         state.imu.quat = s.imu_state.quaternion;
         state.imu.gyro = s.imu_state.gyroscope;
@@ -485,7 +500,7 @@ impl RobotHal for Go2Hal {
                 self.deploy.request(Request::Policy, &q);
             }
         }
-        self.deploy.check_state(&state.q, &state.dq, &tau);
+        self.deploy.check_state(&state.q, &state.dq, &state.tau_est);
         self.note_phase();
         state.damping = u8::from(self.deploy.phase() == Phase::Damping);
         Ok(())

@@ -73,7 +73,9 @@ impl Key {
     /// Parse a key name (case-insensitive): `start`, `select`, `a`, `l2`, `up`, ...
     pub fn parse(name: &str) -> Option<Key> {
         let n = name.to_ascii_lowercase();
-        Key::ALL.into_iter().find(|k| format!("{k:?}").to_ascii_lowercase() == n)
+        Key::ALL
+            .into_iter()
+            .find(|k| format!("{k:?}").to_ascii_lowercase() == n)
     }
 }
 
@@ -130,7 +132,13 @@ impl Remote {
 
     /// From a `WirelessController_` message.
     pub fn from_controller(c: &WirelessController) -> Remote {
-        let g = |v: f32| if v.is_finite() { v.clamp(-1.0, 1.0) } else { 0.0 };
+        let g = |v: f32| {
+            if v.is_finite() {
+                v.clamp(-1.0, 1.0)
+            } else {
+                0.0
+            }
+        };
         Remote {
             keys: c.keys,
             lx: g(c.lx),
@@ -186,12 +194,22 @@ mod tests {
 
     #[test]
     fn velocity_is_ly_minus_lx_minus_rx_with_dead_band() {
-        let r = Remote { ly: 1.0, lx: 0.5, rx: -1.0, ..Default::default() };
+        let r = Remote {
+            ly: 1.0,
+            lx: 0.5,
+            rx: -1.0,
+            ..Default::default()
+        };
         let v = r.velocity(0.1, [1.0, 1.0, 1.0]);
         assert!((v[0] - 1.0).abs() < 1e-6);
         assert!((v[1] + (0.4 / 0.9)).abs() < 1e-6, "{v:?}");
         assert!((v[2] - 1.0).abs() < 1e-6);
-        let small = Remote { ly: 0.05, lx: -0.09, rx: 0.1, ..Default::default() };
+        let small = Remote {
+            ly: 0.05,
+            lx: -0.09,
+            rx: 0.1,
+            ..Default::default()
+        };
         assert_eq!(small.velocity(0.1, [1.0; 3]), [0.0, 0.0, 0.0]);
     }
 

@@ -560,7 +560,7 @@ mod tests {
         // Padding bytes are not content (the CRC treats them as zero), every other byte is.
         let pad = [22usize, 23, 803];
         for i in 0..LOW_CMD_SIZE {
-            let motor_pad = i >= 24 && i < 744 && (1..4).contains(&((i - 24) % 36));
+            let motor_pad = (24..744).contains(&i) && (1..4).contains(&((i - 24) % 36));
             if pad.contains(&i) || motor_pad {
                 continue;
             }
@@ -622,7 +622,10 @@ mod tests {
         assert_eq!(c.head, [0xFE, 0xEF]);
         assert_eq!(c.level_flag, 0xFF);
         for m in &c.motor_cmd {
-            assert_eq!((m.mode, m.q, m.dq, m.kp, m.kd, m.tau), (1, 2.146e9, 16000.0, 0.0, 0.0, 0.0));
+            assert_eq!(
+                (m.mode, m.q, m.dq, m.kp, m.kd, m.tau),
+                (1, 2.146e9, 16000.0, 0.0, 0.0, 0.0)
+            );
         }
     }
 }

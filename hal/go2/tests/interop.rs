@@ -32,7 +32,14 @@ fn lowcmd_and_lowstate_interoperate_with_cyclone_python() {
     let domain = 41;
     let mut child = Command::new(python())
         .arg(&script)
-        .args(["--domain", &domain.to_string(), "--count", "200", "--timeout", "40"])
+        .args([
+            "--domain",
+            &domain.to_string(),
+            "--count",
+            "200",
+            "--timeout",
+            "40",
+        ])
         .stdout(Stdio::piped())
         .spawn()
         .expect("start the Python peer");
@@ -71,7 +78,11 @@ fn lowcmd_and_lowstate_interoperate_with_cyclone_python() {
     let remote = Remote::from_bytes(&hal.latest().wireless_remote);
     assert!(remote.held(Key::Start) && remote.held(Key::B));
     assert!(hal.latest().crc_ok());
-    assert_eq!(hal.phase(), Phase::StandUp, "the peer's Start key started the stand-up");
+    assert_eq!(
+        hal.phase(),
+        Phase::StandUp,
+        "the peer's Start key started the stand-up"
+    );
 
     // Our LowCmd at 500 Hz until the peer has checked enough of them.
     let t0 = Instant::now();
@@ -82,17 +93,29 @@ fn lowcmd_and_lowstate_interoperate_with_cyclone_python() {
         if let Some(s) = child.try_wait().unwrap() {
             break s;
         }
-        assert!(t0.elapsed() < Duration::from_secs(60), "peer never finished");
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "peer never finished"
+        );
         std::thread::sleep(Duration::from_millis(2));
     };
     drop(hal);
     let mut out = String::new();
-    child.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+    child
+        .stdout
+        .take()
+        .unwrap()
+        .read_to_string(&mut out)
+        .unwrap();
     assert!(status.success(), "peer failed: {out}");
     let seen: serde_json::Value = serde_json::from_str(out.trim()).expect(&out);
     let n = seen["lowcmd_received"].as_u64().unwrap();
     assert!(n >= 200, "{seen}");
-    assert_eq!(seen["crc_ok"].as_u64(), Some(n), "Python's CRC disagrees: {seen}");
+    assert_eq!(
+        seen["crc_ok"].as_u64(),
+        Some(n),
+        "Python's CRC disagrees: {seen}"
+    );
     assert_eq!(seen["crc_bad"].as_u64(), Some(0));
     assert_eq!(seen["head_ok"].as_u64(), Some(n));
     assert_eq!(seen["mode_servo_ok"].as_u64(), Some(n));

@@ -75,6 +75,9 @@ pub struct SimReport {
     pub base_height_max_m: f64,
     /// Base height at the end, m.
     pub base_height_final_m: f64,
+    /// Base height when the first damping LowCmd arrived (the robot as the runtime left
+    /// it), m; 0 if none arrived.
+    pub base_height_at_damping_m: f64,
     /// Simulated seconds with the base above 0.2 m after the first LowCmd.
     pub standing_s: f64,
     /// LowCmds asking for damping (all 12 motors kp 0, kd > 0, no torque).
@@ -116,8 +119,8 @@ fn parse_presses(args: &[String]) -> Result<Vec<Press>> {
 
 /// Convert a LowCmd (SDK order) into the PD set-points the MuJoCo backend applies per step.
 pub fn cmd_to_setpoints(cmd: &LowCmd, to_sdk: &[usize; NUM_JOINTS], jt: &mut JointTargets) {
-    for j in 0..NUM_JOINTS {
-        let m = &cmd.motor_cmd[to_sdk[j]];
+    for (j, &k) in to_sdk.iter().enumerate() {
+        let m = &cmd.motor_cmd[k];
         let ok = [m.q, m.dq, m.kp, m.kd, m.tau].iter().all(|v| v.is_finite());
         if m.mode == MODE_OFF || !ok {
             jt.q[j] = 0.0;
@@ -152,8 +155,8 @@ pub fn state_to_sdk(
     feet_to_sdk: &[usize; 4],
     out: &mut LowState,
 ) {
-    for j in 0..NUM_JOINTS {
-        let m = &mut out.motor_state[to_sdk[j]];
+    for (j, &k) in to_sdk.iter().enumerate() {
+        let m = &mut out.motor_state[k];
         m.mode = 0x01;
         m.q = s.q[j];
         m.dq = s.dq[j];
@@ -165,8 +168,8 @@ pub fn state_to_sdk(
     out.imu_state.gyroscope = s.imu.gyro;
     out.imu_state.accelerometer = s.imu.accel;
     out.imu_state.rpy = rpy(s.imu.quat);
-    for f in 0..4 {
-        out.foot_force[feet_to_sdk[f]] = s.foot_force[f].clamp(-32768.0, 32767.0) as i16;
+    for (f, &k) in feet_to_sdk.iter().enumerate() {
+        out.foot_force[k] = s.foot_force[f].clamp(-32768.0, 32767.0) as i16;
     }
 }
 
@@ -182,8 +185,8 @@ pub fn run_sim(args: &Go2SimArgs, stop: &StopFlag) -> Result<SimReport> {
         Some(p) => RuntimeConfig::load(p)?,
         None => RuntimeConfig::default_config(),
     };
-    let mut sim = doggy_mujoco::MujocoBackend::open(&config.mujoco, args.seed)
-        .context("MuJoCo backend")?;
+    let mut sim =
+        doggy_mujoco::MujocoBackend::open(&config.mujoco, args.seed).context("MuJoCo backend")?;
     let dt_s = sim.model().timestep();
     let dt_ns = (dt_s * 1e9).round() as u64;
     let participant = Participant::new(&DdsConfig {
@@ -227,6 +230,9 @@ pub fn run_sim(args: &Go2SimArgs, stop: &StopFlag) -> Result<SimReport> {
                     let m = &rx.motor_cmd[to_sdk[j]];
                     m.kp == 0.0 && m.kd > 0.0 && m.tau == 0.0
                 });
+                if damping && rep.damping_cmds == 0 {
+                    rep.base_height_at_damping_m = sim.base_pose().0[2];
+                }
                 rep.damping_cmds += u64::from(damping);
                 cmd = Some(rx);
             } else {
@@ -323,8 +329,7 @@ pub fn main(args: Go2SimArgs) -> Result<()> {
         rep.late_steps
     );
     if let Some(dir) = &args.report {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create {}", dir.display()))?;
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         let path = dir.join("go2_sim.json");
         std::fs::write(&path, serde_json::to_string_pretty(&rep)? + "\n")
             .with_context(|| format!("cannot write {}", path.display()))?;
@@ -335,9 +340,7 @@ pub fn main(args: Go2SimArgs) -> Result<()> {
 
 /// Bring up the Go2 HAL for `start --backend go2`: says which mode (live or dry run) is
 /// active, waits for the robot, returns the HAL and where its statistics will land.
-pub fn connect(
-    config: &RuntimeConfig,
-) -> Result<(Box<dyn RobotHal>, doggy_go2::StatsSink)> {
+pub fn connect(config: &RuntimeConfig) -> Result<(Box<dyn RobotHal>, doggy_go2::StatsSink)> {
     let g = &config.go2;
     if g.live {
         eprintln!(
@@ -387,14 +390,20 @@ mod tests {
         cmd_to_setpoints(&c, &to_sdk, &mut jt);
         let j = doggy_contract::joint_index("FR_calf").unwrap();
         assert_eq!((jt.q[j], jt.kp[j], jt.kd[j]), (-1.5, 40.0, 1.0));
-        assert_eq!((jt.q[0], jt.kp[0], jt.dq[0], jt.kd[0]), (0.0, 0.0, 0.0, 8.0));
+        assert_eq!(
+            (jt.q[0], jt.kp[0], jt.dq[0], jt.kd[0]),
+            (0.0, 0.0, 0.0, 8.0)
+        );
         assert_eq!(jt.kp[9], 0.0);
     }
 
     #[test]
     fn presses_parse_and_bad_ones_say_why() {
         let p = parse_presses(&["start@1".into(), "A@2.5".into()]).unwrap();
-        assert_eq!((p[0].key, p[0].at_s, p[1].key, p[1].at_s), (Key::Start, 1.0, Key::A, 2.5));
+        assert_eq!(
+            (p[0].key, p[0].at_s, p[1].key, p[1].at_s),
+            (Key::Start, 1.0, Key::A, 2.5)
+        );
         let e = parse_presses(&["jump@1".into()]).err().unwrap().to_string();
         assert!(e.contains("jump"), "{e}");
         assert!(parse_presses(&["start".into()]).is_err());
