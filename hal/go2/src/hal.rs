@@ -8,6 +8,7 @@
 //! time passes by itself). Dropping the HAL sends damping for `exit_damping_s`.
 
 use std::f32::consts::{FRAC_PI_2, FRAC_PI_3, FRAC_PI_6};
+use std::sync::atomic::{AtomicU32, AtomicU64, AtomicU8, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -160,6 +161,33 @@ pub struct Go2Stats {
 /// Where [`Go2Hal`] leaves its [`Go2Stats`] when dropped.
 pub type StatsSink = Arc<Mutex<Option<Go2Stats>>>;
 
+/// The remote's operator command (sticks → vx, vy, yaw rate; phase → mode), shared
+/// lock-free by [`Go2Hal`] with the task that publishes it as `doggy_contract::Command`.
+#[derive(Debug, Default)]
+pub struct RemoteCommand {
+    seq: AtomicU64,
+    v: [AtomicU32; 3],
+    mode: AtomicU8,
+}
+
+impl RemoteCommand {
+    fn store(&self, v: [f32; 3], mode: u8) {
+        for (a, x) in self.v.iter().zip(v) {
+            a.store(x.to_bits(), Ordering::Relaxed);
+        }
+        self.mode.store(mode, Ordering::Relaxed);
+        self.seq.fetch_add(1, Ordering::Release);
+    }
+
+    /// (update count, [vx m/s, vy m/s, yaw rate rad/s], `CommandMode` as u8). The count is 0
+    /// until a remote has been seen.
+    pub fn load(&self) -> (u64, [f32; 3], u8) {
+        let seq = self.seq.load(Ordering::Acquire);
+        let v = [0, 1, 2].map(|i| f32::from_bits(self.v[i].load(Ordering::Relaxed)));
+        (seq, v, self.mode.load(Ordering::Relaxed))
+    }
+}
+
 const RING: usize = 256;
 const MAX_LATENCY_SAMPLES: usize = 1 << 20;
 const MAX_PHASES: usize = 64;
@@ -194,6 +222,8 @@ pub struct Go2Hal {
     first_tx_ns: Option<u64>,
     last_tx_ns: u64,
     auto_stood: bool,
+    remote_seen: bool,
+    remote_out: Arc<RemoteCommand>,
     phases: Vec<&'static str>,
     stats: Go2Stats,
     sink: StatsSink,
@@ -282,6 +312,8 @@ impl Go2Hal {
             first_tx_ns: None,
             last_tx_ns: 0,
             auto_stood: false,
+            remote_seen: false,
+            remote_out: Arc::default(),
             phases: Vec::with_capacity(MAX_PHASES),
             stats: Go2Stats {
                 live,
@@ -328,6 +360,11 @@ impl Go2Hal {
     pub fn stick_velocity(&self) -> [f32; 3] {
         self.remote
             .velocity(self.cfg.stick_dead_band, self.cfg.stick_scale)
+    }
+
+    /// The remote's operator command, updated every PD tick once a remote is seen.
+    pub fn remote_command(&self) -> Arc<RemoteCommand> {
+        self.remote_out.clone()
     }
 
     /// Statistics so far.
@@ -489,6 +526,15 @@ impl RobotHal for Go2Hal {
         };
         let q = self.q;
         self.deploy.on_keys(self.remote.keys, &q);
+        self.remote_seen |= self.use_controller || s.wireless_remote.iter().any(|&b| b != 0);
+        if self.remote_seen {
+            let mode = match self.deploy.phase() {
+                Phase::Policy => doggy_contract::CommandMode::Walk,
+                Phase::Damping => doggy_contract::CommandMode::Stop,
+                _ => doggy_contract::CommandMode::Stand,
+            };
+            self.remote_out.store(self.stick_velocity(), mode as u8);
+        }
         if self.cfg.auto {
             if !self.auto_stood {
                 self.auto_stood = true;

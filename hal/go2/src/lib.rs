@@ -29,4 +29,4 @@ pub mod joints;
 pub mod remote;
 pub mod wire;
 
-pub use hal::{ActuationMode, Go2Config, Go2Error, Go2Hal, Go2Stats, StatsSink};
+pub use hal::{ActuationMode, Go2Config, Go2Error, Go2Hal, Go2Stats, RemoteCommand, StatsSink};

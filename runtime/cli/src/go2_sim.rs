@@ -11,17 +11,19 @@
 //! time.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use doggy_contract::{JointTargets, LowState as ContractState, NUM_JOINTS};
+use doggy_bus::{Bus, Publisher, Traced};
+use doggy_contract::{Command, JointTargets, LowState as ContractState, NUM_JOINTS};
 use doggy_go2::dds::{DdsConfig, Participant};
 use doggy_go2::hal::{TOPIC_LOWCMD, TOPIC_LOWSTATE};
 use doggy_go2::joints::{contract_feet_to_sdk, contract_to_sdk};
 use doggy_go2::remote::{Key, Remote};
 use doggy_go2::wire::{LowCmd, LowState, MODE_OFF, POS_STOP_F, VEL_STOP_F};
 use doggy_hal::{Actuation, RobotHal};
-use doggy_sched::StopFlag;
+use doggy_sched::{StopFlag, Task, TaskError, TickContext};
 use serde::Serialize;
 
 use crate::config::RuntimeConfig;
@@ -48,6 +50,14 @@ pub struct Go2SimArgs {
     /// `a@5`, `select@9` (repeatable).
     #[arg(long, value_name = "KEY@S")]
     pub press: Vec<String>,
+    /// Hold the remote's sticks at `LX,LY,RX,RY` (each −1 … 1) for the whole run.
+    #[arg(
+        long,
+        value_name = "LX,LY,RX,RY",
+        value_delimiter = ',',
+        allow_negative_numbers = true
+    )]
+    pub sticks: Vec<f32>,
     /// Corrupt the CRC of every Nth LowState (tests the receiver's CRC check).
     #[arg(long, value_name = "N", default_value_t = 0)]
     pub corrupt_every: u64,
@@ -176,6 +186,11 @@ pub fn state_to_sdk(
 /// Run the emulator until the duration ends or `stop` is raised.
 pub fn run_sim(args: &Go2SimArgs, stop: &StopFlag) -> Result<SimReport> {
     let presses = parse_presses(&args.press)?;
+    let sticks: [f32; 4] = match args.sticks.as_slice() {
+        [] => [0.0; 4],
+        &[a, b, c, d] if [a, b, c, d].iter().all(|v| (-1.0..=1.0).contains(v)) => [a, b, c, d],
+        other => bail!("--sticks needs four values in -1 … 1, got {other:?}"),
+    };
     if let Some(d) = args.duration {
         if !(d.is_finite() && d > 0.0) {
             bail!("--duration must be a positive number of seconds, got {d}");
@@ -257,7 +272,11 @@ pub fn run_sim(args: &Go2SimArgs, stop: &StopFlag) -> Result<SimReport> {
             .fold(0u16, |k, p| k | p.key.bit());
         ls.wireless_remote = Remote {
             keys,
-            ..Remote::default()
+            lx: sticks[0],
+            ly: sticks[1],
+            rx: sticks[2],
+            ry: sticks[3],
+            l2: 0.0,
         }
         .to_bytes();
         ls.reserve = cmd.as_ref().map_or(0, |c| c.reserve);
@@ -338,9 +357,82 @@ pub fn main(args: Go2SimArgs) -> Result<()> {
     Ok(())
 }
 
+/// What `start --backend go2` gets from [`connect`].
+pub struct Go2Parts {
+    /// The HAL, for the PD task.
+    pub hal: Box<dyn RobotHal>,
+    /// Where the HAL leaves its statistics when dropped.
+    pub stats: doggy_go2::StatsSink,
+    /// The remote's operator command, for [`RemoteCommandTask`].
+    pub remote: Arc<doggy_go2::RemoteCommand>,
+}
+
+/// The schedule entry of [`RemoteCommandTask`] (`remote`), added for the go2 backend
+/// unless the config has one: 50 Hz on core 0 at +2 ms, priority 20.
+pub fn remote_task_config() -> doggy_sched::TaskConfig {
+    doggy_sched::TaskConfig {
+        rate_hz: 50.0,
+        phase_us: 2000,
+        core: 0,
+        priority: 20,
+        deadline_us: None,
+        enabled: true,
+    }
+}
+
+/// Publishes the remote's sticks as `doggy_contract::Command` (vx = ly, vy = −lx,
+/// yaw = −rx, dead band and scale from `[go2]`) once a remote has been seen.
+pub struct RemoteCommandTask {
+    share: Arc<doggy_go2::RemoteCommand>,
+    out: Publisher<Command>,
+    cmd: Command,
+    last: u64,
+    _bus: Bus,
+}
+
+impl RemoteCommandTask {
+    /// Open the Command publisher on `instance`.
+    pub fn new(instance: &str, share: Arc<doggy_go2::RemoteCommand>) -> Result<Self, TaskError> {
+        let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
+        Ok(Self {
+            out: bus.publisher().map_err(|e| TaskError::new(e.to_string()))?,
+            share,
+            cmd: Command::default(),
+            last: 0,
+            _bus: bus,
+        })
+    }
+}
+
+impl Task for RemoteCommandTask {
+    fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
+        let (seq, v, mode) = self.share.load();
+        if seq != self.last {
+            self.last = seq;
+            self.cmd.seq += 1;
+            self.cmd.stamp_ns = ctx.now_ns;
+            self.cmd.vx = v[0];
+            self.cmd.vy = v[1];
+            self.cmd.yaw_rate = v[2];
+            self.cmd.mode = mode;
+            self.out
+                .publish(&self.cmd)
+                .map_err(|e| TaskError::new(e.to_string()))?;
+        }
+        Ok(())
+    }
+}
+
+impl Traced for RemoteCommandTask {
+    fn traces(&self) -> Vec<(String, doggy_bus::Trace)> {
+        vec![(self.out.topic().to_string(), self.out.trace())]
+    }
+}
+
 /// Bring up the Go2 HAL for `start --backend go2`: says which mode (live or dry run) is
-/// active, waits for the robot, returns the HAL and where its statistics will land.
-pub fn connect(config: &RuntimeConfig) -> Result<(Box<dyn RobotHal>, doggy_go2::StatsSink)> {
+/// active, waits for the robot, returns the HAL, where its statistics will land and its
+/// remote command.
+pub fn connect(config: &RuntimeConfig) -> Result<Go2Parts> {
     let g = &config.go2;
     if g.live {
         eprintln!(
@@ -365,7 +457,11 @@ pub fn connect(config: &RuntimeConfig) -> Result<(Box<dyn RobotHal>, doggy_go2::
     );
     let sink = doggy_go2::StatsSink::default();
     let hal = doggy_go2::Go2Hal::connect(g, g.live, sink.clone()).context("go2 backend")?;
-    Ok((Box::new(hal), sink))
+    Ok(Go2Parts {
+        remote: hal.remote_command(),
+        hal: Box::new(hal),
+        stats: sink,
+    })
 }
 
 #[cfg(test)]

@@ -184,6 +184,12 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
             recorder.enabled = true;
         }
     }
+    if opts.backend == Backend::Go2 {
+        config
+            .schedule
+            .entry("remote".into())
+            .or_insert_with(crate::go2_sim::remote_task_config);
+    }
     let cfg = &config;
     cfg.stand.validate()?;
     let mut schedule = Schedule::from_configs(cfg.schedule.iter().map(|(k, v)| (k.as_str(), v)))
@@ -198,6 +204,7 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
     }
 
     let mut go2_sink = None;
+    let mut go2_remote = None;
     let (hal, camera_parts): (Box<dyn doggy_hal::RobotHal>, _) = match opts.backend {
         Backend::Mujoco => {
             let backend = doggy_mujoco::MujocoBackend::open(&cfg.mujoco, opts.seed)
@@ -219,9 +226,10 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
             if opts.lockstep {
                 bail!("--lockstep needs a simulator: the go2 backend runs in real time (for a robot to talk to, run `doggy-rt go2-sim`)");
             }
-            let (hal, sink) = crate::go2_sim::connect(cfg)?;
-            go2_sink = Some(sink);
-            (hal, None)
+            let parts = crate::go2_sim::connect(cfg)?;
+            go2_sink = Some(parts.stats);
+            go2_remote = Some(parts.remote);
+            (parts.hal, None)
         }
     };
     if camera_parts.is_none() && schedule.task("camera").is_some() {
@@ -262,6 +270,11 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
     if let Some(path) = opts.record_video.clone() {
         factories.push(wired("recorder", instance.clone(), &sink, move |i| {
             crate::recorder::RecorderTask::new(i, &path)
+        }));
+    }
+    if let Some(share) = go2_remote {
+        factories.push(wired("remote", instance.clone(), &sink, move |i| {
+            crate::go2_sim::RemoteCommandTask::new(i, share)
         }));
     }
     let watch = cfg.robot.clone();

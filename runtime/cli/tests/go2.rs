@@ -86,7 +86,7 @@ fn start_go2(tag: &str, domain: u32, dir: &Path, extra: &[&str]) -> Child {
 #[test]
 fn stands_up_in_the_emulator_runs_the_policy_and_damps_on_sigterm() {
     let (sim_dir, run_dir) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
-    let robot = sim(11, sim_dir.path(), &[]);
+    let robot = sim(11, sim_dir.path(), &["--sticks", "0,0.5,0,0"]);
     let rt = start_go2("live", 11, run_dir.path(), &["--live", "--auto"]);
     // Stand-up ramp 2 s, hold 1 s, then the policy; SIGTERM while the policy runs.
     std::thread::sleep(Duration::from_secs(7));
@@ -117,6 +117,13 @@ fn stands_up_in_the_emulator_runs_the_policy_and_damps_on_sigterm() {
         ["zero_torque", "stand_up", "hold", "policy", "damping"]
     );
     assert!(g["fault"].is_null(), "{g}");
+    // The remote's sticks became operator commands on the bus.
+    let commands = r["services"]["command"]["sent"].as_u64().unwrap_or(0);
+    assert!(
+        commands > 50,
+        "Command messages: {commands}; services {}",
+        r["services"]
+    );
     // One LowCmd per PD tick: the LowCmd rate equals the PD loop's own rate in this run.
     let ratio =
         g["lowcmd_rate_hz"].as_f64().unwrap() / r["tasks"]["pd"]["rate_hz"].as_f64().unwrap();
