@@ -224,7 +224,7 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
         }
         Backend::Go2 => {
             if opts.lockstep {
-                bail!("--lockstep needs a simulator: the go2 backend runs in real time (for a robot to talk to, run `doggy-rt go2-sim`)");
+                bail!("--lockstep needs a simulator (--backend mujoco): the go2 backend runs in real time (for a robot to talk to, run `doggy-rt go2-sim`)");
             }
             let parts = crate::go2_sim::connect(cfg)?;
             go2_sink = Some(parts.stats);
