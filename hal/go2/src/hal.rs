@@ -223,6 +223,7 @@ pub struct Go2Hal {
     last_tx_ns: u64,
     auto_stood: bool,
     remote_seen: bool,
+    connected: bool,
     remote_out: Arc<RemoteCommand>,
     phases: Vec<&'static str>,
     stats: Go2Stats,
@@ -313,6 +314,7 @@ impl Go2Hal {
             last_tx_ns: 0,
             auto_stood: false,
             remote_seen: false,
+            connected: false,
             remote_out: Arc::default(),
             phases: Vec::with_capacity(MAX_PHASES),
             stats: Go2Stats {
@@ -338,6 +340,7 @@ impl Go2Hal {
             }
             std::thread::sleep(Duration::from_millis(5));
         }
+        hal.connected = true;
         Ok(hal)
     }
 
@@ -597,6 +600,10 @@ impl RobotHal for Go2Hal {
 
 impl Drop for Go2Hal {
     fn drop(&mut self) {
+        if !self.connected {
+            // Nobody answered: nothing was commanded, nothing to report.
+            return;
+        }
         self.deploy.request(Request::Damp, &[0.0; NUM_JOINTS]);
         self.note_phase();
         let jc = self.deploy.command(&self.q, None);
