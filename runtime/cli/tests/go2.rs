@@ -250,3 +250,51 @@ fn no_robot_a_missing_interface_and_misused_flags_are_clear_errors() {
         &["live"],
     );
 }
+
+#[test]
+fn remote_keys_in_the_emulator_drive_the_state_machine_and_select_is_an_e_stop() {
+    let (sim_dir, run_dir) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    // Keys at simulated times counted from the emulator's start; the runtime starts at once.
+    let robot = sim(
+        14,
+        sim_dir.path(),
+        &[
+            "--press",
+            "start@2",
+            "--press",
+            "a@5.5",
+            "--press",
+            "select@7.5",
+        ],
+    );
+    let rt = start_go2("keys", 14, run_dir.path(), &["--live", "--duration", "10"]);
+    let out = finish(rt, "doggy-rt start");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("waiting for the remote"), "{stderr}");
+    sigterm(&robot);
+    finish(robot, "go2-sim");
+    let g = json(&run_dir.path().join("report.json"))["go2"].clone();
+    let s = json(&sim_dir.path().join("go2_sim.json"));
+    eprintln!("run go2: {g}\nsim: {s}");
+    let phases: Vec<&str> = g["phases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p.as_str().unwrap())
+        .collect();
+    assert_eq!(
+        phases,
+        ["zero_torque", "stand_up", "hold", "policy", "damping"],
+        "{g}"
+    );
+    assert!(
+        g["fault"].is_null(),
+        "Select is an operator stop, not a fault: {g}"
+    );
+    assert!(
+        s["base_height_at_damping_m"].as_f64().unwrap() > 0.25,
+        "standing when Select was pressed: {s}"
+    );
+    // Damping from Select until the end of the run (about 2.5 s at 500 Hz), not only at exit.
+    assert!(s["damping_cmds"].as_u64().unwrap() > 1000, "{s}");
+}
