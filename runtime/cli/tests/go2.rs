@@ -4,7 +4,15 @@
 
 use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};
+use std::sync::{Mutex, MutexGuard};
 use std::time::Duration;
+
+/// The two-process tests run one at a time: four runtimes and four emulators at once on two
+/// cores would measure the machine, not the protocol.
+fn serial() -> MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    LOCK.lock().unwrap_or_else(|p| p.into_inner())
+}
 
 use serde_json::Value;
 
@@ -57,10 +65,15 @@ fn sim(domain: u32, dir: &Path, extra: &[&str]) -> Child {
 }
 
 /// `start --backend go2` with a long connect timeout (the emulator may still be loading its
-/// model on a busy machine).
+/// model on a busy machine) and a lenient state timeout (a loaded CI host stalls processes
+/// for tens of ms; these tests are about the protocol, not the watchdog).
 fn start_go2(tag: &str, domain: u32, dir: &Path, extra: &[&str]) -> Child {
     let cfg = dir.join("go2.toml");
-    std::fs::write(&cfg, "[go2]\nconnect_timeout_s = 30.0\n").unwrap();
+    std::fs::write(
+        &cfg,
+        "[go2]\nconnect_timeout_s = 30.0\nstate_timeout_ms = 1000\n",
+    )
+    .unwrap();
     bin()
         .args([
             "start",
@@ -85,6 +98,7 @@ fn start_go2(tag: &str, domain: u32, dir: &Path, extra: &[&str]) -> Child {
 
 #[test]
 fn stands_up_in_the_emulator_runs_the_policy_and_damps_on_sigterm() {
+    let _serial = serial();
     let (sim_dir, run_dir) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     let robot = sim(11, sim_dir.path(), &["--sticks", "0,0.5,0,0"]);
     let rt = start_go2("live", 11, run_dir.path(), &["--live", "--auto"]);
@@ -155,6 +169,7 @@ fn stands_up_in_the_emulator_runs_the_policy_and_damps_on_sigterm() {
 
 #[test]
 fn dry_run_publishes_nothing_on_rt_lowcmd_and_bad_crc_states_are_dropped() {
+    let _serial = serial();
     let (sim_dir, run_dir) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     let robot = sim(12, sim_dir.path(), &["--corrupt-every", "5"]);
     let rt = start_go2("dry", 12, run_dir.path(), &["--auto", "--duration", "3"]);
@@ -253,6 +268,7 @@ fn no_robot_a_missing_interface_and_misused_flags_are_clear_errors() {
 
 #[test]
 fn remote_keys_in_the_emulator_drive_the_state_machine_and_select_is_an_e_stop() {
+    let _serial = serial();
     let (sim_dir, run_dir) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     // Keys at simulated times counted from the emulator's start; the runtime starts at once.
     let robot = sim(
