@@ -447,32 +447,12 @@ impl Go2Hal {
 
     /// Fill `self.cmd` from a joint command (contract order) and seal it.
     fn build_cmd(&mut self, jc: &JointCmd, torque_mode: bool) {
-        for j in 0..NUM_JOINTS {
-            let m = &mut self.cmd.motor_cmd[self.to_sdk[j]];
-            *m = MotorCmd::stopped();
-            if torque_mode {
-                // Pure torque: the driver's PD is off; the law is evaluated here.
-                let t = jc.tau[j]
-                    + jc.kp[j] * (jc.q[j] - self.q[j])
-                    + jc.kd[j] * (jc.dq[j] - self.dq[j]);
-                let lim = self.caps.torque_limit[j];
-                m.tau = if t.is_finite() {
-                    t.clamp(-lim, lim)
-                } else {
-                    0.0
-                };
-            } else {
-                m.q = if jc.kp[j] == 0.0 { POS_STOP_F } else { jc.q[j] };
-                m.dq = if jc.kd[j] == 0.0 {
-                    VEL_STOP_F
-                } else {
-                    jc.dq[j]
-                };
-                m.kp = jc.kp[j];
-                m.kd = jc.kd[j];
-                m.tau = jc.tau[j];
-            }
-        }
+        let now = MeasuredJoints {
+            q: &self.q,
+            dq: &self.dq,
+            torque_limit: &self.caps.torque_limit,
+        };
+        fill_motor_cmds(&mut self.cmd, jc, torque_mode, &now, &self.to_sdk);
         self.seq = self.seq.wrapping_add(1).max(1);
         self.cmd.reserve = self.seq;
         self.cmd.seal();
@@ -488,6 +468,56 @@ impl Go2Hal {
                 self.last_tx_ns = now;
             }
             Err(_) => self.stats.lowcmd_write_errors += 1,
+        }
+    }
+}
+
+/// The measured joint state and limits [`fill_motor_cmds`] needs in torque mode.
+pub struct MeasuredJoints<'a> {
+    /// Positions, rad, contract order.
+    pub q: &'a [f32; NUM_JOINTS],
+    /// Velocities, rad/s.
+    pub dq: &'a [f32; NUM_JOINTS],
+    /// Torque limits, N·m.
+    pub torque_limit: &'a [f32; NUM_JOINTS],
+}
+
+/// Write a joint command (contract order) into `cmd.motor_cmd` (SDK order, `to_sdk[j]` =
+/// SDK index of contract joint `j`); motors 12–19 and every field not set stay stopped.
+/// `torque_mode`: evaluate `tau + kp (q* − q) + kd (dq* − dq)` here and send it as pure
+/// torque (clamped, non-finite → 0); otherwise send the set-points, with PosStopF / VelStopF
+/// where the gain is zero.
+pub fn fill_motor_cmds(
+    cmd: &mut LowCmd,
+    jc: &JointCmd,
+    torque_mode: bool,
+    now: &MeasuredJoints<'_>,
+    to_sdk: &[usize; NUM_JOINTS],
+) {
+    for m in cmd.motor_cmd.iter_mut().skip(NUM_JOINTS) {
+        *m = MotorCmd::stopped();
+    }
+    for (j, &k) in to_sdk.iter().enumerate() {
+        let m = &mut cmd.motor_cmd[k];
+        *m = MotorCmd::stopped();
+        if torque_mode {
+            let t = jc.tau[j] + jc.kp[j] * (jc.q[j] - now.q[j]) + jc.kd[j] * (jc.dq[j] - now.dq[j]);
+            let lim = now.torque_limit[j];
+            m.tau = if t.is_finite() {
+                t.clamp(-lim, lim)
+            } else {
+                0.0
+            };
+        } else {
+            m.q = if jc.kp[j] == 0.0 { POS_STOP_F } else { jc.q[j] };
+            m.dq = if jc.kd[j] == 0.0 {
+                VEL_STOP_F
+            } else {
+                jc.dq[j]
+            };
+            m.kp = jc.kp[j];
+            m.kd = jc.kd[j];
+            m.tau = jc.tau[j];
         }
     }
 }
@@ -626,5 +656,88 @@ impl Drop for Go2Hal {
         self.last_tx_ns = last;
         let stats = self.stats();
         *self.sink.lock().unwrap_or_else(|p| p.into_inner()) = Some(stats);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use doggy_contract::joint_index;
+
+    #[test]
+    fn commands_land_on_the_sdk_motor_of_the_same_name() {
+        let to_sdk = contract_to_sdk();
+        let mut jc = JointCmd::default();
+        for j in 0..NUM_JOINTS {
+            jc.tau[j] = j as f32 + 1.0;
+        }
+        let zero = [0.0; NUM_JOINTS];
+        let now = MeasuredJoints {
+            q: &zero,
+            dq: &zero,
+            torque_limit: &[30.0; NUM_JOINTS],
+        };
+        let mut cmd = LowCmd::new();
+        fill_motor_cmds(&mut cmd, &jc, true, &now, &to_sdk);
+        // SDK motor 0 is FR_hip, 3 is FL_hip, 11 is RL_calf.
+        assert_eq!(
+            cmd.motor_cmd[0].tau,
+            joint_index("FR_hip").unwrap() as f32 + 1.0
+        );
+        assert_eq!(
+            cmd.motor_cmd[3].tau,
+            joint_index("FL_hip").unwrap() as f32 + 1.0
+        );
+        assert_eq!(
+            cmd.motor_cmd[11].tau,
+            joint_index("RL_calf").unwrap() as f32 + 1.0
+        );
+        for m in &cmd.motor_cmd[..12] {
+            assert_eq!(
+                (m.mode, m.q, m.dq, m.kp, m.kd),
+                (1, POS_STOP_F, VEL_STOP_F, 0.0, 0.0)
+            );
+        }
+        for m in &cmd.motor_cmd[12..] {
+            assert_eq!(*m, MotorCmd::stopped());
+        }
+    }
+
+    #[test]
+    fn torque_mode_evaluates_the_law_and_clamps_setpoint_mode_passes_gains() {
+        let to_sdk = contract_to_sdk();
+        let mut jc = JointCmd::default();
+        jc.q = [1.0; NUM_JOINTS];
+        jc.kp = [10.0; NUM_JOINTS];
+        jc.kd = [0.0; NUM_JOINTS];
+        jc.kd[1] = 2.0;
+        let q = [0.5; NUM_JOINTS];
+        let mut dq = [0.0; NUM_JOINTS];
+        dq[1] = 1.0;
+        let mut lim = [30.0; NUM_JOINTS];
+        lim[2] = 3.0;
+        let now = MeasuredJoints {
+            q: &q,
+            dq: &dq,
+            torque_limit: &lim,
+        };
+        let mut cmd = LowCmd::new();
+        fill_motor_cmds(&mut cmd, &jc, true, &now, &to_sdk);
+        assert_eq!(cmd.motor_cmd[to_sdk[0]].tau, 5.0);
+        assert_eq!(cmd.motor_cmd[to_sdk[1]].tau, 5.0 - 2.0);
+        assert_eq!(cmd.motor_cmd[to_sdk[2]].tau, 3.0, "clamped");
+        fill_motor_cmds(&mut cmd, &jc, false, &now, &to_sdk);
+        let m = cmd.motor_cmd[to_sdk[1]];
+        assert_eq!((m.q, m.dq, m.kp, m.kd, m.tau), (1.0, 0.0, 10.0, 2.0, 0.0));
+        assert_eq!(
+            cmd.motor_cmd[to_sdk[0]].dq, VEL_STOP_F,
+            "kd 0: no velocity target"
+        );
+        jc.tau[4] = f32::NAN;
+        fill_motor_cmds(&mut cmd, &jc, true, &now, &to_sdk);
+        assert_eq!(
+            cmd.motor_cmd[to_sdk[4]].tau, 0.0,
+            "NaN never reaches a motor"
+        );
     }
 }
