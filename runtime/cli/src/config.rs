@@ -69,6 +69,9 @@ pub struct RuntimeConfig {
     /// Restart policy of `--isolate`.
     #[serde(default)]
     pub isolate: crate::supervisor::IsolateConfig,
+    /// Go2 backend (DDS domain and interface, actuation, deployment state machine).
+    #[serde(default)]
+    pub go2: doggy_go2::Go2Config,
 }
 
 /// A configuration that could not be used. The message names the file and, from the TOML

@@ -22,6 +22,7 @@
 //! ```
 
 pub mod config;
+pub mod go2_sim;
 pub mod instance_lock;
 pub mod monitor;
 pub mod record_inputs;

@@ -77,6 +77,8 @@ pub struct RunOutcome {
     pub schedule: Schedule,
     /// `--isolate`: restarts per isolated task (empty without it).
     pub restarts: std::collections::BTreeMap<String, u64>,
+    /// Go2 backend statistics (LowCmd rate, round trip, CRC drops, phases).
+    pub go2: Option<doggy_go2::Go2Stats>,
 }
 
 pub(crate) type TraceSink = Arc<Mutex<Vec<(String, Trace)>>>;
@@ -220,6 +222,12 @@ fn start_impl(
             recorder.enabled = true;
         }
     }
+    if opts.backend == Backend::Go2 {
+        config
+            .schedule
+            .entry("remote".into())
+            .or_insert_with(crate::go2_sim::remote_task_config);
+    }
     let cfg = &config;
     cfg.stand.validate()?;
     let mut schedule = Schedule::from_configs(cfg.schedule.iter().map(|(k, v)| (k.as_str(), v)))
@@ -233,22 +241,34 @@ fn start_impl(
         }
     }
 
-    let backend = match opts.backend {
-        Backend::Mujoco => doggy_mujoco::MujocoBackend::open(&cfg.mujoco, opts.seed).context("MuJoCo backend")?,
-        Backend::Go2 => bail!(
-            "backend `go2` is not available in this build yet: the unitree_sdk2 DDS backend is still being written; use --backend mujoco"
-        ),
-    };
-    let camera_parts = if opts.no_camera || schedule.task("camera").is_none() {
-        None
-    } else {
-        cfg.camera.validate().context("[camera] config")?;
-        let name = cfg
-            .camera
-            .camera
-            .clone()
-            .unwrap_or_else(|| backend.camera_name().to_string());
-        Some((backend.model(), backend.snapshots(), name))
+    let mut go2_sink = None;
+    let mut go2_remote = None;
+    let (hal, camera_parts): (Box<dyn doggy_hal::RobotHal>, _) = match opts.backend {
+        Backend::Mujoco => {
+            let backend = doggy_mujoco::MujocoBackend::open(&cfg.mujoco, opts.seed)
+                .context("MuJoCo backend")?;
+            let camera_parts = if opts.no_camera || schedule.task("camera").is_none() {
+                None
+            } else {
+                cfg.camera.validate().context("[camera] config")?;
+                let name = cfg
+                    .camera
+                    .camera
+                    .clone()
+                    .unwrap_or_else(|| backend.camera_name().to_string());
+                Some((backend.model(), backend.snapshots(), name))
+            };
+            (Box::new(backend), camera_parts)
+        }
+        Backend::Go2 => {
+            if opts.lockstep {
+                bail!("--lockstep needs a simulator (--backend mujoco): the go2 backend runs in real time (for a robot to talk to, run `doggy-rt go2-sim`)");
+            }
+            let parts = crate::go2_sim::connect(cfg)?;
+            go2_sink = Some(parts.stats);
+            go2_remote = Some(parts.remote);
+            (parts.hal, None)
+        }
     };
     if camera_parts.is_none() && schedule.task("camera").is_some() {
         schedule = schedule.without("camera")?;
@@ -259,7 +279,6 @@ fn start_impl(
     let instance = opts.instance.clone();
     let mut factories: Vec<(String, TaskFactory)> = Vec::new();
     let pd_config = cfg.pd.clone();
-    let hal: Box<dyn doggy_hal::RobotHal> = Box::new(backend);
     factories.push(wired("pd", instance.clone(), &sink, move |i| {
         doggy_pd::PdTask::new(i, hal, &pd_config)
     }));
@@ -289,6 +308,11 @@ fn start_impl(
     if let Some(path) = opts.record_video.clone() {
         factories.push(wired("recorder", instance.clone(), &sink, move |i| {
             crate::recorder::RecorderTask::new(i, &path)
+        }));
+    }
+    if let Some(share) = go2_remote {
+        factories.push(wired("remote", instance.clone(), &sink, move |i| {
+            crate::go2_sim::RemoteCommandTask::new(i, share)
         }));
     }
     let watch = cfg.robot.clone();
@@ -360,6 +384,7 @@ fn start_impl(
         trace_hash,
         schedule: full_schedule,
         restarts,
+        go2: go2_sink.and_then(|s| s.lock().unwrap_or_else(|p| p.into_inner()).take()),
     })
 }
 

@@ -285,7 +285,11 @@ fn bad_input_gets_one_clear_error() {
         &["--backend", "mujoco", "--instance", "a/b"],
         &["invalid instance name"],
     );
-    run_with(&["--backend", "go2"], &["go2", "--backend mujoco"]);
+    // The go2 backend runs in real time only, against a robot or `doggy-rt go2-sim`.
+    run_with(
+        &["--backend", "go2"],
+        &["--lockstep needs a simulator", "go2-sim"],
+    );
 }
 
 #[test]
