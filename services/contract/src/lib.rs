@@ -62,6 +62,10 @@ pub mod topic {
     pub const TELEMETRY: &str = "telemetry";
     /// [`crate::GroundTruth`], simulation only; read by tests and reports, never by a policy.
     pub const GROUND_TRUTH: &str = "ground_truth";
+    /// [`crate::SafetyStatus`], published by the PD service when its safety state changes.
+    pub const SAFETY_STATUS: &str = "safety_status";
+    /// [`crate::SafetyReset`], published by an operator to clear a latched safety trip.
+    pub const SAFETY_RESET: &str = "safety_reset";
 }
 
 /// IMU reading in the base frame.
@@ -112,7 +116,12 @@ pub struct LowState {
     pub base_lin_vel: [f32; 3],
     /// 1 when `base_lin_vel` is meaningful (simulation, or a state estimator), else 0.
     pub base_lin_vel_valid: u8,
-    /// 1 when the safety layer holds the robot in damping.
+    /// What the PD loop did with the joints in the tick that published this state:
+    /// - `0` following the policy's joint targets;
+    /// - `1` damping (kp 0, kd from `[safety] damping_kd`, or `[pd] idle_kd` before the first
+    ///   targets): a safety trip or watchdog (latched until a [`SafetyReset`]; the cause is in
+    ///   the latest [`SafetyStatus`]), or no targets received yet (cause [`SafetyCause::None`]);
+    /// - `2` holding the last targets because they went stale (fresh targets resume `0`).
     pub damping: u8,
     _pad: [u8; 2],
 }
@@ -336,6 +345,188 @@ pub struct GroundTruth {
     _pad: [u8; 7],
 }
 
+/// `LowState::damping` / `SafetyStatus::mode`: following the joint targets.
+pub const MODE_FOLLOWING: u8 = 0;
+/// `LowState::damping` / `SafetyStatus::mode`: damping (kp 0).
+pub const MODE_DAMPING: u8 = 1;
+/// `LowState::damping` / `SafetyStatus::mode`: holding the last (stale) joint targets.
+pub const MODE_HOLDING: u8 = 2;
+
+/// Why the PD loop's safety supervisor damped the joints ([`SafetyStatus::cause`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(u8)]
+pub enum SafetyCause {
+    /// Nothing tripped.
+    #[default]
+    None = 0,
+    /// NaN or ∞ in the robot state (joints, IMU).
+    NonFiniteState = 1,
+    /// NaN or ∞ in the joint targets (q, dq, kp, kd, τ_ff).
+    NonFiniteTarget = 2,
+    /// A joint beyond its range plus the margin; value and limit in rad.
+    JointPosition = 3,
+    /// |q̇| beyond the velocity limit; rad/s.
+    JointVelocity = 4,
+    /// |τ_est| beyond the estimated-torque limit; N·m.
+    TorqueEstimate = 5,
+    /// The PD law asked for a torque beyond the limit × `[safety] command_torque_factor`; N·m.
+    TorqueCommand = 6,
+    /// A joint target outside the joint range plus the target margin; rad.
+    TargetRange = 7,
+    /// A gain below 0 or above `[safety] max_kp` / `max_kd`.
+    Gain = 8,
+    /// Base tilt beyond `[safety] max_tilt_deg`; degrees.
+    Tilt = 9,
+    /// IMU quaternion far from unit length; value is its norm.
+    ImuInvalid = 10,
+    /// No new joint targets for `[safety] damp_after_periods` policy periods; value and
+    /// limit in ms.
+    TargetsStale = 11,
+    /// The HAL could not read the robot state; value is the number of failed reads in a row.
+    StateStale = 12,
+    /// The PD loop kept missing its deadline; value is the misses in a row.
+    Overrun = 13,
+}
+
+impl SafetyCause {
+    /// Decode a wire byte; unknown values are rejected, not guessed.
+    pub fn from_u8(v: u8) -> Option<Self> {
+        use SafetyCause::*;
+        Some(match v {
+            0 => None,
+            1 => NonFiniteState,
+            2 => NonFiniteTarget,
+            3 => JointPosition,
+            4 => JointVelocity,
+            5 => TorqueEstimate,
+            6 => TorqueCommand,
+            7 => TargetRange,
+            8 => Gain,
+            9 => Tilt,
+            10 => ImuInvalid,
+            11 => TargetsStale,
+            12 => StateStale,
+            13 => Overrun,
+            _ => return Option::None,
+        })
+    }
+
+    /// Stable snake_case name for logs and reports.
+    pub fn as_str(self) -> &'static str {
+        use SafetyCause::*;
+        match self {
+            None => "none",
+            NonFiniteState => "non_finite_state",
+            NonFiniteTarget => "non_finite_target",
+            JointPosition => "joint_position",
+            JointVelocity => "joint_velocity",
+            TorqueEstimate => "torque_estimate",
+            TorqueCommand => "torque_command",
+            TargetRange => "target_range",
+            Gain => "gain",
+            Tilt => "tilt",
+            ImuInvalid => "imu_invalid",
+            TargetsStale => "targets_stale",
+            StateStale => "state_stale",
+            Overrun => "overrun",
+        }
+    }
+}
+
+/// `SafetyStatus::joint` when the cause concerns no single joint.
+pub const NO_JOINT: u8 = u8::MAX;
+/// Bytes of [`SafetyStatus::detail`].
+pub const SAFETY_DETAIL_LEN: usize = 64;
+
+/// The PD loop's safety state, published whenever it changes (a trip, hold entered or left,
+/// a reset). Few messages: a subscriber sees every change.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
+#[repr(C)]
+#[type_name("doggy::SafetyStatus")]
+pub struct SafetyStatus {
+    /// Sequence number on this service (starts at 1).
+    pub seq: u64,
+    /// Executor time of the change, ns.
+    pub stamp_ns: u64,
+    /// PD tick of the change.
+    pub tick: u64,
+    /// PD tick at which the latched trip happened (0 when not latched).
+    pub trip_tick: u64,
+    /// The value that tripped (units per [`SafetyCause`]).
+    pub value: f32,
+    /// The limit it crossed.
+    pub limit: f32,
+    /// Trips since start.
+    pub trips: u32,
+    /// A [`SafetyCause`] as u8 (of the latched trip, or of the hold).
+    pub cause: u8,
+    /// Joint index in the contract order, [`NO_JOINT`] when none.
+    pub joint: u8,
+    /// What the PD loop does now: [`MODE_FOLLOWING`], [`MODE_DAMPING`] or [`MODE_HOLDING`].
+    pub mode: u8,
+    /// 1 while a trip is latched (damping until a [`SafetyReset`]).
+    pub latched: u8,
+    /// Free text detail (the HAL's error for [`SafetyCause::StateStale`]), NUL-padded UTF-8.
+    pub detail: [u8; SAFETY_DETAIL_LEN],
+}
+
+impl Default for SafetyStatus {
+    fn default() -> Self {
+        Self {
+            seq: 0,
+            stamp_ns: 0,
+            tick: 0,
+            trip_tick: 0,
+            value: 0.0,
+            limit: 0.0,
+            trips: 0,
+            cause: 0,
+            joint: NO_JOINT,
+            mode: MODE_FOLLOWING,
+            latched: 0,
+            detail: [0; SAFETY_DETAIL_LEN],
+        }
+    }
+}
+
+impl SafetyStatus {
+    /// The cause, decoded (unknown bytes read as `None`).
+    pub fn cause(&self) -> SafetyCause {
+        SafetyCause::from_u8(self.cause).unwrap_or_default()
+    }
+
+    /// The joint's name, if any.
+    pub fn joint_name(&self) -> Option<&'static str> {
+        JOINT_NAMES.get(self.joint as usize).copied()
+    }
+
+    /// The detail text.
+    pub fn detail(&self) -> &str {
+        let end = self
+            .detail
+            .iter()
+            .position(|b| *b == 0)
+            .unwrap_or(SAFETY_DETAIL_LEN);
+        match std::str::from_utf8(&self.detail[..end]) {
+            Ok(s) => s,
+            Err(e) => std::str::from_utf8(&self.detail[..e.valid_up_to()]).unwrap_or(""),
+        }
+    }
+}
+
+/// Operator reset: clears a latched safety trip in the PD loop. The PD loop acts on a reset
+/// whose `seq` it has not seen; if the fault is still there it trips again in the same tick.
+/// After a reset the joints stay damped until *new* joint targets arrive.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
+#[repr(C)]
+#[type_name("doggy::SafetyReset")]
+pub struct SafetyReset {
+    /// Sequence number on this service (starts at 1).
+    pub seq: u64,
+    /// Publish time, executor clock, ns.
+    pub stamp_ns: u64,
+}
+
 macro_rules! topic {
     ($ty:ty, $name:expr, $options:expr) => {
         impl Topic for $ty {
@@ -381,6 +572,8 @@ topic!(
     }
 );
 topic!(GroundTruth, topic::GROUND_TRUTH, STREAM);
+topic!(SafetyStatus, topic::SAFETY_STATUS, STREAM);
+topic!(SafetyReset, topic::SAFETY_RESET, ServiceOptions::DEFAULT);
 
 #[cfg(test)]
 mod tests {
@@ -411,12 +604,33 @@ mod tests {
             std::mem::size_of::<CameraHeader>() + CAMERA_PIXELS * 5
         );
         assert_eq!(std::mem::size_of::<GroundTruth>(), 8 * 3 + 4 * 22 + 8);
+        assert_eq!(
+            std::mem::size_of::<SafetyStatus>(),
+            8 * 4 + 4 * 3 + 4 + SAFETY_DETAIL_LEN
+        );
+        assert_eq!(std::mem::size_of::<SafetyReset>(), 16);
     }
 
     #[test]
     fn command_mode_rejects_unknown_bytes() {
         assert_eq!(CommandMode::from_u8(2), Some(CommandMode::Catch));
         assert_eq!(CommandMode::from_u8(9), None);
+    }
+
+    #[test]
+    fn safety_causes_round_trip_and_unknown_bytes_are_rejected() {
+        for v in 0..=13u8 {
+            let c = SafetyCause::from_u8(v).unwrap();
+            assert_eq!(c as u8, v);
+            assert!(!c.as_str().is_empty());
+        }
+        assert_eq!(SafetyCause::from_u8(14), None);
+        let mut s = SafetyStatus::default();
+        assert_eq!(s.joint_name(), None);
+        s.joint = 2;
+        assert_eq!(s.joint_name(), Some("FL_calf"));
+        s.detail[..4].copy_from_slice(b"link");
+        assert_eq!(s.detail(), "link");
     }
 
     #[test]

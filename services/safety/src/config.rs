@@ -1,0 +1,180 @@
+//! `[safety]` in the runtime configuration: margins, damping, tilt and watchdog periods.
+
+use serde::Deserialize;
+
+/// Safety settings (`[safety]` in the runtime config). The per-joint limits themselves come
+/// from the HAL's `Capabilities`; these are the margins around them and the watchdog periods.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyConfig {
+    /// A joint further than this outside its range trips, rad.
+    pub joint_margin_rad: f32,
+    /// A joint target further than this outside the joint range trips, rad.
+    pub target_margin_rad: f32,
+    /// |q̇| above the HAL's velocity limit plus this trips, rad/s …
+    pub velocity_margin_rad_s: f32,
+    /// … and never above this ceiling (the DoggyBot deployment's 40 rad/s), rad/s.
+    pub max_joint_velocity_rad_s: f32,
+    /// |τ_est| above the HAL's torque limit plus this trips, N·m …
+    pub tau_est_margin_nm: f32,
+    /// … and never above this ceiling (the DoggyBot deployment's 55 N·m), N·m.
+    pub max_tau_est_nm: f32,
+    /// The PD law asking for more than the torque limit × this trips (saturating up to it is
+    /// normal and clamped; far beyond it the targets are broken). ≥ 1.
+    pub command_torque_factor: f32,
+    /// Largest position gain a target may carry, N·m/rad.
+    pub max_kp: f32,
+    /// Largest velocity gain a target may carry, N·m·s/rad.
+    pub max_kd: f32,
+    /// Base tilt (angle between the body's z axis and the world's) beyond this trips, degrees.
+    pub max_tilt_deg: f32,
+    /// Velocity gain while damping (kp is 0), N·m·s/rad.
+    pub damping_kd: f32,
+    /// No new joint targets for this many policy periods: hold the last targets.
+    pub hold_after_periods: u32,
+    /// No new joint targets for this many policy periods: damp (latched).
+    pub damp_after_periods: u32,
+    /// This many failed robot-state reads in a row: damp (latched).
+    pub state_stale_reads: u32,
+    /// This many PD deadline misses in a row (skipped releases included): damp (latched).
+    pub overrun_misses: u32,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            joint_margin_rad: 0.1,
+            target_margin_rad: 0.1,
+            velocity_margin_rad_s: 10.0,
+            max_joint_velocity_rad_s: 40.0,
+            tau_est_margin_nm: 10.0,
+            max_tau_est_nm: 55.0,
+            command_torque_factor: 3.0,
+            max_kp: 200.0,
+            max_kd: 20.0,
+            max_tilt_deg: 60.0,
+            damping_kd: 0.5,
+            hold_after_periods: 3,
+            damp_after_periods: 15,
+            state_stale_reads: 1,
+            overrun_misses: 10,
+        }
+    }
+}
+
+/// A `[safety]` section or a backend's limits that make no sense. Messages name the key.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum SafetyError {
+    /// A number out of its allowed range.
+    #[error("[safety] {key} must be {expected}, got {got}")]
+    Bad {
+        /// Key in `[safety]`.
+        key: &'static str,
+        /// What is allowed.
+        expected: &'static str,
+        /// What was given.
+        got: String,
+    },
+    /// The backend reported limits the supervisor cannot enforce.
+    #[error("backend capabilities: {0}")]
+    Capabilities(String),
+}
+
+impl SafetyConfig {
+    /// Check every value; the error names the key and the allowed range.
+    pub fn validate(&self) -> Result<(), SafetyError> {
+        let bad = |key, expected, got: String| Err(SafetyError::Bad { key, expected, got });
+        for (key, v) in [
+            ("joint_margin_rad", self.joint_margin_rad),
+            ("target_margin_rad", self.target_margin_rad),
+            ("velocity_margin_rad_s", self.velocity_margin_rad_s),
+            ("tau_est_margin_nm", self.tau_est_margin_nm),
+            ("damping_kd", self.damping_kd),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(key, "a finite number ≥ 0", v.to_string());
+            }
+        }
+        for (key, v) in [
+            ("max_joint_velocity_rad_s", self.max_joint_velocity_rad_s),
+            ("max_tau_est_nm", self.max_tau_est_nm),
+            ("max_kp", self.max_kp),
+            ("max_kd", self.max_kd),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(key, "a finite number > 0", v.to_string());
+            }
+        }
+        if !(self.command_torque_factor.is_finite() && self.command_torque_factor >= 1.0) {
+            return bad(
+                "command_torque_factor",
+                "a finite number ≥ 1",
+                self.command_torque_factor.to_string(),
+            );
+        }
+        if !(self.max_tilt_deg.is_finite() && self.max_tilt_deg > 0.0 && self.max_tilt_deg <= 180.0)
+        {
+            return bad(
+                "max_tilt_deg",
+                "an angle in (0, 180] degrees",
+                self.max_tilt_deg.to_string(),
+            );
+        }
+        for (key, v) in [
+            ("hold_after_periods", self.hold_after_periods),
+            ("state_stale_reads", self.state_stale_reads),
+            ("overrun_misses", self.overrun_misses),
+        ] {
+            if v == 0 {
+                return bad(key, "at least 1", v.to_string());
+            }
+        }
+        if self.damp_after_periods <= self.hold_after_periods {
+            return bad(
+                "damp_after_periods",
+                "larger than hold_after_periods (hold first, then damp)",
+                self.damp_after_periods.to_string(),
+            );
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_is_valid_and_parses_from_an_empty_section() {
+        SafetyConfig::default().validate().unwrap();
+        let c: SafetyConfig = toml::from_str("").unwrap();
+        assert_eq!(c, SafetyConfig::default());
+    }
+
+    #[test]
+    fn bad_values_name_the_key() {
+        let mut c = SafetyConfig {
+            damping_kd: -1.0,
+            ..Default::default()
+        };
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("damping_kd") && e.contains("≥ 0"), "{e}");
+        c.damping_kd = 0.5;
+        c.max_tilt_deg = f32::NAN;
+        assert!(c.validate().unwrap_err().to_string().contains("max_tilt_deg"));
+        c.max_tilt_deg = 60.0;
+        c.damp_after_periods = 2;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("damp_after_periods") && e.contains("hold"), "{e}");
+        c.damp_after_periods = 15;
+        c.command_torque_factor = 0.5;
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("command_torque_factor"));
+        c.command_torque_factor = 3.0;
+        c.overrun_misses = 0;
+        assert!(c.validate().unwrap_err().to_string().contains("overrun_misses"));
+    }
+}
