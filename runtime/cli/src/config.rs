@@ -66,6 +66,9 @@ pub struct RuntimeConfig {
     /// Ball detector and camera→gripper transform.
     #[serde(default)]
     pub perception: doggy_perception::PerceptionConfig,
+    /// Safety supervisor margins, damping and watchdog periods (see docs/safety.md).
+    #[serde(default)]
+    pub safety: doggy_safety::SafetyConfig,
 }
 
 /// A configuration that could not be used. The message names the file and, from the TOML
@@ -98,6 +101,14 @@ pub enum ConfigError {
         /// Known names.
         known: String,
     },
+    /// A `[safety]` value out of its range.
+    #[error("config file {path}: {source}")]
+    Safety {
+        /// File.
+        path: String,
+        /// Which key, what is allowed.
+        source: doggy_safety::SafetyError,
+    },
 }
 
 impl RuntimeConfig {
@@ -124,6 +135,13 @@ impl RuntimeConfig {
                 known: KNOWN_TASKS.join(", "),
             });
         }
+        config
+            .safety
+            .validate()
+            .map_err(|source| ConfigError::Safety {
+                path: path.to_string(),
+                source,
+            })?;
         if path != "<built-in default>" {
             let defaults = Self::default_config();
             for (name, task) in defaults.schedule {
@@ -168,6 +186,33 @@ mod tests {
         .unwrap();
         assert_eq!(c.schedule["pd"].rate_hz, 1000.0);
         assert_eq!(c.schedule["policy"].rate_hz, 50.0);
+    }
+
+    #[test]
+    fn safety_section_is_parsed_and_validated() {
+        let c = RuntimeConfig::default_config();
+        assert_eq!(c.safety, doggy_safety::SafetyConfig::default());
+        let c = RuntimeConfig::parse("[safety]\nmax_tilt_deg = 45\n", "my.toml").unwrap();
+        assert_eq!(c.safety.max_tilt_deg, 45.0);
+        assert_eq!(c.safety.damping_kd, 0.5);
+        let err = RuntimeConfig::parse("[safety]\ndamping_kd = -2\n", "my.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("my.toml") && err.contains("[safety] damping_kd") && err.contains("-2"),
+            "{err}"
+        );
+        let err = RuntimeConfig::parse(
+            "[safety]\nhold_after_periods = 5\ndamp_after_periods = 4\n",
+            "my.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("damp_after_periods"), "{err}");
+        let err = RuntimeConfig::parse("[safety]\nmax_tilt = 45\n", "my.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("max_tilt") && err.contains("line 2"), "{err}");
     }
 
     #[test]

@@ -4,7 +4,7 @@
 use std::sync::{Arc, Mutex};
 
 use doggy_bus::{Bus, Subscriber, Trace, Traced};
-use doggy_contract::{CameraFrame, GroundTruth, Target};
+use doggy_contract::{CameraFrame, GroundTruth, SafetyCause, SafetyStatus, Target};
 use doggy_perception::evaluate::{PerceptionSummary, Scorer};
 use doggy_sched::{Task, TaskError, TickContext};
 use serde::Serialize;
@@ -30,6 +30,48 @@ pub struct RobotSummary {
     pub caught_s: f64,
 }
 
+/// One latched safety trip, as the PD loop published it.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct SafetyTrip {
+    /// Rule that tripped (`SafetyCause::as_str`).
+    pub cause: String,
+    /// Joint name, if the rule concerns one joint.
+    pub joint: Option<String>,
+    /// The value that tripped (units per cause: rad, rad/s, N·m, degrees, ms, count).
+    pub value: f64,
+    /// The limit it crossed.
+    pub limit: f64,
+    /// PD tick of the trip.
+    pub tick: u64,
+    /// Executor time of the trip, s.
+    pub time_s: f64,
+    /// Detail text (the HAL's error for a stale state).
+    pub detail: String,
+}
+
+/// The PD loop's safety supervisor during the run (`report.json` `safety`).
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct SafetySummary {
+    /// Every latched trip, in order.
+    pub trips: Vec<SafetyTrip>,
+    /// Times the PD loop started holding stale targets.
+    pub holds: u64,
+    /// Operator resets seen (latched → unlatched).
+    pub resets: u64,
+    /// Mode at the end: "following", "damping" or "holding".
+    pub final_mode: String,
+    /// True if a trip was still latched at the end.
+    pub latched_at_end: bool,
+}
+
+fn mode_name(mode: u8) -> &'static str {
+    match mode {
+        doggy_contract::MODE_FOLLOWING => "following",
+        doggy_contract::MODE_HOLDING => "holding",
+        _ => "damping",
+    }
+}
+
 /// What the monitor hands back at the end of a run.
 #[derive(Debug, Clone, Default)]
 pub struct MonitorReport {
@@ -37,6 +79,8 @@ pub struct MonitorReport {
     pub robot: RobotSummary,
     /// Perception against ground truth.
     pub perception: PerceptionSummary,
+    /// Safety trips.
+    pub safety: SafetySummary,
 }
 
 /// Reads every ground-truth sample and target (the services buffer 64, the monitor drains at
@@ -45,6 +89,9 @@ pub struct MonitorTask {
     truth_in: Subscriber<GroundTruth>,
     targets_in: Subscriber<Target>,
     frames_in: Subscriber<CameraFrame>,
+    safety_in: Subscriber<SafetyStatus>,
+    safety: SafetySummary,
+    last_status: Option<SafetyStatus>,
     scorer: Scorer,
     watch: RobotWatch,
     summary: RobotSummary,
@@ -68,6 +115,9 @@ impl MonitorTask {
             truth_in: bus.subscriber().map_err(err)?,
             targets_in: bus.subscriber().map_err(err)?,
             frames_in: bus.subscriber().map_err(err)?,
+            safety_in: bus.subscriber().map_err(err)?,
+            safety: SafetySummary::default(),
+            last_status: None,
             scorer: Scorer::new(perception)
                 .map_err(|e| TaskError::new(format!("[perception] {e}")))?,
             watch: watch.clone(),
@@ -77,6 +127,58 @@ impl MonitorTask {
             last_caught_ns: None,
             _bus: bus,
         })
+    }
+
+    /// One line per change that matters: a trip (warn; error for a lost robot state), a
+    /// hold entered, a reset.
+    fn observe_safety(&mut self, s: &SafetyStatus) {
+        let prev = self.last_status.replace(*s);
+        let was_latched = prev.is_some_and(|p| p.latched != 0);
+        let was_holding = prev.is_some_and(|p| p.mode == doggy_contract::MODE_HOLDING);
+        self.safety.final_mode = mode_name(s.mode).to_string();
+        self.safety.latched_at_end = s.latched != 0;
+        let joint = s.joint_name().unwrap_or("-");
+        if s.latched != 0 && (!was_latched || prev.is_some_and(|p| p.trips != s.trips)) {
+            let trip = SafetyTrip {
+                cause: s.cause().as_str().to_string(),
+                joint: s.joint_name().map(str::to_string),
+                value: s.value as f64,
+                limit: s.limit as f64,
+                tick: s.trip_tick,
+                time_s: s.stamp_ns as f64 * 1e-9,
+                detail: s.detail().to_string(),
+            };
+            if s.cause() == SafetyCause::StateStale {
+                tracing::error!(
+                    "safety trip: robot state unavailable ({}), joints damped and latched at PD tick {}; reset to resume",
+                    trip.detail,
+                    trip.tick
+                );
+            } else {
+                tracing::warn!(
+                    "safety trip: {} joint {} value {} limit {} at PD tick {}: damping latched",
+                    trip.cause,
+                    joint,
+                    trip.value,
+                    trip.limit,
+                    trip.tick
+                );
+            }
+            self.safety.trips.push(trip);
+        } else if was_latched && s.latched == 0 {
+            self.safety.resets += 1;
+            tracing::warn!(
+                "safety reset at PD tick {}: damping until new targets",
+                s.tick
+            );
+        } else if s.mode == doggy_contract::MODE_HOLDING && !was_holding {
+            self.safety.holds += 1;
+            tracing::warn!(
+                "safety: joint targets {:.0} ms old at PD tick {}, holding the last targets",
+                s.value,
+                s.tick
+            );
+        }
     }
 
     fn observe_truth(&mut self, t: &GroundTruth) {
@@ -128,6 +230,10 @@ impl Task for MonitorTask {
         while let Some(sample) = self.targets_in.receive().map_err(err)? {
             self.scorer.add_target(sample.payload());
         }
+        while let Some(sample) = self.safety_in.receive().map_err(err)? {
+            let status = *sample.payload();
+            self.observe_safety(&status);
+        }
         self.scorer.score();
         Ok(())
     }
@@ -144,6 +250,7 @@ impl Task for MonitorTask {
         *self.out.lock().unwrap_or_else(|p| p.into_inner()) = MonitorReport {
             robot: self.summary.clone(),
             perception: self.scorer.summary(),
+            safety: self.safety.clone(),
         };
         Ok(())
     }
@@ -186,6 +293,35 @@ mod tests {
         assert_eq!(m.summary.base_height_min_m, Some(0.28f32 as f64));
         m.observe_truth(&truth(4.0, 0.10, [1.0, 0.0, 0.0, 0.0]));
         assert!(m.summary.fell);
+    }
+
+    #[test]
+    fn safety_trips_holds_and_resets_are_summarised() {
+        let mut m = monitor("safety");
+        let mut s = SafetyStatus::default();
+        m.observe_safety(&s);
+        s.mode = doggy_contract::MODE_HOLDING;
+        m.observe_safety(&s);
+        s.mode = doggy_contract::MODE_DAMPING;
+        s.latched = 1;
+        s.trips = 1;
+        s.cause = SafetyCause::TargetsStale as u8;
+        s.value = 302.0;
+        s.limit = 300.0;
+        s.trip_tick = 151;
+        m.observe_safety(&s);
+        // Unchanged status again: no second trip.
+        m.observe_safety(&s);
+        assert_eq!(m.safety.trips.len(), 1);
+        assert_eq!(m.safety.holds, 1);
+        assert_eq!(m.safety.trips[0].cause, "targets_stale");
+        assert_eq!(m.safety.trips[0].tick, 151);
+        assert!(m.safety.latched_at_end);
+        s.latched = 0;
+        m.observe_safety(&s);
+        assert_eq!(m.safety.resets, 1);
+        assert_eq!(m.safety.final_mode, "damping");
+        assert!(!m.safety.latched_at_end);
     }
 
     #[test]

@@ -123,6 +123,8 @@ pub struct Report {
     pub perception: doggy_perception::evaluate::PerceptionSummary,
     /// Per service: how many messages and their hash.
     pub services: std::collections::BTreeMap<String, ServiceTrace>,
+    /// Safety supervisor: trips with their causes and values, holds, resets.
+    pub safety: crate::monitor::SafetySummary,
 }
 
 impl Report {
@@ -159,6 +161,7 @@ impl Report {
                     )
                 })
                 .collect(),
+            safety: run.safety.clone(),
         }
     }
 
@@ -236,6 +239,23 @@ impl Report {
                 f(p.position_error_m.p50, " m"),
                 f(p.position_error_m.p90, " m"),
                 f(p.position_error_m.max, " m"),
+            );
+        }
+        for t in &self.safety.trips {
+            let _ = writeln!(
+                s,
+                "safety trip: {} joint {} value {:.3} limit {:.3} at PD tick {} ({:.3} s){}",
+                t.cause,
+                t.joint.as_deref().unwrap_or("-"),
+                t.value,
+                t.limit,
+                t.tick,
+                t.time_s,
+                if t.detail.is_empty() {
+                    String::new()
+                } else {
+                    format!(": {}", t.detail)
+                }
             );
         }
         s

@@ -69,6 +69,8 @@ pub struct RunOutcome {
     pub robot: RobotSummary,
     /// Perception scored against ground truth.
     pub perception: doggy_perception::evaluate::PerceptionSummary,
+    /// Safety trips from the PD loop's supervisor.
+    pub safety: crate::monitor::SafetySummary,
     /// Every publisher's trace, by topic.
     pub traces: Vec<(String, Trace)>,
     /// Hash over all traces.
@@ -112,6 +114,7 @@ impl<T: Task + Traced> Task for Wired<T> {
     }
 
     fn observe(&mut self, r: &TickRecord) {
+        self.inner.observe(r);
         let t = &mut self.timing;
         t.tick = r.tick;
         t.release_ns = r.release_ns;
@@ -221,9 +224,13 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
     let instance = opts.instance.clone();
     let mut factories: Vec<(String, TaskFactory)> = Vec::new();
     let pd_config = cfg.pd.clone();
+    let safety = cfg.safety.clone();
+    let policy_period_ns = schedule
+        .task("policy")
+        .map_or(doggy_pd::DEFAULT_POLICY_PERIOD_NS, |t| t.period_ns);
     let hal: Box<dyn doggy_hal::RobotHal> = Box::new(backend);
     factories.push(wired("pd", instance.clone(), &sink, move |i| {
-        doggy_pd::PdTask::new(i, hal, &pd_config)
+        doggy_pd::PdTask::with_safety(i, hal, &pd_config, &safety, policy_period_ns)
     }));
     let stand = cfg.stand.clone();
     match policy_spec {
@@ -272,7 +279,11 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
     };
     let traces = std::mem::take(&mut *sink.lock().unwrap_or_else(|p| p.into_inner()));
     let trace_hash = doggy_bus::combine_traces(&traces);
-    let MonitorReport { robot, perception } = monitor_report
+    let MonitorReport {
+        robot,
+        perception,
+        safety,
+    } = monitor_report
         .lock()
         .unwrap_or_else(|p| p.into_inner())
         .clone();
@@ -280,6 +291,7 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
         stats,
         robot,
         perception,
+        safety,
         traces,
         trace_hash,
         schedule,

@@ -1,10 +1,24 @@
 //! The PD service: the 500 Hz loop that owns the robot side of the HAL.
 //!
-//! Each tick: read the robot state and publish it as [`LowState`] (plus [`GroundTruth`] where
-//! the backend is a simulator), take the newest [`JointTargets`], compute
-//! `τ = kp(q* − q) + kd(q̇* − q̇) + τ_ff` (with q̇* = 0 this is the paper's `Kp(q* − q) − Kd·q̇`),
-//! clamp to the per-joint torque limit, apply it through the HAL and let the backend advance
-//! one PD period. Until the first targets arrive the joints are only damped.
+//! Each tick: take an operator [`SafetyReset`] if one arrived, read the robot state, take the
+//! newest [`JointTargets`], run the watchdogs, let the safety supervisor ([`doggy_safety`])
+//! check everything and compute `τ = kp(q* − q) + kd(q̇* − q̇) + τ_ff` (with q̇* = 0 this is
+//! the paper's `Kp(q* − q) − Kd·q̇`), clamped to the per-joint torque limit, apply it through
+//! the HAL, publish the state as [`LowState`] (plus [`GroundTruth`] where the backend is a
+//! simulator), publish a [`SafetyStatus`] when the safety state changed, and let the backend
+//! advance one PD period. Until the first targets arrive the joints are only damped.
+//!
+//! Watchdogs (periods from `[safety]`):
+//! - no new targets for `hold_after_periods` policy periods → hold the last targets
+//!   (`LowState::damping` = 2); for `damp_after_periods` → damping, latched;
+//! - `state_stale_reads` failed state reads in a row → damping, latched, with the HAL's error
+//!   in the status detail (the tick itself damps without a state: PD set-points kp 0 where the
+//!   backend's drivers take them, else 0 N·m);
+//! - `overrun_misses` deadline misses in a row (from the executor's tick records) → damping,
+//!   latched.
+//!
+//! A latched trip is cleared only by a [`SafetyReset`] message; afterwards the joints stay
+//! damped until *new* targets arrive.
 //!
 //! The service never knows which backend it drives; it allocates nothing per tick.
 //!
@@ -21,10 +35,17 @@
 //! ```
 
 use doggy_bus::{Bus, Publisher, Subscriber};
-use doggy_contract::{GroundTruth, JointTargets, LowState, NUM_JOINTS};
+use doggy_contract::{
+    GroundTruth, JointTargets, LowState, SafetyCause, SafetyReset, SafetyStatus, MODE_DAMPING,
+    NO_JOINT, NUM_JOINTS, SAFETY_DETAIL_LEN,
+};
 use doggy_hal::{Actuation, RobotHal};
-use doggy_sched::{Task, TaskError, TickContext};
+use doggy_safety::{Demand, Limits, SafetyConfig, Supervisor};
+use doggy_sched::{Task, TaskError, TickContext, TickRecord};
 use serde::Deserialize;
+
+/// The policy period assumed by [`PdTask::new`] (the paper's 50 Hz).
+pub const DEFAULT_POLICY_PERIOD_NS: u64 = 20_000_000;
 
 /// PD service settings (`[pd]` in the runtime config).
 #[derive(Debug, Clone, Deserialize, PartialEq)]
@@ -49,14 +70,28 @@ pub fn pd_torque(
     tau: &mut [f32; NUM_JOINTS],
 ) {
     for i in 0..NUM_JOINTS {
-        let t = targets.kp[i] * (targets.q[i] - state.q[i])
-            + targets.kd[i] * (targets.dq[i] - state.dq[i])
-            + targets.tau_ff[i];
-        tau[i] = if t.is_finite() {
-            t.clamp(-limit[i], limit[i])
-        } else {
-            0.0
-        };
+        tau[i] = doggy_safety::clamp_torque(doggy_safety::pd_law(targets, state, i), limit[i]);
+    }
+}
+
+/// Writes text into a fixed buffer, truncating; never allocates.
+struct Detail<'a> {
+    buf: &'a mut [u8; SAFETY_DETAIL_LEN],
+    len: usize,
+}
+
+impl std::fmt::Write for Detail<'_> {
+    fn write_str(&mut self, s: &str) -> std::fmt::Result {
+        for ch in s.chars() {
+            let mut b = [0u8; 4];
+            let enc = ch.encode_utf8(&mut b).as_bytes();
+            if self.len + enc.len() > SAFETY_DETAIL_LEN {
+                return Ok(());
+            }
+            self.buf[self.len..self.len + enc.len()].copy_from_slice(enc);
+            self.len += enc.len();
+        }
+        Ok(())
     }
 }
 
@@ -65,30 +100,68 @@ pub struct PdTask {
     hal: Box<dyn RobotHal>,
     state_out: Publisher<LowState>,
     truth_out: Option<Publisher<GroundTruth>>,
+    status_out: Publisher<SafetyStatus>,
     targets_in: Subscriber<JointTargets>,
+    reset_in: Subscriber<SafetyReset>,
     targets: JointTargets,
     have_targets: bool,
-    idle: JointTargets,
+    targets_rx_ns: u64,
+    idle_kd: f32,
+    damp_setpoints: JointTargets,
+    accepts_setpoints: bool,
     state: LowState,
     truth: GroundTruth,
     torque: [f32; NUM_JOINTS],
-    limit: [f32; NUM_JOINTS],
+    supervisor: Supervisor,
+    safety: SafetyConfig,
+    hold_after_ns: u64,
+    damp_after_ns: u64,
+    read_failures: u32,
+    last_misses: u64,
+    miss_streak: u64,
+    reset_msg: SafetyReset,
+    status: SafetyStatus,
+    status_dirty: bool,
+    detail: [u8; SAFETY_DETAIL_LEN],
     // The bus node must outlive its ports.
     _bus: Bus,
 }
 
 impl PdTask {
-    /// Open the PD service's ports on `instance` and take ownership of the robot.
+    /// Open the PD service's ports on `instance` and take ownership of the robot, with the
+    /// default `[safety]` settings and a 50 Hz policy.
     pub fn new(
         instance: &str,
         hal: Box<dyn RobotHal>,
         config: &PdConfig,
     ) -> Result<Self, TaskError> {
+        Self::with_safety(
+            instance,
+            hal,
+            config,
+            &SafetyConfig::default(),
+            DEFAULT_POLICY_PERIOD_NS,
+        )
+    }
+
+    /// Like [`PdTask::new`], with the `[safety]` settings and the policy period the target
+    /// watchdog counts in.
+    pub fn with_safety(
+        instance: &str,
+        hal: Box<dyn RobotHal>,
+        config: &PdConfig,
+        safety: &SafetyConfig,
+        policy_period_ns: u64,
+    ) -> Result<Self, TaskError> {
+        if policy_period_ns == 0 {
+            return Err(TaskError::new("PD: the policy period must be > 0"));
+        }
+        let caps = hal.capabilities().clone();
+        let limits = Limits::new(&caps, safety).map_err(|e| TaskError::new(e.to_string()))?;
         let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
         let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
-        let caps = hal.capabilities().clone();
-        let mut idle = JointTargets::default();
-        idle.kd = [config.idle_kd; NUM_JOINTS];
+        let mut damp_setpoints = JointTargets::default();
+        damp_setpoints.kd = [safety.damping_kd; NUM_JOINTS];
         Ok(Self {
             state_out: bus.publisher().map_err(err)?,
             truth_out: if caps.simulated {
@@ -96,14 +169,32 @@ impl PdTask {
             } else {
                 None
             },
+            status_out: bus.publisher().map_err(err)?,
             targets_in: bus.subscriber().map_err(err)?,
+            reset_in: bus.subscriber().map_err(err)?,
             targets: JointTargets::default(),
             have_targets: false,
-            idle,
+            targets_rx_ns: 0,
+            idle_kd: config.idle_kd,
+            damp_setpoints,
+            accepts_setpoints: caps.accepts_pd_setpoints,
             state: LowState::default(),
             truth: GroundTruth::default(),
             torque: [0.0; NUM_JOINTS],
-            limit: caps.torque_limit,
+            supervisor: Supervisor::new(limits),
+            hold_after_ns: safety.hold_after_periods as u64 * policy_period_ns,
+            damp_after_ns: safety.damp_after_periods as u64 * policy_period_ns,
+            safety: safety.clone(),
+            read_failures: 0,
+            last_misses: 0,
+            miss_streak: 0,
+            reset_msg: SafetyReset::default(),
+            status: SafetyStatus {
+                mode: u8::MAX, // the first tick always publishes
+                ..SafetyStatus::default()
+            },
+            status_dirty: true,
+            detail: [0; SAFETY_DETAIL_LEN],
             hal,
             _bus: bus,
         })
@@ -113,11 +204,112 @@ impl PdTask {
     pub fn last_torque(&self) -> &[f32; NUM_JOINTS] {
         &self.torque
     }
+
+    /// The supervisor (its latched trip, trip count, limits).
+    pub fn supervisor(&self) -> &Supervisor {
+        &self.supervisor
+    }
+
+    /// The last published safety status.
+    pub fn status(&self) -> &SafetyStatus {
+        &self.status
+    }
+
+    fn publish_status(&mut self, ctx: &TickContext, mode: u8) -> Result<(), TaskError> {
+        let latched = self.supervisor.latched().copied();
+        let trips = self.supervisor.trips();
+        let s = &mut self.status;
+        if !self.status_dirty
+            && s.mode == mode
+            && s.trips == trips
+            && (s.latched != 0) == latched.is_some()
+        {
+            return Ok(());
+        }
+        self.status_dirty = false;
+        s.seq += 1;
+        s.stamp_ns = ctx.now_ns;
+        s.tick = ctx.tick;
+        s.mode = mode;
+        s.trips = trips;
+        s.detail = [0; SAFETY_DETAIL_LEN];
+        match latched {
+            Some(t) => {
+                s.latched = 1;
+                s.cause = t.cause as u8;
+                s.joint = t.joint;
+                s.value = t.value;
+                s.limit = t.limit;
+                s.trip_tick = t.tick;
+                if t.cause == SafetyCause::StateStale {
+                    s.detail = self.detail;
+                }
+            }
+            None => {
+                s.latched = 0;
+                s.trip_tick = 0;
+                s.joint = NO_JOINT;
+                if mode == doggy_contract::MODE_HOLDING {
+                    s.cause = SafetyCause::TargetsStale as u8;
+                    s.value = (ctx.now_ns.saturating_sub(self.targets_rx_ns)) as f32 * 1e-6;
+                    s.limit = self.hold_after_ns as f32 * 1e-6;
+                } else {
+                    s.cause = SafetyCause::None as u8;
+                    s.value = 0.0;
+                    s.limit = 0.0;
+                }
+            }
+        }
+        self.status_out
+            .publish(&self.status)
+            .map_err(|e| TaskError::new(e.to_string()))
+    }
+
+    /// A tick without a fresh robot state: damp through the drivers if they take set-points
+    /// (they have the fresh velocity), else let go (0 N·m).
+    fn tick_without_state(
+        &mut self,
+        ctx: &TickContext,
+        error: doggy_hal::HalError,
+    ) -> Result<(), TaskError> {
+        self.read_failures = self.read_failures.saturating_add(1);
+        if self.read_failures >= self.safety.state_stale_reads
+            && self.supervisor.trip_cause(
+                SafetyCause::StateStale,
+                self.read_failures as f32,
+                self.safety.state_stale_reads as f32,
+                ctx.tick,
+            )
+        {
+            self.detail = [0; SAFETY_DETAIL_LEN];
+            let mut w = Detail {
+                buf: &mut self.detail,
+                len: 0,
+            };
+            let _ = std::fmt::Write::write_fmt(&mut w, format_args!("{error}"));
+        }
+        let hal_err = |e: doggy_hal::HalError| TaskError::new(e.to_string());
+        self.torque = [0.0; NUM_JOINTS];
+        if self.accepts_setpoints {
+            self.hal
+                .apply(Actuation::PdSetpoints(&self.damp_setpoints))
+                .map_err(hal_err)?;
+        } else {
+            self.hal
+                .apply(Actuation::Torque(&self.torque))
+                .map_err(hal_err)?;
+        }
+        self.publish_status(ctx, MODE_DAMPING)?;
+        self.hal.advance(ctx.period_ns).map_err(hal_err)
+    }
 }
 
 impl doggy_bus::Traced for PdTask {
     fn traces(&self) -> Vec<(String, doggy_bus::Trace)> {
-        let mut v = vec![(self.state_out.topic().to_string(), self.state_out.trace())];
+        let mut v = vec![
+            (self.state_out.topic().to_string(), self.state_out.trace()),
+            (self.status_out.topic().to_string(), self.status_out.trace()),
+        ];
         if let Some(p) = &self.truth_out {
             v.push((p.topic().to_string(), p.trace()));
         }
@@ -128,36 +320,81 @@ impl doggy_bus::Traced for PdTask {
 impl Task for PdTask {
     fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
         let e = |e: doggy_bus::BusError| TaskError::new(e.to_string());
-        self.hal
-            .read_state(&mut self.state)
-            .map_err(|e| TaskError::new(e.to_string()))?;
+        let hal_err = |e: doggy_hal::HalError| TaskError::new(e.to_string());
+        let now = ctx.now_ns;
+        // Operator reset: clear the latch, wait for new targets.
+        if self.reset_in.latest_into(&mut self.reset_msg).map_err(e)? {
+            self.supervisor.reset();
+            self.have_targets = false;
+            self.read_failures = 0;
+            self.miss_streak = 0;
+            self.status_dirty = true;
+        }
+        if let Err(error) = self.hal.read_state(&mut self.state) {
+            return self.tick_without_state(ctx, error);
+        }
+        self.read_failures = 0;
         self.state.seq += 1;
         self.state.tick = ctx.tick;
-        self.state.stamp_ns = ctx.now_ns;
+        self.state.stamp_ns = now;
+        if self.targets_in.latest_into(&mut self.targets).map_err(e)? {
+            self.have_targets = true;
+            self.targets_rx_ns = now;
+        }
+        let demand = if !self.have_targets {
+            Demand::Idle { kd: self.idle_kd }
+        } else {
+            let age = now.saturating_sub(self.targets_rx_ns);
+            if age > self.damp_after_ns {
+                self.supervisor.trip_cause(
+                    SafetyCause::TargetsStale,
+                    age as f32 * 1e-6,
+                    self.damp_after_ns as f32 * 1e-6,
+                    ctx.tick,
+                );
+            }
+            if age > self.hold_after_ns {
+                Demand::Hold(&self.targets)
+            } else {
+                Demand::Follow(&self.targets)
+            }
+        };
+        let decision = self
+            .supervisor
+            .step(&self.state, demand, ctx.tick, &mut self.torque);
+        self.hal
+            .apply(Actuation::Torque(&self.torque))
+            .map_err(hal_err)?;
+        self.state.damping = decision.mode;
         self.state_out.publish(&self.state).map_err(e)?;
         if let Some(out) = &mut self.truth_out {
             if self.hal.ground_truth(&mut self.truth) {
                 self.truth.seq += 1;
-                self.truth.stamp_ns = ctx.now_ns;
+                self.truth.stamp_ns = now;
                 out.publish(&self.truth).map_err(e)?;
             }
         }
-        if self.targets_in.latest_into(&mut self.targets).map_err(e)? {
-            self.have_targets = true;
+        self.publish_status(ctx, decision.mode)?;
+        self.hal.advance(ctx.period_ns).map_err(hal_err)
+    }
+
+    fn observe(&mut self, record: &TickRecord) {
+        // Deadline misses (skipped releases included) since the last tick.
+        let new = record.deadline_misses.saturating_sub(self.last_misses);
+        self.last_misses = record.deadline_misses;
+        if new == 0 {
+            self.miss_streak = 0;
+            return;
         }
-        let targets = if self.have_targets {
-            &self.targets
-        } else {
-            &self.idle
-        };
-        pd_torque(targets, &self.state, &self.limit, &mut self.torque);
-        self.hal
-            .apply(Actuation::Torque(&self.torque))
-            .map_err(|e| TaskError::new(e.to_string()))?;
-        self.hal
-            .advance(ctx.period_ns)
-            .map_err(|e| TaskError::new(e.to_string()))?;
-        Ok(())
+        self.miss_streak += new;
+        if self.miss_streak >= self.safety.overrun_misses as u64 {
+            self.supervisor.trip_cause(
+                SafetyCause::Overrun,
+                self.miss_streak as f32,
+                self.safety.overrun_misses as f32,
+                record.tick,
+            );
+        }
     }
 }
 
@@ -195,5 +432,18 @@ mod tests {
         pd_torque(&t, &s, &[30.0; NUM_JOINTS], &mut tau);
         assert_eq!(tau[0], 0.0);
         assert_eq!(tau[5], 0.0);
+    }
+
+    #[test]
+    fn detail_truncates_without_splitting_characters() {
+        let mut buf = [0u8; SAFETY_DETAIL_LEN];
+        let mut w = Detail {
+            buf: &mut buf,
+            len: 0,
+        };
+        let long = "é".repeat(40);
+        std::fmt::Write::write_str(&mut w, &long).unwrap();
+        assert_eq!(w.len, 64);
+        assert!(std::str::from_utf8(&buf).is_ok());
     }
 }

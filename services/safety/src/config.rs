@@ -161,11 +161,18 @@ mod tests {
         assert!(e.contains("damping_kd") && e.contains("≥ 0"), "{e}");
         c.damping_kd = 0.5;
         c.max_tilt_deg = f32::NAN;
-        assert!(c.validate().unwrap_err().to_string().contains("max_tilt_deg"));
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("max_tilt_deg"));
         c.max_tilt_deg = 60.0;
         c.damp_after_periods = 2;
         let e = c.validate().unwrap_err().to_string();
-        assert!(e.contains("damp_after_periods") && e.contains("hold"), "{e}");
+        assert!(
+            e.contains("damp_after_periods") && e.contains("hold"),
+            "{e}"
+        );
         c.damp_after_periods = 15;
         c.command_torque_factor = 0.5;
         assert!(c
@@ -175,6 +182,10 @@ mod tests {
             .contains("command_torque_factor"));
         c.command_torque_factor = 3.0;
         c.overrun_misses = 0;
-        assert!(c.validate().unwrap_err().to_string().contains("overrun_misses"));
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("overrun_misses"));
     }
 }

@@ -184,7 +184,12 @@ pub fn check_state(state: &LowState, l: &Limits) -> Option<Trip> {
             return Some(Trip::at(JointVelocity, i, state.dq[i], l.dq_max[i]));
         }
         if state.tau_est[i].abs() > l.tau_est_max[i] {
-            return Some(Trip::at(TorqueEstimate, i, state.tau_est[i], l.tau_est_max[i]));
+            return Some(Trip::at(
+                TorqueEstimate,
+                i,
+                state.tau_est[i],
+                l.tau_est_max[i],
+            ));
         }
     }
     let q = state.imu.quat;
@@ -496,7 +501,14 @@ mod tests {
         assert_trips(&st, &t, SafetyCause::NonFiniteState, 3, f32::NAN, 0.0);
         let mut st = LowState::default();
         st.imu.quat[2] = f32::INFINITY;
-        assert_trips(&st, &t, SafetyCause::NonFiniteState, NO_JOINT, f32::INFINITY, 0.0);
+        assert_trips(
+            &st,
+            &t,
+            SafetyCause::NonFiniteState,
+            NO_JOINT,
+            f32::INFINITY,
+            0.0,
+        );
         let mut st = LowState::default();
         st.imu.quat = [0.5, 0.0, 0.0, 0.0];
         assert_trips(&st, &t, SafetyCause::ImuInvalid, NO_JOINT, 0.5, 1.0);
@@ -530,7 +542,14 @@ mod tests {
         assert_trips(&st, &t, SafetyCause::NonFiniteTarget, 5, f32::NAN, 0.0);
         let mut t = targets();
         t.tau_ff[0] = f32::NEG_INFINITY;
-        assert_trips(&st, &t, SafetyCause::NonFiniteTarget, 0, f32::NEG_INFINITY, 0.0);
+        assert_trips(
+            &st,
+            &t,
+            SafetyCause::NonFiniteTarget,
+            0,
+            f32::NEG_INFINITY,
+            0.0,
+        );
         let mut t = targets();
         t.q[6] = 1.5;
         assert_trips(&st, &t, SafetyCause::TargetRange, 6, 1.5, 1.1);
@@ -563,7 +582,10 @@ mod tests {
         }
         assert!(!s.trip_cause(SafetyCause::Overrun, 12.0, 10.0, 100));
         let trip = *s.latched().unwrap();
-        assert_eq!((trip.cause, trip.joint, trip.tick), (SafetyCause::JointVelocity, 0, 3));
+        assert_eq!(
+            (trip.cause, trip.joint, trip.tick),
+            (SafetyCause::JointVelocity, 0, 3)
+        );
         assert_eq!(tau[0], -0.5);
         assert_eq!(s.trips(), 1);
         // Reset: follows again.
@@ -585,11 +607,20 @@ mod tests {
         let st = LowState::default();
         let t = targets();
         let mut tau = [0.0; NUM_JOINTS];
-        assert_eq!(s.step(&st, Demand::Hold(&t), 1, &mut tau).mode, MODE_HOLDING);
+        assert_eq!(
+            s.step(&st, Demand::Hold(&t), 1, &mut tau).mode,
+            MODE_HOLDING
+        );
         let mut st2 = st;
         st2.dq = [2.0; NUM_JOINTS];
         let d = s.step(&st2, Demand::Idle { kd: 1.0 }, 2, &mut tau);
-        assert_eq!(d, Decision { mode: MODE_DAMPING, tripped: false });
+        assert_eq!(
+            d,
+            Decision {
+                mode: MODE_DAMPING,
+                tripped: false
+            }
+        );
         assert_eq!(tau, [-2.0; NUM_JOINTS]);
         st2.q[0] = 5.0;
         assert!(s.step(&st2, Demand::Idle { kd: 1.0 }, 3, &mut tau).tripped);

@@ -55,12 +55,11 @@ pub fn decode_low_state(bytes: &[u8]) -> Result<LowState, DecodeError> {
     if bytes[expected - 2..].iter().any(|b| *b != 0) {
         return Err(DecodeError::Padding);
     }
-    let state: LowState = bytemuck::try_pod_read_unaligned(bytes).map_err(|_| {
-        DecodeError::Length {
+    let state: LowState =
+        bytemuck::try_pod_read_unaligned(bytes).map_err(|_| DecodeError::Length {
             expected,
             got: bytes.len(),
-        }
-    })?;
+        })?;
     check_low_state(&state)?;
     Ok(state)
 }
@@ -120,12 +119,11 @@ pub fn decode_camera_header(bytes: &[u8]) -> Result<CameraHeader, DecodeError> {
     if bytes[expected - 4..].iter().any(|b| *b != 0) {
         return Err(DecodeError::Padding);
     }
-    let header: CameraHeader = bytemuck::try_pod_read_unaligned(bytes).map_err(|_| {
-        DecodeError::Length {
+    let header: CameraHeader =
+        bytemuck::try_pod_read_unaligned(bytes).map_err(|_| DecodeError::Length {
             expected,
             got: bytes.len(),
-        }
-    })?;
+        })?;
     check_camera_header(&header)?;
     Ok(header)
 }
@@ -142,7 +140,10 @@ pub fn check_camera_header(h: &CameraHeader) -> Result<(), DecodeError> {
         return Err(implausible("height", "not in 8..=480"));
     }
     if w * hh > CAMERA_PIXELS {
-        return Err(implausible("width × height", "larger than the frame buffer"));
+        return Err(implausible(
+            "width × height",
+            "larger than the frame buffer",
+        ));
     }
     for (field, v) in [("fx", h.fx), ("fy", h.fy)] {
         if !(v.is_finite() && v > 0.0 && v < 1e6) {

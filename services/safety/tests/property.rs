@@ -91,8 +91,7 @@ fn oracle(c: &Capabilities, cfg: &SafetyConfig, s: &LowState, t: Option<&JointTa
         let q = s.q[i] as f64;
         let dq_lim = (c.velocity_limit[i] + cfg.velocity_margin_rad_s)
             .min(cfg.max_joint_velocity_rad_s) as f64;
-        let tau_lim =
-            (c.torque_limit[i] + cfg.tau_est_margin_nm).min(cfg.max_tau_est_nm) as f64;
+        let tau_lim = (c.torque_limit[i] + cfg.tau_est_margin_nm).min(cfg.max_tau_est_nm) as f64;
         q < (lo - cfg.joint_margin_rad) as f64
             || q > (hi + cfg.joint_margin_rad) as f64
             || (s.dq[i] as f64).abs() > dq_lim
@@ -169,10 +168,20 @@ fn random_state(r: &mut Rng, c: &Capabilities, nasty: f32) -> LowState {
     }
     // Random orientation around upright; sometimes far off, sometimes not unit length.
     let ax = [r.range(-1.0, 1.0), r.range(-1.0, 1.0), r.range(-1.0, 1.0)];
-    let an = (ax[0] * ax[0] + ax[1] * ax[1] + ax[2] * ax[2]).sqrt().max(1e-6);
-    let angle = if r.chance(0.9) { r.range(0.0, 1.2) } else { r.range(0.0, 3.2) };
+    let an = (ax[0] * ax[0] + ax[1] * ax[1] + ax[2] * ax[2])
+        .sqrt()
+        .max(1e-6);
+    let angle = if r.chance(0.9) {
+        r.range(0.0, 1.2)
+    } else {
+        r.range(0.0, 3.2)
+    };
     let (sn, cs) = (angle / 2.0).sin_cos();
-    let scale = if r.chance(0.03) { r.range(0.0, 2.0) } else { 1.0 };
+    let scale = if r.chance(0.03) {
+        r.range(0.0, 2.0)
+    } else {
+        1.0
+    };
     s.imu.quat = [
         cs * scale,
         sn * ax[0] / an * scale,
@@ -274,7 +283,13 @@ fn a_million_random_ticks_keep_the_torque_limit_and_the_damping_rules() {
                 assert!(!d.tripped);
                 let now = sup.latched().copied().unwrap();
                 let key = |t: doggy_safety::Trip| {
-                    (t.cause, t.joint, t.tick, t.value.to_bits(), t.limit.to_bits())
+                    (
+                        t.cause,
+                        t.joint,
+                        t.tick,
+                        t.value.to_bits(),
+                        t.limit.to_bits(),
+                    )
                 };
                 assert_eq!(key(now), key(first), "tick {tick}");
                 assert!(damping(&tau, cfg.damping_kd), "tick {tick}: {tau:?}");
@@ -282,7 +297,10 @@ fn a_million_random_ticks_keep_the_torque_limit_and_the_damping_rules() {
             None => match verdict {
                 // 3. A broken rule trips in the same tick.
                 Verdict::Broken => {
-                    assert!(d.tripped, "tick {tick}: missed a broken rule: {state:?} {demand:?}");
+                    assert!(
+                        d.tripped,
+                        "tick {tick}: missed a broken rule: {state:?} {demand:?}"
+                    );
                     assert_eq!(d.mode, MODE_DAMPING);
                     let trip = sup.latched().unwrap();
                     assert_eq!(trip.tick, tick);
