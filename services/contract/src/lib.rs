@@ -384,7 +384,7 @@ pub enum SafetyCause {
     TargetsStale = 11,
     /// The HAL could not read the robot state; value is the number of failed reads in a row.
     StateStale = 12,
-    /// The PD loop kept missing its deadline; value is the misses in a row.
+    /// The PD loop kept missing its deadline; value is the late ticks in a row.
     Overrun = 13,
 }
 

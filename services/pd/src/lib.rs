@@ -14,8 +14,8 @@
 //! - `state_stale_reads` failed state reads in a row → damping, latched, with the HAL's error
 //!   in the status detail (the tick itself damps without a state: PD set-points kp 0 where the
 //!   backend's drivers take them, else 0 N·m);
-//! - `overrun_misses` deadline misses in a row (from the executor's tick records) → damping,
-//!   latched.
+//! - `overrun_misses` ticks in a row that end after their deadline (from the executor's tick
+//!   records; one long stall that skips releases counts once) → damping, latched.
 //!
 //! A latched trip is cleared only by a [`SafetyReset`] message; afterwards the joints stay
 //! damped until *new* targets arrive.
@@ -118,7 +118,8 @@ pub struct PdTask {
     damp_after_ns: u64,
     read_failures: u32,
     last_misses: u64,
-    miss_streak: u64,
+    last_skipped: u64,
+    late_streak: u64,
     reset_msg: SafetyReset,
     status: SafetyStatus,
     status_dirty: bool,
@@ -187,7 +188,8 @@ impl PdTask {
             safety: safety.clone(),
             read_failures: 0,
             last_misses: 0,
-            miss_streak: 0,
+            last_skipped: 0,
+            late_streak: 0,
             reset_msg: SafetyReset::default(),
             status: SafetyStatus {
                 mode: u8::MAX, // the first tick always publishes
@@ -327,7 +329,7 @@ impl Task for PdTask {
             self.supervisor.reset();
             self.have_targets = false;
             self.read_failures = 0;
-            self.miss_streak = 0;
+            self.late_streak = 0;
             self.status_dirty = true;
         }
         if let Err(error) = self.hal.read_state(&mut self.state) {
@@ -379,18 +381,21 @@ impl Task for PdTask {
     }
 
     fn observe(&mut self, record: &TickRecord) {
-        // Deadline misses (skipped releases included) since the last tick.
-        let new = record.deadline_misses.saturating_sub(self.last_misses);
+        // Did this tick end after its deadline? (Misses minus the releases it skipped: one
+        // long stall is one late tick, not a streak.)
+        let misses = record.deadline_misses.saturating_sub(self.last_misses);
+        let skipped = record.skipped_releases.saturating_sub(self.last_skipped);
         self.last_misses = record.deadline_misses;
-        if new == 0 {
-            self.miss_streak = 0;
+        self.last_skipped = record.skipped_releases;
+        if misses <= skipped {
+            self.late_streak = 0;
             return;
         }
-        self.miss_streak += new;
-        if self.miss_streak >= self.safety.overrun_misses as u64 {
+        self.late_streak += 1;
+        if self.late_streak >= self.safety.overrun_misses as u64 {
             self.supervisor.trip_cause(
                 SafetyCause::Overrun,
-                self.miss_streak as f32,
+                self.late_streak as f32,
                 self.safety.overrun_misses as f32,
                 record.tick,
             );

@@ -36,7 +36,8 @@ pub struct SafetyConfig {
     pub damp_after_periods: u32,
     /// This many failed robot-state reads in a row: damp (latched).
     pub state_stale_reads: u32,
-    /// This many PD deadline misses in a row (skipped releases included): damp (latched).
+    /// This many PD ticks in a row ending after their deadline: damp (latched). One long
+    /// stall that skips releases counts as one late tick.
     pub overrun_misses: u32,
 }
 
