@@ -53,7 +53,10 @@ pub fn policy_spec(data: &[u8]) {
     if let Ok(spec) = doggy_policy::PolicySpec::parse(text) {
         let _ = spec.period_ns();
         let _ = spec.model_path();
-        assert!(spec.resolve().is_ok(), "parse accepted a spec that does not resolve");
+        assert!(
+            spec.resolve().is_ok(),
+            "parse accepted a spec that does not resolve"
+        );
     }
 }
 
