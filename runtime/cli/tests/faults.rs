@@ -5,6 +5,9 @@
 //! at the stated tick, the PD deadline kept (real-time tests), the cause published and
 //! summarised by the monitor (what `report.json` shows and the log prints).
 
+// Per-joint arrays side by side: joint-indexed loops read like the equations.
+#![allow(clippy::needless_range_loop)]
+
 use std::ops::Range;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};

@@ -78,7 +78,7 @@ fn every_pd_path_allocates_nothing() {
     // One PD tick; `publish` also sends targets (the policy's 50 Hz).
     let mut nan = false;
     let mut tick = |pd: &mut doggy_pd::PdTask, publish: bool, late: bool, nan: bool| -> u8 {
-        if publish && k % 10 == 0 {
+        if publish && k.is_multiple_of(10) {
             targets.seq += 1;
             let mut t = targets;
             if nan {

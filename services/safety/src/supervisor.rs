@@ -1,5 +1,9 @@
 //! The supervisor: per-tick checks, the PD law, latched damping and the final clamp.
 
+// Per-joint arrays side by side (state, targets, limits, torques): joint-indexed loops read
+// like the equations.
+#![allow(clippy::needless_range_loop)]
+
 use doggy_contract::{
     JointTargets, LowState, SafetyCause, MODE_DAMPING, MODE_FOLLOWING, MODE_HOLDING, NO_JOINT,
     NUM_JOINTS,
@@ -333,7 +337,7 @@ impl Supervisor {
                         for i in 0..NUM_JOINTS {
                             let raw = pd_law(t, state, i);
                             tau[i] = raw;
-                            if !(raw.abs() <= self.limits.tau_cmd_max[i]) {
+                            if raw.is_nan() || raw.abs() > self.limits.tau_cmd_max[i] {
                                 found = Some(Trip::at(
                                     SafetyCause::TorqueCommand,
                                     i,
