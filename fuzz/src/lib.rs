@@ -17,8 +17,8 @@ pub fn go2_caps() -> doggy_hal::Capabilities {
         accepts_pd_setpoints: false,
         torque_limit: std::array::from_fn(|i| if i % 3 == 2 { 30.0 } else { 23.7 }),
         joint_range: std::array::from_fn(|i| match i % 3 {
-            0 => (-1.0472, 1.0472),
-            1 => (-1.5708, 3.4907),
+            0 => (-std::f32::consts::FRAC_PI_3, std::f32::consts::FRAC_PI_3),
+            1 => (-std::f32::consts::FRAC_PI_2, 3.4907),
             _ => (-2.7227, -0.8378),
         }),
         velocity_limit: std::array::from_fn(|i| if i % 3 == 2 { 20.07 } else { 30.1 }),

@@ -221,7 +221,8 @@ mod tests {
     fn camera_headers_are_checked_field_by_field() {
         let h = header();
         assert_eq!(decode_camera_header(bytemuck::bytes_of(&h)).unwrap(), h);
-        let cases: [(&str, fn(&mut CameraHeader)); 8] = [
+        type Break = fn(&mut CameraHeader);
+        let cases: [(&str, Break); 8] = [
             ("width", |h| h.width = 0),
             ("height", |h| h.height = 100_000),
             ("fx", |h| h.fx = f32::NAN),

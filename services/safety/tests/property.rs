@@ -6,9 +6,14 @@
 //! - a latched supervisor damps (kp 0, kd `damping_kd`) and keeps its first trip until reset;
 //! - a clean, unlatched tick follows the PD law (clamped), holds, or idles as demanded.
 
+// Per-joint arrays side by side: joint-indexed loops read like the equations.
+#![allow(clippy::needless_range_loop)]
+
 use doggy_contract::{
     JointTargets, LowState, SafetyCause, MODE_DAMPING, MODE_FOLLOWING, MODE_HOLDING, NUM_JOINTS,
 };
+use std::f32::consts::{FRAC_PI_2, FRAC_PI_3};
+
 use doggy_hal::Capabilities;
 use doggy_safety::{Demand, Limits, SafetyConfig, Supervisor};
 
@@ -55,8 +60,8 @@ fn caps() -> Capabilities {
     let mut velocity_limit = [0.0; NUM_JOINTS];
     for i in 0..NUM_JOINTS {
         joint_range[i] = match i % 3 {
-            0 => (-1.0472, 1.0472),
-            1 => (-1.5708, 3.4907),
+            0 => (-FRAC_PI_3, FRAC_PI_3),
+            1 => (-FRAC_PI_2, 3.4907),
             _ => (-2.7227, -0.8378),
         };
         velocity_limit[i] = if i % 3 == 2 { 20.07 } else { 30.1 };
@@ -132,7 +137,7 @@ fn oracle(c: &Capabilities, cfg: &SafetyConfig, s: &LowState, t: Option<&JointTa
         }
         let over = (0..NUM_JOINTS).any(|i| {
             let tau = pd(t, s, i);
-            !(tau.abs() <= c.torque_limit[i] * cfg.command_torque_factor)
+            tau.is_nan() || tau.abs() > c.torque_limit[i] * cfg.command_torque_factor
         });
         if over {
             return Verdict::Broken;
