@@ -85,12 +85,8 @@ pub fn low_state(data: &[u8]) {
     let mut tau = [0.0f32; NUM_JOINTS];
     for tick in 0..2 {
         let d = sup.step(&state, demand, tick, &mut tau);
-        for i in 0..NUM_JOINTS {
-            assert!(
-                tau[i].is_finite() && tau[i].abs() <= caps.torque_limit[i],
-                "joint {i}: {}",
-                tau[i]
-            );
+        for (i, (t, limit)) in tau.iter().zip(caps.torque_limit).enumerate() {
+            assert!(t.is_finite() && t.abs() <= limit, "joint {i}: {t}");
         }
         if sup.latched().is_some() {
             assert_eq!(d.mode, MODE_DAMPING);
