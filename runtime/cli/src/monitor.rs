@@ -43,7 +43,7 @@ pub struct SafetyTrip {
     pub limit: f64,
     /// PD tick of the trip.
     pub tick: u64,
-    /// Executor time of the trip, s.
+    /// Time of the trip from the PD loop's first tick, s.
     pub time_s: f64,
     /// Detail text (the HAL's error for a stale state).
     pub detail: String,
@@ -92,6 +92,7 @@ pub struct MonitorTask {
     safety_in: Subscriber<SafetyStatus>,
     safety: SafetySummary,
     last_status: Option<SafetyStatus>,
+    first_status_ns: Option<u64>,
     scorer: Scorer,
     watch: RobotWatch,
     summary: RobotSummary,
@@ -118,6 +119,7 @@ impl MonitorTask {
             safety_in: bus.subscriber().map_err(err)?,
             safety: SafetySummary::default(),
             last_status: None,
+            first_status_ns: None,
             scorer: Scorer::new(perception)
                 .map_err(|e| TaskError::new(format!("[perception] {e}")))?,
             watch: watch.clone(),
@@ -133,6 +135,8 @@ impl MonitorTask {
     /// hold entered, a reset.
     fn observe_safety(&mut self, s: &SafetyStatus) {
         let prev = self.last_status.replace(*s);
+        // The PD loop publishes its first status at its first tick: the run's start.
+        let start_ns = *self.first_status_ns.get_or_insert(s.stamp_ns);
         let was_latched = prev.is_some_and(|p| p.latched != 0);
         let was_holding = prev.is_some_and(|p| p.mode == doggy_contract::MODE_HOLDING);
         self.safety.final_mode = mode_name(s.mode).to_string();
@@ -145,7 +149,7 @@ impl MonitorTask {
                 value: s.value as f64,
                 limit: s.limit as f64,
                 tick: s.trip_tick,
-                time_s: s.stamp_ns as f64 * 1e-9,
+                time_s: s.stamp_ns.saturating_sub(start_ns) as f64 * 1e-9,
                 detail: s.detail().to_string(),
             };
             if s.cause() == SafetyCause::StateStale {

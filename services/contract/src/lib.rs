@@ -516,7 +516,8 @@ impl SafetyStatus {
 
 /// Operator reset: clears a latched safety trip in the PD loop. The PD loop acts on a reset
 /// whose `seq` it has not seen; if the fault is still there it trips again in the same tick.
-/// After a reset the joints stay damped until *new* joint targets arrive.
+/// After a reset the joints stay damped until *new* joint targets arrive. A reset while
+/// nothing is latched is ignored.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("doggy::SafetyReset")]

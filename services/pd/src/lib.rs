@@ -18,7 +18,7 @@
 //!   records; one long stall that skips releases counts once) → damping, latched.
 //!
 //! A latched trip is cleared only by a [`SafetyReset`] message; afterwards the joints stay
-//! damped until *new* targets arrive.
+//! damped until *new* targets arrive. A reset while nothing is latched is ignored.
 //!
 //! The service never knows which backend it drives; it allocates nothing per tick.
 //!
@@ -324,8 +324,11 @@ impl Task for PdTask {
         let e = |e: doggy_bus::BusError| TaskError::new(e.to_string());
         let hal_err = |e: doggy_hal::HalError| TaskError::new(e.to_string());
         let now = ctx.now_ns;
-        // Operator reset: clear the latch, wait for new targets.
-        if self.reset_in.latest_into(&mut self.reset_msg).map_err(e)? {
+        // Operator reset: clear the latch, wait for new targets. Without a latch it is
+        // ignored (a late-joining PD loop also receives the last reset ever sent).
+        if self.reset_in.latest_into(&mut self.reset_msg).map_err(e)?
+            && self.supervisor.latched().is_some()
+        {
             self.supervisor.reset();
             self.have_targets = false;
             self.read_failures = 0;
