@@ -128,6 +128,8 @@ pub struct Report {
     /// Go2 backend: LowCmd rate, round trip, CRC drops, phases (docs/go2.md).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub go2: Option<doggy_go2::Go2Stats>,
+    /// Safety supervisor: trips with their causes and values, holds, resets.
+    pub safety: crate::monitor::SafetySummary,
 }
 
 impl Report {
@@ -166,6 +168,7 @@ impl Report {
                 .collect(),
             restarts: run.restarts.clone(),
             go2: run.go2.clone(),
+            safety: run.safety.clone(),
         }
     }
 
@@ -268,6 +271,23 @@ impl Report {
                 f(p.position_error_m.p50, " m"),
                 f(p.position_error_m.p90, " m"),
                 f(p.position_error_m.max, " m"),
+            );
+        }
+        for t in &self.safety.trips {
+            let _ = writeln!(
+                s,
+                "safety trip: {} joint {} value {:.3} limit {:.3} at PD tick {} ({:.3} s){}",
+                t.cause,
+                t.joint.as_deref().unwrap_or("-"),
+                t.value,
+                t.limit,
+                t.tick,
+                t.time_s,
+                if t.detail.is_empty() {
+                    String::new()
+                } else {
+                    format!(": {}", t.detail)
+                }
             );
         }
         s
