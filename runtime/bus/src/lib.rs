@@ -11,6 +11,11 @@
 //! - Large payloads are written in place in a loaned shared-memory sample and read in place
 //!   from the received one: no copy between producer and consumer.
 //!
+//! - Every sample carries a bus-level [`Stamp`] (an iceoryx2 user header, outside the payload
+//!   and outside the trace hash) with the time it was sent; every subscriber records
+//!   send → receive latency of every sample it takes into an HDR histogram (no allocation
+//!   after start-up), collected per service and receiving task with [`latency::take`].
+//!
 //! This crate knows nothing about robots; the message types and their topics come from the
 //! contract crate through [`Topic`].
 //!
@@ -46,6 +51,9 @@ use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample as IoxSample;
 use iceoryx2::sample_mut::SampleMut;
 use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
+
+pub mod latency;
+pub use latency::Stamp;
 
 /// How often opening a service is retried while another node is creating it (5 ms apart).
 const SERVICE_OPEN_ATTEMPTS: u32 = 400;
@@ -172,7 +180,7 @@ impl Bus {
     fn service<T: Topic>(
         &self,
     ) -> Result<
-        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, Stamp>,
         BusError,
     > {
         let name = self.service_name(T::NAME);
@@ -200,6 +208,7 @@ impl Bus {
                 .node
                 .service_builder(&service_name)
                 .publish_subscribe::<T>()
+                .user_header::<Stamp>()
                 .subscriber_max_buffer_size(o.subscriber_buffer)
                 .history_size(o.history)
                 .max_publishers(o.max_publishers)
@@ -274,9 +283,12 @@ impl Bus {
                 service: name.clone(),
                 reason: format!("{e:?}"),
             })?;
+        let latency = latency::Recorder::new(&name);
         Ok(Subscriber {
             inner,
             service: name,
+            latency,
+            last_sent_ns: 0,
             _t: PhantomData,
         })
     }
@@ -313,7 +325,7 @@ pub fn combine_traces(traces: &[(String, Trace)]) -> u64 {
 
 /// Publishes `T` on its topic.
 pub struct Publisher<T: Topic> {
-    inner: IoxPublisher<ipc::Service, T, ()>,
+    inner: IoxPublisher<ipc::Service, T, Stamp>,
     service: String,
     sent: u64,
     hash: u64,
@@ -322,7 +334,7 @@ pub struct Publisher<T: Topic> {
 /// A loaned, zero-initialised shared-memory sample, written in place and then sent with
 /// [`Publisher::send`]. Can be held (for example to model a camera's latency).
 pub struct Loan<T: Topic> {
-    sample: SampleMut<ipc::Service, T, ()>,
+    sample: SampleMut<ipc::Service, T, Stamp>,
 }
 
 impl<T: Topic> Loan<T> {
@@ -361,10 +373,15 @@ impl<T: Topic> Publisher<T> {
         self.hash_and_send(loan.sample)
     }
 
-    fn hash_and_send(&mut self, sample: SampleMut<ipc::Service, T, ()>) -> Result<(), BusError> {
+    fn hash_and_send(
+        &mut self,
+        mut sample: SampleMut<ipc::Service, T, Stamp>,
+    ) -> Result<(), BusError> {
         self.hash =
             xxhash_rust::xxh3::xxh3_64_with_seed(bytemuck::bytes_of(sample.payload()), self.hash);
         self.sent += 1;
+        // Stamped last, right before the send: the header is not part of the trace.
+        sample.user_header_mut().sent_ns = latency::now_ns();
         sample.send().map_err(|e| self.err("send", e))?;
         Ok(())
     }
@@ -398,12 +415,14 @@ impl<T: Topic> Publisher<T> {
 }
 
 /// A received sample, read in place in shared memory.
-pub type Sample<T> = IoxSample<ipc::Service, T, ()>;
+pub type Sample<T> = IoxSample<ipc::Service, T, Stamp>;
 
 /// Receives `T` from its topic.
 pub struct Subscriber<T: Topic> {
-    inner: IoxSubscriber<ipc::Service, T, ()>,
+    inner: IoxSubscriber<ipc::Service, T, Stamp>,
     service: String,
+    latency: latency::Recorder,
+    last_sent_ns: u64,
     _t: PhantomData<T>,
 }
 
@@ -438,13 +457,25 @@ impl<T: Topic> Subscriber<T> {
         Ok(n)
     }
 
-    /// The next queued sample, if any.
+    /// The next queued sample, if any. Its send → receive latency is recorded.
     pub fn receive(&mut self) -> Result<Option<Sample<T>>, BusError> {
-        self.inner.receive().map_err(|e| BusError::Transfer {
+        let sample = self.inner.receive().map_err(|e| BusError::Transfer {
             op: "receive",
             service: self.service.clone(),
             reason: format!("{e:?}"),
-        })
+        })?;
+        if let Some(s) = &sample {
+            let sent = s.user_header().sent_ns;
+            self.last_sent_ns = sent;
+            self.latency.record(latency::now_ns().saturating_sub(sent));
+        }
+        Ok(sample)
+    }
+
+    /// Bus send time ([`Stamp::sent_ns`]) of the last sample received, ns on the bus clock
+    /// (0 before the first).
+    pub fn last_sent_ns(&self) -> u64 {
+        self.last_sent_ns
     }
 }
 
@@ -579,6 +610,45 @@ mod tests {
         let sample = s.latest_sample().unwrap().expect("a frame");
         assert_eq!(sample.payload().seq, 3);
         assert_eq!(sample.payload().pixels[12345], 12);
+    }
+
+    #[test]
+    fn every_received_sample_has_its_latency_recorded_in_virtual_time() {
+        let name = instance("latency");
+        let bus = Bus::open(&name).unwrap();
+        let mut p = bus.publisher::<Small>().unwrap();
+        latency::set_owner("consumer");
+        let mut s = bus.subscriber::<Small>().unwrap();
+        latency::set_owner("");
+        latency::set_virtual_now(Some(1_000_000));
+        p.publish(&Small { a: 1, b: 0 }).unwrap();
+        latency::set_virtual_now(Some(1_250_000));
+        p.publish(&Small { a: 2, b: 0 }).unwrap();
+        latency::set_virtual_now(Some(3_000_000));
+        assert_eq!(s.drain(|_| ()).unwrap(), 2);
+        assert_eq!(s.last_sent_ns(), 1_250_000);
+        latency::set_virtual_now(None);
+        drop(s);
+        let got = latency::take(&name);
+        assert_eq!(got.len(), 1);
+        assert_eq!(got[0].owner, "consumer");
+        let h = &got[0].histogram;
+        assert_eq!(h.len(), 2);
+        assert!(h.equivalent(h.min(), 1_750_000), "{}", h.min());
+        assert!(h.equivalent(h.max(), 2_000_000), "{}", h.max());
+        assert!(latency::take(&name).is_empty(), "taken once");
+    }
+
+    #[test]
+    fn the_stamp_is_outside_the_trace() {
+        let bus = Bus::open(&instance("stamp")).unwrap();
+        let mut p = bus.publisher::<Small>().unwrap();
+        latency::set_virtual_now(Some(5));
+        p.publish(&Small { a: 1, b: 0 }).unwrap();
+        latency::set_virtual_now(None);
+        let mut q = Bus::open(&instance("stamp2")).unwrap().publisher::<Small>().unwrap();
+        q.publish(&Small { a: 1, b: 0 }).unwrap();
+        assert_eq!(p.trace(), q.trace(), "different send times, same bytes, same hash");
     }
 
     #[test]

@@ -21,7 +21,8 @@ impl doggy_bus::Topic for Msg {
 
 #[test]
 fn publish_loan_send_and_receive_do_not_allocate() {
-    let bus = doggy_bus::Bus::open(&format!("busalloc-{}", std::process::id())).unwrap();
+    let instance = format!("busalloc-{}", std::process::id());
+    let bus = doggy_bus::Bus::open(&instance).unwrap();
     let mut p = bus.publisher::<Msg>().unwrap();
     let mut s = bus.subscriber::<Msg>().unwrap();
     let mut m = Msg::default();
@@ -46,4 +47,11 @@ fn publish_loan_send_and_receive_do_not_allocate() {
         "{n} allocations in 1000 publish/loan/send/receive rounds"
     );
     assert_eq!(got, 2000, "every sample arrived");
+    // Every received sample's send → receive latency was recorded, inside the counted block
+    // too: the histogram is pre-sized.
+    drop(s);
+    let lat = doggy_bus::latency::take(&instance);
+    assert_eq!(lat.len(), 1);
+    assert_eq!(lat[0].service, format!("{instance}/msg"));
+    assert_eq!(lat[0].histogram.len(), 2100);
 }
