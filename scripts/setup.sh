@@ -10,6 +10,8 @@ packages=(
   clang libclang-dev                         # the opencv crate's binding generator
   rt-tests                                   # cyclictest: the machine's jitter floor
   ffmpeg                                     # --record-video and its tests
+  chromium                                   # renders report.html in the report test
+  stress-ng                                  # loads both cores for the jitter soak (scripts/bench.sh)
 )
 
 missing=()

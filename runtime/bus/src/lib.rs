@@ -417,7 +417,9 @@ impl<T: Topic> Publisher<T> {
 /// A received sample, read in place in shared memory.
 pub type Sample<T> = IoxSample<ipc::Service, T, Stamp>;
 
-/// Receives `T` from its topic.
+/// Receives `T` from its topic. Records the send → receive latency of every sample it hands
+/// out (for [`Subscriber::latest_into`] and [`Subscriber::latest_sample`]: the newest, which is
+/// the one handed out).
 pub struct Subscriber<T: Topic> {
     inner: IoxSubscriber<ipc::Service, T, Stamp>,
     service: String,
@@ -430,19 +432,26 @@ impl<T: Topic> Subscriber<T> {
     /// Drain everything queued and copy the newest into `dst`. Returns whether anything new
     /// arrived. Periodic consumers want the freshest value, not a backlog.
     pub fn latest_into(&mut self, dst: &mut T) -> Result<bool, BusError> {
-        let mut got = false;
-        while let Some(sample) = self.receive()? {
+        let mut got = None;
+        while let Some(sample) = self.take()? {
             *dst = *sample.payload();
-            got = true;
+            got = Some(sample.user_header().sent_ns);
         }
-        Ok(got)
+        // Only the sample kept counts as received: the older ones are superseded unread.
+        if let Some(sent) = got {
+            self.received(sent);
+        }
+        Ok(got.is_some())
     }
 
     /// Drain everything queued and keep only the newest sample, without copying it.
     pub fn latest_sample(&mut self) -> Result<Option<Sample<T>>, BusError> {
         let mut newest = None;
-        while let Some(sample) = self.receive()? {
+        while let Some(sample) = self.take()? {
             newest = Some(sample);
+        }
+        if let Some(s) = &newest {
+            self.received(s.user_header().sent_ns);
         }
         Ok(newest)
     }
@@ -459,17 +468,24 @@ impl<T: Topic> Subscriber<T> {
 
     /// The next queued sample, if any. Its send → receive latency is recorded.
     pub fn receive(&mut self) -> Result<Option<Sample<T>>, BusError> {
-        let sample = self.inner.receive().map_err(|e| BusError::Transfer {
+        let sample = self.take()?;
+        if let Some(s) = &sample {
+            self.received(s.user_header().sent_ns);
+        }
+        Ok(sample)
+    }
+
+    fn take(&mut self) -> Result<Option<Sample<T>>, BusError> {
+        self.inner.receive().map_err(|e| BusError::Transfer {
             op: "receive",
             service: self.service.clone(),
             reason: format!("{e:?}"),
-        })?;
-        if let Some(s) = &sample {
-            let sent = s.user_header().sent_ns;
-            self.last_sent_ns = sent;
-            self.latency.record(latency::now_ns().saturating_sub(sent));
-        }
-        Ok(sample)
+        })
+    }
+
+    fn received(&mut self, sent_ns: u64) {
+        self.last_sent_ns = sent_ns;
+        self.latency.record(latency::now_ns().saturating_sub(sent_ns));
     }
 
     /// Bus send time ([`Stamp::sent_ns`]) of the last sample received, ns on the bus clock
@@ -637,6 +653,26 @@ mod tests {
         assert!(h.equivalent(h.min(), 1_750_000), "{}", h.min());
         assert!(h.equivalent(h.max(), 2_000_000), "{}", h.max());
         assert!(latency::take(&name).is_empty(), "taken once");
+    }
+
+    #[test]
+    fn latest_value_consumers_record_the_sample_they_keep() {
+        let name = instance("latest");
+        let bus = Bus::open(&name).unwrap();
+        let mut p = bus.publisher::<Small>().unwrap();
+        let mut s = bus.subscriber::<Small>().unwrap();
+        for (t, a) in [(100, 1), (200, 2), (300, 3)] {
+            latency::set_virtual_now(Some(t));
+            p.publish(&Small { a, b: 0 }).unwrap();
+        }
+        latency::set_virtual_now(Some(1_000));
+        let mut got = Small::default();
+        assert!(s.latest_into(&mut got).unwrap());
+        latency::set_virtual_now(None);
+        drop(s);
+        let h = &latency::take(&name)[0].histogram;
+        assert_eq!(h.len(), 1, "superseded samples are not receptions");
+        assert_eq!(h.max(), 700, "the newest: sent at 300, taken at 1000");
     }
 
     #[test]

@@ -53,5 +53,6 @@ fn publish_loan_send_and_receive_do_not_allocate() {
     let lat = doggy_bus::latency::take(&instance);
     assert_eq!(lat.len(), 1);
     assert_eq!(lat[0].service, format!("{instance}/msg"));
+    // 100 warm-up rounds through latest_into (the kept sample each), 2000 drained.
     assert_eq!(lat[0].histogram.len(), 2100);
 }

@@ -22,7 +22,9 @@
 //! ```
 
 pub mod config;
+pub mod html;
 pub mod monitor;
 pub mod recorder;
 pub mod report;
 pub mod run;
+pub mod soak;

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use doggy_rt::config::{RuntimeConfig, DEFAULT_CONFIG};
-use doggy_rt::report::Report;
+use doggy_rt::report::{Report, Saved};
 use doggy_rt::run::{self, Backend, StartOptions};
 use doggy_sched::StopFlag;
 
@@ -33,6 +33,14 @@ enum Command {
         /// Policy spec (TOML beside its ONNX file).
         #[arg(long, value_name = "SPEC")]
         policy: PathBuf,
+    },
+    /// Print a saved report (`--report DIR` of `start`) and re-render its report.html from the
+    /// saved files; with two directories, compare the runs side by side.
+    Report {
+        /// Report directory.
+        dir: PathBuf,
+        /// A second report directory to compare against the first.
+        other: Option<PathBuf>,
     },
 }
 
@@ -118,11 +126,39 @@ fn start(args: StartArgs) -> Result<()> {
             .map_or(" until Ctrl-C".to_string(), |d| format!(", {d} s"))
     );
     let outcome = run::start(&opts, &stop)?;
-    let report = Report::new(&opts, &outcome);
-    print!("{}", report.table());
+    let saved = Saved::from_run(&opts, &outcome);
+    print!("{}", saved.report.table());
     if let Some(dir) = &opts.report_dir {
-        let path = report.write(dir)?;
-        println!("report: {}", path.display());
+        let path = saved.write(dir)?;
+        println!(
+            "report: {} (and {} beside it)",
+            path.display(),
+            doggy_rt::report::REPORT_HTML
+        );
+    }
+    Ok(())
+}
+
+fn report(dir: PathBuf, other: Option<PathBuf>) -> Result<()> {
+    let a = Saved::load(&dir)?;
+    match other {
+        None => {
+            print!("{}", a.report.table());
+            let html = a.write_html(&dir)?;
+            println!("re-rendered {}", html.display());
+        }
+        Some(other) => {
+            let b = Saved::load(&other)?;
+            print!(
+                "{}",
+                Report::compare(
+                    &a.report,
+                    &b.report,
+                    &dir.display().to_string(),
+                    &other.display().to_string()
+                )
+            );
+        }
     }
     Ok(())
 }
@@ -141,6 +177,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Start(args) => start(args),
+        Command::Report { dir, other } => report(dir, other),
         Command::DefaultConfig => {
             print!("{DEFAULT_CONFIG}");
             Ok(())

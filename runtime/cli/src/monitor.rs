@@ -12,7 +12,7 @@ use serde::Serialize;
 use crate::config::RobotWatch;
 
 /// What the robot did during the run (simulation: from ground truth).
-#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+#[derive(Debug, Clone, Default, Serialize, serde::Deserialize, PartialEq)]
 pub struct RobotSummary {
     /// Ground-truth samples seen.
     pub samples: u64,

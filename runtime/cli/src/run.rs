@@ -75,6 +75,13 @@ pub struct RunOutcome {
     pub trace_hash: u64,
     /// The schedule that ran.
     pub schedule: Schedule,
+    /// Send → receive latency of every sample per service and receiving task, and the PD
+    /// loop's end-to-end probes (`<instance>/e2e/…`), from the bus.
+    pub latencies: Vec<doggy_bus::latency::Latency>,
+    /// Resident memory sampled during the run (soak figures).
+    pub memory: crate::soak::MemorySummary,
+    /// Release-schedule drift per task (soak figures).
+    pub drift: Vec<(String, crate::soak::DriftSummary)>,
 }
 
 type TraceSink = Arc<Mutex<Vec<(String, Trace)>>>;
@@ -86,11 +93,24 @@ struct Wired<T: Task + Traced> {
     telemetry: Publisher<TaskTiming>,
     timing: TaskTiming,
     sink: TraceSink,
+    drift: crate::soak::DriftProbe,
+    drift_sink: DriftSink,
+    /// Virtual time of the last lockstep tick (for what `finish` receives).
+    virtual_now: Option<u64>,
     _bus: Bus,
 }
 
+type DriftSink = Arc<Mutex<Vec<(String, crate::soak::DriftSummary)>>>;
+
 impl<T: Task + Traced> Wired<T> {
-    fn new(name: &str, instance: &str, inner: T, sink: TraceSink) -> Result<Self, TaskError> {
+    fn new(
+        name: &str,
+        instance: &str,
+        inner: T,
+        sink: TraceSink,
+        drift_sink: DriftSink,
+        drift_window_ns: u64,
+    ) -> Result<Self, TaskError> {
         let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
         let telemetry = bus.publisher().map_err(|e| TaskError::new(e.to_string()))?;
         let mut timing = TaskTiming::default();
@@ -101,6 +121,9 @@ impl<T: Task + Traced> Wired<T> {
             telemetry,
             timing,
             sink,
+            drift: crate::soak::DriftProbe::new(name, drift_window_ns),
+            drift_sink,
+            virtual_now: None,
             _bus: bus,
         })
     }
@@ -108,7 +131,17 @@ impl<T: Task + Traced> Wired<T> {
 
 impl<T: Task + Traced> Task for Wired<T> {
     fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
-        self.inner.tick(ctx)
+        // Under lockstep the bus stamps and measures in virtual time.
+        let lockstep = ctx.mode == Mode::Lockstep;
+        if lockstep {
+            self.virtual_now = Some(ctx.now_ns);
+            doggy_bus::latency::set_virtual_now(self.virtual_now);
+        }
+        let result = self.inner.tick(ctx);
+        if lockstep {
+            doggy_bus::latency::set_virtual_now(None);
+        }
+        result
     }
 
     fn observe(&mut self, r: &TickRecord) {
@@ -120,16 +153,24 @@ impl<T: Task + Traced> Task for Wired<T> {
         t.exec_ns = r.exec_ns;
         t.deadline_misses = r.deadline_misses;
         t.skipped_releases = r.skipped_releases;
+        self.drift.observe(r);
         // Telemetry is best effort: a full buffer never stops a control task.
         let _ = self.telemetry.publish(&self.timing);
     }
 
     fn finish(&mut self) -> Result<(), TaskError> {
-        self.inner.finish()?;
+        doggy_bus::latency::set_virtual_now(self.virtual_now);
+        let result = self.inner.finish();
+        doggy_bus::latency::set_virtual_now(None);
+        result?;
         self.sink
             .lock()
             .unwrap_or_else(|p| p.into_inner())
             .extend(self.inner.traces());
+        self.drift_sink
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .push(self.drift.summary());
         Ok(())
     }
 }
@@ -137,13 +178,16 @@ impl<T: Task + Traced> Task for Wired<T> {
 fn wired<T: Task + Traced + 'static>(
     name: &'static str,
     instance: String,
-    sink: &TraceSink,
+    sinks: &(TraceSink, DriftSink, u64),
     build: impl FnOnce(&str) -> Result<T, TaskError> + Send + 'static,
 ) -> (String, TaskFactory) {
-    let sink = sink.clone();
+    let (sink, drift_sink, window_ns) = sinks.clone();
     let factory: TaskFactory = Box::new(move || {
-        let inner = build(&instance)?;
-        Ok(Box::new(Wired::new(name, &instance, inner, sink)?) as Box<dyn Task>)
+        // The bus files this task's receive latencies under its name.
+        doggy_bus::latency::set_owner(name);
+        let inner = build(&instance);
+        doggy_bus::latency::set_owner("");
+        Ok(Box::new(Wired::new(name, &instance, inner?, sink, drift_sink, window_ns)?) as Box<dyn Task>)
     });
     (name.to_string(), factory)
 }
@@ -216,7 +260,11 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
         schedule = schedule.without("camera")?;
     }
 
-    let sink: TraceSink = Arc::default();
+    // Drift windows: a minute, or a quarter of a shorter run.
+    let window_ns = opts
+        .duration_s
+        .map_or(60e9, |d| (d * 0.25e9).clamp(1e9, 60e9)) as u64;
+    let sink: (TraceSink, DriftSink, u64) = (Arc::default(), Arc::default(), window_ns);
     let monitor_report: Arc<Mutex<MonitorReport>> = Arc::default();
     let instance = opts.instance.clone();
     let mut factories: Vec<(String, TaskFactory)> = Vec::new();
@@ -265,12 +313,18 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
     let limit = opts
         .duration_s
         .map_or(RunLimit::until_stopped(), RunLimit::duration_s);
+    let rss = crate::soak::RssSampler::start(std::time::Duration::from_secs(1));
     let stats = if opts.lockstep {
         doggy_sched::lockstep::run_until(&schedule, factories, limit, stop)?
     } else {
         doggy_sched::realtime::run(&schedule, factories, limit, stop)?
     };
-    let traces = std::mem::take(&mut *sink.lock().unwrap_or_else(|p| p.into_inner()));
+    let memory = rss.finish();
+    let traces = std::mem::take(&mut *sink.0.lock().unwrap_or_else(|p| p.into_inner()));
+    let mut drift = std::mem::take(&mut *sink.1.lock().unwrap_or_else(|p| p.into_inner()));
+    drift.sort_by(|a, b| a.0.cmp(&b.0));
+    // Every task (and so every subscriber) has been dropped: their latencies are collected.
+    let latencies = doggy_bus::latency::take(&opts.instance);
     let trace_hash = doggy_bus::combine_traces(&traces);
     let MonitorReport { robot, perception } = monitor_report
         .lock()
@@ -283,6 +337,9 @@ pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
         traces,
         trace_hash,
         schedule,
+        latencies,
+        memory,
+        drift,
     })
 }
 

@@ -26,17 +26,24 @@ use doggy_hal::{Actuation, RobotHal};
 use doggy_sched::{Task, TaskError, TickContext};
 use serde::Deserialize;
 
+pub mod timing;
+
 /// PD service settings (`[pd]` in the runtime config).
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct PdConfig {
     /// Damping gain applied while no joint targets have arrived yet, N·m·s/rad.
     pub idle_kd: f32,
+    /// Test-only disturbance (`[pd.test_stall]`), off by default: see [`timing::TestStall`].
+    pub test_stall: timing::TestStall,
 }
 
 impl Default for PdConfig {
     fn default() -> Self {
-        Self { idle_kd: 1.0 }
+        Self {
+            idle_kd: 1.0,
+            test_stall: timing::TestStall::default(),
+        }
     }
 }
 
@@ -73,6 +80,8 @@ pub struct PdTask {
     truth: GroundTruth,
     torque: [f32; NUM_JOINTS],
     limit: [f32; NUM_JOINTS],
+    e2e: timing::EndToEnd,
+    stall: timing::TestStall,
     // The bus node must outlive its ports.
     _bus: Bus,
 }
@@ -104,6 +113,8 @@ impl PdTask {
             truth: GroundTruth::default(),
             torque: [0.0; NUM_JOINTS],
             limit: caps.torque_limit,
+            e2e: timing::EndToEnd::new(instance),
+            stall: config.test_stall,
             hal,
             _bus: bus,
         })
@@ -142,7 +153,8 @@ impl Task for PdTask {
                 out.publish(&self.truth).map_err(e)?;
             }
         }
-        if self.targets_in.latest_into(&mut self.targets).map_err(e)? {
+        let fresh = self.targets_in.latest_into(&mut self.targets).map_err(e)?;
+        if fresh {
             self.have_targets = true;
         }
         let targets = if self.have_targets {
@@ -154,6 +166,11 @@ impl Task for PdTask {
         self.hal
             .apply(Actuation::Torque(&self.torque))
             .map_err(|e| TaskError::new(e.to_string()))?;
+        if fresh {
+            let sent = self.targets_in.last_sent_ns();
+            self.e2e.record(&self.targets, sent, ctx.now_ns, ctx.clock_ns());
+        }
+        self.stall.apply(ctx.tick);
         self.hal
             .advance(ctx.period_ns)
             .map_err(|e| TaskError::new(e.to_string()))?;

@@ -1,0 +1,323 @@
+//! Soak figures: resident memory over the run, and drift of each task's release schedule.
+//!
+//! - [`RssSampler`]: a plain (non-real-time) thread reads `/proc/self/statm` every second.
+//!   A runtime that allocates nothing after start-up keeps RSS flat: the report gives the
+//!   first sample after warm-up, the last, the largest and the growth.
+//! - [`DriftProbe`]: fed each tick's timing by the task wrapper (allocation-free), it keeps a
+//!   wakeup-latency histogram of the first and of the most recent complete window of
+//!   executor time, and checks every release against the ideal grid
+//!   `first_release + tick · period` — a schedule that drifts shows up as a growing offset or a
+//!   later-window latency shift.
+//!
+//! ```
+//! let mut probe = doggy_rt::soak::DriftProbe::new("pd", 1_000_000_000);
+//! for k in 0..3000u64 {
+//!     let release_ns = 5_000_000 + k * 2_000_000;
+//!     probe.observe(&doggy_sched::TickRecord {
+//!         tick: k, release_ns, start_ns: release_ns + 20_000, ..Default::default()
+//!     });
+//! }
+//! let s = probe.summary().1;
+//! assert_eq!(s.release_offset_max_ns, 0);
+//! assert_eq!(s.first_window.ticks, 500);
+//! assert!((s.last_window.wakeup_p99_us - 20.0).abs() < 0.1);
+//! ```
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use doggy_sched::TickRecord;
+use hdrhistogram::Histogram;
+use serde::{Deserialize, Serialize};
+
+/// Resident memory over a run, kB.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct MemorySummary {
+    /// Samples taken.
+    pub samples: usize,
+    /// Seconds between samples.
+    pub interval_s: f64,
+    /// RSS at the first sample after warm-up (5 s, or the first sample of a shorter run), kB.
+    pub start_kb: u64,
+    /// RSS at the last sample, kB.
+    pub end_kb: u64,
+    /// Largest RSS seen after warm-up, kB.
+    pub max_kb: u64,
+    /// `end_kb − start_kb` (negative: shrank), kB.
+    pub growth_kb: i64,
+    /// (seconds since start, kB) of every sample.
+    pub series: Vec<(f64, u64)>,
+}
+
+/// Samples RSS on its own thread until [`RssSampler::finish`].
+pub struct RssSampler {
+    stop: Arc<AtomicBool>,
+    series: Arc<Mutex<Vec<(f64, u64)>>>,
+    interval: Duration,
+    handle: Option<JoinHandle<()>>,
+}
+
+/// Warm-up before the "start" RSS is taken: start-up allocations are done by then.
+const WARMUP_S: f64 = 5.0;
+
+/// Resident set size of this process, kB (`/proc/self/statm`), if readable.
+pub fn rss_kb() -> Option<u64> {
+    let statm = std::fs::read_to_string("/proc/self/statm").ok()?;
+    let pages: u64 = statm.split_whitespace().nth(1)?.parse().ok()?;
+    // SAFETY: sysconf has no preconditions.
+    let page = unsafe { libc::sysconf(libc::_SC_PAGESIZE) };
+    Some(pages * page.max(1) as u64 / 1024)
+}
+
+impl RssSampler {
+    /// Start sampling every `interval`.
+    pub fn start(interval: Duration) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let series: Arc<Mutex<Vec<(f64, u64)>>> = Arc::default();
+        let (s, out) = (stop.clone(), series.clone());
+        let handle = std::thread::Builder::new()
+            .name("rss-sampler".into())
+            .spawn(move || {
+                let t0 = Instant::now();
+                let mut next = t0;
+                while !s.load(Ordering::Relaxed) {
+                    if let Some(kb) = rss_kb() {
+                        out.lock()
+                            .unwrap_or_else(|p| p.into_inner())
+                            .push((t0.elapsed().as_secs_f64(), kb));
+                    }
+                    next += interval;
+                    // Short naps so `finish` never waits a whole interval.
+                    while !s.load(Ordering::Relaxed) && Instant::now() < next {
+                        std::thread::sleep(Duration::from_millis(20));
+                    }
+                }
+            })
+            .ok();
+        Self {
+            stop,
+            series,
+            interval,
+            handle,
+        }
+    }
+
+    /// Stop and summarise (one last sample is taken now).
+    pub fn finish(mut self) -> MemorySummary {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+        let mut series = std::mem::take(&mut *self.series.lock().unwrap_or_else(|p| p.into_inner()));
+        if let (Some(kb), Some(last)) = (rss_kb(), series.last().map(|s| s.0)) {
+            series.push((last + 1e-3, kb));
+        }
+        summarise(series, self.interval.as_secs_f64())
+    }
+}
+
+fn summarise(series: Vec<(f64, u64)>, interval_s: f64) -> MemorySummary {
+    let warm = series
+        .iter()
+        .position(|(t, _)| *t >= WARMUP_S)
+        .unwrap_or(0);
+    let after = &series[warm.min(series.len())..];
+    let start_kb = after.first().map_or(0, |s| s.1);
+    let end_kb = series.last().map_or(0, |s| s.1);
+    MemorySummary {
+        samples: series.len(),
+        interval_s,
+        start_kb,
+        end_kb,
+        max_kb: after.iter().map(|s| s.1).max().unwrap_or(0),
+        growth_kb: end_kb as i64 - start_kb as i64,
+        series,
+    }
+}
+
+/// Wakeup latency within one window of executor time.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct WindowStats {
+    /// Executor time the window starts at, s after the task's first release.
+    pub from_s: f64,
+    /// Ticks in the window.
+    pub ticks: u64,
+    /// Mean wakeup latency, µs.
+    pub wakeup_mean_us: f64,
+    /// Median, µs.
+    pub wakeup_p50_us: f64,
+    /// 99th percentile, µs.
+    pub wakeup_p99_us: f64,
+    /// Largest, µs.
+    pub wakeup_max_us: f64,
+}
+
+/// Drift of one task's release schedule over the run.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct DriftSummary {
+    /// Window length, s.
+    pub window_s: f64,
+    /// The first window.
+    pub first_window: WindowStats,
+    /// The last complete window (the partial one if the run was shorter than two windows).
+    pub last_window: WindowStats,
+    /// `last_window.wakeup_p99_us − first_window.wakeup_p99_us`.
+    pub wakeup_p99_change_us: f64,
+    /// Largest |release − (first release + tick · period)|, ns: 0 for a schedule that never
+    /// drifts (releases are absolute).
+    pub release_offset_max_ns: u64,
+}
+
+/// Allocation-free per-tick drift bookkeeping (see the module docs).
+pub struct DriftProbe {
+    name: String,
+    window_ns: u64,
+    period_ns: u64,
+    first_release: Option<u64>,
+    prev: Option<(u64, u64)>,
+    offset_max: u64,
+    first: Histogram<u64>,
+    current: Histogram<u64>,
+    current_from: u64,
+    last: Histogram<u64>,
+    last_from: u64,
+}
+
+fn hist() -> Histogram<u64> {
+    doggy_bus::latency::histogram()
+}
+
+fn window_stats(h: &Histogram<u64>, from_ns: u64) -> WindowStats {
+    let us = |v: u64| v as f64 / 1e3;
+    WindowStats {
+        from_s: from_ns as f64 * 1e-9,
+        ticks: h.len(),
+        wakeup_mean_us: if h.is_empty() { 0.0 } else { h.mean() / 1e3 },
+        wakeup_p50_us: us(h.value_at_quantile(0.5)),
+        wakeup_p99_us: us(h.value_at_quantile(0.99)),
+        wakeup_max_us: us(h.max()),
+    }
+}
+
+impl DriftProbe {
+    /// A probe for task `name` with windows of `window_ns` executor time.
+    pub fn new(name: &str, window_ns: u64) -> Self {
+        Self {
+            name: name.to_string(),
+            window_ns: window_ns.max(1),
+            period_ns: 0,
+            first_release: None,
+            prev: None,
+            offset_max: 0,
+            first: hist(),
+            current: hist(),
+            current_from: 0,
+            last: hist(),
+            last_from: 0,
+        }
+    }
+
+    /// One finished tick. Never allocates.
+    pub fn observe(&mut self, r: &TickRecord) {
+        let first = *self.first_release.get_or_insert(r.release_ns);
+        // The period is learnt from the first two consecutive ticks.
+        if self.period_ns == 0 {
+            if let Some((tick, release)) = self.prev {
+                if r.tick > tick {
+                    self.period_ns = (r.release_ns - release) / (r.tick - tick);
+                }
+            }
+        }
+        self.prev = Some((r.tick, r.release_ns));
+        if self.period_ns > 0 {
+            let ideal = first + r.tick * self.period_ns;
+            self.offset_max = self.offset_max.max(r.release_ns.abs_diff(ideal));
+        }
+        let wake = r.start_ns.saturating_sub(r.release_ns);
+        let t = r.release_ns - first;
+        if t < self.window_ns {
+            self.first.saturating_record(wake);
+        }
+        let window = t / self.window_ns * self.window_ns;
+        if window != self.current_from {
+            std::mem::swap(&mut self.last, &mut self.current);
+            self.last_from = self.current_from;
+            self.current.reset();
+            self.current_from = window;
+        }
+        self.current.saturating_record(wake);
+    }
+
+    /// (task name, summary).
+    pub fn summary(&self) -> (String, DriftSummary) {
+        let first = window_stats(&self.first, 0);
+        let last = if self.last.is_empty() {
+            window_stats(&self.current, self.current_from)
+        } else {
+            window_stats(&self.last, self.last_from)
+        };
+        (
+            self.name.clone(),
+            DriftSummary {
+                window_s: self.window_ns as f64 * 1e-9,
+                wakeup_p99_change_us: last.wakeup_p99_us - first.wakeup_p99_us,
+                first_window: first,
+                last_window: last,
+                release_offset_max_ns: self.offset_max,
+            },
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_slowly_rising_latency_shows_as_a_later_window_shift() {
+        let mut p = DriftProbe::new("t", 1_000_000_000);
+        for k in 0..5000u64 {
+            let release_ns = k * 2_000_000;
+            p.observe(&TickRecord {
+                tick: k,
+                release_ns,
+                start_ns: release_ns + 10_000 + k * 10,
+                ..Default::default()
+            });
+        }
+        let s = p.summary().1;
+        assert!(s.wakeup_p99_change_us > 30.0, "{s:?}");
+        assert_eq!(s.last_window.ticks, 500, "the last complete window: 8–9 s");
+        assert!((s.last_window.from_s - 8.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_release_off_the_grid_is_caught() {
+        let mut p = DriftProbe::new("t", 1_000_000_000);
+        for k in 0..100u64 {
+            let release_ns = k * 2_000_000 + if k == 50 { 7_000 } else { 0 };
+            p.observe(&TickRecord {
+                tick: k,
+                release_ns,
+                start_ns: release_ns,
+                ..Default::default()
+            });
+        }
+        assert_eq!(p.summary().1.release_offset_max_ns, 7_000);
+    }
+
+    #[test]
+    fn memory_summary_skips_warm_up() {
+        let s = summarise(vec![(0.0, 100), (4.0, 500), (6.0, 600), (9.0, 650)], 1.0);
+        assert_eq!((s.start_kb, s.end_kb, s.max_kb, s.growth_kb), (600, 650, 650, 50));
+        let short = summarise(vec![(0.0, 100), (1.0, 120)], 1.0);
+        assert_eq!(short.start_kb, 100, "a run shorter than the warm-up starts at its first sample");
+    }
+
+    #[test]
+    fn rss_is_readable() {
+        assert!(rss_kb().unwrap() > 0);
+    }
+}
