@@ -7,9 +7,10 @@
 //! - a wakeup-latency time series per task (maximum per bucket of ticks, so every spike shows);
 //! - RSS over the run.
 //!
-//! Every plot is a `<div class="plot" id="…">`; a small inline script counts the drawn SVG
-//! shapes of each plot once the page has laid out and writes the count to `data-drawn`, which
-//! the headless-Chromium test reads back.
+//! Every plot is a `<div class="plot" id="…" data-kind="histogram|series">`; a small inline
+//! script counts, once the page has laid out, each plot's histogram bars with an area
+//! (`data-bars`) and data lines with a length (`data-lines`), which the headless-Chromium test
+//! reads back.
 //!
 //! ```
 //! let mut h = doggy_bus::latency::histogram();
@@ -34,6 +35,22 @@ fn us(ns: u64) -> f64 {
     ns.max(1) as f64 / 1e3
 }
 
+/// A latency in µs as a short axis label.
+fn fmt_us(v: f64) -> String {
+    if v >= 1e6 {
+        format!("{:.3} s", v / 1e6)
+    } else if v >= 1e3 {
+        format!("{} ms", trim(v / 1e3))
+    } else {
+        format!("{} µs", trim(v))
+    }
+}
+
+fn trim(v: f64) -> String {
+    let s = format!("{v:.3}");
+    s.trim_end_matches('0').trim_end_matches('.').to_string()
+}
+
 /// One histogram as an SVG document.
 pub fn histogram_svg(title: &str, h: &Histogram<u64>) -> String {
     let mut svg = String::new();
@@ -55,12 +72,14 @@ fn draw_histogram(
         let top = v.value_iterated_to();
         let n = v.count_since_last_iteration();
         if n > 0 {
-            bins.push((us(prev.max(h.min())), us(top.max(prev + 1)), n));
+            let a = us(prev.max(h.min()));
+            // At least a visible sliver on the log axis (a histogram of zeros, say).
+            bins.push((a, us(top).max(a * 1.12), n));
         }
         prev = top;
     }
     let x_lo = us(h.min()) / 1.5;
-    let x_hi = us(h.max()) * 1.5;
+    let x_hi = (us(h.max()) * 1.5).max(x_lo * 10.0);
     let y_hi = bins.iter().map(|b| b.2).max().unwrap_or(1) as f64 * 3.0;
     let marks = [
         ("p50", h.value_at_quantile(0.5), &BLUE),
@@ -87,8 +106,11 @@ fn draw_histogram(
             .build_cartesian_2d((x_lo..x_hi).log_scale(), (0.8f64..y_hi).log_scale())?;
         chart
             .configure_mesh()
-            .x_desc("latency, µs (log)")
+            .x_desc("latency (log)")
             .y_desc("samples (log)")
+            .x_labels(8)
+            .x_label_formatter(&|v| fmt_us(*v))
+            .y_label_formatter(&|v| format!("{v:.0}"))
             .label_style(("sans-serif", 11))
             .draw()?;
         chart.draw_series(bins.iter().map(|(a, b, n)| {
@@ -177,21 +199,29 @@ fn plot(page: &mut String, id: &str, kind: &str, svg: &str) {
     );
 }
 
-const SCRIPT: &str = r#"<script>
-// Count what each plot actually drew once laid out: bars with an area, lines with a length.
+const SCRIPT: &str = r##"<script>
+// Count what each plot actually drew once laid out: histogram bars with an area, data lines
+// with a length (mesh and axes not counted).
 window.addEventListener('load', function () {
   var plots = document.querySelectorAll('div.plot');
   for (var i = 0; i < plots.length; i++) {
-    var n = 0, shapes = plots[i].querySelectorAll('svg rect, svg polyline, svg path, svg line');
-    for (var j = 0; j < shapes.length; j++) {
-      var b = shapes[j].getBBox();
-      if (b.width > 0 || b.height > 0) n++;
+    var bars = 0, lines = 0;
+    var rects = plots[i].querySelectorAll('svg rect[fill="#4682B4"]');
+    for (var j = 0; j < rects.length; j++) {
+      var b = rects[j].getBBox();
+      if (b.width > 0 && b.height > 0) bars++;
     }
-    plots[i].setAttribute('data-drawn', String(n));
+    var polys = plots[i].querySelectorAll('svg polyline[stroke="#C83C28"]');
+    for (var k = 0; k < polys.length; k++) {
+      var c = polys[k].getBBox();
+      if (c.width > 0) lines++;
+    }
+    plots[i].setAttribute('data-bars', String(bars));
+    plots[i].setAttribute('data-lines', String(lines));
   }
   document.body.setAttribute('data-plots', String(plots.length));
 });
-</script>"#;
+</script>"##;
 
 /// The whole page.
 pub fn render(saved: &Saved) -> String {
