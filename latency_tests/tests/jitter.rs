@@ -1,16 +1,25 @@
 //! CI jitter tests. Absolute latencies on a shared virtual machine mean little, so every
 //! bound here is a ratio against the machine's own floor measured in the same test, or an
-//! exact property of virtual time.
+//! exact property of virtual time. Why each bound is what it is: docs/timing.md, "Jitter tests".
 
-use doggy_latency_tests::cyclic_floor;
+use std::sync::Mutex;
+
+use doggy_latency_tests::{check_pd_jitter, cyclic_floor, JitterFigures};
 use doggy_rt::config::RuntimeConfig;
 use doggy_rt::run::{start, Backend, StartOptions};
 use doggy_sched::StopFlag;
 
-fn options(tag: &str, lockstep: bool, duration_s: f64) -> StartOptions {
+/// The real-time tests must not run at the same time as each other (or the lockstep one,
+/// which keeps a core busy): each would be the other's disturbance.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+const RUN_S: f64 = 8.0;
+const FLOOR_NS: u64 = 3_000_000_000;
+
+fn options(tag: &str, config: RuntimeConfig, lockstep: bool, duration_s: f64) -> StartOptions {
     StartOptions {
         backend: Backend::Mujoco,
-        config: RuntimeConfig::default_config(),
+        config,
         config_source: "<built-in default>".into(),
         duration_s: Some(duration_s),
         lockstep,
@@ -23,50 +32,55 @@ fn options(tag: &str, lockstep: bool, duration_s: f64) -> StartOptions {
     }
 }
 
-/// Why these bounds: the floor loop and the PD loop use the same release mechanism on the
-/// same core at the same priority, so with an ideal runtime their wakeup latency
-/// distributions match. The PD thread additionally runs ~0.1 ms of work per 2 ms period
-/// (cache and TLB state differ from an idle loop) and shares the machine with the other
-/// tasks on core 0, so we allow 3× the floor's p99 plus 100 µs of absolute slack (one
-/// host-level hiccup on a shared vCPU is typically tens of µs). The floor is measured before
-/// and after the run and the higher one is used, so a noisy neighbour that comes and goes
-/// does not make the test flaky.
-#[test]
-fn pd_wakeup_p99_stays_within_a_factor_of_the_machine_floor() {
-    let cfg = RuntimeConfig::default_config();
-    let pd = &cfg.schedule["pd"];
+/// Floor before, run, floor after (the higher floor counts, so a neighbour that comes and
+/// goes does not make the test flaky), then the one jitter assertion.
+fn measure(tag: &str, config: RuntimeConfig) -> Result<JitterFigures, String> {
+    let pd = config.schedule["pd"].clone();
     let period_ns = (1e9 / pd.rate_hz).round() as u64;
-    let before = cyclic_floor(pd.core, pd.priority, period_ns, 5_000_000_000);
-    let run = start(&options("rt", false, 10.0), &StopFlag::new()).expect("runtime runs");
-    let after = cyclic_floor(pd.core, pd.priority, period_ns, 5_000_000_000);
-    let floor_p99 = before.percentile_ns(0.99).max(after.percentile_ns(0.99));
-    let pd_stats = run.stats.task("pd").expect("pd ran");
-    let pd_p99 = pd_stats.wakeup_latency.value_at_quantile(0.99);
-    let bound = 3 * floor_p99 + 100_000;
-    eprintln!(
-        "floor p99 {:.1} µs ({}), PD wakeup p99 {:.1} µs, bound {:.1} µs, ratio {:.2}",
-        floor_p99 as f64 / 1e3,
-        before.policy,
-        pd_p99 as f64 / 1e3,
-        bound as f64 / 1e3,
-        pd_p99 as f64 / floor_p99.max(1) as f64
-    );
-    assert_eq!(
-        pd_stats.ticks + pd_stats.skipped_releases,
-        5_000,
-        "every release accounted for"
-    );
-    assert!(
-        pd_p99 <= bound,
-        "PD wakeup p99 {pd_p99} ns exceeds {bound} ns (floor p99 {floor_p99} ns)"
-    );
+    let before = cyclic_floor(pd.core, pd.priority, period_ns, FLOOR_NS);
+    let run = start(&options(tag, config, false, RUN_S), &StopFlag::new()).expect("runtime runs");
+    let after = cyclic_floor(pd.core, pd.priority, period_ns, FLOOR_NS);
+    let floor = if before.percentile_ns(0.99) >= after.percentile_ns(0.99) {
+        before
+    } else {
+        after
+    };
+    let stats = run.stats.task("pd").expect("pd ran");
+    let releases = (RUN_S * 1e9) as u64 / period_ns;
+    let result = check_pd_jitter(&floor, stats, releases);
+    eprintln!("{tag} ({}): {result:?}", floor.policy);
+    result
+}
+
+#[test]
+fn pd_jitter_stays_within_factors_of_the_machine_floor() {
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let fig = measure("rt", RuntimeConfig::default_config()).unwrap_or_else(|e| panic!("{e}"));
+    assert!(fig.wakeup_ratio().is_finite());
+}
+
+/// The same assertion must fail when the PD loop is disturbed: a test-only 3 ms sleep in
+/// every 5th tick (`[pd.test_stall]`) overruns the 2 ms period, so about 2 in 5 releases are
+/// missed (the stalled tick, and the release it ran past) — far beyond the miss budget unless
+/// the machine's own floor is late by half a period 13% of the time.
+#[test]
+fn a_disturbed_pd_loop_fails_the_same_check() {
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let mut config = RuntimeConfig::default_config();
+    config.pd.test_stall.every = 5;
+    config.pd.test_stall.sleep_us = 3_000;
+    let err =
+        measure("disturbed", config).expect_err("a stalled PD loop must fail the jitter check");
+    assert!(err.contains("deadline misses"), "{err}");
 }
 
 /// Virtual time has no jitter: exact tick counts, no misses, identical traces.
 #[test]
 fn lockstep_timing_is_exact() {
-    let a = start(&options("ls-a", true, 10.0), &StopFlag::new()).unwrap();
-    let b = start(&options("ls-b", true, 10.0), &StopFlag::new()).unwrap();
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let cfg = RuntimeConfig::default_config;
+    let a = start(&options("ls-a", cfg(), true, 10.0), &StopFlag::new()).unwrap();
+    let b = start(&options("ls-b", cfg(), true, 10.0), &StopFlag::new()).unwrap();
     for (task, ticks) in [
         ("pd", 5_000),
         ("policy", 500),
@@ -85,4 +99,14 @@ fn lockstep_timing_is_exact() {
     }
     assert_eq!(a.trace_hash, b.trace_hash);
     assert_eq!(a.traces, b.traces);
+    // Hops in virtual time are exact too: the PD loop takes each joint-target sample 1.5 ms
+    // after the policy (phase 0.5 ms) sent it, every time.
+    let jt = a
+        .latencies
+        .iter()
+        .find(|l| l.service.ends_with("/joint_targets") && l.owner == "pd")
+        .expect("pd receives joint targets");
+    assert_eq!(jt.histogram.len(), 500);
+    assert!(jt.histogram.equivalent(jt.histogram.min(), 1_500_000));
+    assert!(jt.histogram.equivalent(jt.histogram.max(), 1_500_000));
 }

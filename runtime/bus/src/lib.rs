@@ -485,7 +485,8 @@ impl<T: Topic> Subscriber<T> {
 
     fn received(&mut self, sent_ns: u64) {
         self.last_sent_ns = sent_ns;
-        self.latency.record(latency::now_ns().saturating_sub(sent_ns));
+        self.latency
+            .record(latency::now_ns().saturating_sub(sent_ns));
     }
 
     /// Bus send time ([`Stamp::sent_ns`]) of the last sample received, ns on the bus clock
@@ -682,9 +683,16 @@ mod tests {
         latency::set_virtual_now(Some(5));
         p.publish(&Small { a: 1, b: 0 }).unwrap();
         latency::set_virtual_now(None);
-        let mut q = Bus::open(&instance("stamp2")).unwrap().publisher::<Small>().unwrap();
+        let mut q = Bus::open(&instance("stamp2"))
+            .unwrap()
+            .publisher::<Small>()
+            .unwrap();
         q.publish(&Small { a: 1, b: 0 }).unwrap();
-        assert_eq!(p.trace(), q.trace(), "different send times, same bytes, same hash");
+        assert_eq!(
+            p.trace(),
+            q.trace(),
+            "different send times, same bytes, same hash"
+        );
     }
 
     #[test]

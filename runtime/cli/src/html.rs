@@ -114,7 +114,10 @@ fn draw_histogram(
             .label_style(("sans-serif", 11))
             .draw()?;
         chart.draw_series(bins.iter().map(|(a, b, n)| {
-            Rectangle::new([(*a, 0.8), (*b, *n as f64)], RGBColor(70, 130, 180).filled())
+            Rectangle::new(
+                [(*a, 0.8), (*b, *n as f64)],
+                RGBColor(70, 130, 180).filled(),
+            )
         }))?;
         for (i, (name, v, color)) in marks.iter().enumerate() {
             let x = us(*v);
@@ -150,8 +153,16 @@ fn draw_series(
     y_desc: &str,
     points: &[(f64, f64)],
 ) -> Result<(), Box<dyn std::error::Error>> {
-    let x_hi = points.iter().map(|p| p.0).fold(f64::MIN, f64::max).max(1e-9);
-    let x_lo = points.iter().map(|p| p.0).fold(f64::MAX, f64::min).min(x_hi - 1e-9);
+    let x_hi = points
+        .iter()
+        .map(|p| p.0)
+        .fold(f64::MIN, f64::max)
+        .max(1e-9);
+    let x_lo = points
+        .iter()
+        .map(|p| p.0)
+        .fold(f64::MAX, f64::min)
+        .min(x_hi - 1e-9);
     let y_hi = points.iter().map(|p| p.1).fold(0.0, f64::max).max(1e-3) * 1.1;
     let y_lo = points.iter().map(|p| p.1).fold(f64::MAX, f64::min).min(0.0);
     let root = SVGBackend::with_string(out, (W, H)).into_drawing_area();
@@ -168,7 +179,10 @@ fn draw_series(
         .y_desc(y_desc)
         .label_style(("sans-serif", 11))
         .draw()?;
-    chart.draw_series(LineSeries::new(points.iter().copied(), RGBColor(200, 60, 40)))?;
+    chart.draw_series(LineSeries::new(
+        points.iter().copied(),
+        RGBColor(200, 60, 40),
+    ))?;
     root.present()?;
     Ok(())
 }
@@ -188,7 +202,9 @@ pub fn bucket_max(series: &[u32], period_s: f64) -> Vec<(f64, f64)> {
 }
 
 fn esc(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
 }
 
 fn plot(page: &mut String, id: &str, kind: &str, svg: &str) {
@@ -255,7 +271,10 @@ pub fn render(saved: &Saved) -> String {
     page.push_str("<h2>Tasks</h2>\n");
     for (name, t) in &r.tasks {
         let _ = writeln!(page, "<h3>{}</h3>", esc(name));
-        for (metric, label) in [("wakeup_latency", "wakeup latency"), ("exec_time", "execution time")] {
+        for (metric, label) in [
+            ("wakeup_latency", "wakeup latency"),
+            ("exec_time", "execution time"),
+        ] {
             if let Some(h) = hist(&format!("task.{name}.{metric}")) {
                 plot(
                     &mut page,
@@ -274,7 +293,10 @@ pub fn render(saved: &Saved) -> String {
                 &format!("series-task-{name}-wakeup"),
                 "series",
                 &series_svg(
-                    &format!("{name} wakeup latency over the first {} ticks (max per {per})", s.len()),
+                    &format!(
+                        "{name} wakeup latency over the first {} ticks (max per {per})",
+                        s.len()
+                    ),
                     "s since first release",
                     "µs",
                     &points,
@@ -284,7 +306,9 @@ pub fn render(saved: &Saved) -> String {
     }
     page.push_str("<h2>iceoryx2 hops (send → receive, every sample)</h2>\n");
     for (tag, h) in &saved.histograms {
-        let Some(rest) = tag.strip_prefix("hop.") else { continue };
+        let Some(rest) = tag.strip_prefix("hop.") else {
+            continue;
+        };
         if h.is_empty() {
             continue;
         }
@@ -310,7 +334,9 @@ pub fn render(saved: &Saved) -> String {
         }
     }
     if !any {
-        page.push_str("<p>No observation reached the PD loop in this run (the stand policy uses none).</p>\n");
+        page.push_str(
+            "<p>No observation reached the PD loop in this run (the stand policy uses none).</p>\n",
+        );
     }
     if let Some(c) = &r.end_to_end_us.camera_latency_ms {
         let _ = writeln!(
@@ -322,7 +348,11 @@ pub fn render(saved: &Saved) -> String {
     let m = &r.memory;
     if m.series.len() >= 2 {
         page.push_str("<h2>Memory</h2>\n");
-        let points: Vec<(f64, f64)> = m.series.iter().map(|(t, kb)| (*t, *kb as f64 / 1024.0)).collect();
+        let points: Vec<(f64, f64)> = m
+            .series
+            .iter()
+            .map(|(t, kb)| (*t, *kb as f64 / 1024.0))
+            .collect();
         plot(
             &mut page,
             "series-rss",

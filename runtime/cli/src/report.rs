@@ -111,7 +111,6 @@ pub struct EndToEndReport {
     pub camera_latency_ms: Option<LatencyRange>,
 }
 
-
 /// One task's line of the report.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct TaskReport {
@@ -216,15 +215,27 @@ pub type Series = BTreeMap<String, Vec<u32>>;
 pub fn histograms(run: &RunOutcome) -> Histograms {
     let mut out = Histograms::new();
     for t in &run.stats.tasks {
-        out.push((format!("task.{}.wakeup_latency", t.name), t.wakeup_latency.clone()));
+        out.push((
+            format!("task.{}.wakeup_latency", t.name),
+            t.wakeup_latency.clone(),
+        ));
         out.push((format!("task.{}.exec_time", t.name), t.exec_time.clone()));
-        out.push((format!("task.{}.period_jitter", t.name), t.period_jitter.clone()));
+        out.push((
+            format!("task.{}.period_jitter", t.name),
+            t.period_jitter.clone(),
+        ));
     }
     for l in &run.latencies {
-        let name = l.service.split_once('/').map_or(l.service.as_str(), |(_, n)| n);
+        let name = l
+            .service
+            .split_once('/')
+            .map_or(l.service.as_str(), |(_, n)| n);
         let tag = match name.strip_prefix("e2e/") {
             Some(part) => format!("e2e.{part}"),
-            None => format!("hop.{name}.{}", if l.owner.is_empty() { "?" } else { &l.owner }),
+            None => format!(
+                "hop.{name}.{}",
+                if l.owner.is_empty() { "?" } else { &l.owner }
+            ),
         };
         out.push((tag, l.histogram.clone()));
     }
@@ -243,9 +254,15 @@ pub fn series(run: &RunOutcome) -> Series {
 fn hops_from(hists: &Histograms, clock: &str) -> BTreeMap<String, HopReport> {
     let mut hops: BTreeMap<String, HopReport> = BTreeMap::new();
     for (tag, h) in hists {
-        let Some(rest) = tag.strip_prefix("hop.") else { continue };
-        let Some((topic, receiver)) = rest.rsplit_once('.') else { continue };
-        let Some(p) = Percentiles::from_ns_nonempty(h) else { continue };
+        let Some(rest) = tag.strip_prefix("hop.") else {
+            continue;
+        };
+        let Some((topic, receiver)) = rest.rsplit_once('.') else {
+            continue;
+        };
+        let Some(p) = Percentiles::from_ns_nonempty(h) else {
+            continue;
+        };
         let hop = hops.entry(topic.to_string()).or_insert_with(|| HopReport {
             receiver: String::new(),
             clock: clock.to_string(),
@@ -360,9 +377,21 @@ impl Report {
     /// The headline figures of two runs side by side, with B/A ratios.
     pub fn compare(a: &Report, b: &Report, name_a: &str, name_b: &str) -> String {
         let mut s = String::new();
-        let _ = writeln!(s, "A: {name_a} ({} {}, {:.1} s)", a.mode, a.backend, a.duration_s);
-        let _ = writeln!(s, "B: {name_b} ({} {}, {:.1} s)", b.mode, b.backend, b.duration_s);
-        let _ = writeln!(s, "{:<44} {:>11} {:>11} {:>7}", "figure (µs)", "A", "B", "B/A");
+        let _ = writeln!(
+            s,
+            "A: {name_a} ({} {}, {:.1} s)",
+            a.mode, a.backend, a.duration_s
+        );
+        let _ = writeln!(
+            s,
+            "B: {name_b} ({} {}, {:.1} s)",
+            b.mode, b.backend, b.duration_s
+        );
+        let _ = writeln!(
+            s,
+            "{:<44} {:>11} {:>11} {:>7}",
+            "figure (µs)", "A", "B", "B/A"
+        );
         let mut line = |label: String, x: Option<f64>, y: Option<f64>| {
             let f = |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{v:.1}"));
             let ratio = match (x, y) {
@@ -380,10 +409,14 @@ impl Report {
             ]
         };
         let names = ["p50", "p99", "p99.9", "max"];
-        let tasks: std::collections::BTreeSet<&String> = a.tasks.keys().chain(b.tasks.keys()).collect();
+        let tasks: std::collections::BTreeSet<&String> =
+            a.tasks.keys().chain(b.tasks.keys()).collect();
         for t in tasks {
             for (metric, get) in [
-                ("wakeup", (|r: &TaskReport| &r.wakeup_latency_us) as fn(&TaskReport) -> &Percentiles),
+                (
+                    "wakeup",
+                    (|r: &TaskReport| &r.wakeup_latency_us) as fn(&TaskReport) -> &Percentiles,
+                ),
                 ("exec", |r: &TaskReport| &r.exec_time_us),
             ] {
                 let x = pick(a.tasks.get(t).map(get));
@@ -395,7 +428,8 @@ impl Report {
             let misses = |r: &Report| r.tasks.get(t).map(|x| x.deadline_misses as f64);
             line(format!("{t} deadline misses (count)"), misses(a), misses(b));
         }
-        let hops: std::collections::BTreeSet<&String> = a.hops.keys().chain(b.hops.keys()).collect();
+        let hops: std::collections::BTreeSet<&String> =
+            a.hops.keys().chain(b.hops.keys()).collect();
         for h in hops {
             let x = pick(a.hops.get(h).and_then(|p| p.latency_us.as_ref()));
             let y = pick(b.hops.get(h).and_then(|p| p.latency_us.as_ref()));
@@ -404,7 +438,11 @@ impl Report {
             }
         }
         for (part, get) in [
-            ("total", (|e: &EndToEndReport| e.total.as_ref()) as fn(&EndToEndReport) -> Option<&Percentiles>),
+            (
+                "total",
+                (|e: &EndToEndReport| e.total.as_ref())
+                    as fn(&EndToEndReport) -> Option<&Percentiles>,
+            ),
             ("processing", |e: &EndToEndReport| e.processing.as_ref()),
         ] {
             let x = pick(get(&a.end_to_end_us));
@@ -602,8 +640,13 @@ impl Saved {
     /// Read a report directory.
     pub fn load(dir: &Path) -> Result<Self> {
         let path = dir.join(REPORT_JSON);
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("cannot read {} (is {} a report directory?)", path.display(), dir.display()))?;
+        let text = std::fs::read_to_string(&path).with_context(|| {
+            format!(
+                "cannot read {} (is {} a report directory?)",
+                path.display(),
+                dir.display()
+            )
+        })?;
         let report: Report = serde_json::from_str(&text)
             .with_context(|| format!("{} is not a doggy-rt report", path.display()))?;
         let histograms = read_hdr_log(&dir.join(HDR_LOG))?;
@@ -636,8 +679,13 @@ pub fn write_hdr_log(path: &Path, hists: &Histograms) -> Result<()> {
             .map_err(|e| anyhow::anyhow!("hdr log: {e:?}"))?;
         for (tag, h) in hists {
             let tag = Tag::new(tag).with_context(|| format!("bad histogram tag `{tag}`"))?;
-            w.write_histogram(h, std::time::Duration::ZERO, std::time::Duration::ZERO, Some(tag))
-                .map_err(|e| anyhow::anyhow!("hdr log: {e:?}"))?;
+            w.write_histogram(
+                h,
+                std::time::Duration::ZERO,
+                std::time::Duration::ZERO,
+                Some(tag),
+            )
+            .map_err(|e| anyhow::anyhow!("hdr log: {e:?}"))?;
         }
     }
     std::fs::write(path, out).with_context(|| format!("cannot write {}", path.display()))
@@ -678,7 +726,10 @@ fn base64_decode(s: &str) -> Option<Vec<u8>> {
             _ => return None,
         } as u32)
     }
-    let bytes: Vec<u8> = s.bytes().filter(|c| *c != b'=' && !c.is_ascii_whitespace()).collect();
+    let bytes: Vec<u8> = s
+        .bytes()
+        .filter(|c| *c != b'=' && !c.is_ascii_whitespace())
+        .collect();
     let mut out = Vec::with_capacity(bytes.len() * 3 / 4);
     for chunk in bytes.chunks(4) {
         let mut acc = 0u32;
@@ -704,7 +755,10 @@ mod tests {
             a.record(v).unwrap();
         }
         let b = doggy_bus::latency::histogram();
-        let hists = vec![("task.pd.wakeup_latency".to_string(), a.clone()), ("e2e.total".to_string(), b)];
+        let hists = vec![
+            ("task.pd.wakeup_latency".to_string(), a.clone()),
+            ("e2e.total".to_string(), b),
+        ];
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join(HDR_LOG);
         write_hdr_log(&path, &hists).unwrap();

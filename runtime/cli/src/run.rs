@@ -187,7 +187,9 @@ fn wired<T: Task + Traced + 'static>(
         doggy_bus::latency::set_owner(name);
         let inner = build(&instance);
         doggy_bus::latency::set_owner("");
-        Ok(Box::new(Wired::new(name, &instance, inner?, sink, drift_sink, window_ns)?) as Box<dyn Task>)
+        Ok(Box::new(Wired::new(
+            name, &instance, inner?, sink, drift_sink, window_ns,
+        )?) as Box<dyn Task>)
     });
     (name.to_string(), factory)
 }

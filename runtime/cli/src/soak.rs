@@ -110,7 +110,8 @@ impl RssSampler {
         if let Some(h) = self.handle.take() {
             let _ = h.join();
         }
-        let mut series = std::mem::take(&mut *self.series.lock().unwrap_or_else(|p| p.into_inner()));
+        let mut series =
+            std::mem::take(&mut *self.series.lock().unwrap_or_else(|p| p.into_inner()));
         if let (Some(kb), Some(last)) = (rss_kb(), series.last().map(|s| s.0)) {
             series.push((last + 1e-3, kb));
         }
@@ -119,10 +120,7 @@ impl RssSampler {
 }
 
 fn summarise(series: Vec<(f64, u64)>, interval_s: f64) -> MemorySummary {
-    let warm = series
-        .iter()
-        .position(|(t, _)| *t >= WARMUP_S)
-        .unwrap_or(0);
+    let warm = series.iter().position(|(t, _)| *t >= WARMUP_S).unwrap_or(0);
     let after = &series[warm.min(series.len())..];
     let start_kb = after.first().map_or(0, |s| s.1);
     let end_kb = series.last().map_or(0, |s| s.1);
@@ -311,9 +309,15 @@ mod tests {
     #[test]
     fn memory_summary_skips_warm_up() {
         let s = summarise(vec![(0.0, 100), (4.0, 500), (6.0, 600), (9.0, 650)], 1.0);
-        assert_eq!((s.start_kb, s.end_kb, s.max_kb, s.growth_kb), (600, 650, 650, 50));
+        assert_eq!(
+            (s.start_kb, s.end_kb, s.max_kb, s.growth_kb),
+            (600, 650, 650, 50)
+        );
         let short = summarise(vec![(0.0, 100), (1.0, 120)], 1.0);
-        assert_eq!(short.start_kb, 100, "a run shorter than the warm-up starts at its first sample");
+        assert_eq!(
+            short.start_kb, 100,
+            "a run shorter than the warm-up starts at its first sample"
+        );
     }
 
     #[test]

@@ -36,7 +36,11 @@ fn dump_dom(page: &Path) -> String {
         .arg(format!("file://{}", page.display()))
         .output()
         .expect("chromium runs (install it with scripts/setup.sh)");
-    assert!(out.status.success(), "chromium: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "chromium: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8(out.stdout).unwrap()
 }
 
@@ -68,13 +72,28 @@ fn plots(dom: &str) -> Vec<(String, String, u64, u64)> {
 fn report_html_draws_every_histogram_in_chromium() {
     let dir = tempfile::tempdir().unwrap();
     let out = bin()
-        .args(["start", "--backend", "mujoco", "--duration", "4", "--policy"])
+        .args([
+            "start",
+            "--backend",
+            "mujoco",
+            "--duration",
+            "4",
+            "--policy",
+        ])
         .arg(policy())
-        .args(["--instance", &format!("htmltest-{}", std::process::id()), "--report"])
+        .args([
+            "--instance",
+            &format!("htmltest-{}", std::process::id()),
+            "--report",
+        ])
         .arg(dir.path())
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 
     // report.json: the hops and the end-to-end chain.
     let json: Value =
@@ -83,18 +102,29 @@ fn report_html_draws_every_histogram_in_chromium() {
     for hop in ["low_state", "joint_targets", "target", "camera_frame"] {
         for q in ["p50", "p99", "p999", "max"] {
             let v = &json["hops"][hop]["latency_us"][q];
-            assert!(v.as_f64().is_some_and(|v| v > 0.0), "hops.{hop}.latency_us.{q} = {v}");
+            assert!(
+                v.as_f64().is_some_and(|v| v > 0.0),
+                "hops.{hop}.latency_us.{q} = {v}"
+            );
         }
     }
     for part in ["total", "processing"] {
         for q in ["p50", "p99", "p999", "max"] {
             let v = &json["end_to_end_us"][part][q];
-            assert!(v.as_f64().is_some_and(|v| v > 0.0), "end_to_end_us.{part}.{q} = {v}");
+            assert!(
+                v.as_f64().is_some_and(|v| v > 0.0),
+                "end_to_end_us.{part}.{q} = {v}"
+            );
         }
     }
     let total = json["end_to_end_us"]["total"]["p50"].as_f64().unwrap();
-    let min_camera_ms = json["end_to_end_us"]["camera_latency_ms"]["min"].as_f64().unwrap();
-    assert!(total >= min_camera_ms * 1e3, "capture → torque ({total} µs) includes the modelled camera latency");
+    let min_camera_ms = json["end_to_end_us"]["camera_latency_ms"]["min"]
+        .as_f64()
+        .unwrap();
+    assert!(
+        total >= min_camera_ms * 1e3,
+        "capture → torque ({total} µs) includes the modelled camera latency"
+    );
     assert!(dir.path().join("latency.hlog").is_file());
 
     // report.html: every histogram drawn with bars, every series with a line.
@@ -123,7 +153,10 @@ fn report_html_draws_every_histogram_in_chromium() {
         .collect();
     wanted.extend(per_task.iter().map(String::as_str));
     for id in wanted {
-        assert!(ids.contains(&id), "{id} missing from report.html; plots: {ids:?}");
+        assert!(
+            ids.contains(&id),
+            "{id} missing from report.html; plots: {ids:?}"
+        );
     }
     for (id, kind, bars, lines) in &plots {
         match kind.as_str() {
@@ -137,15 +170,30 @@ fn report_html_draws_every_histogram_in_chromium() {
     let first = std::fs::read_to_string(dir.path().join("report.html")).unwrap();
     std::fs::remove_file(dir.path().join("report.html")).unwrap();
     let again = bin().arg("report").arg(dir.path()).output().unwrap();
-    assert!(again.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
+    assert!(
+        again.status.success(),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
     assert!(String::from_utf8_lossy(&again.stdout).contains("hop low_state"));
-    assert_eq!(std::fs::read_to_string(dir.path().join("report.html")).unwrap(), first);
+    assert_eq!(
+        std::fs::read_to_string(dir.path().join("report.html")).unwrap(),
+        first
+    );
 
     // Two runs side by side (here a run with itself: every ratio is 1).
-    let cmp = bin().arg("report").arg(dir.path()).arg(dir.path()).output().unwrap();
+    let cmp = bin()
+        .arg("report")
+        .arg(dir.path())
+        .arg(dir.path())
+        .output()
+        .unwrap();
     let text = String::from_utf8_lossy(&cmp.stdout);
     assert!(cmp.status.success() && text.contains("B/A"), "{text}");
-    assert!(text.contains("pd wakeup p99") && text.contains(" 1.00"), "{text}");
+    assert!(
+        text.contains("pd wakeup p99") && text.contains(" 1.00"),
+        "{text}"
+    );
 }
 
 #[test]
@@ -154,5 +202,8 @@ fn report_of_a_directory_without_a_report_says_so() {
     let out = bin().arg("report").arg(dir.path()).output().unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("report.json") && err.contains("report directory"), "{err}");
+    assert!(
+        err.contains("report.json") && err.contains("report directory"),
+        "{err}"
+    );
 }

@@ -168,7 +168,8 @@ impl Task for PdTask {
             .map_err(|e| TaskError::new(e.to_string()))?;
         if fresh {
             let sent = self.targets_in.last_sent_ns();
-            self.e2e.record(&self.targets, sent, ctx.now_ns, ctx.clock_ns());
+            self.e2e
+                .record(&self.targets, sent, ctx.now_ns, ctx.clock_ns());
         }
         self.stall.apply(ctx.tick);
         self.hal

@@ -86,8 +86,7 @@ impl EndToEnd {
         self.waiting.record(
             policy_start.saturating_sub(t.target_publish_ns) + pd_start_ns.saturating_sub(sent_ns),
         );
-        self.processing.record(
-            sent_ns.saturating_sub(policy_start) + applied_ns.saturating_sub(pd_start_ns),
-        );
+        self.processing
+            .record(sent_ns.saturating_sub(policy_start) + applied_ns.saturating_sub(pd_start_ns));
     }
 }
