@@ -321,7 +321,7 @@ impl Report {
             "monotonic"
         };
         let has_camera = run.stats.task("camera").is_some();
-        let camera = has_camera.then(|| LatencyRange {
+        let camera = has_camera.then_some(LatencyRange {
             min: opts.config.camera.latency_min_s * 1e3,
             max: opts.config.camera.latency_max_s * 1e3,
         });
