@@ -8,7 +8,13 @@ n="${1:-20}"
 out=bench-out
 mkdir -p "$out"
 command -v stress-ng >/dev/null || { echo "stress-ng missing: run scripts/setup.sh" >&2; exit 1; }
-cargo test -q -p doggy-latency-tests --test jitter --no-run
+# Build once; run the test binary itself, so no run waits on (or is disturbed by) a rebuild.
+bin=$(cargo test -q -p doggy-latency-tests --test jitter --no-run --message-format=json \
+  | python3 -c 'import json,sys
+for l in sys.stdin:
+    m = json.loads(l)
+    if m.get("reason") == "compiler-artifact" and m.get("executable") and m["target"]["name"] == "jitter":
+        print(m["executable"])')
 stress-ng --cpu 2 --cpu-load 100 --timeout 0 --quiet &
 stress=$!
 trap 'kill "$stress" 2>/dev/null || true' EXIT
@@ -16,7 +22,7 @@ pass=0
 log="$out/jitter-stress.log"
 : >"$log"
 for i in $(seq 1 "$n"); do
-  if cargo test -q -p doggy-latency-tests --test jitter -- --test-threads 1 --nocapture >"$out/run.txt" 2>&1; then
+  if "$bin" --test-threads 1 --nocapture >"$out/run.txt" 2>&1; then
     pass=$((pass + 1)); verdict=pass
   else
     verdict=FAIL
