@@ -9,7 +9,8 @@ linear ramp to the default pose and a 1 s hold (the spec's stand phase), then th
 ONNX policy on the 56-value observation (gyro, projected gravity, joint positions and
 velocities, previous action, target terms, command), hidden state carried.
 
-Prints one JSON line: {"sim_s", "wall_s", "realtime_factor", "mujoco", "onnxruntime"}.
+Prints one JSON line: {"sim_s", "wall_s", "realtime_factor", "physics_only_s" (the same
+number of bare mj_step calls), "mujoco", "onnxruntime"}.
 
 Usage: python3 bench/lockstep_python.py [SIM_SECONDS] [MODEL.onnx]
 Needs: pip install -r bench/requirements.txt
@@ -78,12 +79,15 @@ def main():
                         q - DEFAULT,
                         dq * 0.05,
                         action,
-                        np.zeros(3),  # target position (none)
-                        np.zeros(1),  # detected
-                        np.zeros(3),  # velocity command
-                        np.zeros(2),  # padding/hint terms
+                        np.zeros(3),  # target_position (none)
+                        np.zeros(1),  # constant
+                        np.zeros(1),  # target_detected
+                        np.zeros(1),  # constant
+                        np.zeros(1),  # catch_mode
+                        np.zeros(3),  # velocity_command
+                        np.zeros(1),  # constant
                     ]
-                ).astype(np.float32)[None, :56]
+                ).astype(np.float32)[None, :]
                 out, h = sess.run(None, {"obs": obs, "h_in": h})
                 action = np.clip(out[0], -100.0, 100.0)
                 q_target = DEFAULT + ACTION_SCALE * action
@@ -91,12 +95,19 @@ def main():
         data.ctrl[:12] = tau
         mujoco.mj_step(model, data)
     wall = time.perf_counter() - t0
+    # Physics alone, same number of steps from the same start: how much of the loop is MuJoCo.
+    mujoco.mj_resetData(model, data)
+    t1 = time.perf_counter()
+    for _ in range(ticks):
+        mujoco.mj_step(model, data)
+    physics = time.perf_counter() - t1
     print(
         json.dumps(
             {
                 "sim_s": sim_s,
                 "wall_s": wall,
                 "realtime_factor": sim_s / wall,
+                "physics_only_s": physics,
                 "mujoco": mujoco.__version__,
                 "onnxruntime": ort.__version__,
             }

@@ -48,7 +48,10 @@ fn measure(tag: &str, config: RuntimeConfig) -> Result<JitterFigures, String> {
     let stats = run.stats.task("pd").expect("pd ran");
     let releases = (RUN_S * 1e9) as u64 / period_ns;
     let result = check_pd_jitter(&floor, stats, releases);
-    eprintln!("{tag} ({}): {result:?}", floor.policy);
+    match &result {
+        Ok(fig) => eprintln!("{tag} ({}): ok: {fig}", floor.policy),
+        Err(e) => eprintln!("{tag} ({}): Err: {e}", floor.policy),
+    }
     result
 }
 

@@ -104,17 +104,15 @@ impl RssSampler {
         }
     }
 
-    /// Stop and summarise (one last sample is taken now).
+    /// Stop and summarise. Call it when the run ends: the last sample is then at most one
+    /// interval old and was taken while the tasks still ran (what shutdown frees is not
+    /// counted as shrinkage).
     pub fn finish(mut self) -> MemorySummary {
         self.stop.store(true, Ordering::Relaxed);
         if let Some(h) = self.handle.take() {
             let _ = h.join();
         }
-        let mut series =
-            std::mem::take(&mut *self.series.lock().unwrap_or_else(|p| p.into_inner()));
-        if let (Some(kb), Some(last)) = (rss_kb(), series.last().map(|s| s.0)) {
-            series.push((last + 1e-3, kb));
-        }
+        let series = std::mem::take(&mut *self.series.lock().unwrap_or_else(|p| p.into_inner()));
         summarise(series, self.interval.as_secs_f64())
     }
 }
@@ -159,7 +157,8 @@ pub struct DriftSummary {
     pub window_s: f64,
     /// The first window.
     pub first_window: WindowStats,
-    /// The last complete window (the partial one if the run was shorter than two windows).
+    /// The last window that is (nearly: ≥ 90 % of the first window's ticks) complete; the
+    /// partial one if the run was shorter than two windows.
     pub last_window: WindowStats,
     /// `last_window.wakeup_p99_us − first_window.wakeup_p99_us`.
     pub wakeup_p99_change_us: f64,
@@ -251,7 +250,9 @@ impl DriftProbe {
     /// (task name, summary).
     pub fn summary(&self) -> (String, DriftSummary) {
         let first = window_stats(&self.first, 0);
-        let last = if self.last.is_empty() {
+        // The window still open at the end counts if it is as full as a whole window.
+        let current_full = self.current.len() * 10 >= self.first.len() * 9;
+        let last = if self.last.is_empty() || current_full {
             window_stats(&self.current, self.current_from)
         } else {
             window_stats(&self.last, self.last_from)
@@ -287,8 +288,28 @@ mod tests {
         }
         let s = p.summary().1;
         assert!(s.wakeup_p99_change_us > 30.0, "{s:?}");
-        assert_eq!(s.last_window.ticks, 500, "the last complete window: 8–9 s");
-        assert!((s.last_window.from_s - 8.0).abs() < 1e-9);
+        assert_eq!(
+            s.last_window.ticks, 500,
+            "the last window, 9–10 s, is complete"
+        );
+        assert!((s.last_window.from_s - 9.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_partial_last_window_is_not_compared() {
+        let mut p = DriftProbe::new("t", 1_000_000_000);
+        for k in 0..2100u64 {
+            let release_ns = k * 2_000_000;
+            p.observe(&TickRecord {
+                tick: k,
+                release_ns,
+                start_ns: release_ns + if k >= 2000 { 1_000_000 } else { 5_000 },
+                ..Default::default()
+            });
+        }
+        let s = p.summary().1;
+        assert!((s.last_window.from_s - 3.0).abs() < 1e-9, "{s:?}");
+        assert!(s.wakeup_p99_change_us.abs() < 1.0, "{s:?}");
     }
 
     #[test]

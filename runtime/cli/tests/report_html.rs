@@ -127,12 +127,22 @@ fn report_html_draws_every_histogram_in_chromium() {
     );
     assert!(dir.path().join("latency.hlog").is_file());
     // Soak figures: RSS sampled during the run, the PD schedule on its grid.
-    assert!(json["memory"]["samples"].as_u64().unwrap() >= 3, "{}", json["memory"]);
+    assert!(
+        json["memory"]["samples"].as_u64().unwrap() >= 3,
+        "{}",
+        json["memory"]
+    );
     assert!(json["memory"]["max_kb"].as_u64().unwrap() > 0);
     let drift = &json["drift"]["pd"];
     assert_eq!(drift["release_offset_max_ns"], 0, "{drift}");
-    assert!(drift["first_window"]["ticks"].as_u64().unwrap() >= 400, "{drift}");
-    assert!(drift["last_window"]["ticks"].as_u64().unwrap() >= 400, "{drift}");
+    assert!(
+        drift["first_window"]["ticks"].as_u64().unwrap() >= 400,
+        "{drift}"
+    );
+    assert!(
+        drift["last_window"]["ticks"].as_u64().unwrap() >= 400,
+        "{drift}"
+    );
 
     // report.html: every histogram drawn with bars, every series with a line.
     let dom = dump_dom(&dir.path().join("report.html"));
