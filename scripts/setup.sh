@@ -11,6 +11,8 @@ packages=(
   rt-tests                                   # cyclictest: the machine's jitter floor
   ffmpeg                                     # --record-video and its tests
   cyclonedds-dev cyclonedds-tools            # CycloneDDS 0.10.2 (the Go2 SDK's DDS) + idlc
+  chromium                                   # renders report.html in the report test
+  stress-ng                                  # loads both cores for the jitter soak (scripts/bench.sh)
 )
 
 missing=()

@@ -121,7 +121,7 @@ pub enum Go2Error {
 }
 
 /// Run statistics, filled when the HAL is dropped.
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct Go2Stats {
     /// True when LowCmd went to `rt/lowcmd`.
     pub live: bool,

@@ -23,11 +23,13 @@
 
 pub mod config;
 pub mod go2_sim;
+pub mod html;
 pub mod instance_lock;
 pub mod monitor;
 pub mod record_inputs;
 pub mod recorder;
 pub mod report;
 pub mod run;
+pub mod soak;
 pub mod supervisor;
 pub mod task;

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use doggy_rt::config::{RuntimeConfig, DEFAULT_CONFIG};
-use doggy_rt::report::Report;
+use doggy_rt::report::{Report, Saved};
 use doggy_rt::run::{self, Backend, StartOptions};
 use doggy_sched::StopFlag;
 
@@ -80,6 +80,14 @@ enum Command {
     /// Go2 emulator: the robot's side of unitree_sdk2's DDS topics (rt/lowstate out,
     /// rt/lowcmd in), backed by the MuJoCo backend.
     Go2Sim(doggy_rt::go2_sim::Go2SimArgs),
+    /// Print a saved report (`--report DIR` of `start`) and re-render its report.html from the
+    /// saved files; with two directories, compare the runs side by side.
+    Report {
+        /// Report directory.
+        dir: PathBuf,
+        /// A second report directory to compare against the first.
+        other: Option<PathBuf>,
+    },
 }
 
 #[derive(clap::Args)]
@@ -201,11 +209,39 @@ fn start(args: StartArgs) -> Result<()> {
     } else {
         run::start(&opts, &stop)?
     };
-    let report = Report::new(&opts, &outcome);
-    print!("{}", report.table());
+    let saved = Saved::from_run(&opts, &outcome);
+    print!("{}", saved.report.table());
     if let Some(dir) = &opts.report_dir {
-        let path = report.write(dir)?;
-        println!("report: {}", path.display());
+        let path = saved.write(dir)?;
+        println!(
+            "report: {} (and {} beside it)",
+            path.display(),
+            doggy_rt::report::REPORT_HTML
+        );
+    }
+    Ok(())
+}
+
+fn report(dir: PathBuf, other: Option<PathBuf>) -> Result<()> {
+    let a = Saved::load(&dir)?;
+    match other {
+        None => {
+            print!("{}", a.report.table());
+            let html = a.write_html(&dir)?;
+            println!("re-rendered {}", html.display());
+        }
+        Some(other) => {
+            let b = Saved::load(&other)?;
+            print!(
+                "{}",
+                Report::compare(
+                    &a.report,
+                    &b.report,
+                    &dir.display().to_string(),
+                    &other.display().to_string()
+                )
+            );
+        }
     }
     Ok(())
 }
@@ -250,6 +286,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Start(args) => start(args),
+        Command::Report { dir, other } => report(dir, other),
         Command::DefaultConfig => {
             print!("{DEFAULT_CONFIG}");
             Ok(())

@@ -12,7 +12,7 @@ use serde::Serialize;
 use crate::config::RobotWatch;
 
 /// What the robot did during the run (simulation: from ground truth).
-#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+#[derive(Debug, Clone, Default, Serialize, serde::Deserialize, PartialEq)]
 pub struct RobotSummary {
     /// Ground-truth samples seen.
     pub samples: u64,
@@ -31,7 +31,7 @@ pub struct RobotSummary {
 }
 
 /// One latched safety trip, as the PD loop published it.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
 pub struct SafetyTrip {
     /// Rule that tripped (`SafetyCause::as_str`).
     pub cause: String,
@@ -50,7 +50,7 @@ pub struct SafetyTrip {
 }
 
 /// The PD loop's safety supervisor during the run (`report.json` `safety`).
-#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+#[derive(Debug, Clone, Default, Serialize, serde::Deserialize, PartialEq)]
 pub struct SafetySummary {
     /// Every latched trip, in order.
     pub trips: Vec<SafetyTrip>,

@@ -81,6 +81,13 @@ pub struct RunOutcome {
     pub restarts: std::collections::BTreeMap<String, u64>,
     /// Go2 backend statistics (LowCmd rate, round trip, CRC drops, phases).
     pub go2: Option<doggy_go2::Go2Stats>,
+    /// Send → receive latency of every sample per service and receiving task, and the PD
+    /// loop's end-to-end probes (`<instance>/e2e/…`), from the bus.
+    pub latencies: Vec<doggy_bus::latency::Latency>,
+    /// Resident memory sampled during the run (soak figures).
+    pub memory: crate::soak::MemorySummary,
+    /// Release-schedule drift per task (soak figures).
+    pub drift: Vec<(String, crate::soak::DriftSummary)>,
 }
 
 pub(crate) type TraceSink = Arc<Mutex<Vec<(String, Trace)>>>;
@@ -92,11 +99,24 @@ struct Wired<T: Task + Traced> {
     telemetry: Publisher<TaskTiming>,
     timing: TaskTiming,
     sink: TraceSink,
+    drift: crate::soak::DriftProbe,
+    drift_sink: DriftSink,
+    /// Virtual time of the last lockstep tick (for what `finish` receives).
+    virtual_now: Option<u64>,
     _bus: Bus,
 }
 
+pub(crate) type DriftSink = Arc<Mutex<Vec<(String, crate::soak::DriftSummary)>>>;
+
 impl<T: Task + Traced> Wired<T> {
-    fn new(name: &str, instance: &str, inner: T, sink: TraceSink) -> Result<Self, TaskError> {
+    fn new(
+        name: &str,
+        instance: &str,
+        inner: T,
+        sink: TraceSink,
+        drift_sink: DriftSink,
+        drift_window_ns: u64,
+    ) -> Result<Self, TaskError> {
         let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
         let telemetry = bus.publisher().map_err(|e| TaskError::new(e.to_string()))?;
         let mut timing = TaskTiming::default();
@@ -107,6 +127,9 @@ impl<T: Task + Traced> Wired<T> {
             telemetry,
             timing,
             sink,
+            drift: crate::soak::DriftProbe::new(name, drift_window_ns),
+            drift_sink,
+            virtual_now: None,
             _bus: bus,
         })
     }
@@ -114,7 +137,17 @@ impl<T: Task + Traced> Wired<T> {
 
 impl<T: Task + Traced> Task for Wired<T> {
     fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
-        self.inner.tick(ctx)
+        // Under lockstep the bus stamps and measures in virtual time.
+        let lockstep = ctx.mode == Mode::Lockstep;
+        if lockstep {
+            self.virtual_now = Some(ctx.now_ns);
+            doggy_bus::latency::set_virtual_now(self.virtual_now);
+        }
+        let result = self.inner.tick(ctx);
+        if lockstep {
+            doggy_bus::latency::set_virtual_now(None);
+        }
+        result
     }
 
     fn observe(&mut self, r: &TickRecord) {
@@ -127,16 +160,24 @@ impl<T: Task + Traced> Task for Wired<T> {
         t.exec_ns = r.exec_ns;
         t.deadline_misses = r.deadline_misses;
         t.skipped_releases = r.skipped_releases;
+        self.drift.observe(r);
         // Telemetry is best effort: a full buffer never stops a control task.
         let _ = self.telemetry.publish(&self.timing);
     }
 
     fn finish(&mut self) -> Result<(), TaskError> {
-        self.inner.finish()?;
+        doggy_bus::latency::set_virtual_now(self.virtual_now);
+        let result = self.inner.finish();
+        doggy_bus::latency::set_virtual_now(None);
+        result?;
         self.sink
             .lock()
             .unwrap_or_else(|p| p.into_inner())
             .extend(self.inner.traces());
+        self.drift_sink
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .push(self.drift.summary());
         Ok(())
     }
 }
@@ -144,13 +185,18 @@ impl<T: Task + Traced> Task for Wired<T> {
 pub(crate) fn wired<T: Task + Traced + 'static>(
     name: &'static str,
     instance: String,
-    sink: &TraceSink,
+    sinks: &(TraceSink, DriftSink, u64),
     build: impl FnOnce(&str) -> Result<T, TaskError> + Send + 'static,
 ) -> (String, TaskFactory) {
-    let sink = sink.clone();
+    let (sink, drift_sink, window_ns) = sinks.clone();
     let factory: TaskFactory = Box::new(move || {
-        let inner = build(&instance)?;
-        Ok(Box::new(Wired::new(name, &instance, inner, sink)?) as Box<dyn Task>)
+        // The bus files this task's receive latencies under its name.
+        doggy_bus::latency::set_owner(name);
+        let inner = build(&instance);
+        doggy_bus::latency::set_owner("");
+        Ok(Box::new(Wired::new(
+            name, &instance, inner?, sink, drift_sink, window_ns,
+        )?) as Box<dyn Task>)
     });
     (name.to_string(), factory)
 }
@@ -277,7 +323,11 @@ fn start_impl(
         schedule = schedule.without("camera")?;
     }
 
-    let sink: TraceSink = Arc::default();
+    // Drift windows: a minute, or a quarter of a shorter run.
+    let window_ns = opts
+        .duration_s
+        .map_or(60e9, |d| (d * 0.25e9).clamp(1e9, 60e9)) as u64;
+    let sink: (TraceSink, DriftSink, u64) = (Arc::default(), Arc::default(), window_ns);
     let monitor_report: Arc<Mutex<MonitorReport>> = Arc::default();
     let instance = opts.instance.clone();
     let mut factories: Vec<(String, TaskFactory)> = Vec::new();
@@ -362,13 +412,17 @@ fn start_impl(
     let limit = opts
         .duration_s
         .map_or(RunLimit::until_stopped(), RunLimit::duration_s);
+    let rss = crate::soak::RssSampler::start(std::time::Duration::from_secs(1));
     let stats = if opts.lockstep {
         doggy_sched::lockstep::run_until(&schedule, factories, limit, stop)?
     } else {
         doggy_sched::realtime::run(&schedule, factories, limit, exec_stop)?
     };
+    let memory = rss.finish();
     let mut stats = stats;
-    let mut traces = std::mem::take(&mut *sink.lock().unwrap_or_else(|p| p.into_inner()));
+    let mut traces = std::mem::take(&mut *sink.0.lock().unwrap_or_else(|p| p.into_inner()));
+    let mut drift = std::mem::take(&mut *sink.1.lock().unwrap_or_else(|p| p.into_inner()));
+    drift.sort_by(|a, b| a.0.cmp(&b.0));
     let mut restarts = std::collections::BTreeMap::new();
     if let Some(sup) = supervisor {
         let iso = sup.finish();
@@ -378,6 +432,9 @@ fn start_impl(
         // An operator stop reached the executor through the supervisor.
         stats.stopped_early |= stop.is_raised();
     }
+    // Every in-process task (and so every subscriber) has been dropped: their latencies are
+    // collected. (Isolated tasks' subscribers measure in their own processes.)
+    let latencies = doggy_bus::latency::take(&opts.instance);
     let trace_hash = doggy_bus::combine_traces(&traces);
     let MonitorReport {
         robot,
@@ -397,6 +454,9 @@ fn start_impl(
         schedule: full_schedule,
         restarts,
         go2: go2_sink.and_then(|s| s.lock().unwrap_or_else(|p| p.into_inner()).take()),
+        latencies,
+        memory,
+        drift,
     })
 }
 

@@ -93,21 +93,26 @@ pub fn run_task(opts: &TaskOptions) -> Result<()> {
     let stop = StopFlag::new();
     let flag = stop.clone();
     ctrlc::set_handler(move || flag.raise()).context("cannot install the SIGTERM handler")?;
-    let sink: TraceSink = Arc::new(Mutex::new(Vec::new()));
+    // Drift windows of a minute, as a soak run of the runtime uses (see `soak`).
+    let sinks: (TraceSink, crate::run::DriftSink, u64) = (
+        Arc::new(Mutex::new(Vec::new())),
+        Arc::default(),
+        60_000_000_000,
+    );
     let instance = opts.instance.clone();
     let factory: (String, TaskFactory) = match (opts.name.as_str(), spec) {
-        ("policy", Some(spec)) => wired("policy", instance, &sink, move |i| {
+        ("policy", Some(spec)) => wired("policy", instance, &sinks, move |i| {
             doggy_policy::PolicyTask::new(i, &spec)
         }),
         ("policy", None) => {
             let stand = cfg.stand.clone();
-            wired("policy", instance, &sink, move |i| {
+            wired("policy", instance, &sinks, move |i| {
                 doggy_stand::StandTask::new(i, &stand)
             })
         }
         _ => {
             let perception = cfg.perception.clone();
-            wired("perception", instance, &sink, move |i| {
+            wired("perception", instance, &sinks, move |i| {
                 doggy_perception::PerceptionTask::with_config(i, &perception)
             })
         }
@@ -120,7 +125,8 @@ pub fn run_task(opts: &TaskOptions) -> Result<()> {
         let out = ChildStats {
             sched_policy: task.map(|t| t.sched_policy.clone()).unwrap_or_default(),
             pinned: task.is_some_and(|t| t.pinned),
-            traces: sink
+            traces: sinks
+                .0
                 .lock()
                 .unwrap_or_else(|p| p.into_inner())
                 .iter()

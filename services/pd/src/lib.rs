@@ -46,6 +46,7 @@ use serde::Deserialize;
 
 /// The policy period assumed by [`PdTask::new`] (the paper's 50 Hz).
 pub const DEFAULT_POLICY_PERIOD_NS: u64 = 20_000_000;
+pub mod timing;
 
 /// PD service settings (`[pd]` in the runtime config).
 #[derive(Debug, Clone, Deserialize, PartialEq)]
@@ -53,11 +54,16 @@ pub const DEFAULT_POLICY_PERIOD_NS: u64 = 20_000_000;
 pub struct PdConfig {
     /// Damping gain applied while no joint targets have arrived yet, N·m·s/rad.
     pub idle_kd: f32,
+    /// Test-only disturbance (`[pd.test_stall]`), off by default: see [`timing::TestStall`].
+    pub test_stall: timing::TestStall,
 }
 
 impl Default for PdConfig {
     fn default() -> Self {
-        Self { idle_kd: 1.0 }
+        Self {
+            idle_kd: 1.0,
+            test_stall: timing::TestStall::default(),
+        }
     }
 }
 
@@ -124,6 +130,8 @@ pub struct PdTask {
     status: SafetyStatus,
     status_dirty: bool,
     detail: [u8; SAFETY_DETAIL_LEN],
+    e2e: timing::EndToEnd,
+    stall: timing::TestStall,
     // The bus node must outlive its ports.
     _bus: Bus,
 }
@@ -197,6 +205,8 @@ impl PdTask {
             },
             status_dirty: true,
             detail: [0; SAFETY_DETAIL_LEN],
+            e2e: timing::EndToEnd::new(instance),
+            stall: config.test_stall,
             hal,
             _bus: bus,
         })
@@ -342,7 +352,8 @@ impl Task for PdTask {
         self.state.seq += 1;
         self.state.tick = ctx.tick;
         self.state.stamp_ns = now;
-        if self.targets_in.latest_into(&mut self.targets).map_err(e)? {
+        let fresh = self.targets_in.latest_into(&mut self.targets).map_err(e)?;
+        if fresh {
             self.have_targets = true;
             self.targets_rx_ns = now;
         }
@@ -370,6 +381,12 @@ impl Task for PdTask {
         self.hal
             .apply(Actuation::Torque(&self.torque))
             .map_err(hal_err)?;
+        if fresh && decision.mode == doggy_contract::MODE_FOLLOWING {
+            // End to end ends here: these targets now drive the motors.
+            let sent = self.targets_in.last_sent_ns();
+            self.e2e
+                .record(&self.targets, sent, ctx.now_ns, ctx.clock_ns());
+        }
         self.state.damping = decision.mode;
         self.state_out.publish(&self.state).map_err(e)?;
         if let Some(out) = &mut self.truth_out {
@@ -380,6 +397,7 @@ impl Task for PdTask {
             }
         }
         self.publish_status(ctx, decision.mode)?;
+        self.stall.apply(ctx.tick);
         self.hal.advance(ctx.period_ns).map_err(hal_err)
     }
 

@@ -15,7 +15,7 @@
 //! ```
 
 use doggy_bus::{Bus, Publisher, Subscriber, Trace, Traced};
-use doggy_contract::{JointTargets, LowState, JOINT_NAMES, NUM_JOINTS};
+use doggy_contract::{JointTargets, LowState, Target, JOINT_NAMES, NUM_JOINTS};
 use doggy_sched::{Task, TaskError, TickContext};
 use serde::Deserialize;
 use std::collections::BTreeMap;
@@ -129,8 +129,10 @@ pub fn stand_targets(
 pub struct StandTask {
     config: StandConfig,
     state_in: Subscriber<LowState>,
+    target_in: Subscriber<Target>,
     targets_out: Publisher<JointTargets>,
     state: LowState,
+    target: Target,
     have_state: bool,
     start_pose: [f32; NUM_JOINTS],
     start_ns: u64,
@@ -152,8 +154,10 @@ impl StandTask {
         Ok(Self {
             config: config.clone(),
             state_in: bus.subscriber().map_err(err)?,
+            target_in: bus.subscriber().map_err(err)?,
             targets_out: bus.publisher().map_err(err)?,
             state: LowState::default(),
+            target: Target::default(),
             have_state: false,
             start_pose: [0.0; NUM_JOINTS],
             start_ns: 0,
@@ -171,6 +175,10 @@ impl Task for StandTask {
             self.start_pose = self.state.q;
             self.start_ns = ctx.now_ns;
         }
+        // The stand pose ignores the ball, but the newest target is still this tick's input:
+        // its stamps ride on the joint targets, so end-to-end latency (capture → torque) is
+        // measured with the stand policy in the slot too.
+        self.target_in.latest_into(&mut self.target).map_err(e)?;
         if !self.have_state {
             return Ok(()); // no robot yet: the PD loop damps until targets arrive
         }
@@ -180,6 +188,8 @@ impl Task for StandTask {
         self.targets.stamp_ns = ctx.now_ns;
         self.targets.state_seq = self.state.seq;
         self.targets.state_stamp_ns = self.state.stamp_ns;
+        self.targets.target_capture_ns = self.target.capture_ns;
+        self.targets.target_publish_ns = self.target.publish_ns;
         self.targets_out.publish(&self.targets).map_err(e)
     }
 }
