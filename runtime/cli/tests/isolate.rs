@@ -582,7 +582,9 @@ fn policy_killed_mid_run_is_restarted_and_rejoins_within_a_second() {
 
 /// Needs the PD watchdog of the safety supervisor (LowState.damping: 0 following, 1 damping,
 /// 2 holding the last targets): with the policy process gone for 1.5 s, the PD loop first
-/// holds, then damps, and follows the restarted policy again.
+/// holds, then damps; the restarted policy rejoins, and the damping stays latched until an
+/// operator `SafetyReset` (a robot that went limp must not be jerked back by a fresh policy:
+/// docs/safety.md).
 #[test]
 fn policy_killed_pd_holds_then_damps_until_it_rejoins() {
     let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
@@ -641,6 +643,16 @@ fn policy_killed_pd_holds_then_damps_until_it_rejoins() {
     assert!(
         gap[..first_hold].iter().all(|d| *d == 0),
         "nothing but following before the hold"
+    );
+    let after: Vec<u8> = seen
+        .damping
+        .iter()
+        .filter(|(t, _)| *t > rejoin)
+        .map(|(_, d)| *d)
+        .collect();
+    assert!(
+        !after.is_empty() && after.iter().all(|d| *d == 1),
+        "damping stays latched after the policy rejoins (no reset was sent)"
     );
     assert_pd_on_schedule(&r);
 }
