@@ -8,6 +8,13 @@ use doggy_pool_alloc::{is_global_allocator, pool_this_thread, thread_stats, Pool
 #[global_allocator]
 static ALLOCATOR: PoolAllocator = PoolAllocator;
 
+/// The pools' shared free lists are process-wide: tests that count carving would see each
+/// other's blocks. One test at a time.
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 /// A loop shaped like a tract run: a handful of tensors of a few sizes, allocated, written,
 /// read and freed every step.
 fn step(k: usize) -> f32 {
@@ -22,6 +29,7 @@ fn step(k: usize) -> f32 {
 
 #[test]
 fn a_warm_pooled_loop_makes_no_system_allocator_call() {
+    let _serial = serial();
     assert!(is_global_allocator());
     let _guard = pool_this_thread();
     for k in 0..10 {
@@ -64,6 +72,7 @@ fn an_unpooled_thread_uses_the_system_allocator() {
 
 #[test]
 fn blocks_are_aligned_distinct_and_keep_their_data() {
+    let _serial = serial();
     let _guard = pool_this_thread();
     let mut blocks = Vec::new();
     for (i, (size, align)) in [
@@ -104,6 +113,7 @@ fn blocks_are_aligned_distinct_and_keep_their_data() {
 
 #[test]
 fn zeroed_allocations_are_zero_even_when_recycled() {
+    let _serial = serial();
     let _guard = pool_this_thread();
     let v = vec![0xAAu8; 512];
     drop(v);
@@ -113,6 +123,7 @@ fn zeroed_allocations_are_zero_even_when_recycled() {
 
 #[test]
 fn blocks_freed_on_another_thread_come_back_to_the_pool() {
+    let _serial = serial();
     let (tx, rx) = std::sync::mpsc::channel::<Vec<f32>>();
     let freer = std::thread::spawn(move || {
         for v in rx {
@@ -122,14 +133,18 @@ fn blocks_freed_on_another_thread_come_back_to_the_pool() {
     });
     let _guard = pool_this_thread();
     let class_probe = || vec![7.0f32; 2000];
-    for _ in 0..100 {
-        tx.send(class_probe()).unwrap();
+    // All 100 exist at once before any is freed (else the pool would recycle while sending).
+    let mut out: Vec<Vec<f32>> = Vec::with_capacity(100);
+    out.extend((0..100).map(|_| class_probe()));
+    for v in out.drain(..) {
+        tx.send(v).unwrap();
     }
     drop(tx);
     freer.join().unwrap();
+    let mut again: Vec<Vec<f32>> = Vec::with_capacity(100);
     let before = thread_stats();
     // The 100 returned blocks are on the shared list: taking them carves nothing new.
-    let again: Vec<Vec<f32>> = (0..100).map(|_| class_probe()).collect();
+    again.extend((0..100).map(|_| class_probe()));
     let after = thread_stats();
     assert_eq!(after.carved, before.carved, "recycled, not carved");
     assert_eq!(again.len(), 100);
@@ -137,6 +152,7 @@ fn blocks_freed_on_another_thread_come_back_to_the_pool() {
 
 #[test]
 fn larger_than_the_largest_class_falls_back_and_is_counted() {
+    let _serial = serial();
     let _guard = pool_this_thread();
     let before = thread_stats();
     let v = vec![1u8; 20 << 20];
@@ -149,6 +165,7 @@ fn larger_than_the_largest_class_falls_back_and_is_counted() {
 
 #[test]
 fn growing_a_vector_across_classes_keeps_its_contents() {
+    let _serial = serial();
     let _guard = pool_this_thread();
     let mut v: Vec<u32> = Vec::new();
     for i in 0..100_000u32 {
