@@ -21,6 +21,8 @@ fn hop_and_end_to_end_recording_allocate_nothing() {
     let mut targets_out = bus.publisher::<JointTargets>().unwrap();
     let period = 2_000_000u64;
     let mut targets = JointTargets::default();
+    // Targets the safety supervisor follows (inside every joint's range): the stand pose.
+    targets.q = config.stand.default_pose();
     targets.kp = [35.0; 12];
     targets.kd = [0.6; 12];
     let mut tick = |k: u64| {
