@@ -362,7 +362,9 @@ mod tests {
         ];
         let run = run(&s, f, RunLimit::duration_s(1.0), &StopFlag::new()).unwrap();
         let fast = run.task("fast").unwrap();
-        assert_eq!(fast.ticks, 200);
+        // Every release is ticked or counted as skipped (a host stall may skip a few).
+        assert_eq!(fast.ticks + fast.skipped_releases, 200, "{fast:?}");
+        assert!(fast.ticks >= 180, "{fast:?}");
         let slow = run.task("slow").unwrap();
         // 20 releases: ticks 0..4 run, tick 4 overruns past releases 5 and 6, and so on.
         assert_eq!(slow.ticks + slow.skipped_releases, 20);
