@@ -110,3 +110,148 @@ pub fn camera_header(data: &[u8]) {
         let _ = doggy_safety::wire::check_camera_header(&h);
     }
 }
+
+/// The Go2 SDK's DDS images (`rt/lowcmd`, `rt/lowstate`) from raw bytes, then what the Go2
+/// backend does with a state: remote keys into the deploy state machine, its fault checks, the
+/// command it produces, written into a `LowCmd` in both actuation modes.
+///
+/// Layout: byte 0 picks the message (bit 0: 0 LowCmd, 1 LowState) and the time between states
+/// (bits 1–7, × 20 ms); bytes 1–3 say which byte of each sealed image to corrupt and how; the
+/// rest is one or more images (the last one zero-padded). Returns the deploy phase after each
+/// state (empty for commands), so a test can tell how deep a seed reaches.
+pub fn go2_wire(data: &[u8]) -> Vec<&'static str> {
+    use doggy_go2::wire::{LowCmd, LowState as SdkState};
+    let [how, at_lo, at_hi, mask, rest @ ..] = data else {
+        return Vec::new();
+    };
+    let corrupt = (usize::from(u16::from_le_bytes([*at_lo, *at_hi])), *mask);
+    if how & 1 == 0 {
+        for chunk in rest.chunks(std::mem::size_of::<LowCmd>()).take(4) {
+            sdk_image(chunk, corrupt, LowCmd::decode, LowCmd::seal);
+        }
+        return Vec::new();
+    }
+    let states: Vec<SdkState> = rest
+        .chunks(std::mem::size_of::<SdkState>())
+        .take(8)
+        .map(|chunk| sdk_image(chunk, corrupt, SdkState::decode, SdkState::seal))
+        .collect();
+    go2_deploy(&states, u64::from(how >> 1) * 20_000_000)
+}
+
+/// Decoding `chunk` refuses it or round-trips exactly; the chunk sealed (zero-padded to the
+/// image size) decodes; the sealed image with one byte changed is refused unless that byte is
+/// padding (which the SDK's CRC counts as zero). Returns the sealed image.
+fn sdk_image<T: bytemuck::Pod, E>(
+    chunk: &[u8],
+    (at, mask): (usize, u8),
+    decode: fn(&[u8]) -> Result<T, E>,
+    seal: fn(&mut T),
+) -> T {
+    if let Ok(m) = decode(chunk) {
+        assert_eq!(bytemuck::bytes_of(&m), chunk, "decoding is not exact");
+    }
+    let mut sealed = T::zeroed();
+    bytemuck::bytes_of_mut(&mut sealed)[..chunk.len()].copy_from_slice(chunk);
+    seal(&mut sealed);
+    let Ok(back) = decode(bytemuck::bytes_of(&sealed)) else {
+        panic!("a sealed image does not decode");
+    };
+    assert_eq!(bytemuck::bytes_of(&back), bytemuck::bytes_of(&sealed));
+    let mut bytes = bytemuck::bytes_of(&sealed).to_vec();
+    let at = at % bytes.len();
+    bytes[at] ^= mask.max(1);
+    if let Ok(mut m) = decode(&bytes) {
+        seal(&mut m);
+        assert_eq!(
+            bytemuck::bytes_of(&m),
+            bytemuck::bytes_of(&sealed),
+            "byte {at} changed a field and passed the CRC"
+        );
+    }
+    sealed
+}
+
+/// A sequence of valid (sealed) states through the Go2 deploy layer, as `Go2Hal` drives it:
+/// whatever the states say, every motor command is finite, torques stay within the limits, and
+/// damping / zero torque send no position gain.
+fn go2_deploy(states: &[doggy_go2::wire::LowState], dt_ns: u64) -> Vec<&'static str> {
+    use doggy_go2::deploy::{Deploy, DeployConfig, JointCmd, Phase};
+    use doggy_go2::hal::{fill_motor_cmds, MeasuredJoints};
+    use doggy_go2::remote::Remote;
+    use doggy_go2::wire::{LowCmd, POS_STOP_F, VEL_STOP_F};
+    let to_sdk = doggy_go2::joints::contract_to_sdk();
+    let caps = doggy_go2::hal::capabilities(doggy_go2::ActuationMode::Torque);
+    let torque_limit = caps.torque_limit;
+    let cfg = DeployConfig::default();
+    let mut deploy = Deploy::new(cfg.clone()).with_joint_range(caps.joint_range);
+    let mut phases = Vec::new();
+    for s in states {
+        let motor = |j: usize| &s.motor_state[to_sdk[j]];
+        let q: [f32; NUM_JOINTS] = std::array::from_fn(|j| motor(j).q);
+        let dq: [f32; NUM_JOINTS] = std::array::from_fn(|j| motor(j).dq);
+        let tau_est: [f32; NUM_JOINTS] = std::array::from_fn(|j| motor(j).tau_est);
+        let remote = Remote::from_bytes(&s.wireless_remote);
+        let v = remote.velocity(0.1, [1.0, 0.5, 2.0]);
+        assert!(
+            v.iter().zip([1.0, 0.5, 2.0]).all(|(v, m)| v.abs() <= m),
+            "{v:?}"
+        );
+        deploy.on_keys(remote.keys, &q);
+        if deploy.phase() == Phase::StandUp {
+            // The ramp's first set-point is the measured pose clamped into the joint range.
+            let start = deploy.command(&q, None).q;
+            for (j, (s, (lo, hi))) in start.iter().zip(caps.joint_range).enumerate() {
+                assert!(
+                    s.is_finite()
+                        && *s >= lo.min(cfg.stand_pose[j])
+                        && *s <= hi.max(cfg.stand_pose[j]),
+                    "ramp joint {j}: {s}"
+                );
+            }
+        }
+        deploy.check_state(&q, &dq, &tau_est);
+        // The runtime's command: any bit pattern (the raw fields of the same motors).
+        let policy = JointCmd {
+            q: std::array::from_fn(|j| motor(j).q_raw),
+            dq: std::array::from_fn(|j| motor(j).dq_raw),
+            kp: std::array::from_fn(|j| motor(j).ddq),
+            kd: std::array::from_fn(|j| motor(j).ddq_raw),
+            tau: std::array::from_fn(|j| f32::from_bits(motor(j).reserve[0])),
+        };
+        deploy.check_command(&policy);
+        let jc = deploy.command(&q, Some(&policy));
+        let phase = deploy.phase();
+        for torque_mode in [false, true] {
+            let mut cmd = LowCmd::new();
+            let now = MeasuredJoints {
+                q: &q,
+                dq: &dq,
+                torque_limit: &torque_limit,
+            };
+            fill_motor_cmds(&mut cmd, &jc, torque_mode, &now, &to_sdk);
+            for (j, &k) in to_sdk.iter().enumerate() {
+                let m = &cmd.motor_cmd[k];
+                let what = format!("{phase:?}, torque mode {torque_mode}, joint {j}: {m:?}");
+                assert!(
+                    [m.q, m.dq, m.kp, m.kd, m.tau].iter().all(|v| v.is_finite()),
+                    "{what}"
+                );
+                assert!(m.tau.abs() <= torque_limit[j], "{what}");
+                assert!(m.kp >= 0.0 && m.kd >= 0.0, "{what}");
+                if matches!(phase, Phase::Damping | Phase::ZeroTorque) && !torque_mode {
+                    assert_eq!((m.kp, m.q), (0.0, POS_STOP_F), "{what}");
+                }
+                if phase == Phase::Damping && !torque_mode {
+                    assert_eq!((m.kd, m.dq), (cfg.damping_kd, 0.0), "{what}");
+                }
+                if m.kd == 0.0 && !torque_mode {
+                    assert_eq!(m.dq, VEL_STOP_F, "{what}");
+                }
+            }
+        }
+        deploy.advance_ns(dt_ns);
+        phases.push(deploy.phase().as_str());
+    }
+    phases
+}

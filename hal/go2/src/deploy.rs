@@ -83,6 +83,8 @@ pub enum Fault {
     JointTorque(usize, f32),
     /// The state or the policy's command was not finite.
     NonFinite,
+    /// The policy's command had a negative gain (joint index, the gain).
+    NegativeGain(usize, f32),
 }
 
 impl std::fmt::Display for Fault {
@@ -92,6 +94,7 @@ impl std::fmt::Display for Fault {
             Fault::JointVelocity(j, v) => write!(f, "{} at {v:.1} rad/s", JOINT_NAMES[j]),
             Fault::JointTorque(j, t) => write!(f, "{} at {t:.1} N·m", JOINT_NAMES[j]),
             Fault::NonFinite => write!(f, "non-finite state or command"),
+            Fault::NegativeGain(j, g) => write!(f, "{} commanded with gain {g}", JOINT_NAMES[j]),
         }
     }
 }
@@ -168,6 +171,7 @@ pub struct Deploy {
     ramp_from: [f32; NUM_JOINTS],
     prev_keys: u16,
     fault: Option<Fault>,
+    joint_range: [(f32, f32); NUM_JOINTS],
 }
 
 impl Deploy {
@@ -180,7 +184,15 @@ impl Deploy {
             ramp_from: [0.0; NUM_JOINTS],
             prev_keys: 0,
             fault: None,
+            joint_range: [(f32::MIN, f32::MAX); NUM_JOINTS],
         }
+    }
+
+    /// Keep the stand-up ramp inside the joints' range: it starts from the measured pose
+    /// clamped into `range`, so one wild reading cannot make the first set-point one.
+    pub fn with_joint_range(mut self, range: [(f32, f32); NUM_JOINTS]) -> Deploy {
+        self.joint_range = range;
+        self
     }
 
     /// Current phase.
@@ -208,14 +220,18 @@ impl Deploy {
         self.in_phase_ns = 0;
     }
 
-    /// Apply an operator request; `q` is the measured pose (the ramp starts there).
-    /// Requests that make no sense in the current phase are ignored.
+    /// Apply an operator request; `q` is the measured pose (the ramp starts there, clamped
+    /// into the joint range). Requests that make no sense in the current phase are ignored, and
+    /// so is standing up from a pose that is not finite (the robot stays limp).
     pub fn request(&mut self, r: Request, q: &[f32; NUM_JOINTS]) {
         match (self.phase, r) {
             (Phase::Damping, _) => {}
             (_, Request::Damp) => self.enter(Phase::Damping),
-            (Phase::ZeroTorque, Request::Stand) => {
-                self.ramp_from = *q;
+            (Phase::ZeroTorque, Request::Stand) if q.iter().all(|v| v.is_finite()) => {
+                for (j, from) in self.ramp_from.iter_mut().enumerate() {
+                    let (lo, hi) = self.joint_range[j];
+                    *from = q[j].clamp(lo, hi);
+                }
                 self.enter(Phase::StandUp);
             }
             (Phase::Hold, Request::Policy) => self.enter(Phase::Policy),
@@ -269,6 +285,26 @@ impl Deploy {
             (0..NUM_JOINTS)
                 .find(|&j| tau_est[j].abs() > self.cfg.max_joint_torque)
                 .map(|j| Fault::JointTorque(j, tau_est[j]))
+        };
+        if let Some(f) = fault {
+            self.on_fault(f);
+        }
+        fault
+    }
+
+    /// Check the runtime's command while the policy drives the motors: one that is not
+    /// finite or has a negative gain is a fault (damping). Returns the fault raised, if any.
+    pub fn check_command(&mut self, policy: &JointCmd) -> Option<Fault> {
+        if self.phase != Phase::Policy {
+            return None;
+        }
+        let fault = if !policy.is_finite() {
+            Some(Fault::NonFinite)
+        } else {
+            (0..NUM_JOINTS).find_map(|j| {
+                let g = policy.kp[j].min(policy.kd[j]);
+                (g < 0.0).then_some(Fault::NegativeGain(j, g))
+            })
         };
         if let Some(f) = fault {
             self.on_fault(f);
@@ -410,6 +446,46 @@ mod tests {
         assert_eq!(d.phase(), Phase::Hold);
         d.on_keys(Key::B.bit() | Key::Select.bit(), &LYING);
         assert_eq!(d.phase(), Phase::Damping);
+    }
+
+    #[test]
+    fn stand_up_starts_inside_the_joint_range_and_never_from_a_nan_pose() {
+        let range = [(-1.0, 1.0); NUM_JOINTS];
+        let mut d = Deploy::new(DeployConfig::default()).with_joint_range(range);
+        let mut nan = LYING;
+        nan[4] = f32::NAN;
+        d.request(Request::Stand, &nan);
+        assert_eq!(
+            d.phase(),
+            Phase::ZeroTorque,
+            "a NaN reading does not start the ramp"
+        );
+        let mut wild = [0.5; NUM_JOINTS];
+        wild[2] = 1e30;
+        wild[7] = -7.0;
+        d.request(Request::Stand, &wild);
+        assert_eq!(d.phase(), Phase::StandUp);
+        let first = d.command(&wild, None).q;
+        assert_eq!((first[0], first[2], first[7]), (0.5, 1.0, -1.0));
+    }
+
+    #[test]
+    fn a_policy_command_with_a_negative_gain_or_nan_is_a_fault() {
+        let mut d = Deploy::new(DeployConfig::default());
+        d.request(Request::Stand, &LYING);
+        d.advance_ns(3_000_000_000);
+        d.request(Request::Policy, &LYING);
+        let mut cmd = JointCmd {
+            kp: [20.0; NUM_JOINTS],
+            kd: [0.5; NUM_JOINTS],
+            ..JointCmd::default()
+        };
+        assert_eq!(d.check_command(&cmd), None);
+        assert_eq!(d.phase(), Phase::Policy);
+        cmd.kd[5] = -0.5;
+        assert_eq!(d.check_command(&cmd), Some(Fault::NegativeGain(5, -0.5)));
+        assert_eq!(d.phase(), Phase::Damping);
+        assert_eq!(d.command(&LYING, Some(&cmd)).kp, [0.0; NUM_JOINTS]);
     }
 
     #[test]

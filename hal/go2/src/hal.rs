@@ -233,7 +233,9 @@ pub struct Go2Hal {
 const HINT: &str = "is the robot (or `doggy-rt go2-sim`) running on this domain? Check the cable, that the interface has an address in the robot's subnet (Go2: 192.168.123.161; use e.g. 192.168.123.99/24), the domain id (robot: 0), that no firewall drops UDP 7400-7700, and that the robot's sport mode is released";
 
 /// Go2 joint limits from the facts (hip, thigh, calf).
-fn capabilities(mode: ActuationMode) -> Capabilities {
+/// What the Go2 backend tells the runtime: the robot's joint ranges, torque and velocity
+/// limits (from the facts), and whether it takes PD set-points (`mode`).
+pub fn capabilities(mode: ActuationMode) -> Capabilities {
     let mut torque = [0.0; NUM_JOINTS];
     let mut range = [(0.0, 0.0); NUM_JOINTS];
     let mut vel = [0.0; NUM_JOINTS];
@@ -285,14 +287,15 @@ impl Go2Hal {
         let cmd_out = participant.writer::<LowCmd>(topic)?;
         let state_in = participant.reader::<LowState>(TOPIC_LOWSTATE, 8)?;
         let remote_in = participant.reader::<WirelessController>(TOPIC_WIRELESS, 4)?;
+        let caps = capabilities(cfg.actuation);
         let mut hal = Go2Hal {
-            caps: capabilities(cfg.actuation),
             live,
             _participant: participant,
             cmd_out,
             state_in,
             remote_in,
-            deploy: Deploy::new(cfg.deploy.clone()),
+            deploy: Deploy::new(cfg.deploy.clone()).with_joint_range(caps.joint_range),
+            caps,
             cmd: LowCmd::new(),
             rx: LowState::new(),
             latest: LowState::new(),
@@ -486,7 +489,8 @@ pub struct MeasuredJoints<'a> {
 /// SDK index of contract joint `j`); motors 12–19 and every field not set stay stopped.
 /// `torque_mode`: evaluate `tau + kp (q* − q) + kd (dq* − dq)` here and send it as pure
 /// torque (clamped, non-finite → 0); otherwise send the set-points, with PosStopF / VelStopF
-/// where the gain is zero.
+/// where the gain is zero, a gain that is negative or not finite (or whose set-point is not
+/// finite) sent as zero, and the feed-forward torque clamped like the torque mode's.
 pub fn fill_motor_cmds(
     cmd: &mut LowCmd,
     jc: &JointCmd,
@@ -509,15 +513,23 @@ pub fn fill_motor_cmds(
                 0.0
             };
         } else {
-            m.q = if jc.kp[j] == 0.0 { POS_STOP_F } else { jc.q[j] };
-            m.dq = if jc.kd[j] == 0.0 {
-                VEL_STOP_F
-            } else {
-                jc.dq[j]
+            let gain = |g: f32, target: f32| {
+                if g.is_finite() && g > 0.0 && target.is_finite() {
+                    g
+                } else {
+                    0.0
+                }
             };
-            m.kp = jc.kp[j];
-            m.kd = jc.kd[j];
-            m.tau = jc.tau[j];
+            m.kp = gain(jc.kp[j], jc.q[j]);
+            m.kd = gain(jc.kd[j], jc.dq[j]);
+            m.q = if m.kp == 0.0 { POS_STOP_F } else { jc.q[j] };
+            m.dq = if m.kd == 0.0 { VEL_STOP_F } else { jc.dq[j] };
+            let lim = now.torque_limit[j];
+            m.tau = if jc.tau[j].is_finite() {
+                jc.tau[j].clamp(-lim, lim)
+            } else {
+                0.0
+            };
         }
     }
 }
@@ -606,9 +618,7 @@ impl RobotHal for Go2Hal {
                 }
             }
         };
-        if !policy.is_finite() && self.deploy.phase() == Phase::Policy {
-            self.deploy.on_fault(Fault::NonFinite);
-        }
+        self.deploy.check_command(&policy);
         self.policy = Some(policy);
         let jc = self.deploy.command(&self.q, self.policy.as_ref());
         // Damping and zero torque always go to the drivers as gains (so the last command
@@ -738,6 +748,45 @@ mod tests {
         assert_eq!(
             cmd.motor_cmd[to_sdk[4]].tau, 0.0,
             "NaN never reaches a motor"
+        );
+    }
+
+    #[test]
+    fn setpoint_mode_sends_no_bad_gain_no_nan_and_no_feed_forward_beyond_the_limit() {
+        let to_sdk = contract_to_sdk();
+        let mut jc = JointCmd {
+            q: [1.0; NUM_JOINTS],
+            kp: [10.0; NUM_JOINTS],
+            kd: [1.0; NUM_JOINTS],
+            ..JointCmd::default()
+        };
+        jc.kp[0] = -5.0;
+        jc.q[1] = f32::NAN;
+        jc.kd[2] = f32::INFINITY;
+        jc.tau[3] = 1e30;
+        jc.tau[4] = f32::NAN;
+        let (q, dq, lim) = ([0.5; NUM_JOINTS], [0.0; NUM_JOINTS], [20.0; NUM_JOINTS]);
+        let now = MeasuredJoints {
+            q: &q,
+            dq: &dq,
+            torque_limit: &lim,
+        };
+        let mut cmd = LowCmd::new();
+        fill_motor_cmds(&mut cmd, &jc, false, &now, &to_sdk);
+        let m = |j: usize| cmd.motor_cmd[to_sdk[j]];
+        assert_eq!((m(0).kp, m(0).q), (0.0, POS_STOP_F), "negative kp dropped");
+        assert_eq!(
+            (m(1).kp, m(1).q),
+            (0.0, POS_STOP_F),
+            "NaN target: no position loop"
+        );
+        assert_eq!((m(2).kd, m(2).dq), (0.0, VEL_STOP_F), "infinite kd dropped");
+        assert_eq!(m(3).tau, 20.0, "feed-forward clamped to the limit");
+        assert_eq!(m(4).tau, 0.0);
+        assert_eq!(
+            (m(5).q, m(5).kp, m(5).kd),
+            (1.0, 10.0, 1.0),
+            "good joints pass"
         );
     }
 }

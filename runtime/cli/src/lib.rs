@@ -29,6 +29,7 @@ pub mod monitor;
 pub mod record_inputs;
 pub mod recorder;
 pub mod report;
+pub mod reset;
 pub mod run;
 pub mod soak;
 pub mod supervisor;

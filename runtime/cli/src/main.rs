@@ -59,6 +59,17 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         out: PathBuf,
     },
+    /// Clear a latched safety trip (damping) in a running runtime: sends one operator reset
+    /// if the robot is damped and prints the PD loop's answer. Fails when the fault is still
+    /// there or nothing runs on the instance.
+    Reset {
+        /// Instance of the running runtime.
+        #[arg(long, default_value = "doggy")]
+        instance: String,
+        /// Seconds to wait for the PD loop's answer.
+        #[arg(long, default_value_t = 2.0)]
+        timeout: f64,
+    },
     /// One schedule slot in a process of its own (spawned by `start --isolate`).
     #[command(hide = true)]
     Task {
@@ -272,6 +283,16 @@ fn record(instance: &str, duration: f64, rate: f64, out: &std::path::Path) -> Re
     Ok(())
 }
 
+fn reset(instance: &str, timeout_s: f64) -> Result<()> {
+    if !(timeout_s.is_finite() && timeout_s > 0.0 && timeout_s <= 3600.0) {
+        anyhow::bail!("--timeout must be in (0, 3600] seconds, got {timeout_s}");
+    }
+    let outcome = doggy_rt::reset::reset(instance, std::time::Duration::from_secs_f64(timeout_s))
+        .with_context(|| format!("reset of instance `{instance}`"))?;
+    println!("{outcome}");
+    Ok(())
+}
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -313,6 +334,7 @@ fn main() -> ExitCode {
             out,
         } => record(&instance, duration, rate, &out),
         Command::Go2Sim(args) => doggy_rt::go2_sim::main(args),
+        Command::Reset { instance, timeout } => reset(&instance, timeout),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

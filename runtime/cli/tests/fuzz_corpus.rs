@@ -151,6 +151,27 @@ fn camera_header_validation_never_panics() {
 }
 
 #[test]
+fn go2_images_and_the_deploy_layer_never_panic() {
+    replay("go2_wire", |data| {
+        harness::go2_wire(data);
+    });
+}
+
+#[test]
+fn the_go2_seed_walks_every_powered_phase_so_mutants_start_deep() {
+    let seed = std::fs::read(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../fuzz/seeds/go2_wire/stand_policy_estop.bin"),
+    )
+    .unwrap();
+    assert_eq!(
+        harness::go2_wire(&seed),
+        ["hold", "hold", "policy", "policy", "damping"],
+        "Start (then 2.54 s of ramp), A, Select"
+    );
+}
+
+#[test]
 fn the_seeds_are_accepted_so_mutants_start_from_valid_inputs() {
     for (path, bytes) in inputs("config") {
         let text = std::str::from_utf8(&bytes).unwrap();

@@ -580,14 +580,33 @@ fn policy_killed_mid_run_is_restarted_and_rejoins_within_a_second() {
     assert_eq!(r["robot"]["fell"], false, "{}", r["robot"]);
 }
 
-/// Needs the PD watchdog of the safety supervisor (LowState.damping: 0 following, 1 damping,
-/// 2 holding the last targets): with the policy process gone for 1.5 s, the PD loop first
-/// holds, then damps; the restarted policy rejoins, and the damping stays latched until an
-/// operator `SafetyReset` (a robot that went limp must not be jerked back by a fresh policy:
-/// docs/safety.md).
+/// `doggy-rt reset --instance I`, its exit status and output.
+fn operator_reset(instance: &str) -> (bool, String) {
+    let out = bin()
+        .args(["reset", "--instance", instance])
+        .stdin(Stdio::null())
+        .output()
+        .expect("doggy-rt reset runs");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status.success(), text)
+}
+
+/// Policy process killed with a restart slower than the watchdogs (1.5 s): the PD loop
+/// holds, then damps; the restarted policy rejoins, and the damping stays latched until the
+/// operator's `doggy-rt reset` (a robot that went limp must not be jerked back by a fresh
+/// policy: docs/safety.md); after the reset the PD loop follows the policy again.
 #[test]
-fn policy_killed_pd_holds_then_damps_until_it_rejoins() {
+fn policy_killed_pd_holds_then_damps_until_it_rejoins_and_the_operator_resets() {
     let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let (ok, text) = operator_reset(&instance("nobody-runs-here"));
+    assert!(
+        !ok && text.contains("running?"),
+        "reset of a dead instance: {text}"
+    );
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("slow-restart.toml");
     std::fs::write(&config, "[isolate]\nrestart_backoff_ms = 1500\n").unwrap();
@@ -597,7 +616,7 @@ fn policy_killed_pd_holds_then_damps_until_it_rejoins() {
         &[
             "--isolate",
             "--duration",
-            "8",
+            "11",
             "--no-camera",
             "--config",
             config.to_str().unwrap(),
@@ -609,8 +628,40 @@ fn policy_killed_pd_holds_then_damps_until_it_rejoins() {
         Duration::from_secs(20),
         |s| s.joint_targets.len() >= 125,
     );
+    let (ok, text) = operator_reset(&inst);
+    assert!(
+        ok && text.contains("nothing latched"),
+        "reset while following: {text}"
+    );
     kill9(rt.task_pid("policy"));
     let k = monotonic_ns();
+    let latched_after_rejoin = |s: &Seen| {
+        let seqs: Vec<(u64, u64)> = s.joint_targets.iter().map(|j| (j.0, j.1)).collect();
+        rejoin_ns(&seqs, k).is_some_and(|r| {
+            s.damping
+                .iter()
+                .filter(|(t, _)| *t > r + 300_000_000)
+                .count()
+                > 50
+        })
+    };
+    obs.wait_for(
+        "the policy to rejoin and 300 ms of latched damping after it",
+        Duration::from_secs(8),
+        latched_after_rejoin,
+    );
+    let reset_sent_after_ns = monotonic_ns();
+    let (ok, text) = operator_reset(&inst);
+    let reset_ns = monotonic_ns();
+    assert!(
+        ok && text.contains("latch cleared") && text.contains("targets_stale"),
+        "reset of the latched watchdog trip: {text}"
+    );
+    obs.wait_for(
+        "the PD loop to follow the policy again after the reset",
+        Duration::from_secs(3),
+        |s| s.damping.iter().any(|(t, d)| *t > reset_ns && *d == 0),
+    );
     let (r, _) = rt.finish();
     let seen = obs.stop();
     let seqs: Vec<(u64, u64)> = seen.joint_targets.iter().map(|j| (j.0, j.1)).collect();
@@ -644,15 +695,15 @@ fn policy_killed_pd_holds_then_damps_until_it_rejoins() {
         gap[..first_hold].iter().all(|d| *d == 0),
         "nothing but following before the hold"
     );
-    let after: Vec<u8> = seen
+    let latched: Vec<u8> = seen
         .damping
         .iter()
-        .filter(|(t, _)| *t > rejoin)
+        .filter(|(t, _)| *t > rejoin && *t < reset_sent_after_ns)
         .map(|(_, d)| *d)
         .collect();
     assert!(
-        !after.is_empty() && after.iter().all(|d| *d == 1),
-        "damping stays latched after the policy rejoins (no reset was sent)"
+        !latched.is_empty() && latched.iter().all(|d| *d == 1),
+        "damping stays latched after the policy rejoins until the reset"
     );
     assert_pd_on_schedule(&r);
 }
