@@ -186,11 +186,15 @@ fn go2_deploy(states: &[doggy_go2::wire::LowState], dt_ns: u64) -> Vec<&'static 
     let cfg = DeployConfig::default();
     let mut deploy = Deploy::new(cfg.clone()).with_joint_range(caps.joint_range);
     let mut phases = Vec::new();
-    for s in states {
+    let feet_to_sdk = doggy_go2::joints::contract_feet_to_sdk();
+    let mut supervisor =
+        Supervisor::new(Limits::new(&caps, &SafetyConfig::default()).expect("default limits"));
+    let mut state = LowState::default();
+    let mut pd_torque = [0.0f32; NUM_JOINTS];
+    for (tick, s) in states.iter().enumerate() {
         let motor = |j: usize| &s.motor_state[to_sdk[j]];
-        let q: [f32; NUM_JOINTS] = std::array::from_fn(|j| motor(j).q);
-        let dq: [f32; NUM_JOINTS] = std::array::from_fn(|j| motor(j).dq);
-        let tau_est: [f32; NUM_JOINTS] = std::array::from_fn(|j| motor(j).tau_est);
+        doggy_go2::hal::to_contract_state(s, &to_sdk, &feet_to_sdk, &mut state);
+        let (q, dq) = (state.q, state.dq);
         let remote = Remote::from_bytes(&s.wireless_remote);
         let v = remote.velocity(0.1, [1.0, 0.5, 2.0]);
         assert!(
@@ -210,7 +214,19 @@ fn go2_deploy(states: &[doggy_go2::wire::LowState], dt_ns: u64) -> Vec<&'static 
                 );
             }
         }
-        deploy.check_state(&q, &dq, &tau_est);
+        // The PD tick's supervisor on the same state (the stand pose as targets); its latch
+        // reaches the deploy machine as `Go2Hal::safety_latched` does.
+        let stand = JointTargets {
+            q: cfg.stand_pose,
+            kp: [35.0; NUM_JOINTS],
+            kd: [0.6; NUM_JOINTS],
+            ..JointTargets::default()
+        };
+        supervisor.step(&state, Demand::Follow(&stand), tick as u64, &mut pd_torque);
+        if let Some(t) = supervisor.latched() {
+            deploy.on_fault(doggy_go2::deploy::Fault::Supervisor(t.cause));
+            assert_eq!(deploy.phase(), Phase::Damping);
+        }
         // The runtime's command: any bit pattern (the raw fields of the same motors).
         let policy = JointCmd {
             q: std::array::from_fn(|j| motor(j).q_raw),

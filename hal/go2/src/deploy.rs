@@ -21,7 +21,7 @@
 //! assert_eq!(d.command(&q, None).kd, [8.0; 12]);
 //! ```
 
-use doggy_contract::{JOINT_NAMES, NUM_JOINTS};
+use doggy_contract::{SafetyCause, JOINT_NAMES, NUM_JOINTS};
 use serde::Deserialize;
 
 use crate::remote::Key;
@@ -77,11 +77,10 @@ pub enum Request {
 pub enum Fault {
     /// No fresh LowState for this long, ms.
     StateTimeout(u32),
-    /// A joint moved faster than the limit (joint index, rad/s).
-    JointVelocity(usize, f32),
-    /// A joint's estimated torque exceeded the limit (joint index, N·m).
-    JointTorque(usize, f32),
-    /// The state or the policy's command was not finite.
+    /// The PD loop's safety supervisor latched damping (its checks of the state: NaN, joint
+    /// range, velocity, estimated torque, tilt, …; docs/safety.md).
+    Supervisor(SafetyCause),
+    /// The policy's command was not finite.
     NonFinite,
     /// The policy's command had a negative gain (joint index, the gain).
     NegativeGain(usize, f32),
@@ -91,9 +90,8 @@ impl std::fmt::Display for Fault {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match *self {
             Fault::StateTimeout(ms) => write!(f, "no fresh LowState for {ms} ms"),
-            Fault::JointVelocity(j, v) => write!(f, "{} at {v:.1} rad/s", JOINT_NAMES[j]),
-            Fault::JointTorque(j, t) => write!(f, "{} at {t:.1} N·m", JOINT_NAMES[j]),
-            Fault::NonFinite => write!(f, "non-finite state or command"),
+            Fault::Supervisor(c) => write!(f, "safety supervisor: {}", c.as_str()),
+            Fault::NonFinite => write!(f, "non-finite command"),
             Fault::NegativeGain(j, g) => write!(f, "{} commanded with gain {g}", JOINT_NAMES[j]),
         }
     }
@@ -113,10 +111,6 @@ pub struct DeployConfig {
     pub stand_kd: f32,
     /// Damping gain of the damping phase.
     pub damping_kd: f32,
-    /// A joint faster than this (rad/s) is a fault (DoggyBot: 40).
-    pub max_joint_velocity: f32,
-    /// An estimated torque above this (N·m) is a fault (DoggyBot: 55).
-    pub max_joint_torque: f32,
 }
 
 impl Default for DeployConfig {
@@ -127,8 +121,6 @@ impl Default for DeployConfig {
             stand_kp: 40.0,
             stand_kd: 1.0,
             damping_kd: 8.0,
-            max_joint_velocity: 40.0,
-            max_joint_torque: 55.0,
         }
     }
 }
@@ -263,33 +255,6 @@ impl Deploy {
             self.fault.get_or_insert(f);
             self.enter(Phase::Damping);
         }
-    }
-
-    /// Check a measured state against the limits (in the powered phases); a violation is a
-    /// fault. Returns the fault raised, if any.
-    pub fn check_state(
-        &mut self,
-        q: &[f32; NUM_JOINTS],
-        dq: &[f32; NUM_JOINTS],
-        tau_est: &[f32; NUM_JOINTS],
-    ) -> Option<Fault> {
-        if matches!(self.phase, Phase::ZeroTorque | Phase::Damping) {
-            return None;
-        }
-        let fault = if !q.iter().chain(dq).chain(tau_est).all(|v| v.is_finite()) {
-            Some(Fault::NonFinite)
-        } else if let Some(j) = (0..NUM_JOINTS).find(|&j| dq[j].abs() > self.cfg.max_joint_velocity)
-        {
-            Some(Fault::JointVelocity(j, dq[j]))
-        } else {
-            (0..NUM_JOINTS)
-                .find(|&j| tau_est[j].abs() > self.cfg.max_joint_torque)
-                .map(|j| Fault::JointTorque(j, tau_est[j]))
-        };
-        if let Some(f) = fault {
-            self.on_fault(f);
-        }
-        fault
     }
 
     /// Check the runtime's command while the policy drives the motors: one that is not
@@ -489,35 +454,21 @@ mod tests {
     }
 
     #[test]
-    fn faults_go_to_damping_and_are_remembered() {
-        let mut d = Deploy::new(DeployConfig::default());
+    fn faults_go_to_damping_and_the_first_is_remembered() {
         let z = [0.0; 12];
-        let mut dq = [0.0; 12];
-        dq[7] = 50.0;
-        assert_eq!(d.check_state(&z, &dq, &z), None, "limp robot: no fault");
-        d.request(Request::Stand, &z);
-        assert_eq!(d.check_state(&z, &z, &z), None);
-        assert_eq!(
-            d.check_state(&z, &dq, &z),
-            Some(Fault::JointVelocity(7, 50.0))
-        );
-        assert_eq!(d.phase(), Phase::Damping);
+        let mut d = Deploy::new(DeployConfig::default());
+        d.on_fault(Fault::Supervisor(SafetyCause::JointVelocity));
+        assert_eq!(d.phase(), Phase::Damping, "even limp: damping, latched");
         d.on_fault(Fault::NonFinite);
-        assert_eq!(d.fault(), Some(Fault::JointVelocity(7, 50.0)));
-        assert!(d.fault().unwrap().to_string().contains("RL_thigh"));
-
-        let mut d = Deploy::new(DeployConfig::default());
         d.request(Request::Stand, &z);
-        let mut tau = [0.0; 12];
-        tau[2] = -60.0;
-        assert!(matches!(
-            d.check_state(&z, &z, &tau),
-            Some(Fault::JointTorque(2, _))
-        ));
-        let mut d = Deploy::new(DeployConfig::default());
-        d.request(Request::Stand, &z);
-        let mut q = z;
-        q[0] = f32::NAN;
-        assert_eq!(d.check_state(&q, &z, &z), Some(Fault::NonFinite));
+        assert_eq!(d.phase(), Phase::Damping);
+        assert_eq!(
+            d.fault(),
+            Some(Fault::Supervisor(SafetyCause::JointVelocity))
+        );
+        assert_eq!(
+            d.fault().unwrap().to_string(),
+            "safety supervisor: joint_velocity"
+        );
     }
 }

@@ -534,6 +534,31 @@ pub fn fill_motor_cmds(
     }
 }
 
+/// The proprioceptive fields of the contract's state from an SDK `LowState` (`to_sdk[j]` =
+/// SDK motor of contract joint `j`, `feet_to_sdk[f]` = SDK foot of contract foot `f`). The
+/// Go2 has no base velocity sensor: `base_lin_vel_valid` is 0.
+pub fn to_contract_state(
+    s: &LowState,
+    to_sdk: &[usize; NUM_JOINTS],
+    feet_to_sdk: &[usize; 4],
+    state: &mut ContractState,
+) {
+    for (j, &k) in to_sdk.iter().enumerate() {
+        let m = &s.motor_state[k];
+        state.q[j] = m.q;
+        state.dq[j] = m.dq;
+        state.tau_est[j] = m.tau_est;
+    }
+    state.imu.quat = s.imu_state.quaternion;
+    state.imu.gyro = s.imu_state.gyroscope;
+    state.imu.accel = s.imu_state.accelerometer;
+    for (f, &k) in feet_to_sdk.iter().enumerate() {
+        state.foot_force[f] = f32::from(s.foot_force[k]);
+    }
+    state.base_lin_vel = [0.0; 3];
+    state.base_lin_vel_valid = 0;
+}
+
 impl RobotHal for Go2Hal {
     fn capabilities(&self) -> &Capabilities {
         &self.caps
@@ -548,20 +573,7 @@ impl RobotHal for Go2Hal {
             }
         }
         let s = &self.latest;
-        for (j, &k) in self.to_sdk.iter().enumerate() {
-            let m = &s.motor_state[k];
-            state.q[j] = m.q;
-            state.dq[j] = m.dq;
-            state.tau_est[j] = m.tau_est;
-        }
-        state.imu.quat = s.imu_state.quaternion;
-        state.imu.gyro = s.imu_state.gyroscope;
-        state.imu.accel = s.imu_state.accelerometer;
-        for f in 0..4 {
-            state.foot_force[f] = f32::from(s.foot_force[self.feet_to_sdk[f]]);
-        }
-        state.base_lin_vel = [0.0; 3];
-        state.base_lin_vel_valid = 0;
+        to_contract_state(s, &self.to_sdk, &self.feet_to_sdk, state);
         self.q = state.q;
         self.dq = state.dq;
         self.remote = if self.use_controller {
@@ -591,7 +603,6 @@ impl RobotHal for Go2Hal {
                 self.deploy.request(Request::Policy, &q);
             }
         }
-        self.deploy.check_state(&state.q, &state.dq, &state.tau_est);
         self.note_phase();
         state.damping = u8::from(self.deploy.phase() == Phase::Damping);
         Ok(())
@@ -629,6 +640,15 @@ impl RobotHal for Go2Hal {
         self.send();
         self.note_phase();
         Ok(())
+    }
+
+    fn safety_latched(&mut self, cause: Option<doggy_contract::SafetyCause>) {
+        // The deploy machine commands the motors itself while standing up and holding: the
+        // supervisor's damping must win there too (and stays, like any deploy damping,
+        // until a restart: a reset of the PD loop does not stand the robot up again).
+        if let Some(c) = cause {
+            self.deploy.on_fault(Fault::Supervisor(c));
+        }
     }
 
     fn advance(&mut self, dt_ns: u64) -> Result<(), HalError> {

@@ -97,6 +97,13 @@ pub trait RobotHal: Send {
     fn ground_truth(&self, _truth: &mut GroundTruth) -> bool {
         false
     }
+
+    /// The PD loop's safety supervisor, every tick before [`RobotHal::apply`]: the cause of
+    /// the latched trip, or `None`. The damping command that follows already reaches the
+    /// joints of a backend that applies what it is given, so the default does nothing; a
+    /// backend with phases of its own (the Go2's deploy machine stands the robot up by itself)
+    /// must damp in every phase while this is `Some`.
+    fn safety_latched(&mut self, _cause: Option<doggy_contract::SafetyCause>) {}
 }
 
 /// The camera side of a backend. Owned by the camera task, on its own thread.

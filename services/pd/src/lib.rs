@@ -302,6 +302,8 @@ impl PdTask {
         }
         let hal_err = |e: doggy_hal::HalError| TaskError::new(e.to_string());
         self.torque = [0.0; NUM_JOINTS];
+        self.hal
+            .safety_latched(self.supervisor.latched().map(|t| t.cause));
         if self.accepts_setpoints {
             self.hal
                 .apply(Actuation::PdSetpoints(&self.damp_setpoints))
@@ -378,6 +380,8 @@ impl Task for PdTask {
         let decision = self
             .supervisor
             .step(&self.state, demand, ctx.tick, &mut self.torque);
+        self.hal
+            .safety_latched(self.supervisor.latched().map(|t| t.cause));
         self.hal
             .apply(Actuation::Torque(&self.torque))
             .map_err(hal_err)?;
