@@ -1,17 +1,16 @@
 //! The Go2 HAL's PD-tick calls (read_state, apply, advance) allocate nothing on the Rust
 //! side once connected. (Cyclone's own C allocations inside dds_write/dds_take go to libc's
 //! malloc and are not counted here.)
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+mod common;
+
 use std::time::Duration;
 
+use common::FakeRobot;
 use doggy_alloc_count::{counted, CountingAllocator};
 use doggy_contract::LowState as ContractState;
-use doggy_go2::dds::{DdsConfig, Participant};
 use doggy_go2::deploy::Phase;
-use doggy_go2::hal::TOPIC_LOWSTATE;
 use doggy_go2::wire::LowState;
-use doggy_go2::{Go2Config, Go2Hal, StatsSink};
+use doggy_go2::{Go2Hal, StatsSink};
 use doggy_hal::{Actuation, RobotHal};
 
 #[global_allocator]
@@ -20,33 +19,10 @@ static ALLOCATOR: CountingAllocator = CountingAllocator;
 #[test]
 fn pd_tick_does_not_allocate() {
     let domain = 44;
-    let dds = DdsConfig {
-        domain,
-        interface: "lo".into(),
-    };
-    let robot = Participant::new(&dds).unwrap();
-    let out = robot.writer::<LowState>(TOPIC_LOWSTATE).unwrap();
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    let robot_thread = std::thread::spawn(move || {
-        let mut s = LowState::new();
-        while !flag.load(Ordering::Relaxed) {
-            s.tick += 2;
-            s.motor_state[0].q = 0.1;
-            s.seal();
-            out.write(&s).unwrap();
-            std::thread::sleep(Duration::from_millis(2));
-        }
-    });
-    let cfg = Go2Config {
-        network_interface: "lo".into(),
-        domain,
-        auto: true,
-        connect_timeout_s: 10.0,
-        state_timeout_ms: 5_000,
-        exit_damping_s: 0.0,
-        ..Go2Config::default()
-    };
+    let mut state = LowState::new();
+    state.motor_state[0].q = 0.1;
+    let robot = FakeRobot::start(domain, state);
+    let cfg = FakeRobot::config(domain);
     let mut hal = Go2Hal::connect(&cfg, false, StatsSink::default()).unwrap();
     let mut st = ContractState::default();
     let tau = [0.5f32; 12];
@@ -73,6 +49,5 @@ fn pd_tick_does_not_allocate() {
         "{stats:?}"
     );
     drop(hal);
-    stop.store(true, Ordering::Relaxed);
-    robot_thread.join().unwrap();
+    drop(robot);
 }

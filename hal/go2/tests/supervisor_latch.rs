@@ -1,17 +1,17 @@
 //! The PD loop's safety supervisor wins over the Go2 deploy machine in every phase: while the
 //! machine stands the robot up by itself (commands of its own, not the PD loop's), a latched
 //! trip still puts the motors into damping at the next command, and it stays there.
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+mod common;
+
 use std::time::Duration;
 
+use common::FakeRobot;
 use doggy_contract::{LowState as ContractState, SafetyCause};
-use doggy_go2::dds::{DdsConfig, Participant};
 use doggy_go2::deploy::Phase;
-use doggy_go2::hal::{TOPIC_LOWCMD_DRY_RUN, TOPIC_LOWSTATE};
+use doggy_go2::hal::TOPIC_LOWCMD_DRY_RUN;
 use doggy_go2::joints::contract_to_sdk;
 use doggy_go2::wire::{LowCmd, LowState};
-use doggy_go2::{Go2Config, Go2Hal, StatsSink};
+use doggy_go2::{Go2Hal, StatsSink};
 use doggy_hal::{Actuation, RobotHal};
 
 /// The newest LowCmd the HAL wrote (dry run topic), waiting up to 2 s for one.
@@ -33,34 +33,14 @@ fn newest(reader: &doggy_go2::dds::Reader<LowCmd>) -> LowCmd {
 #[test]
 fn a_latched_trip_damps_the_motors_during_stand_up_and_stays() {
     let domain = 45;
-    let dds = DdsConfig {
-        domain,
-        interface: "lo".into(),
-    };
-    let robot = Participant::new(&dds).unwrap();
-    let out = robot.writer::<LowState>(TOPIC_LOWSTATE).unwrap();
-    let cmds = robot.reader::<LowCmd>(TOPIC_LOWCMD_DRY_RUN, 64).unwrap();
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    let robot_thread = std::thread::spawn(move || {
-        let mut s = LowState::new();
-        s.imu_state.quaternion = [1.0, 0.0, 0.0, 0.0];
-        while !flag.load(Ordering::Relaxed) {
-            s.tick += 2;
-            s.seal();
-            out.write(&s).unwrap();
-            std::thread::sleep(Duration::from_millis(2));
-        }
-    });
-    let cfg = Go2Config {
-        network_interface: "lo".into(),
-        domain,
-        auto: true,
-        connect_timeout_s: 10.0,
-        state_timeout_ms: 5_000,
-        exit_damping_s: 0.0,
-        ..Go2Config::default()
-    };
+    let mut lying = LowState::new();
+    lying.imu_state.quaternion = [1.0, 0.0, 0.0, 0.0];
+    let robot = FakeRobot::start(domain, lying);
+    let cmds = robot
+        .participant
+        .reader::<LowCmd>(TOPIC_LOWCMD_DRY_RUN, 64)
+        .unwrap();
+    let cfg = FakeRobot::config(domain);
     let mut hal = Go2Hal::connect(&cfg, false, StatsSink::default()).unwrap();
     let mut st = ContractState::default();
     let idle = [0.0f32; 12];
@@ -107,6 +87,5 @@ fn a_latched_trip_damps_the_motors_during_stand_up_and_stays() {
         "{stats:?}"
     );
     drop(hal);
-    stop.store(true, Ordering::Relaxed);
-    robot_thread.join().unwrap();
+    drop(robot);
 }

@@ -167,25 +167,6 @@ pub fn new_boxed_frame() -> Box<CameraFrame> {
     }
 }
 
-/// Depth scale of the frames: metres per unit (millimetres).
-pub const DEPTH_SCALE: f32 = 0.001;
-
-/// Geometry for a frame of `width`×`height` from a camera with vertical field of view `fovy`
-/// (degrees): square pixels, principal point at the image centre with pixel centres at
-/// integer coordinates.
-pub fn pinhole_header(width: u32, height: u32, fovy_deg: f64) -> CameraHeader {
-    let fy = (height as f64 / 2.0) / (fovy_deg.to_radians() / 2.0).tan();
-    let mut h = CameraHeader::default();
-    h.width = width;
-    h.height = height;
-    h.fx = fy as f32;
-    h.fy = fy as f32;
-    h.cx = (width as f32 - 1.0) / 2.0;
-    h.cy = (height as f32 - 1.0) / 2.0;
-    h.depth_scale = DEPTH_SCALE;
-    h
-}
-
 /// Converts an OpenGL window depth `d` in [0, 1] into metric distance along the optical axis
 /// for a perspective projection with clip planes `near`/`far` (m). `d == 1` is the far plane.
 #[inline]
@@ -343,7 +324,7 @@ impl Renderer {
                 r.near, r.far
             )));
         }
-        r.header = pinhole_header(config.width, config.height, fovy);
+        r.header = CameraHeader::pinhole(config.width, config.height, fovy);
         // SAFETY: `m` is valid; mj_makeData returns null on failure.
         r.data = unsafe { mj::mj_makeData(m) };
         if r.data.is_null() {

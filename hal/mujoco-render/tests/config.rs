@@ -1,6 +1,7 @@
 //! `[camera]` configuration parsing and validation (no rendering).
 
-use doggy_mujoco_render::{linearize_depth, pinhole_header, CameraConfig, LatencyModel};
+use doggy_contract::CameraHeader;
+use doggy_mujoco_render::{linearize_depth, CameraConfig, LatencyModel};
 
 #[test]
 fn defaults_and_toml() {
@@ -63,7 +64,7 @@ fn invalid_values_are_rejected() {
 
 #[test]
 fn intrinsics_follow_fovy() {
-    let h = pinhole_header(640, 480, 90.0);
+    let h = CameraHeader::pinhole(640, 480, 90.0);
     assert!((h.fy - 240.0).abs() < 1e-3 && h.fx == h.fy);
     assert_eq!((h.cx, h.cy, h.depth_scale), (319.5, 239.5, 0.001));
 }

@@ -193,6 +193,28 @@ pub struct CameraHeader {
     _pad: u32,
 }
 
+/// Metres per depth unit of the frames doggy-rt's cameras produce: millimetres.
+pub const DEPTH_SCALE_MM: f32 = 0.001;
+
+impl CameraHeader {
+    /// Geometry for a frame of `width`×`height` from a camera with vertical field of view
+    /// `fovy_deg` (degrees): square pixels, principal point at the image centre with pixel
+    /// centres at integer coordinates, depth in millimetres; sequence and time fields zero.
+    pub fn pinhole(width: u32, height: u32, fovy_deg: f64) -> CameraHeader {
+        let fy = (height as f64 / 2.0) / (fovy_deg.to_radians() / 2.0).tan();
+        CameraHeader {
+            width,
+            height,
+            fx: fy as f32,
+            fy: fy as f32,
+            cx: (width as f32 - 1.0) / 2.0,
+            cy: (height as f32 - 1.0) / 2.0,
+            depth_scale: DEPTH_SCALE_MM,
+            ..CameraHeader::default()
+        }
+    }
+}
+
 /// One RGB-D frame, sent zero-copy (~1.5 MB). Rows are top-down; colour is BGR8, row-major;
 /// depth is u16 along the optical axis, aligned to colour.
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]

@@ -112,7 +112,7 @@ fn synthetic(n: usize) -> Vec<Box<CameraFrame>> {
     (0..n)
         .map(|k| {
             let mut f = doggy_mujoco_render::new_boxed_frame();
-            f.header = doggy_mujoco_render::pinhole_header(640, 480, 58.0);
+            f.header = doggy_contract::CameraHeader::pinhole(640, 480, 58.0);
             f.header.seq = k as u64 + 1;
             f.header.capture_ns = 1_000_000_000 + k as u64 * 33_333_333;
             let h = f.header;

@@ -181,15 +181,7 @@ mod tests {
     use super::*;
 
     fn header() -> CameraHeader {
-        let mut h = CameraHeader::default();
-        h.width = 640;
-        h.height = 480;
-        h.fx = 433.0;
-        h.fy = 433.0;
-        h.cx = 319.5;
-        h.cy = 239.5;
-        h.depth_scale = 0.001;
-        h
+        CameraHeader::pinhole(640, 480, 58.0)
     }
 
     fn truth(stamp_ns: u64, ball_in_gripper: [f32; 3]) -> GroundTruth {

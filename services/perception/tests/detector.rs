@@ -189,7 +189,7 @@ fn degenerate_frames_are_not_detected_and_do_not_crash() {
 fn a_smaller_frame_is_read_with_its_own_stride() {
     // 320×240 valid pixels in the 640×480 buffer, rows packed at 320.
     let mut f = blank(GREY, 3.0);
-    f.header = doggy_mujoco_render::pinhole_header(320, 240, 58.0);
+    f.header = doggy_contract::CameraHeader::pinhole(320, 240, 58.0);
     f.bgr
         .chunks_exact_mut(3)
         .for_each(|p| p.copy_from_slice(&GREY));

@@ -173,17 +173,8 @@ mod tests {
     use super::*;
 
     fn header() -> CameraHeader {
-        let mut h = CameraHeader::default();
-        h.width = 640;
-        h.height = 480;
-        h.fx = 430.0;
-        h.fy = 430.0;
-        h.cx = 320.0;
-        h.cy = 240.0;
-        h.depth_scale = 0.001;
-        h.capture_ns = 10;
-        h.ready_ns = 20;
-        h.publish_ns = 30;
+        let mut h = CameraHeader::pinhole(640, 480, 58.0);
+        (h.capture_ns, h.ready_ns, h.publish_ns) = (10, 20, 30);
         h
     }
 

@@ -12,7 +12,7 @@ pub const GREY: [u8; 3] = [110, 110, 110];
 /// (0: no depth).
 pub fn blank(bg: [u8; 3], bg_depth_m: f64) -> Box<CameraFrame> {
     let mut f = doggy_mujoco_render::new_boxed_frame();
-    f.header = doggy_mujoco_render::pinhole_header(640, 480, 58.0);
+    f.header = doggy_contract::CameraHeader::pinhole(640, 480, 58.0);
     f.header.seq = 1;
     for px in f.bgr.chunks_exact_mut(3) {
         px.copy_from_slice(&bg);
