@@ -244,13 +244,7 @@ impl Task for MonitorTask {
 
     fn finish(&mut self) -> Result<(), TaskError> {
         // Samples published after the last tick (the PD loop stops after the monitor).
-        self.tick(&TickContext {
-            tick: 0,
-            release_ns: 0,
-            now_ns: 0,
-            period_ns: 0,
-            mode: doggy_sched::Mode::Lockstep,
-        })?;
+        self.tick(&TickContext::final_drain())?;
         *self.out.lock().unwrap_or_else(|p| p.into_inner()) = MonitorReport {
             robot: self.summary.clone(),
             perception: self.scorer.summary(),

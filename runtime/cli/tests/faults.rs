@@ -269,13 +269,7 @@ impl Task for Observer {
         Ok(())
     }
     fn finish(&mut self) -> Result<(), TaskError> {
-        self.tick(&TickContext {
-            tick: 0,
-            release_ns: 0,
-            now_ns: 0,
-            period_ns: 0,
-            mode: doggy_sched::Mode::Lockstep,
-        })
+        self.tick(&TickContext::final_drain())
     }
 }
 

@@ -39,6 +39,19 @@ pub struct TickContext {
 }
 
 impl TickContext {
+    /// The context of a last drain from [`Task::finish`]: tick 0 at time 0, lockstep (no
+    /// clock to read). Readers that stop before their writers take what arrived after their
+    /// last tick with it.
+    pub fn final_drain() -> TickContext {
+        TickContext {
+            tick: 0,
+            release_ns: 0,
+            now_ns: 0,
+            period_ns: 0,
+            mode: Mode::Lockstep,
+        }
+    }
+
     /// The executor clock now, ns: CLOCK_MONOTONIC in real time, the (frozen) virtual time in
     /// lockstep. For stamping events inside a long tick (a frame sent after rendering).
     pub fn clock_ns(&self) -> u64 {
