@@ -6,7 +6,7 @@
 #   scripts/fuzz.sh 10000000                     # every target, 10^7 executions each
 #   scripts/fuzz.sh 100000 config low_state      # a quick look at two
 #
-# Targets: config, policy_spec, low_state, camera_header. Stable toolchain (RUSTC_BOOTSTRAP);
+# Targets: config, policy_spec, low_state, camera_header, go2_wire. Stable toolchain (RUSTC_BOOTSTRAP);
 # installs cargo-fuzz if missing. The corpus grows in fuzz/corpus/<target>/ (not committed),
 # final libFuzzer stats (executions) go to fuzz/logs/<target>.log, crashes to fuzz/artifacts/.
 set -euo pipefail
@@ -14,7 +14,7 @@ cd "$(dirname "$0")/../fuzz"
 runs=${1:-10000000}
 shift || true
 targets=("$@")
-[ ${#targets[@]} -gt 0 ] || targets=(config policy_spec low_state camera_header)
+[ ${#targets[@]} -gt 0 ] || targets=(config policy_spec low_state camera_header go2_wire)
 command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked
 extra=()
 [ -n "${CARGO_TARGET_DIR:-}" ] && extra=(--target-dir "$CARGO_TARGET_DIR/fuzz")

@@ -424,17 +424,22 @@ fn start_impl(
     let mut drift = std::mem::take(&mut *sink.1.lock().unwrap_or_else(|p| p.into_inner()));
     drift.sort_by(|a, b| a.0.cmp(&b.0));
     let mut restarts = std::collections::BTreeMap::new();
+    let mut child_latencies = Vec::new();
     if let Some(sup) = supervisor {
         let iso = sup.finish();
         stats.tasks.extend(iso.tasks);
         traces.extend(iso.traces);
+        child_latencies = iso.latencies;
         restarts = iso.restarts;
         // An operator stop reached the executor through the supervisor.
         stats.stopped_early |= stop.is_raised();
     }
     // Every in-process task (and so every subscriber) has been dropped: their latencies are
-    // collected. (Isolated tasks' subscribers measure in their own processes.)
-    let latencies = doggy_bus::latency::take(&opts.instance);
+    // collected. Isolated tasks' subscribers measured in their own processes (same
+    // CLOCK_MONOTONIC) and sent theirs in their stats files.
+    let mut latencies = doggy_bus::latency::take(&opts.instance);
+    latencies.extend(child_latencies);
+    latencies.sort_by(|a, b| (&a.service, &a.owner).cmp(&(&b.service, &b.owner)));
     let trace_hash = doggy_bus::combine_traces(&traces);
     let MonitorReport {
         robot,

@@ -81,6 +81,8 @@ pub struct IsolationReport {
     pub restarts: BTreeMap<String, u64>,
     /// Publisher traces of each task's last incarnation (when it stopped cleanly).
     pub traces: Vec<(String, Trace)>,
+    /// Bus receive latencies measured in each task's last incarnation.
+    pub latencies: Vec<doggy_bus::latency::Latency>,
 }
 
 /// One supervised child.
@@ -579,10 +581,11 @@ fn supervise(
     for slot in slots {
         let mut stats = slot.agg.stats;
         let file = launcher.stats_file(&slot.spec.name);
-        if let Some(child) = std::fs::read_to_string(&file)
+        if let Some(mut child) = std::fs::read_to_string(&file)
             .ok()
             .and_then(|text| serde_json::from_str::<ChildStats>(&text).ok())
         {
+            report.latencies.extend(child.take_latencies());
             stats.sched_policy = child.sched_policy;
             stats.pinned = child.pinned;
             report.traces.extend(

@@ -29,6 +29,46 @@ pub struct ChildStats {
     pub pinned: bool,
     /// (topic, samples sent, hash) of its publishers, this incarnation only.
     pub traces: Vec<(String, u64, u64)>,
+    /// (service, owner, HdrHistogram V2 bytes) of its bus receivers' send → receive
+    /// latencies, this incarnation only: the parent's report shows the hops into the child.
+    #[serde(default)]
+    pub latencies: Vec<(String, String, Vec<u8>)>,
+}
+
+impl ChildStats {
+    /// The latencies as the bus collects them in-process.
+    pub fn take_latencies(&mut self) -> Vec<doggy_bus::latency::Latency> {
+        let mut reader = hdrhistogram::serialization::Deserializer::new();
+        std::mem::take(&mut self.latencies)
+            .into_iter()
+            .filter_map(|(service, owner, bytes)| {
+                let histogram = reader.deserialize(&mut bytes.as_slice()).ok()?;
+                Some(doggy_bus::latency::Latency {
+                    service,
+                    owner,
+                    histogram,
+                })
+            })
+            .collect()
+    }
+}
+
+/// Serialize `latencies` for [`ChildStats::latencies`].
+fn serialize_latencies(
+    latencies: Vec<doggy_bus::latency::Latency>,
+) -> Result<Vec<(String, String, Vec<u8>)>> {
+    use hdrhistogram::serialization::Serializer;
+    let mut writer = hdrhistogram::serialization::V2Serializer::new();
+    latencies
+        .into_iter()
+        .map(|l| {
+            let mut bytes = Vec::new();
+            writer
+                .serialize(&l.histogram, &mut bytes)
+                .map_err(|e| anyhow::anyhow!("latency histogram of {}: {e:?}", l.service))?;
+            Ok((l.service, l.owner, bytes))
+        })
+        .collect()
 }
 
 /// Everything `doggy-rt task` needs.
@@ -132,6 +172,8 @@ pub fn run_task(opts: &TaskOptions) -> Result<()> {
                 .iter()
                 .map(|(topic, t)| (topic.clone(), t.sent, t.hash))
                 .collect(),
+            // The task and its subscribers are dropped: their recorders are collected.
+            latencies: serialize_latencies(doggy_bus::latency::take(&opts.instance))?,
         };
         std::fs::write(path, serde_json::to_string(&out)?)
             .with_context(|| format!("cannot write {}", path.display()))?;

@@ -454,6 +454,26 @@ fn perception_killed_mid_run_pd_keeps_schedule_robot_stands_and_perception_rejoi
     assert!(run.stderr.contains("restarted"), "{}", run.stderr);
     assert_eq!(r["restarts"]["perception"], 1, "{}", r["restarts"]);
     assert_eq!(r["restarts"]["policy"], 0, "{}", r["restarts"]);
+    // The hops into the isolated processes are in the parent's report (measured there, sent
+    // in their stats files): the policy's LowState and Target, perception's camera frames
+    // (its restarted incarnation's only: the killed one could not say).
+    for (hop, receiver) in [
+        ("low_state", "policy"),
+        ("target", "policy"),
+        ("camera_frame", "perception"),
+    ] {
+        let p = &r["hops"][hop]["by_receiver"][receiver];
+        assert!(
+            p["count"].as_u64().unwrap_or(0) > 10 && p["p50"].as_f64().unwrap_or(0.0) > 0.0,
+            "{hop} into {receiver}: {}",
+            r["hops"]
+        );
+    }
+    assert_eq!(
+        r["hops"]["low_state"]["receiver"], "policy",
+        "{}",
+        r["hops"]
+    );
     // PD: on schedule through the kill, robot standing.
     assert_pd_on_schedule(r);
     assert_kill_left_pd_on_schedule(r, seen, k);
