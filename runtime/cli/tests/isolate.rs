@@ -673,6 +673,7 @@ fn policy_killed_pd_holds_then_damps_until_it_rejoins_and_the_operator_resets() 
     let reset_sent_after_ns = monotonic_ns();
     let (ok, text) = operator_reset(&inst);
     let reset_ns = monotonic_ns();
+    eprintln!("doggy-rt reset: {}", text.trim());
     assert!(
         ok && text.contains("latch cleared") && text.contains("targets_stale"),
         "reset of the latched watchdog trip: {text}"
