@@ -175,6 +175,24 @@ fn sdk_image<T: bytemuck::Pod, E>(
 /// A sequence of valid (sealed) states through the Go2 deploy layer, as `Go2Hal` drives it:
 /// whatever the states say, every motor command is finite, torques stay within the limits, and
 /// damping / zero torque send no position gain.
+/// The context of a failed motor-command assertion, formatted lazily.
+struct Why<'a>(
+    doggy_go2::deploy::Phase,
+    bool,
+    usize,
+    &'a doggy_go2::wire::MotorCmd,
+);
+
+impl std::fmt::Display for Why<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let Why(phase, torque_mode, joint, m) = self;
+        write!(
+            f,
+            "{phase:?}, torque mode {torque_mode}, joint {joint}: {m:?}"
+        )
+    }
+}
+
 fn go2_deploy(states: &[doggy_go2::wire::LowState], dt_ns: u64) -> Vec<&'static str> {
     use doggy_go2::deploy::{Deploy, DeployConfig, JointCmd, Phase};
     use doggy_go2::hal::{fill_motor_cmds, MeasuredJoints};
@@ -248,7 +266,8 @@ fn go2_deploy(states: &[doggy_go2::wire::LowState], dt_ns: u64) -> Vec<&'static 
             fill_motor_cmds(&mut cmd, &jc, torque_mode, &now, &to_sdk);
             for (j, &k) in to_sdk.iter().enumerate() {
                 let m = &cmd.motor_cmd[k];
-                let what = format!("{phase:?}, torque mode {torque_mode}, joint {j}: {m:?}");
+                // Formatted only when an assertion fails (this runs 192 times per input).
+                let what = Why(phase, torque_mode, j, m);
                 assert!(
                     [m.q, m.dq, m.kp, m.kd, m.tau].iter().all(|v| v.is_finite()),
                     "{what}"

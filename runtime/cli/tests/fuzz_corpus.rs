@@ -1,6 +1,6 @@
 //! The fuzz targets as ordinary tests (the CI fuzz smoke): every seed in `fuzz/seeds/<target>/`
-//! (and a local `fuzz/corpus/<target>/` if a long run left one) plus thousands of seeded
-//! mutations of each go through the same harness the cargo-fuzz binaries run
+//! and thousands of seeded mutations of each (plus, as they are, the inputs of a local
+//! `fuzz/corpus/<target>/` if a long run left one) go through the same harness the cargo-fuzz binaries run
 //! (`fuzz/src/lib.rs`). A panic anywhere fails the test. Long runs: docs/safety.md.
 
 #[path = "../../../fuzz/src/lib.rs"]
@@ -12,19 +12,21 @@ use std::path::{Path, PathBuf};
 /// Seeded mutations per seed file.
 const MUTANTS: usize = 1500;
 
-fn inputs(target: &str) -> Vec<(PathBuf, Vec<u8>)> {
+/// The committed seeds of `target`.
+fn seeds(target: &str) -> Vec<(PathBuf, Vec<u8>)> {
+    files("seeds", target)
+}
+
+/// Every file in `fuzz/<dir>/<target>/`, sorted (none if the folder does not exist).
+fn files(dir: &str, target: &str) -> Vec<(PathBuf, Vec<u8>)> {
     let fuzz = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz");
-    let mut out = Vec::new();
-    for dir in ["seeds", "corpus"] {
-        let Ok(entries) = std::fs::read_dir(fuzz.join(dir).join(target)) else {
-            continue;
-        };
-        for e in entries.flatten() {
-            if let Ok(bytes) = std::fs::read(e.path()) {
-                out.push((e.path(), bytes));
-            }
-        }
-    }
+    let Ok(entries) = std::fs::read_dir(fuzz.join(dir).join(target)) else {
+        return Vec::new();
+    };
+    let mut out: Vec<(PathBuf, Vec<u8>)> = entries
+        .flatten()
+        .filter_map(|e| Some((e.path(), std::fs::read(e.path()).ok()?)))
+        .collect();
     out.sort();
     out
 }
@@ -109,7 +111,18 @@ fn mutate(rng: &mut Rng, seed: &[u8]) -> Vec<u8> {
 }
 
 fn replay(target: &str, run: fn(&[u8])) {
-    let inputs = inputs(target);
+    // A corpus a long local run left behind is replayed as it is (no mutants: it holds
+    // thousands of inputs and is not part of a clean checkout).
+    let corpus = files("corpus", target);
+    for (path, input) in &corpus {
+        let r = std::panic::catch_unwind(|| run(input));
+        assert!(
+            r.is_ok(),
+            "{target}: corpus input {} panicked",
+            path.display()
+        );
+    }
+    let inputs = seeds(target);
     assert!(!inputs.is_empty(), "no seeds for {target}");
     let mut rng = Rng(0x00F0_22ED ^ target.len() as u64);
     let mut n = 0;
@@ -127,7 +140,11 @@ fn replay(target: &str, run: fn(&[u8])) {
             n += 1;
         }
     }
-    println!("{target}: {} inputs + {n} mutants, no panic", inputs.len());
+    println!(
+        "{target}: {} corpus inputs, {} seeds + {n} mutants, no panic",
+        corpus.len(),
+        inputs.len()
+    );
 }
 
 #[test]
@@ -173,12 +190,12 @@ fn the_go2_seed_walks_every_powered_phase_so_mutants_start_deep() {
 
 #[test]
 fn the_seeds_are_accepted_so_mutants_start_from_valid_inputs() {
-    for (path, bytes) in inputs("config") {
+    for (path, bytes) in seeds("config") {
         let text = std::str::from_utf8(&bytes).unwrap();
         doggy_rt::config::RuntimeConfig::parse(text, "seed")
             .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     }
-    for (path, bytes) in inputs("policy_spec") {
+    for (path, bytes) in seeds("policy_spec") {
         let text = std::str::from_utf8(&bytes).unwrap();
         doggy_policy::PolicySpec::parse(text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     }
