@@ -93,6 +93,8 @@ pub struct MonitorTask {
     safety: SafetySummary,
     last_status: Option<SafetyStatus>,
     first_status_ns: Option<u64>,
+    /// For the reset command the trip log line names.
+    instance: String,
     scorer: Scorer,
     watch: RobotWatch,
     summary: RobotSummary,
@@ -120,6 +122,7 @@ impl MonitorTask {
             safety: SafetySummary::default(),
             last_status: None,
             first_status_ns: None,
+            instance: instance.to_string(),
             scorer: Scorer::new(perception)
                 .map_err(|e| TaskError::new(format!("[perception] {e}")))?,
             watch: watch.clone(),
@@ -141,7 +144,9 @@ impl MonitorTask {
         let was_holding = prev.is_some_and(|p| p.mode == doggy_contract::MODE_HOLDING);
         self.safety.final_mode = mode_name(s.mode).to_string();
         self.safety.latched_at_end = s.latched != 0;
-        let joint = s.joint_name().unwrap_or("-");
+        let on = s
+            .joint_name()
+            .map_or("the whole robot".to_string(), |j| format!("joint {j}"));
         if s.latched != 0 && (!was_latched || prev.is_some_and(|p| p.trips != s.trips)) {
             let trip = SafetyTrip {
                 cause: s.cause().as_str().to_string(),
@@ -154,18 +159,19 @@ impl MonitorTask {
             };
             if s.cause() == SafetyCause::StateStale {
                 tracing::error!(
-                    "safety trip: robot state unavailable ({}), joints damped and latched at PD tick {}; reset to resume",
+                    "safety trip: robot state unavailable ({}), joints damped and latched at PD tick {}; `doggy-rt reset --instance {}` to resume",
                     trip.detail,
-                    trip.tick
+                    trip.tick,
+                    self.instance
                 );
             } else {
                 tracing::warn!(
-                    "safety trip: {} joint {} value {} limit {} at PD tick {}: damping latched",
+                    "safety trip: {} on {on} (value {}, limit {}) at PD tick {}: damping latched until `doggy-rt reset --instance {}`",
                     trip.cause,
-                    joint,
                     trip.value,
                     trip.limit,
-                    trip.tick
+                    trip.tick,
+                    self.instance
                 );
             }
             self.safety.trips.push(trip);

@@ -626,9 +626,11 @@ impl Report {
         for t in &self.safety.trips {
             let _ = writeln!(
                 s,
-                "safety trip: {} joint {} value {:.3} limit {:.3} at PD tick {} ({:.3} s){}",
+                "safety trip: {} on {} (value {:.3}, limit {:.3}) at PD tick {} ({:.3} s){}",
                 t.cause,
-                t.joint.as_deref().unwrap_or("-"),
+                t.joint
+                    .as_deref()
+                    .map_or("the whole robot".to_string(), |j| format!("joint {j}")),
                 t.value,
                 t.limit,
                 t.tick,

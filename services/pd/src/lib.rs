@@ -112,6 +112,13 @@ pub struct PdTask {
     targets: JointTargets,
     have_targets: bool,
     targets_rx_ns: u64,
+    /// Set by an operator reset: the next fresh targets start the resume ramp.
+    resume_pending: bool,
+    /// Resume ramp in progress: (start time, the measured pose it starts from).
+    resume: Option<(u64, [f32; NUM_JOINTS])>,
+    resume_ramp_ns: u64,
+    /// The targets on their way during the resume ramp.
+    ramped: JointTargets,
     idle_kd: f32,
     damp_setpoints: JointTargets,
     accepts_setpoints: bool,
@@ -184,6 +191,10 @@ impl PdTask {
             targets: JointTargets::default(),
             have_targets: false,
             targets_rx_ns: 0,
+            resume_pending: false,
+            resume: None,
+            resume_ramp_ns: (f64::from(safety.resume_ramp_s) * 1e9) as u64,
+            ramped: JointTargets::default(),
             idle_kd: config.idle_kd,
             damp_setpoints,
             accepts_setpoints: caps.accepts_pd_setpoints,
@@ -343,6 +354,8 @@ impl Task for PdTask {
         {
             self.supervisor.reset();
             self.have_targets = false;
+            self.resume_pending = true;
+            self.resume = None;
             self.read_failures = 0;
             self.late_streak = 0;
             self.status_dirty = true;
@@ -358,7 +371,27 @@ impl Task for PdTask {
         if fresh {
             self.have_targets = true;
             self.targets_rx_ns = now;
+            if std::mem::take(&mut self.resume_pending) && self.resume_ramp_ns > 0 {
+                self.resume = Some((now, self.state.q));
+            }
         }
+        // After a reset the robot has sunk under damping: move the position targets from
+        // where it is to the policy's, instead of one step that throws it.
+        let ramping = match self.resume {
+            Some((t0, from)) if now.saturating_sub(t0) < self.resume_ramp_ns => {
+                let a = now.saturating_sub(t0) as f32 / self.resume_ramp_ns as f32;
+                self.ramped = self.targets;
+                for (j, q) in self.ramped.q.iter_mut().enumerate() {
+                    *q = from[j] + a * (self.targets.q[j] - from[j]);
+                }
+                true
+            }
+            _ => {
+                self.resume = None;
+                false
+            }
+        };
+        let targets = if ramping { &self.ramped } else { &self.targets };
         let demand = if !self.have_targets {
             Demand::Idle { kd: self.idle_kd }
         } else {
@@ -372,9 +405,9 @@ impl Task for PdTask {
                 );
             }
             if age > self.hold_after_ns {
-                Demand::Hold(&self.targets)
+                Demand::Hold(targets)
             } else {
-                Demand::Follow(&self.targets)
+                Demand::Follow(targets)
             }
         };
         let decision = self

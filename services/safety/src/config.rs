@@ -39,6 +39,9 @@ pub struct SafetyConfig {
     /// This many PD ticks in a row ending after their deadline: damp (latched). One long
     /// stall that skips releases counts as one late tick.
     pub overrun_misses: u32,
+    /// After an operator reset, the first new targets are reached over this long, s: the
+    /// position targets move linearly from the pose the robot sank into (0: at once).
+    pub resume_ramp_s: f32,
 }
 
 impl Default for SafetyConfig {
@@ -59,6 +62,7 @@ impl Default for SafetyConfig {
             damp_after_periods: 15,
             state_stale_reads: 1,
             overrun_misses: 10,
+            resume_ramp_s: 1.0,
         }
     }
 }
@@ -105,6 +109,13 @@ impl SafetyConfig {
             if !(v.is_finite() && v > 0.0) {
                 return bad(key, "a finite number > 0", v.to_string());
             }
+        }
+        if !(self.resume_ramp_s.is_finite() && (0.0..=10.0).contains(&self.resume_ramp_s)) {
+            return bad(
+                "resume_ramp_s",
+                "a time in [0, 10] seconds",
+                self.resume_ramp_s.to_string(),
+            );
         }
         if !(self.command_torque_factor.is_finite() && self.command_torque_factor >= 1.0) {
             return bad(
@@ -188,5 +199,13 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("overrun_misses"));
+        c.overrun_misses = 10;
+        for bad in [-0.5, 11.0, f32::INFINITY] {
+            c.resume_ramp_s = bad;
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains("resume_ramp_s") && e.contains("[0, 10]"), "{e}");
+        }
+        c.resume_ramp_s = 0.0;
+        c.validate().unwrap();
     }
 }
