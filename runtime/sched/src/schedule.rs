@@ -103,8 +103,13 @@ impl TaskSpec {
     }
 }
 
+/// Fastest task a schedule takes, Hz (the PD loop runs at 500). Faster is a typo, and it
+/// would make the release-coincidence check below step through billions of releases (the
+/// config fuzzer found `rate_hz = 55555400` taking 20 s to refuse).
+pub const MAX_RATE_HZ: f64 = 10_000.0;
+
 fn period_from_rate(rate_hz: f64) -> Option<u64> {
-    if !(rate_hz.is_finite() && rate_hz > 0.0) {
+    if !(rate_hz.is_finite() && rate_hz > 0.0 && rate_hz <= MAX_RATE_HZ) {
         return None;
     }
     let period = (1e9 / rate_hz).round();
@@ -115,7 +120,7 @@ fn period_from_rate(rate_hz: f64) -> Option<u64> {
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum ScheduleError {
     /// Rate missing, zero, negative or not a number.
-    #[error("task `{task}`: rate_hz = {rate_hz} gives no usable period; give a rate > 0 Hz (e.g. 500 for the PD loop)")]
+    #[error("task `{task}`: rate_hz = {rate_hz} gives no usable period; give a rate in (0, 10000] Hz (e.g. 500 for the PD loop)")]
     BadRate {
         /// Task name.
         task: String,
@@ -353,6 +358,25 @@ mod tests {
         let t = TaskSpec::new("perception", 30.0);
         assert_eq!(t.period_ns, 33_333_333);
         assert!((t.rate_hz() - 30.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn rates_beyond_10_khz_are_refused_at_once() {
+        let cfg = |rate_hz| TaskConfig {
+            rate_hz,
+            phase_us: 0,
+            core: 0,
+            priority: 10,
+            deadline_us: None,
+            enabled: true,
+        };
+        // The config fuzzer's slow input: before the cap, refusing it took 20 s.
+        let err = Schedule::from_configs([("policy", &cfg(55_555_400.0))]).unwrap_err();
+        assert!(matches!(err, ScheduleError::BadRate { .. }), "{err}");
+        assert!(err.to_string().contains("(0, 10000] Hz"), "{err}");
+        let fastest = cfg(MAX_RATE_HZ);
+        let s = Schedule::from_configs([("fast", &fastest)]).unwrap();
+        assert_eq!(s.tasks()[0].period_ns, 100_000);
     }
 
     #[test]
