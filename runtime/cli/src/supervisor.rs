@@ -28,7 +28,6 @@ use anyhow::{bail, Context, Result};
 use doggy_bus::{Bus, Trace};
 use doggy_contract::TaskTiming;
 use doggy_sched::{StopFlag, TaskSpec, TaskStats};
-use hdrhistogram::Histogram;
 use serde::Deserialize;
 
 use crate::task::ChildStats;
@@ -110,27 +109,10 @@ struct Aggregate {
 
 impl Aggregate {
     fn new(spec: &TaskSpec) -> Self {
-        let hist = || {
-            Histogram::new_with_bounds(1, 10_000_000_000, 3)
-                .expect("static histogram bounds are valid")
-        };
+        let mut stats = TaskStats::new(&spec.name, spec.period_ns, spec.core);
+        stats.sched_policy = "unknown (isolated; no clean exit)".to_string();
         Self {
-            stats: TaskStats {
-                name: spec.name.clone(),
-                period_ns: spec.period_ns,
-                core: spec.core,
-                sched_policy: "unknown (isolated; no clean exit)".to_string(),
-                pinned: false,
-                ticks: 0,
-                deadline_misses: 0,
-                skipped_releases: 0,
-                wakeup_latency: hist(),
-                exec_time: hist(),
-                period_jitter: hist(),
-                wakeup_series: Vec::new(),
-                first_release_ns: 0,
-                last_release_ns: 0,
-            },
+            stats,
             last_tick: None,
             prev_start: None,
             base_misses: 0,

@@ -44,7 +44,8 @@ pub struct TaskStats {
 }
 
 impl TaskStats {
-    pub(crate) fn new(name: &str, period_ns: u64, core: usize) -> Self {
+    /// Empty statistics of a task (no ticks yet), its histograms pre-sized.
+    pub fn new(name: &str, period_ns: u64, core: usize) -> Self {
         let hist = || {
             Histogram::new_with_bounds(1, HIST_MAX_NS, 3)
                 .expect("static histogram bounds are valid")
