@@ -56,6 +56,7 @@ struct Layout {
     imu_gyro: usize,
     imu_accel: usize,
     mouth_site: usize,
+    camera: usize,
     ball_body: usize,
     ball_qpos: usize,
     ball_dof: usize,
@@ -301,9 +302,10 @@ fn resolve(model: &mut Model, cfg: &MujocoConfig) -> Result<Layout, MujocoError>
     if ball_jnt.is_none() {
         missing.push(format!("a free joint on body '{}' (ball)", n.ball_body));
     }
-    if model.camera_id(&n.camera).is_none() {
+    let camera = model.camera_id(&n.camera).unwrap_or_else(|| {
         missing.push(format!("camera '{}'", n.camera));
-    }
+        0
+    });
     if !missing.is_empty() {
         return Err(MujocoError::MissingNames {
             model: "model".into(),
@@ -398,6 +400,7 @@ fn resolve(model: &mut Model, cfg: &MujocoConfig) -> Result<Layout, MujocoError>
         imu_gyro,
         imu_accel,
         mouth_site,
+        camera,
         ball_body,
         ball_qpos: model.jnt_qposadr()[ball_jnt] as usize,
         ball_dof: model.jnt_dofadr()[ball_jnt] as usize,
@@ -485,7 +488,16 @@ impl MujocoBackend {
         let anchor = self.anchor.pos;
         {
             let qpos = self.data.qpos_mut();
-            qpos[l.base_qpos..l.base_qpos + 7].copy_from_slice(&[0.0, 0.0, h, 1.0, 0.0, 0.0, 0.0]);
+            let half_yaw = 0.5 * self.cfg.initial_base_yaw_rad;
+            qpos[l.base_qpos..l.base_qpos + 7].copy_from_slice(&[
+                0.0,
+                0.0,
+                h,
+                half_yaw.cos(),
+                0.0,
+                0.0,
+                half_yaw.sin(),
+            ]);
             for (i, &a) in l.jnt_qpos.iter().enumerate() {
                 qpos[a] = pose[i];
             }
@@ -503,6 +515,31 @@ impl MujocoBackend {
         self.data.clear_warnings();
         self.warnings_seen = [0; 8];
         self.refresh();
+    }
+
+    /// Simulation-only: start a new episode with another layout — `scenario` (where the ball
+    /// hangs or swings, relative to the robot's start), the robot's start heading and the seed
+    /// of the episode's random draws — and reset to it. What `open` + `reset` would give with
+    /// that configuration, without recompiling the model.
+    pub fn reset_episode(
+        &mut self,
+        scenario: &ScenarioConfig,
+        base_yaw_rad: f64,
+        seed: u64,
+    ) -> Result<(), MujocoError> {
+        scenario
+            .validate()
+            .map_err(|e| MujocoError::Config(format!("episode scenario: {e}")))?;
+        if !(base_yaw_rad.is_finite() && base_yaw_rad.abs() <= 2.0 * std::f64::consts::PI) {
+            return Err(MujocoError::Config(format!(
+                "episode base yaw {base_yaw_rad} rad must be finite, within ±2π"
+            )));
+        }
+        self.cfg.initial_base_yaw_rad = base_yaw_rad;
+        self.scenario = scenario.clone();
+        self.seed = seed;
+        self.reset();
+        Ok(())
     }
 
     /// Recompute everything derived from qpos/qvel (after the state was edited).
@@ -576,6 +613,19 @@ impl MujocoBackend {
     /// Mouth site position, world, m.
     pub fn mouth_pos(&self) -> [f64; 3] {
         three(self.data.site_xpos(), 3 * self.lay.mouth_site)
+    }
+
+    /// Ball centre in the camera's optical frame (x right, y down, z forward), m.
+    pub fn ball_in_camera(&self) -> [f32; 3] {
+        let c = self.lay.camera;
+        let p = three(self.data.cam_xpos(), 3 * c);
+        let xm = &self.data.cam_xmat()[9 * c..9 * c + 9];
+        let (pb, _) = self.ball_state();
+        let d = [pb[0] - p[0], pb[1] - p[1], pb[2] - p[2]];
+        // Columns of xmat are the camera's axes in the world; MuJoCo cameras look along −z
+        // with +y up, the optical frame looks along +z with +y down.
+        let along = |k: usize| xm[k] * d[0] + xm[3 + k] * d[1] + xm[6 + k] * d[2];
+        [along(0) as f32, -along(1) as f32, -along(2) as f32]
     }
 
     /// Ball position and velocity, world.
@@ -879,6 +929,7 @@ impl RobotHal for MujocoBackend {
         t.ball_vel = vb.map(|x| x as f32);
         t.mouth_pos = pm.map(|x| x as f32);
         t.ball_in_gripper = local;
+        t.ball_in_camera = self.ball_in_camera();
         t.caught = u8::from(self.caught);
         true
     }

@@ -57,6 +57,9 @@ pub struct MujocoConfig {
     pub initial_joint_pos: [f64; 12],
     /// Initial base height, m (the robot is dropped from here onto its feet).
     pub initial_base_height_m: f64,
+    /// Initial heading of the robot about the world z axis, rad (0: facing +x, where the
+    /// scenarios put the ball).
+    pub initial_base_yaw_rad: f64,
     /// Seeded perturbation of the initial joint angles, rad (uniform in ±this per joint), the
     /// reset randomisation legged_gym-style training uses; 0 starts every run identically.
     pub initial_joint_noise_rad: f64,
@@ -74,6 +77,7 @@ impl Default for MujocoConfig {
             scenarios: BTreeMap::new(),
             initial_joint_pos: DEFAULT_STAND_POSE,
             initial_base_height_m: 0.34,
+            initial_base_yaw_rad: 0.0,
             initial_joint_noise_rad: 0.02,
         }
     }
@@ -127,6 +131,11 @@ impl MujocoConfig {
         }
         if !(self.initial_base_height_m.is_finite() && self.initial_base_height_m > 0.0) {
             return bad("initial_base_height_m must be positive");
+        }
+        if !(self.initial_base_yaw_rad.is_finite()
+            && self.initial_base_yaw_rad.abs() <= 2.0 * std::f64::consts::PI)
+        {
+            return bad("initial_base_yaw_rad must be finite, within ±2π");
         }
         let c = &self.catch;
         for (v, n) in [
@@ -335,7 +344,8 @@ impl Default for ScenarioConfig {
 }
 
 impl ScenarioConfig {
-    fn validate(&self) -> Result<(), String> {
+    /// Check every field (finite, non-negative where it must be, ordered segment times).
+    pub fn validate(&self) -> Result<(), String> {
         for (v, n) in [
             (self.height_m, "height_m"),
             (self.distance_m, "distance_m"),

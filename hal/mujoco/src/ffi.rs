@@ -659,6 +659,10 @@ impl Data {
         site_xpos, site_xpos_mut: nsite * 3,
         /// Site orientations (nsite × 9, row-major).
         site_xmat, site_xmat_mut: nsite * 9,
+        /// Camera positions (ncam × 3).
+        cam_xpos, cam_xpos_mut: ncam * 3,
+        /// Camera orientations (ncam × 9, row-major; the camera looks along its −z, +y up).
+        cam_xmat, cam_xmat_mut: ncam * 9,
     );
 }
 

@@ -25,7 +25,7 @@ use iceoryx2::prelude::ZeroCopySend;
 /// Bumped whenever any payload's layout or meaning changes. Services are opened with this
 /// value as a required attribute, so a runtime and a tool built from different contracts
 /// refuse to talk instead of misreading each other's bytes.
-pub const CONTRACT_VERSION: u32 = 1;
+pub const CONTRACT_VERSION: u32 = 2;
 
 /// Number of actuated joints of the Go2.
 pub const NUM_JOINTS: usize = 12;
@@ -362,9 +362,12 @@ pub struct GroundTruth {
     pub mouth_pos: [f32; 3],
     /// Ball centre in the gripper frame, m (what perception should report).
     pub ball_in_gripper: [f32; 3],
+    /// Ball centre in the RGB-D camera's optical frame, m: x right, y down, z forward along
+    /// the optical axis (what decides whether the camera can see it).
+    pub ball_in_camera: [f32; 3],
     /// 1 while the ball is held in the mouth.
     pub caught: u8,
-    _pad: [u8; 7],
+    _pad: [u8; 3],
 }
 
 /// `LowState::damping` / `SafetyStatus::mode`: following the joint targets.

@@ -271,17 +271,12 @@ impl Policy {
         };
         if ok {
             self.consecutive_faults = 0;
-            let r = &self.resolved;
-            let clip = self.spec.action_clip;
-            for (j, a) in raw.iter().enumerate() {
-                let a = a.clamp(-clip, clip);
-                self.action[j] = a;
-                let c = r.to_contract[j];
-                let q = r.default_pos[j] + r.action_scale[j] * a;
-                self.targets.q[c] = q.clamp(r.lower[j], r.upper[j]);
-                self.targets.kp[c] = r.kp[j];
-                self.targets.kd[c] = r.kd[j];
-            }
+            self.resolved.apply_action(
+                &raw,
+                self.spec.action_clip,
+                &mut self.action,
+                &mut self.targets,
+            );
             self.last_good = self.targets.q;
             self.builder.set_previous_action(&self.action);
         } else {

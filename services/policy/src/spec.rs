@@ -455,6 +455,30 @@ pub struct Resolved {
     pub obs_len: usize,
 }
 
+impl Resolved {
+    /// The one action law of the runtime (and of the trainer, which must match it): clip the
+    /// network's raw output to ±`clip` into `action` (policy order, what `previous_action`
+    /// observes), then joint target = clamp(q0 + scale × action, limits) with the spec's
+    /// gains, written into `targets` in the contract order. Other fields are left alone.
+    pub fn apply_action(
+        &self,
+        raw: &[f32; NUM_JOINTS],
+        clip: f32,
+        action: &mut [f32; NUM_JOINTS],
+        targets: &mut doggy_contract::JointTargets,
+    ) {
+        for (j, a) in raw.iter().enumerate() {
+            let a = a.clamp(-clip, clip);
+            action[j] = a;
+            let c = self.to_contract[j];
+            let q = self.default_pos[j] + self.action_scale[j] * a;
+            targets.q[c] = q.clamp(self.lower[j], self.upper[j]);
+            targets.kp[c] = self.kp[j];
+            targets.kd[c] = self.kd[j];
+        }
+    }
+}
+
 fn arr(v: Vec<f32>) -> [f32; NUM_JOINTS] {
     let mut a = [0.0; NUM_JOINTS];
     a.copy_from_slice(&v);

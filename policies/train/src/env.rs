@@ -1,0 +1,782 @@
+//! One training environment: the runtime's own MuJoCo backend, PD law, safety supervisor,
+//! observation builder and ground-truth perception, ticked on the lockstep executor's
+//! timeline without the bus — so that what the policy is trained on is, bit for bit, what
+//! `doggy-rt start --lockstep` and `doggy-rt eval --perception truth` feed it.
+//!
+//! Timeline of one policy period (the lockstep executor's release order, 500 Hz PD at phase
+//! 0, perception at +1 ms every 1/30 s, policy at +0.5 ms every 20 ms):
+//! - PD tick at t: read the state, let the supervisor turn the current joint targets into
+//!   torques (or trip), apply them, take the ground truth, advance physics 2 ms;
+//! - a perception release in (t, t + 2 ms) captures that ground truth through
+//!   [`TruthPerception`] and may deliver a target;
+//! - the policy release at t + 0.5 ms after every tenth PD tick sees the state of that tick,
+//!   and its joint targets take effect from the next PD tick.
+
+use std::f64::consts::PI;
+
+use doggy_contract::{
+    Command, CommandMode, GroundTruth, JointTargets, LowState, Target, NUM_FEET, NUM_JOINTS,
+};
+use doggy_hal::{Actuation, RobotHal};
+use doggy_mujoco::{MujocoBackend, MujocoConfig, ScenarioConfig, ScenarioKind};
+use doggy_policy::{Inputs, ObservationBuilder, PolicySpec, Resolved};
+use doggy_safety::{Demand, Limits, SafetyConfig, Supervisor};
+use doggy_sensor_model::{CameraFov, SplitMix64, TruthPerception};
+
+use crate::config::{CurriculumConfig, EnvConfig, RewardConfig};
+use crate::TrainError;
+
+/// PD period, ns (the runtime's 500 Hz).
+pub const PD_PERIOD_NS: u64 = 2_000_000;
+/// Policy release phase after the PD tick whose state it sees, ns.
+const POLICY_PHASE_NS: u64 = 500_000;
+/// Perception period and phase (the default schedule's 30 Hz at +1 ms), ns.
+const PERCEPTION_PERIOD_NS: u64 = 33_333_333;
+const PERCEPTION_PHASE_NS: u64 = 1_000_000;
+/// Values of privileged simulator state the critic sees besides the actor's observation.
+pub const PRIVILEGED_LEN: usize = 17;
+
+/// Which skill an episode trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EpisodeMode {
+    /// Follow a velocity command (zero: stand).
+    Walk,
+    /// Go for the ball and catch it.
+    Catch,
+}
+
+/// Why an episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EndCause {
+    /// The time limit (or the hold time after a catch): not a failure.
+    TimeOut,
+    /// The safety supervisor tripped (the runtime would latch damping).
+    Trip(doggy_contract::SafetyCause),
+    /// The base went below `fall_height_m`.
+    Low,
+    /// The trunk touched the floor.
+    TrunkContact,
+    /// The simulator refused a step (unstable) or a command.
+    SimError,
+}
+
+/// What an episode did, reported when it ends.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpisodeInfo {
+    /// Its skill.
+    pub mode: EpisodeMode,
+    /// Curriculum level (Catch).
+    pub level: u32,
+    /// Ball height, m (Catch).
+    pub ball_height_m: f64,
+    /// The ball was held by the grasp at some point.
+    pub caught: bool,
+    /// Ended by a fall or a safety trip.
+    pub fell: bool,
+    /// Sum of rewards.
+    pub ret: f64,
+    /// Policy steps.
+    pub steps: u32,
+    /// Time of the first catch from the episode start, s.
+    pub catch_time_s: Option<f64>,
+    /// Walk: RMS error of the body-frame forward speed against the command, m/s.
+    pub vx_rmse: f64,
+    /// Walk: mean commanded forward speed, m/s.
+    pub mean_cmd_vx: f64,
+    /// Walk: mean measured forward speed, m/s.
+    pub mean_vx: f64,
+    /// Why it ended.
+    pub end: EndCause,
+}
+
+impl EpisodeInfo {
+    /// Caught and still standing at the end: the paper's success.
+    pub fn success(&self) -> bool {
+        self.caught && !self.fell
+    }
+}
+
+/// The outcome of one policy step.
+#[derive(Debug, Clone, Copy)]
+pub struct StepOutcome {
+    /// Reward of the step.
+    pub reward: f32,
+    /// The episode ended (the observation written is already the next episode's).
+    pub done: bool,
+    /// It ended by the time limit (or after a catch): bootstrap the value.
+    pub truncated: bool,
+    /// Set when `done`.
+    pub info: Option<EpisodeInfo>,
+}
+
+/// Read-only pieces every environment shares.
+#[derive(Debug, Clone)]
+pub struct EnvShared {
+    /// The deploy spec.
+    pub spec: PolicySpec,
+    /// Its resolved arrays.
+    pub resolved: Resolved,
+    /// `[env]`.
+    pub cfg: EnvConfig,
+    /// `[rewards]`.
+    pub rewards: RewardConfig,
+    /// `[curriculum]`.
+    pub curriculum: CurriculumConfig,
+    /// Policy steps per episode.
+    pub max_steps: u32,
+    /// PD ticks per policy step.
+    pub decimation: u32,
+}
+
+impl EnvShared {
+    /// Check the spec against the runtime's timing and build the shared pieces.
+    pub fn new(
+        spec: PolicySpec,
+        cfg: EnvConfig,
+        rewards: RewardConfig,
+        curriculum: CurriculumConfig,
+    ) -> Result<Self, TrainError> {
+        let resolved = spec
+            .resolve()
+            .map_err(|e| TrainError::Spec(e.to_string()))?;
+        let period = spec.period_ns();
+        if period == 0 || !period.is_multiple_of(PD_PERIOD_NS) {
+            return Err(TrainError::Spec(format!(
+                "period_s {} is not a whole number of 2 ms PD ticks",
+                spec.period_s
+            )));
+        }
+        let decimation = (period / PD_PERIOD_NS) as u32;
+        let max_steps = (cfg.episode_s * 1e9 / period as f64).round().max(1.0) as u32;
+        Ok(Self {
+            spec,
+            resolved,
+            cfg,
+            rewards,
+            curriculum,
+            max_steps,
+            decimation,
+        })
+    }
+
+    /// Length of the actor observation.
+    pub fn obs_len(&self) -> usize {
+        self.resolved.obs_len
+    }
+
+    /// Length of the critic observation (actor observation + privileged state).
+    pub fn critic_len(&self) -> usize {
+        self.resolved.obs_len + PRIVILEGED_LEN
+    }
+
+    /// Ball height of a curriculum level, m (without the jitter).
+    pub fn level_height(&self, level: u32) -> f64 {
+        self.curriculum.base_height_m + self.curriculum.level_step_m * level as f64
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Contact {
+    Floor,
+    Foot(usize),
+    /// A robot body that may touch the floor only as a penalised collision.
+    Penalised,
+    /// The trunk (and what is mounted on it): touching the floor is a fall.
+    Fatal,
+    Other,
+}
+
+/// One environment.
+pub struct CatchEnv {
+    sim: MujocoBackend,
+    supervisor: Supervisor,
+    builder: ObservationBuilder,
+    perception: TruthPerception,
+    rng: SplitMix64,
+    geom_kind: Vec<Contact>,
+    // Episode.
+    mode: EpisodeMode,
+    level: u32,
+    ball_height: f64,
+    command: Command,
+    tick: u64,
+    now_ns: u64,
+    next_perception_ns: u64,
+    steps: u32,
+    targets: JointTargets,
+    default_targets: JointTargets,
+    action: [f32; NUM_JOINTS],
+    last_action: [f32; NUM_JOINTS],
+    last_dq: [f32; NUM_JOINTS],
+    state: LowState,
+    truth: GroundTruth,
+    target: Target,
+    have_target: bool,
+    caught_at: Option<u64>,
+    fell: bool,
+    foot_air_s: [f32; NUM_FEET],
+    foot_contact: [bool; NUM_FEET],
+    torque_sq: f64,
+    ret: f64,
+    vx_err_sq: f64,
+    sum_cmd_vx: f64,
+    sum_vx: f64,
+    joint_range: [(f32, f32); NUM_JOINTS],
+    dq_soft: [f32; NUM_JOINTS],
+}
+
+fn wrap_pi(a: f64) -> f64 {
+    (a + PI).rem_euclid(2.0 * PI) - PI
+}
+
+fn yaw_of(q: [f64; 4]) -> f64 {
+    let [w, x, y, z] = q;
+    (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
+}
+
+impl CatchEnv {
+    /// Open environment `index` of a run seeded with `seed`, and start its first episode.
+    pub fn new(
+        shared: &EnvShared,
+        seed: u64,
+        index: usize,
+        level: u32,
+    ) -> Result<Self, TrainError> {
+        let mcfg = MujocoConfig {
+            initial_base_height_m: shared.cfg.base_height_m,
+            initial_joint_noise_rad: shared.cfg.joint_noise_rad,
+            initial_joint_pos: doggy_mujoco::DEFAULT_STAND_POSE,
+            ..MujocoConfig::default()
+        };
+        let env_seed = seed
+            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            .wrapping_add(index as u64 + 1);
+        let sim =
+            MujocoBackend::open(&mcfg, env_seed).map_err(|e| TrainError::Sim(e.to_string()))?;
+        let caps = sim.capabilities().clone();
+        let limits = Limits::new(&caps, &SafetyConfig::default())
+            .map_err(|e| TrainError::Sim(e.to_string()))?;
+        let limits_dq = limits.dq_max;
+        let model = sim.model();
+        let names = &mcfg.names;
+        let base = model.body_id(&names.base_body).unwrap_or(0);
+        let floor = model.geom_id(&names.floor_geom);
+        let feet: Vec<Option<usize>> = ["FL_foot", "FR_foot", "RL_foot", "RR_foot"]
+            .iter()
+            .map(|n| model.geom_id(n))
+            .collect();
+        let bodies = model.geom_bodyid();
+        let geom_kind = (0..bodies.len())
+            .map(|g| {
+                if Some(g) == floor {
+                    Contact::Floor
+                } else if let Some(leg) = feet.iter().position(|f| *f == Some(g)) {
+                    Contact::Foot(leg)
+                } else if bodies[g] as usize == base {
+                    Contact::Fatal
+                } else if bodies[g] as usize == sim_ball_body(&model, &names.ball_body)
+                    || bodies[g] == 0
+                {
+                    Contact::Other
+                } else {
+                    Contact::Penalised
+                }
+            })
+            .collect();
+        let fov = CameraFov::from_fovy(camera_fovy(&model, &names.camera), 640, 480);
+        let perception = TruthPerception::new(&shared.cfg.perception, fov, env_seed ^ 0x5EED)
+            .map_err(|e| TrainError::Config {
+                path: "env.perception".into(),
+                reason: e.to_string(),
+            })?;
+        let mut default_targets = JointTargets::default();
+        shared.resolved.apply_action(
+            &[0.0; NUM_JOINTS],
+            shared.spec.action_clip,
+            &mut [0.0; NUM_JOINTS],
+            &mut default_targets,
+        );
+        let mut env = Self {
+            sim,
+            supervisor: Supervisor::new(limits),
+            builder: ObservationBuilder::new(
+                &shared.resolved,
+                shared.spec.observation_clip,
+                shared.spec.target_max_age_s,
+            ),
+            perception,
+            rng: SplitMix64::new(env_seed ^ 0xC0FF_EE00),
+            geom_kind,
+            mode: EpisodeMode::Catch,
+            level,
+            ball_height: 0.0,
+            command: Command::default(),
+            tick: 0,
+            now_ns: 0,
+            next_perception_ns: PERCEPTION_PHASE_NS,
+            steps: 0,
+            targets: default_targets,
+            default_targets,
+            action: [0.0; NUM_JOINTS],
+            last_action: [0.0; NUM_JOINTS],
+            last_dq: [0.0; NUM_JOINTS],
+            state: LowState::default(),
+            truth: GroundTruth::default(),
+            target: Target::default(),
+            have_target: false,
+            caught_at: None,
+            fell: false,
+            foot_air_s: [0.0; NUM_FEET],
+            foot_contact: [true; NUM_FEET],
+            torque_sq: 0.0,
+            ret: 0.0,
+            vx_err_sq: 0.0,
+            sum_cmd_vx: 0.0,
+            sum_vx: 0.0,
+            joint_range: caps.joint_range,
+            dq_soft: std::array::from_fn(|j| 0.8 * limits_dq[j]),
+        };
+        env.reset_episode(shared, level)?;
+        Ok(env)
+    }
+
+    /// The simulator (tests, tools).
+    pub fn sim(&self) -> &MujocoBackend {
+        &self.sim
+    }
+
+    /// The current episode's skill.
+    pub fn mode(&self) -> EpisodeMode {
+        self.mode
+    }
+
+    /// The curriculum level this environment is at.
+    pub fn level(&self) -> u32 {
+        self.level
+    }
+
+    /// Draw an episode's skill (`walk_fraction` of them Walk).
+    fn draw_mode(&mut self, shared: &EnvShared) -> EpisodeMode {
+        if self.rng.next_f64() < shared.cfg.walk_fraction {
+            EpisodeMode::Walk
+        } else {
+            EpisodeMode::Catch
+        }
+    }
+
+    fn draw_command(&mut self, shared: &EnvShared) {
+        let c = &shared.cfg;
+        let (vx, vy, yaw) = if self.rng.next_f64() < c.zero_command_prob {
+            (0.0, 0.0, 0.0)
+        } else {
+            (
+                self.rng.range(c.vx_range[0], c.vx_range[1]),
+                self.rng.range(c.vy_range[0], c.vy_range[1]),
+                self.rng.range(c.yaw_rate_range[0], c.yaw_rate_range[1]),
+            )
+        };
+        self.command.mode = CommandMode::Walk as u8;
+        self.command.vx = vx as f32;
+        self.command.vy = vy as f32;
+        self.command.yaw_rate = yaw as f32;
+    }
+
+    /// Start a new episode at curriculum `level` (its skill drawn as configured).
+    pub fn reset_episode(&mut self, shared: &EnvShared, level: u32) -> Result<(), TrainError> {
+        let mode = self.draw_mode(shared);
+        self.reset_with(shared, mode, level)
+    }
+
+    /// Start a new episode of `mode` at `level`.
+    pub fn reset_with(
+        &mut self,
+        shared: &EnvShared,
+        mode: EpisodeMode,
+        level: u32,
+    ) -> Result<(), TrainError> {
+        let c = &shared.cfg;
+        let cur = &shared.curriculum;
+        self.mode = mode;
+        self.level = level.min(cur.max_level);
+        let yaw = self.rng.range(-PI, PI);
+        let (dist, bearing, height) = match mode {
+            EpisodeMode::Catch => {
+                let jitter = self.rng.range(-cur.height_jitter_m, cur.height_jitter_m);
+                (
+                    self.rng.range(c.ball_distance_m[0], c.ball_distance_m[1]),
+                    self.rng.range(c.ball_bearing_rad[0], c.ball_bearing_rad[1]),
+                    (shared.level_height(self.level) + jitter).max(0.05),
+                )
+            }
+            // Out of the way: nothing to catch while walking.
+            EpisodeMode::Walk => (8.0, self.rng.range(-PI, PI), 0.3),
+        };
+        self.ball_height = height;
+        let dir = yaw + bearing;
+        let scenario = ScenarioConfig {
+            kind: ScenarioKind::Hanging,
+            height_m: height,
+            distance_m: dist * dir.cos(),
+            lateral_m: dist * dir.sin(),
+            ..ScenarioConfig::default()
+        };
+        let seed = self.rng.next_u64();
+        self.sim
+            .reset_episode(&scenario, yaw, seed)
+            .map_err(|e| TrainError::Sim(e.to_string()))?;
+        match mode {
+            EpisodeMode::Walk => self.draw_command(shared),
+            EpisodeMode::Catch => {
+                self.command = Command::default();
+                self.command.mode = CommandMode::Catch as u8;
+            }
+        }
+        self.supervisor.reset();
+        self.builder.reset();
+        self.perception.reset();
+        self.tick = 0;
+        self.now_ns = 0;
+        self.next_perception_ns = PERCEPTION_PHASE_NS;
+        self.steps = 0;
+        self.targets = self.default_targets;
+        self.action = [0.0; NUM_JOINTS];
+        self.last_action = [0.0; NUM_JOINTS];
+        self.have_target = false;
+        self.target = Target::default();
+        self.caught_at = None;
+        self.fell = false;
+        self.foot_air_s = [0.0; NUM_FEET];
+        self.foot_contact = [true; NUM_FEET];
+        self.ret = 0.0;
+        self.vx_err_sq = 0.0;
+        self.sum_cmd_vx = 0.0;
+        self.sum_vx = 0.0;
+        // PD tick 0: the state the first policy release sees (a start that trips shows up
+        // at the first step).
+        let _ = self.pd_tick();
+        self.last_dq = self.state.dq;
+        Ok(())
+    }
+
+    /// One PD tick with the current targets; the cause when the episode must end.
+    fn pd_tick(&mut self) -> Result<(), EndCause> {
+        if self.sim.read_state(&mut self.state).is_err() {
+            return Err(EndCause::SimError);
+        }
+        let mut tau = [0.0f32; NUM_JOINTS];
+        let decision = self.supervisor.step(
+            &self.state,
+            Demand::Follow(&self.targets),
+            self.tick,
+            &mut tau,
+        );
+        for t in tau {
+            self.torque_sq += f64::from(t * t);
+        }
+        if self.sim.apply(Actuation::Torque(&tau)).is_err() {
+            return Err(EndCause::SimError);
+        }
+        let need_truth = self.next_perception_ns < self.now_ns + PD_PERIOD_NS;
+        if need_truth {
+            self.sim.ground_truth(&mut self.truth);
+        }
+        if self.sim.advance(PD_PERIOD_NS).is_err() {
+            return Err(EndCause::SimError);
+        }
+        while self.next_perception_ns < self.now_ns + PD_PERIOD_NS {
+            if self
+                .perception
+                .tick(self.next_perception_ns, &self.truth, &mut self.target)
+            {
+                self.have_target = true;
+            }
+            self.next_perception_ns += PERCEPTION_PERIOD_NS;
+        }
+        self.tick += 1;
+        self.now_ns += PD_PERIOD_NS;
+        if self.caught_at.is_none() && self.sim.caught() {
+            self.caught_at = Some(self.now_ns);
+        }
+        // A trip latches damping in the runtime: the episode is lost either way.
+        match (decision.tripped, self.supervisor.latched()) {
+            (true, Some(trip)) => Err(EndCause::Trip(trip.cause)),
+            _ => Ok(()),
+        }
+    }
+
+    /// Write the actor observation of the current state into `obs`.
+    pub fn observe(&mut self, obs: &mut [f32]) {
+        let inputs = Inputs {
+            state: &self.state,
+            target: self.have_target.then_some(&self.target),
+            command: &self.command,
+            now_ns: self.now_ns - PD_PERIOD_NS + POLICY_PHASE_NS,
+        };
+        self.builder.build(&inputs, obs);
+    }
+
+    /// Write the privileged state into `out` ([`PRIVILEGED_LEN`] values).
+    pub fn privileged(&self, shared: &EnvShared, out: &mut [f32]) {
+        let (bp, bq) = self.sim.base_pose();
+        let (ball, _) = self.sim.ball_state();
+        let mouth = self.sim.mouth_pos();
+        let q = glam::DQuat::from_xyzw(bq[1], bq[2], bq[3], bq[0]);
+        let rel = q.inverse()
+            * glam::DVec3::new(ball[0] - mouth[0], ball[1] - mouth[1], ball[2] - mouth[2]);
+        let lin = self.state.base_lin_vel;
+        let contacts = self.foot_contact.map(|c| if c { 1.0 } else { 0.0 });
+        let catch = (self.mode == EpisodeMode::Catch) as u8 as f32;
+        let vals = [
+            lin[0] * 2.0,
+            lin[1] * 2.0,
+            lin[2] * 2.0,
+            bp[2] as f32,
+            rel.x as f32,
+            rel.y as f32,
+            rel.z as f32,
+            rel.length() as f32,
+            self.sim.caught() as u8 as f32,
+            contacts[0],
+            contacts[1],
+            contacts[2],
+            contacts[3],
+            catch,
+            self.steps as f32 / shared.max_steps as f32,
+            self.ball_height as f32 * catch,
+            self.perception.latency_ns() as f32 * 1e-8,
+        ];
+        out[..PRIVILEGED_LEN].copy_from_slice(&vals);
+    }
+
+    fn contacts(&mut self) -> (u32, bool) {
+        let mut feet = [false; NUM_FEET];
+        let mut penalised = 0;
+        let mut fatal = false;
+        let data = self.sim.data();
+        for c in 0..data.ncon() {
+            let Some((g1, g2)) = data.contact_geoms(c) else {
+                continue;
+            };
+            let (a, b) = (self.geom_kind[g1], self.geom_kind[g2]);
+            let other = match (a, b) {
+                (Contact::Floor, o) | (o, Contact::Floor) => o,
+                _ => continue,
+            };
+            match other {
+                Contact::Foot(leg) => feet[leg] = true,
+                Contact::Penalised => penalised += 1,
+                Contact::Fatal => fatal = true,
+                _ => {}
+            }
+        }
+        self.foot_contact = feet;
+        (penalised, fatal)
+    }
+
+    /// Apply the network's raw `action` (policy order), run one policy period, score it, and
+    /// write the next observation (of a fresh episode when this one ended) into `obs`. When
+    /// the episode was truncated, `terminal_critic` receives the critic observation of its
+    /// last state (for bootstrapping) before the reset.
+    pub fn step(
+        &mut self,
+        shared: &EnvShared,
+        raw: &[f32; NUM_JOINTS],
+        obs: &mut [f32],
+        critic: &mut [f32],
+        terminal_critic: &mut [f32],
+        next_level: impl FnOnce(&EpisodeInfo, u32) -> u32,
+    ) -> StepOutcome {
+        let spec = &shared.spec;
+        self.last_action = self.action;
+        shared
+            .resolved
+            .apply_action(raw, spec.action_clip, &mut self.action, &mut self.targets);
+        self.builder.set_previous_action(&self.action);
+        self.torque_sq = 0.0;
+        let mut end = None;
+        for _ in 0..shared.decimation {
+            if let Err(cause) = self.pd_tick() {
+                end = Some(cause);
+                break;
+            }
+            let (bp, _) = self.sim.base_pose();
+            if bp[2] < shared.cfg.fall_height_m {
+                end = Some(EndCause::Low);
+                break;
+            }
+        }
+        self.steps += 1;
+        let (penalised, fatal) = self.contacts();
+        if fatal && end.is_none() {
+            end = Some(EndCause::TrunkContact);
+        }
+        let alive = end.is_none();
+        let mut reward = self.reward(shared, penalised);
+        if !alive {
+            self.fell = true;
+            reward += shared.rewards.termination;
+        }
+        self.ret += reward;
+        if self.mode == EpisodeMode::Walk
+            && self.steps as f64 * spec.period_s >= shared.cfg.command_resample_s
+            && (self.steps as f64 * spec.period_s % shared.cfg.command_resample_s) < spec.period_s
+        {
+            self.draw_command(shared);
+        }
+        let after_catch = self
+            .caught_at
+            .is_some_and(|t| (self.now_ns - t) as f64 * 1e-9 >= shared.cfg.end_after_catch_s);
+        let timeout = self.steps >= shared.max_steps || after_catch;
+        let done = !alive || timeout;
+        let end = end.unwrap_or(EndCause::TimeOut);
+        let mut info = None;
+        if done {
+            if alive {
+                self.observe(obs);
+                self.privileged(shared, &mut terminal_critic[shared.obs_len()..]);
+                terminal_critic[..shared.obs_len()].copy_from_slice(obs);
+            }
+            let n = self.steps.max(1) as f64;
+            let e = EpisodeInfo {
+                mode: self.mode,
+                level: self.level,
+                ball_height_m: self.ball_height,
+                caught: self.caught_at.is_some(),
+                fell: self.fell,
+                ret: self.ret,
+                steps: self.steps,
+                catch_time_s: self.caught_at.map(|t| t as f64 * 1e-9),
+                vx_rmse: (self.vx_err_sq / n).sqrt(),
+                mean_cmd_vx: self.sum_cmd_vx / n,
+                mean_vx: self.sum_vx / n,
+                end,
+            };
+            info = Some(e);
+            let level = next_level(&e, self.level);
+            // A reset that fails leaves the old episode; the next step ends it again.
+            let _ = self.reset_episode(shared, level);
+        }
+        self.observe(obs);
+        critic[..shared.obs_len()].copy_from_slice(obs);
+        self.privileged(shared, &mut critic[shared.obs_len()..]);
+        StepOutcome {
+            reward: reward as f32,
+            done,
+            truncated: done && alive,
+            info,
+        }
+    }
+
+    fn reward(&mut self, shared: &EnvShared, penalised: u32) -> f64 {
+        let r = &shared.rewards;
+        let dt = shared.spec.period_s;
+        let s = &self.state;
+        let (bp, bq) = self.sim.base_pose();
+        let vw = {
+            let v = self.sim.data().qvel();
+            [v[0], v[1], v[2]]
+        };
+        let vb = s.base_lin_vel.map(f64::from);
+        let w = s.imu.gyro.map(f64::from);
+        let g = doggy_policy::projected_gravity(s.imu.quat).map(f64::from);
+        let mut total = r.alive;
+        // Regularisers of both skills.
+        total += r.torques * self.torque_sq / shared.decimation as f64;
+        let mut acc = 0.0;
+        let mut rate = 0.0;
+        let mut limits = 0.0;
+        let mut vel_excess = 0.0;
+        for j in 0..NUM_JOINTS {
+            let d = f64::from((s.dq[j] - self.last_dq[j]) / dt as f32);
+            acc += d * d;
+            let a = f64::from(self.action[j] - self.last_action[j]);
+            rate += a * a;
+            let (lo, hi) = self.joint_range[j];
+            let (mid, half) = (0.5 * (lo + hi), 0.5 * (hi - lo));
+            let (slo, shi) = (mid - 0.9 * half, mid + 0.9 * half);
+            let q = s.q[j];
+            limits += f64::from((slo - q).max(0.0) + (q - shi).max(0.0));
+            vel_excess += f64::from((s.dq[j].abs() - self.dq_soft[j]).max(0.0));
+        }
+        self.last_dq = s.dq;
+        total += r.dof_acc * acc + r.action_rate * rate + r.dof_pos_limits * limits;
+        total += r.dof_vel_limits * vel_excess;
+        total += r.collision * penalised as f64;
+        // Feet air time (Walk with a command).
+        let mut touchdown_air = 0.0;
+        for leg in 0..NUM_FEET {
+            if self.foot_contact[leg] {
+                if self.foot_air_s[leg] > 0.0 {
+                    touchdown_air += f64::from(self.foot_air_s[leg]) - 0.5;
+                }
+                self.foot_air_s[leg] = 0.0;
+            } else {
+                self.foot_air_s[leg] += dt as f32;
+            }
+        }
+        match self.mode {
+            EpisodeMode::Walk => {
+                let c = &self.command;
+                let (cx, cy, cw) = (f64::from(c.vx), f64::from(c.vy), f64::from(c.yaw_rate));
+                let e = (vb[0] - cx).powi(2) + (vb[1] - cy).powi(2);
+                total += r.track_lin_vel * (-e / r.tracking_sigma).exp();
+                total += r.track_ang_vel * (-(w[2] - cw).powi(2) / r.tracking_sigma).exp();
+                let moving = cx.abs() + cy.abs() + cw.abs() > 0.1;
+                if moving {
+                    total += r.feet_air_time * touchdown_air;
+                } else {
+                    let dev: f32 = (0..NUM_JOINTS)
+                        .map(|j| {
+                            let c = shared.resolved.to_contract[j];
+                            (s.q[c] - shared.resolved.default_pos[j]).abs()
+                        })
+                        .sum();
+                    total += r.stand_still * f64::from(dev);
+                }
+                total += r.orientation * (g[0] * g[0] + g[1] * g[1]);
+                total += r.lin_vel_z * vb[2] * vb[2] + r.ang_vel_xy * (w[0] * w[0] + w[1] * w[1]);
+                self.vx_err_sq += (vb[0] - cx).powi(2);
+                self.sum_cmd_vx += cx;
+                self.sum_vx += vb[0];
+            }
+            EpisodeMode::Catch => {
+                let (ball, _) = self.sim.ball_state();
+                let mouth = self.sim.mouth_pos();
+                let d = [ball[0] - mouth[0], ball[1] - mouth[1], ball[2] - mouth[2]];
+                let dist = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                let dxy = (d[0] * d[0] + d[1] * d[1]).sqrt();
+                let near = dxy <= r.near_m;
+                if near {
+                    total += r.approach + r.heading;
+                } else {
+                    let towards = (vw[0] * d[0] + vw[1] * d[1]) / dxy.max(1e-6);
+                    total += r.approach * towards.min(r.approach_speed) / r.approach_speed;
+                    let goal = (ball[1] - bp[1]).atan2(ball[0] - bp[0]);
+                    let err = wrap_pi(goal - yaw_of(bq)).abs();
+                    total += r.heading * (-err / 0.4).exp();
+                    total +=
+                        r.lin_vel_z * vb[2] * vb[2] + r.ang_vel_xy * (w[0] * w[0] + w[1] * w[1]);
+                }
+                total += r.reach * (-dist / 0.25).exp();
+                if dist <= r.near_m {
+                    total += r.reach_near * (-dist / 0.05).exp();
+                }
+                if self.sim.caught() {
+                    total += r.holding;
+                }
+            }
+        }
+        total * dt
+    }
+}
+
+fn sim_ball_body(model: &doggy_mujoco::Model, name: &str) -> usize {
+    model.body_id(name).unwrap_or(usize::MAX)
+}
+
+fn camera_fovy(model: &doggy_mujoco::Model, name: &str) -> f64 {
+    model
+        .camera_id(name)
+        .map(|c| model.cam_fovy()[c])
+        .unwrap_or(58.0)
+}

@@ -1,0 +1,761 @@
+//! PPO (Schulman et al. 2017, in rsl_rl's form): rollouts of every environment in parallel,
+//! GAE with time-outs bootstrapped, clipped surrogate and value losses, an adaptive
+//! learning rate that keeps the KL per update near a target, global gradient clipping.
+
+use candle_core::{Tensor, D};
+use rayon::prelude::*;
+
+use doggy_contract::NUM_JOINTS;
+use doggy_sensor_model::SplitMix64;
+
+use crate::config::{Backbone, TrainConfig};
+use crate::env::{CatchEnv, EnvShared, EpisodeInfo, EpisodeMode};
+use crate::net::{normal, ActorCritic, Adam, CResult, DEV};
+use crate::TrainError;
+
+const LN_2PI: f64 = 1.837_877_066_409_345_5;
+
+/// What one iteration measured.
+#[derive(Debug, Clone, Default)]
+pub struct IterStats {
+    /// Iteration number (1-based).
+    pub iteration: u64,
+    /// Environment steps (policy steps × environments) so far.
+    pub env_steps: u64,
+    /// Training wall time so far, s (across resumed sessions).
+    pub wall_s: f64,
+    /// Environment steps per second in this iteration (rollout and update).
+    pub steps_per_s: f64,
+    /// Share of the iteration spent collecting the rollout.
+    pub rollout_share: f64,
+    /// Mean episode return of episodes that ended.
+    pub mean_return: f64,
+    /// Mean episode length, s.
+    pub mean_episode_s: f64,
+    /// Catch episodes that ended.
+    pub catch_episodes: u32,
+    /// … of which caught the ball.
+    pub caught_rate: f64,
+    /// … of which caught and did not fall.
+    pub success_rate: f64,
+    /// Episodes (any skill) that ended by a fall or safety trip, share.
+    pub fall_rate: f64,
+    /// Walk episodes that ended.
+    pub walk_episodes: u32,
+    /// RMS forward-speed error of Walk episodes, m/s.
+    pub walk_vx_rmse: f64,
+    /// Mean curriculum level of the environments.
+    pub mean_level: f64,
+    /// Highest level any environment reached.
+    pub max_level: u32,
+    /// Success rate of catch episodes by ball height bucket (0.1 m wide, at 0.3 … 1.0 m).
+    pub success_by_height: Vec<(f64, u32, u32)>,
+    /// Mean action σ.
+    pub action_std: f64,
+    /// Learning rate at the end.
+    pub learning_rate: f64,
+    /// Mean KL of the last epoch.
+    pub kl: f64,
+    /// Mean surrogate loss.
+    pub policy_loss: f64,
+    /// Mean value loss.
+    pub value_loss: f64,
+    /// Episodes that ended, by cause (label, count), most frequent first.
+    pub end_causes: Vec<(String, u32)>,
+}
+
+/// The trainer: environments, networks, optimizer, counters.
+pub struct Trainer {
+    /// The configuration.
+    pub cfg: TrainConfig,
+    /// The environments' shared pieces.
+    pub shared: EnvShared,
+    envs: Vec<CatchEnv>,
+    /// The networks.
+    pub ac: ActorCritic,
+    /// The optimizer.
+    pub opt: Adam,
+    rng: SplitMix64,
+    /// Iterations done.
+    pub iteration: u64,
+    /// Environment steps done.
+    pub env_steps: u64,
+    /// Wall time of earlier sessions, s.
+    pub wall_before_s: f64,
+    obs: Vec<f32>,
+    critic_obs: Vec<f32>,
+    hidden: Vec<f32>,
+    /// Highest curriculum level any environment reached.
+    pub max_level_reached: u32,
+    norm_started: bool,
+}
+
+struct Batch {
+    obs: Vec<f32>,
+    critic: Vec<f32>,
+    actions: Vec<f32>,
+    logp: Vec<f32>,
+    values: Vec<f32>,
+    mu: Vec<f32>,
+    rewards: Vec<f32>,
+    dones: Vec<f32>,
+    hidden0: Vec<f32>,
+    sigma: Vec<f32>,
+}
+
+fn next_level(cfg: &crate::config::CurriculumConfig, e: &EpisodeInfo, level: u32) -> u32 {
+    if e.mode != EpisodeMode::Catch {
+        return level;
+    }
+    if e.success() {
+        (level + 1).min(cfg.max_level)
+    } else if !e.caught {
+        level.saturating_sub(1)
+    } else {
+        level
+    }
+}
+
+impl Trainer {
+    /// Build the environments and fresh networks.
+    pub fn new(cfg: TrainConfig) -> Result<Self, TrainError> {
+        let spec = doggy_policy::PolicySpec::load(cfg.spec_path())
+            .map_err(|e| TrainError::Spec(e.to_string()))?;
+        let shared = EnvShared::new(
+            spec,
+            cfg.env.clone(),
+            cfg.rewards.clone(),
+            cfg.curriculum.clone(),
+        )?;
+        let mut rng = SplitMix64::new(cfg.seed ^ 0x7EA1_0000);
+        let levels: Vec<u32> = (0..cfg.env.num_envs)
+            .map(|_| rng.up_to(u64::from(cfg.curriculum.start_max_level)) as u32)
+            .collect();
+        let envs = (0..cfg.env.num_envs)
+            .into_par_iter()
+            .map(|i| CatchEnv::new(&shared, cfg.seed, i, levels[i]))
+            .collect::<Result<Vec<_>, _>>()?;
+        let ac = ActorCritic::new(
+            &cfg.network,
+            shared.obs_len(),
+            shared.critic_len(),
+            NUM_JOINTS,
+            cfg.seed,
+        )
+        .map_err(TrainError::from)?;
+        let opt = Adam::new(ac.named_vars(), cfg.ppo.learning_rate).map_err(TrainError::from)?;
+        let n = cfg.env.num_envs;
+        let mut t = Self {
+            obs: vec![0.0; n * shared.obs_len()],
+            critic_obs: vec![0.0; n * shared.critic_len()],
+            hidden: vec![0.0; n * ac.hidden().unwrap_or(0)],
+            max_level_reached: cfg.curriculum.start_max_level,
+            shared,
+            envs,
+            ac,
+            opt,
+            rng,
+            iteration: 0,
+            env_steps: 0,
+            wall_before_s: 0.0,
+            cfg,
+            norm_started: false,
+        };
+        t.observe_all();
+        Ok(t)
+    }
+
+    fn observe_all(&mut self) {
+        let (ol, cl) = (self.shared.obs_len(), self.shared.critic_len());
+        let shared = &self.shared;
+        self.envs
+            .par_iter_mut()
+            .zip(self.obs.par_chunks_mut(ol))
+            .zip(self.critic_obs.par_chunks_mut(cl))
+            .for_each(|((e, o), c)| {
+                e.observe(o);
+                c[..ol].copy_from_slice(o);
+                e.privileged(shared, &mut c[ol..]);
+            });
+    }
+
+    /// Per-environment curriculum levels (for checkpoints).
+    pub fn levels(&self) -> Vec<u32> {
+        self.envs.iter().map(|e| e.level()).collect()
+    }
+
+    /// Restore curriculum levels (resume): every environment starts a fresh episode at its
+    /// saved level.
+    pub fn set_levels(&mut self, levels: &[u32]) -> Result<(), TrainError> {
+        let shared = &self.shared;
+        self.envs
+            .par_iter_mut()
+            .zip(levels.par_iter())
+            .try_for_each(|(e, &l)| e.reset_episode(shared, l))?;
+        self.hidden.fill(0.0);
+        self.observe_all();
+        Ok(())
+    }
+
+    /// Reseed the action sampler (resume: a fresh stream per session, derived from the seed
+    /// and the iteration, so a resumed run is reproducible from its checkpoint).
+    pub fn reseed(&mut self, salt: u64) {
+        self.rng = SplitMix64::new(self.cfg.seed ^ salt.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    }
+
+    fn t2(&self, data: &[f32], cols: usize) -> CResult<Tensor> {
+        Tensor::from_slice(data, (data.len() / cols, cols), &DEV)
+    }
+
+    /// The deterministic action (mean) for a batch of raw observations, GRU hidden states
+    /// carried in `hidden` (`[B, H]`, updated). For the export check and tools.
+    pub fn act_mean(&self, obs: &[f32], hidden: &mut [f32]) -> CResult<Vec<f32>> {
+        let ol = self.shared.obs_len();
+        let x = self.ac.norm_obs(&self.t2(obs, ol)?)?;
+        let h = match self.ac.hidden() {
+            Some(hs) => Some(self.t2(hidden, hs)?),
+            None => None,
+        };
+        let (mu, h2) = self.ac.actor_step(&x, h.as_ref())?;
+        if let Some(h2) = h2 {
+            hidden.copy_from_slice(&h2.flatten_all()?.to_vec1::<f32>()?);
+        }
+        mu.flatten_all()?.to_vec1::<f32>()
+    }
+
+    /// One PPO iteration: collect a rollout, update, return what it measured.
+    pub fn iterate(&mut self) -> Result<IterStats, TrainError> {
+        let started = std::time::Instant::now();
+        if !self.norm_started {
+            self.ac.obs_norm.update(&self.obs);
+            self.ac.critic_norm.update(&self.critic_obs);
+            self.norm_started = true;
+        }
+        let (batch, infos) = self.rollout()?;
+        let rollout_s = started.elapsed().as_secs_f64();
+        let (policy_loss, value_loss, kl) = self.update(&batch)?;
+        // Statistics move after the update, so rollout and update saw the same ones.
+        self.ac.obs_norm.update(&batch.obs);
+        self.ac.critic_norm.update(&batch.critic);
+        self.iteration += 1;
+        let steps = (self.cfg.ppo.rollout_steps * self.cfg.env.num_envs) as u64;
+        self.env_steps += steps;
+        let iter_s = started.elapsed().as_secs_f64();
+        self.wall_before_s += iter_s;
+        Ok(self.stats(
+            &infos,
+            steps,
+            iter_s,
+            rollout_s,
+            policy_loss,
+            value_loss,
+            kl,
+        ))
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn stats(
+        &mut self,
+        infos: &[EpisodeInfo],
+        steps: u64,
+        iter_s: f64,
+        rollout_s: f64,
+        policy_loss: f64,
+        value_loss: f64,
+        kl: f64,
+    ) -> IterStats {
+        let n = infos.len().max(1) as f64;
+        let catch: Vec<&EpisodeInfo> = infos
+            .iter()
+            .filter(|e| e.mode == EpisodeMode::Catch)
+            .collect();
+        let walk: Vec<&EpisodeInfo> = infos
+            .iter()
+            .filter(|e| e.mode == EpisodeMode::Walk)
+            .collect();
+        let cn = catch.len().max(1) as f64;
+        let levels = self.levels();
+        let mut by_h: Vec<(f64, u32, u32)> = (3..=10).map(|k| (k as f64 / 10.0, 0, 0)).collect();
+        for e in &catch {
+            let k = ((e.ball_height_m * 10.0).round() as i64 - 3).clamp(0, 7) as usize;
+            by_h[k].1 += 1;
+            by_h[k].2 += u32::from(e.success());
+        }
+        let std = self
+            .ac
+            .std()
+            .and_then(|s| s.mean_all()?.to_scalar::<f32>())
+            .unwrap_or(f32::NAN);
+        IterStats {
+            iteration: self.iteration,
+            env_steps: self.env_steps,
+            wall_s: self.wall_before_s,
+            steps_per_s: steps as f64 / iter_s.max(1e-9),
+            rollout_share: rollout_s / iter_s.max(1e-9),
+            mean_return: infos.iter().map(|e| e.ret).sum::<f64>() / n,
+            mean_episode_s: infos.iter().map(|e| e.steps as f64).sum::<f64>() / n
+                * self.shared.spec.period_s,
+            catch_episodes: catch.len() as u32,
+            caught_rate: catch.iter().filter(|e| e.caught).count() as f64 / cn,
+            success_rate: catch.iter().filter(|e| e.success()).count() as f64 / cn,
+            fall_rate: infos.iter().filter(|e| e.fell).count() as f64 / n,
+            walk_episodes: walk.len() as u32,
+            walk_vx_rmse: walk.iter().map(|e| e.vx_rmse).sum::<f64>() / walk.len().max(1) as f64,
+            mean_level: levels.iter().map(|&l| f64::from(l)).sum::<f64>()
+                / levels.len().max(1) as f64,
+            max_level: self.max_level_reached,
+            success_by_height: by_h,
+            action_std: f64::from(std),
+            learning_rate: self.opt.lr,
+            kl,
+            policy_loss,
+            value_loss,
+            end_causes: {
+                let mut m: std::collections::BTreeMap<String, u32> = Default::default();
+                for e in infos {
+                    let label = match e.end {
+                        crate::env::EndCause::TimeOut => "time-out".to_string(),
+                        crate::env::EndCause::Trip(c) => format!("trip:{c:?}"),
+                        crate::env::EndCause::Low => "low".into(),
+                        crate::env::EndCause::TrunkContact => "trunk".into(),
+                        crate::env::EndCause::SimError => "sim-error".into(),
+                    };
+                    *m.entry(label).or_default() += 1;
+                }
+                let mut v: Vec<(String, u32)> = m.into_iter().collect();
+                v.sort_by_key(|e| std::cmp::Reverse(e.1));
+                v
+            },
+        }
+    }
+
+    fn rollout(&mut self) -> Result<(Batch, Vec<EpisodeInfo>), TrainError> {
+        let n = self.cfg.env.num_envs;
+        let t_len = self.cfg.ppo.rollout_steps;
+        let (ol, cl) = (self.shared.obs_len(), self.shared.critic_len());
+        let hs = self.ac.hidden().unwrap_or(0);
+        let gamma = self.cfg.ppo.gamma as f32;
+        let sigma: Vec<f32> = self.ac.std()?.to_vec1::<f32>()?;
+        let log_sigma_sum: f64 = sigma.iter().map(|s| f64::from(*s).ln()).sum();
+        let mut b = Batch {
+            obs: Vec::with_capacity(t_len * n * ol),
+            critic: Vec::with_capacity(t_len * n * cl),
+            actions: Vec::with_capacity(t_len * n * NUM_JOINTS),
+            logp: Vec::with_capacity(t_len * n),
+            values: Vec::with_capacity((t_len + 1) * n),
+            mu: Vec::with_capacity(t_len * n * NUM_JOINTS),
+            rewards: vec![0.0; t_len * n],
+            dones: vec![0.0; t_len * n],
+            hidden0: self.hidden.clone(),
+            sigma: sigma.clone(),
+        };
+        let mut infos = Vec::new();
+        let mut terminal = vec![0.0f32; n * cl];
+        let mut outcomes = vec![None; n];
+        for t in 0..t_len {
+            b.obs.extend_from_slice(&self.obs);
+            b.critic.extend_from_slice(&self.critic_obs);
+            let mut hidden = std::mem::take(&mut self.hidden);
+            let mu = self.act_mean(&self.obs, &mut hidden)?;
+            self.hidden = hidden;
+            let values = self
+                .ac
+                .value(&self.ac.norm_critic(&self.t2(&self.critic_obs, cl)?)?)?
+                .to_vec1::<f32>()?;
+            b.values.extend_from_slice(&values);
+            let mut actions = vec![0.0f32; n * NUM_JOINTS];
+            for i in 0..n {
+                let mut sq = 0.0f64;
+                for j in 0..NUM_JOINTS {
+                    let eps = normal(&mut self.rng);
+                    sq += eps * eps;
+                    actions[i * NUM_JOINTS + j] = mu[i * NUM_JOINTS + j] + sigma[j] * eps as f32;
+                }
+                b.logp
+                    .push((-0.5 * sq - log_sigma_sum - 0.5 * NUM_JOINTS as f64 * LN_2PI) as f32);
+            }
+            b.mu.extend_from_slice(&mu);
+            b.actions.extend_from_slice(&actions);
+            let shared = &self.shared;
+            let cur = &self.cfg.curriculum;
+            self.envs
+                .par_iter_mut()
+                .zip(actions.par_chunks(NUM_JOINTS))
+                .zip(self.obs.par_chunks_mut(ol))
+                .zip(self.critic_obs.par_chunks_mut(cl))
+                .zip(terminal.par_chunks_mut(cl))
+                .zip(outcomes.par_iter_mut())
+                .for_each(|(((((e, a), o), c), term), out)| {
+                    let mut raw = [0.0f32; NUM_JOINTS];
+                    raw.copy_from_slice(a);
+                    *out =
+                        Some(e.step(shared, &raw, o, c, term, |info, l| next_level(cur, info, l)));
+                });
+            let mut truncated = Vec::new();
+            for (i, out) in outcomes.iter_mut().enumerate() {
+                let Some(o) = out.take() else { continue };
+                b.rewards[t * n + i] = o.reward;
+                if o.done {
+                    b.dones[t * n + i] = 1.0;
+                    if hs > 0 {
+                        self.hidden[i * hs..(i + 1) * hs].fill(0.0);
+                    }
+                    if o.truncated {
+                        truncated.push(i);
+                    }
+                }
+                if let Some(info) = o.info {
+                    infos.push(info);
+                }
+            }
+            if !truncated.is_empty() {
+                let rows: Vec<f32> = truncated
+                    .iter()
+                    .flat_map(|&i| terminal[i * cl..(i + 1) * cl].iter().copied())
+                    .collect();
+                let v = self
+                    .ac
+                    .value(&self.ac.norm_critic(&self.t2(&rows, cl)?)?)?
+                    .to_vec1::<f32>()?;
+                for (k, &i) in truncated.iter().enumerate() {
+                    b.rewards[t * n + i] += gamma * v[k];
+                }
+            }
+        }
+        let last = self
+            .ac
+            .value(&self.ac.norm_critic(&self.t2(&self.critic_obs, cl)?)?)?
+            .to_vec1::<f32>()?;
+        b.values.extend_from_slice(&last);
+        self.max_level_reached = self
+            .max_level_reached
+            .max(self.envs.iter().map(|e| e.level()).max().unwrap_or(0));
+        Ok((b, infos))
+    }
+
+    fn advantages(&self, b: &Batch) -> (Vec<f32>, Vec<f32>) {
+        let n = self.cfg.env.num_envs;
+        let t_len = self.cfg.ppo.rollout_steps;
+        let (g, l) = (self.cfg.ppo.gamma as f32, self.cfg.ppo.lambda as f32);
+        let mut adv = vec![0.0f32; t_len * n];
+        let mut ret = vec![0.0f32; t_len * n];
+        for i in 0..n {
+            let mut next_adv = 0.0;
+            for t in (0..t_len).rev() {
+                let k = t * n + i;
+                let not_done = 1.0 - b.dones[k];
+                let next_v = b.values[(t + 1) * n + i];
+                let delta = b.rewards[k] + g * next_v * not_done - b.values[k];
+                next_adv = delta + g * l * not_done * next_adv;
+                adv[k] = next_adv;
+                ret[k] = next_adv + b.values[k];
+            }
+        }
+        let mean = adv.iter().map(|&a| f64::from(a)).sum::<f64>() / adv.len() as f64;
+        let var = adv
+            .iter()
+            .map(|&a| (f64::from(a) - mean).powi(2))
+            .sum::<f64>()
+            / adv.len() as f64;
+        let sd = var.sqrt().max(1e-8);
+        for a in &mut adv {
+            *a = ((f64::from(*a) - mean) / sd) as f32;
+        }
+        (adv, ret)
+    }
+
+    /// Mean-action log-probabilities, KL to the rollout's policy and entropy for a minibatch.
+    fn losses(
+        &self,
+        mu: &Tensor,
+        mb: &Minibatch,
+        sigma_old: &Tensor,
+    ) -> CResult<(Tensor, Tensor, Tensor, Tensor)> {
+        let p = &self.cfg.ppo;
+        let std = self.ac.std()?;
+        let log_std = std.log()?;
+        let z = mb.actions.broadcast_sub(mu)?.broadcast_div(&std)?;
+        let logp = ((z.sqr()?.sum(D::Minus1)? * -0.5)?
+            - (log_std.sum_all()? + 0.5 * NUM_JOINTS as f64 * LN_2PI)?.to_scalar::<f32>()? as f64)?;
+        let ratio = (logp - &mb.logp)?.exp()?;
+        let s1 = (&ratio * &mb.adv)?;
+        let s2 = (ratio.clamp(1.0 - p.clip, 1.0 + p.clip)? * &mb.adv)?;
+        let policy_loss = (s1.minimum(&s2)?.mean_all()? * -1.0)?;
+        let v = self.ac.value(&self.ac.norm_critic(&mb.critic)?)?;
+        let v_clip = (&mb.values + (&v - &mb.values)?.clamp(-p.value_clip, p.value_clip)?)?;
+        let l1 = (&v - &mb.returns)?.sqr()?;
+        let l2 = (v_clip - &mb.returns)?.sqr()?;
+        let value_loss = l1.maximum(&l2)?.mean_all()?;
+        let entropy = (log_std.sum_all()? + 0.5 * NUM_JOINTS as f64 * (1.0 + LN_2PI))?;
+        // KL(old ‖ new) per sample, summed over actions.
+        let kl = {
+            let so = sigma_old;
+            let log_ratio = std.log()?.broadcast_sub(&so.log()?)?;
+            let spread = (&mb.mu - mu)?
+                .sqr()?
+                .broadcast_add(&so.sqr()?)?
+                .broadcast_div(&(std.sqr()? * 2.0)?)?;
+            let term = spread.broadcast_add(&log_ratio)?;
+            (term - 0.5)?.sum(D::Minus1)?.mean_all()?
+        };
+        Ok((policy_loss, value_loss, entropy, kl))
+    }
+
+    fn update(&mut self, b: &Batch) -> Result<(f64, f64, f64), TrainError> {
+        let (adv, ret) = self.advantages(b);
+        let n = self.cfg.env.num_envs;
+        let t_len = self.cfg.ppo.rollout_steps;
+        let (ol, cl) = (self.shared.obs_len(), self.shared.critic_len());
+        let p = self.cfg.ppo.clone();
+        let total = n * t_len;
+        let values: Vec<f32> = b.values[..total].to_vec();
+        let full = FullBatch {
+            obs: Tensor::from_slice(&b.obs, (t_len, n, ol), &DEV)?,
+            critic: Tensor::from_slice(&b.critic, (t_len, n, cl), &DEV)?,
+            actions: Tensor::from_slice(&b.actions, (t_len, n, NUM_JOINTS), &DEV)?,
+            mu: Tensor::from_slice(&b.mu, (t_len, n, NUM_JOINTS), &DEV)?,
+            logp: Tensor::from_slice(&b.logp, (t_len, n), &DEV)?,
+            values: Tensor::from_slice(&values, (t_len, n), &DEV)?,
+            adv: Tensor::from_slice(&adv, (t_len, n), &DEV)?,
+            returns: Tensor::from_slice(&ret, (t_len, n), &DEV)?,
+            dones: Tensor::from_slice(&b.dones, (t_len, n), &DEV)?,
+        };
+        let sigma_old = Tensor::from_slice(&b.sigma, NUM_JOINTS, &DEV)?;
+        let hs = self.ac.hidden();
+        let (mut pl_sum, mut vl_sum, mut kl_last, mut count) = (0.0, 0.0, 0.0, 0usize);
+        for epoch in 0..p.epochs {
+            let mut kl_epoch = 0.0;
+            let mut kl_n = 0;
+            for mb in self.minibatches(&full, b, hs)? {
+                let mu = match hs {
+                    None => self.ac.actor_step(&self.ac.norm_obs(&mb.obs)?, None)?.0,
+                    Some(_) => self.gru_means(&mb)?,
+                };
+                let (pl, vl, ent, kl) = self.losses(&mu, &mb, &sigma_old)?;
+                let kl_v = f64::from(kl.to_scalar::<f32>()?);
+                if p.desired_kl > 0.0 {
+                    if kl_v > 2.0 * p.desired_kl {
+                        self.opt.lr = (self.opt.lr / 1.5).max(1e-5);
+                    } else if kl_v < 0.5 * p.desired_kl && kl_v > 0.0 {
+                        self.opt.lr = (self.opt.lr * 1.5).min(1e-2);
+                    }
+                }
+                let loss = ((&pl + (&vl * p.value_coef)?)? - (&ent * p.entropy_coef)?)?;
+                let grads = loss.backward()?;
+                self.opt.step(&grads, p.max_grad_norm)?;
+                pl_sum += f64::from(pl.to_scalar::<f32>()?);
+                vl_sum += f64::from(vl.to_scalar::<f32>()?);
+                count += 1;
+                kl_epoch += kl_v;
+                kl_n += 1;
+            }
+            if epoch + 1 == p.epochs {
+                kl_last = kl_epoch / kl_n.max(1) as f64;
+            }
+        }
+        let c = count.max(1) as f64;
+        Ok((pl_sum / c, vl_sum / c, kl_last))
+    }
+
+    fn minibatches(
+        &mut self,
+        full: &FullBatch,
+        b: &Batch,
+        hidden: Option<usize>,
+    ) -> CResult<Vec<Minibatch>> {
+        let n = self.cfg.env.num_envs;
+        let t_len = self.cfg.ppo.rollout_steps;
+        let m = self.cfg.ppo.minibatches;
+        let mut out = Vec::with_capacity(m);
+        match hidden {
+            None => {
+                // Samples shuffled across time and environments.
+                let total = n * t_len;
+                let perm = self.permutation(total);
+                let flat = |t: &Tensor| -> CResult<Tensor> {
+                    let dims = t.dims();
+                    let rest: usize = dims[2..].iter().product();
+                    if dims.len() > 2 {
+                        t.reshape((total, rest))
+                    } else {
+                        t.reshape(total)
+                    }
+                };
+                let (obs, critic, actions, mu) = (
+                    flat(&full.obs)?,
+                    flat(&full.critic)?,
+                    flat(&full.actions)?,
+                    flat(&full.mu)?,
+                );
+                let (logp, values, adv, returns) = (
+                    flat(&full.logp)?,
+                    flat(&full.values)?,
+                    flat(&full.adv)?,
+                    flat(&full.returns)?,
+                );
+                let size = total / m;
+                for k in 0..m {
+                    let idx: Vec<u32> = perm[k * size..(k + 1) * size].to_vec();
+                    let idx = Tensor::from_vec(idx, size, &DEV)?;
+                    let sel = |t: &Tensor| t.index_select(&idx, 0);
+                    out.push(Minibatch {
+                        obs: sel(&obs)?,
+                        critic: sel(&critic)?,
+                        actions: sel(&actions)?,
+                        mu: sel(&mu)?,
+                        logp: sel(&logp)?,
+                        values: sel(&values)?,
+                        adv: sel(&adv)?,
+                        returns: sel(&returns)?,
+                        seq: None,
+                    });
+                }
+            }
+            Some(hs) => {
+                // Whole sequences of a subset of environments, time-major.
+                let perm = self.permutation(n);
+                let size = n / m;
+                for k in 0..m {
+                    let envs: Vec<u32> = perm[k * size..(k + 1) * size].to_vec();
+                    let h0: Vec<f32> = envs
+                        .iter()
+                        .flat_map(|&e| {
+                            b.hidden0[e as usize * hs..(e as usize + 1) * hs]
+                                .iter()
+                                .copied()
+                        })
+                        .collect();
+                    let idx = Tensor::from_vec(envs, size, &DEV)?;
+                    let rows = t_len * size;
+                    let sel = |t: &Tensor| t.index_select(&idx, 1);
+                    let flat2 = |t: Tensor| -> CResult<Tensor> {
+                        let d = t.dims().to_vec();
+                        if d.len() == 3 {
+                            t.reshape((rows, d[2]))
+                        } else {
+                            t.reshape(rows)
+                        }
+                    };
+                    let obs_seq = sel(&full.obs)?;
+                    out.push(Minibatch {
+                        obs: flat2(obs_seq.clone())?,
+                        critic: flat2(sel(&full.critic)?)?,
+                        actions: flat2(sel(&full.actions)?)?,
+                        mu: flat2(sel(&full.mu)?)?,
+                        logp: flat2(sel(&full.logp)?)?,
+                        values: flat2(sel(&full.values)?)?,
+                        adv: flat2(sel(&full.adv)?)?,
+                        returns: flat2(sel(&full.returns)?)?,
+                        seq: Some(Sequences {
+                            obs: obs_seq,
+                            dones: sel(&full.dones)?,
+                            h0: Tensor::from_vec(h0, (size, hs), &DEV)?,
+                        }),
+                    });
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    fn gru_means(&self, mb: &Minibatch) -> CResult<Tensor> {
+        let seq = mb
+            .seq
+            .as_ref()
+            .ok_or_else(|| candle_core::Error::Msg("GRU minibatch without sequences".into()))?;
+        let t_len = seq.obs.dims()[0];
+        let mut h = seq.h0.clone();
+        let mut mus = Vec::with_capacity(t_len);
+        for t in 0..t_len {
+            if t > 0 {
+                // The environment reset after step t − 1: its memory starts empty.
+                let keep = (1.0 - seq.dones.get(t - 1)?)?.unsqueeze(1)?;
+                h = h.broadcast_mul(&keep)?;
+            }
+            let x = self.ac.norm_obs(&seq.obs.get(t)?)?;
+            let (mu, h2) = self.ac.actor_step(&x, Some(&h))?;
+            h = h2.ok_or_else(|| candle_core::Error::Msg("GRU returned no state".into()))?;
+            mus.push(mu);
+        }
+        Tensor::cat(&mus, 0)
+    }
+
+    fn permutation(&mut self, n: usize) -> Vec<u32> {
+        let mut p: Vec<u32> = (0..n as u32).collect();
+        for i in (1..n).rev() {
+            let j = self.rng.up_to(i as u64) as usize;
+            p.swap(i, j);
+        }
+        p
+    }
+
+    /// Collect observations from the running environments (for the export check): `steps`
+    /// policy steps of the deterministic policy, the observations of the first `envs`.
+    pub fn sample_observations(&mut self, steps: usize, envs: usize) -> CResult<Vec<Vec<f32>>> {
+        let ol = self.shared.obs_len();
+        let cl = self.shared.critic_len();
+        let envs = envs.min(self.envs.len());
+        let mut out = vec![Vec::new(); envs];
+        let mut hidden = vec![0.0f32; envs * self.ac.hidden().unwrap_or(0)];
+        let mut obs = vec![0.0f32; envs * ol];
+        let mut critic = vec![0.0f32; cl];
+        let mut term = vec![0.0f32; cl];
+        for (i, e) in self.envs.iter_mut().take(envs).enumerate() {
+            e.reset_episode(&self.shared, 0)
+                .map_err(|x| candle_core::Error::Msg(x.to_string()))?;
+            e.observe(&mut obs[i * ol..(i + 1) * ol]);
+        }
+        for _ in 0..steps {
+            let mu = self.act_mean(&obs, &mut hidden)?;
+            for (i, e) in self.envs.iter_mut().take(envs).enumerate() {
+                out[i].extend_from_slice(&obs[i * ol..(i + 1) * ol]);
+                let mut raw = [0.0f32; NUM_JOINTS];
+                raw.copy_from_slice(&mu[i * NUM_JOINTS..(i + 1) * NUM_JOINTS]);
+                e.step(
+                    &self.shared,
+                    &raw,
+                    &mut obs[i * ol..(i + 1) * ol],
+                    &mut critic,
+                    &mut term,
+                    |_, l| l,
+                );
+            }
+        }
+        Ok(out)
+    }
+
+    /// The network backbone.
+    pub fn backbone(&self) -> Backbone {
+        self.cfg.network.backbone
+    }
+}
+
+struct FullBatch {
+    obs: Tensor,
+    critic: Tensor,
+    actions: Tensor,
+    mu: Tensor,
+    logp: Tensor,
+    values: Tensor,
+    adv: Tensor,
+    returns: Tensor,
+    dones: Tensor,
+}
+
+struct Sequences {
+    obs: Tensor,
+    dones: Tensor,
+    h0: Tensor,
+}
+
+struct Minibatch {
+    obs: Tensor,
+    critic: Tensor,
+    actions: Tensor,
+    mu: Tensor,
+    logp: Tensor,
+    values: Tensor,
+    adv: Tensor,
+    returns: Tensor,
+    seq: Option<Sequences>,
+}
