@@ -29,6 +29,8 @@ fn options(tag: &str, config: RuntimeConfig, lockstep: bool, duration_s: f64) ->
         report_dir: None,
         record_video: None,
         policy: None,
+        perception: doggy_rt::run::PerceptionMode::Camera,
+        command: None,
     }
 }
 

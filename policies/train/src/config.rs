@@ -197,7 +197,7 @@ impl Default for PpoConfig {
             value_clip: 0.2,
             gamma: 0.99,
             lambda: 0.95,
-            entropy_coef: 0.005,
+            entropy_coef: 0.0,
             value_coef: 1.0,
             max_grad_norm: 1.0,
         }

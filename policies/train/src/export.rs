@@ -2,12 +2,12 @@
 //! types, opset 17) and a copy of the deploy spec beside it, then a check that tract, loading
 //! the file as `doggy-rt` does, gives the trainer's actions.
 //!
-//! The observation normalisation is folded into the first layer (`W' = W·diag(1/σ)`,
-//! `b' = b − W'·μ`), so the graph takes the spec's raw observation:
-//! - MLP: `obs [1, N]` → Gemm/Elu … → `actions [1, 12]`;
-//! - GRU: `obs [1, N]`, `h_in [1, 1, H]` → Unsqueeze → GRU (`linear_before_reset = 1`) →
-//!   `h_out [1, 1, H]` → Reshape `[1, H]` → Gemm/Elu … → `actions [1, 12]`, the layout of
-//!   `policies/doggybot_gru.onnx`.
+//! The graph takes the spec's raw observation and normalises it itself as the trainer does
+//! (`Sub` mean, `Mul` 1/σ, `Clip` ±5):
+//! - MLP: `obs [1, N]` → normalise → Gemm/Elu … → `actions [1, 12]`;
+//! - GRU: `obs [1, N]`, `h_in [1, 1, H]` → normalise → Unsqueeze → GRU
+//!   (`linear_before_reset = 1`) → `h_out [1, 1, H]` → Reshape `[1, H]` → Gemm/Elu … →
+//!   `actions [1, 12]`, the layout of `policies/doggybot_gru.onnx`.
 
 use std::path::{Path, PathBuf};
 
@@ -15,7 +15,7 @@ use candle_core::Tensor;
 use prost::Message;
 use tract_onnx::pb;
 
-use crate::net::{ActorNet, Linear, Mlp};
+use crate::net::{ActorNet, Mlp, NORM_CLIP};
 use crate::ppo::Trainer;
 use crate::TrainError;
 
@@ -138,23 +138,13 @@ impl Graph {
         self.op("Gemm", &[x, &wn, &bn], None, vec![attr_int("transB", 1)])
     }
 
-    /// ELU between layers, none after the last; the first layer's weights may be replaced.
-    fn mlp(
-        &mut self,
-        x: &str,
-        mlp: &Mlp,
-        first: Option<(Vec<f32>, Vec<f32>)>,
-        out_name: &str,
-    ) -> Result<(), TrainError> {
+    /// ELU between layers, none after the last.
+    fn mlp(&mut self, x: &str, mlp: &Mlp, out_name: &str) -> Result<(), TrainError> {
         let mut cur = x.to_string();
         let n = mlp.layers.len();
-        let mut first = first;
         for (i, l) in mlp.layers.iter().enumerate() {
             let (o, inp) = (l.w.dims()[0], l.w.dims()[1]);
-            let (w, b) = match first.take() {
-                Some(wb) => wb,
-                None => (f32s(l.w.as_tensor())?, f32s(l.b.as_tensor())?),
-            };
+            let (w, b) = (f32s(l.w.as_tensor())?, f32s(l.b.as_tensor())?);
             cur = self.gemm(&cur, w, b, o, inp);
             if i + 1 < n {
                 cur = self.op("Elu", &[&cur], None, vec![attr_float("alpha", 1.0)]);
@@ -165,32 +155,25 @@ impl Graph {
     }
 }
 
-/// `W' = W·diag(s)`, `b' = b − W'·μ` for a `[out, in]` weight.
-fn fold(w: &[f32], b: &[f32], mean: &[f64], inv_std: &[f64]) -> (Vec<f32>, Vec<f32>) {
-    let inp = mean.len();
-    let out = b.len();
-    let mut w2 = vec![0.0f32; w.len()];
-    let mut b2 = vec![0.0f32; out];
-    for o in 0..out {
-        let mut acc = f64::from(b[o]);
-        for i in 0..inp {
-            let wi = f64::from(w[o * inp + i]) * inv_std[i];
-            w2[o * inp + i] = wi as f32;
-            acc -= wi * mean[i];
-        }
-        b2[o] = acc as f32;
-    }
-    (w2, b2)
-}
-
-fn folded(l: &Linear, trainer: &Trainer) -> Result<(Vec<f32>, Vec<f32>), TrainError> {
+/// `Sub` mean, `Mul` 1/σ, `Clip` ±[`NORM_CLIP`] on `obs`: the trainer's normalisation.
+fn normalise(g: &mut Graph, trainer: &Trainer) -> String {
     let n = &trainer.ac.obs_norm;
-    Ok(fold(
-        &f32s(l.w.as_tensor())?,
-        &f32s(l.b.as_tensor())?,
-        &n.mean,
-        &n.inv_std(),
-    ))
+    let len = n.mean.len() as i64;
+    let mean = g.f32_const(
+        "obs_mean",
+        n.mean.iter().map(|&v| v as f32).collect(),
+        &[1, len],
+    );
+    let inv = g.f32_const(
+        "obs_inv_std",
+        n.inv_std().iter().map(|&v| v as f32).collect(),
+        &[1, len],
+    );
+    let lo = g.f32_const("clip_lo", vec![-NORM_CLIP as f32], &[]);
+    let hi = g.f32_const("clip_hi", vec![NORM_CLIP as f32], &[]);
+    let centred = g.op("Sub", &["obs", &mean], None, vec![]);
+    let scaled = g.op("Mul", &[&centred, &inv], None, vec![]);
+    g.op("Clip", &[&scaled, &lo, &hi], None, vec![])
 }
 
 /// The actor as an ONNX model (bytes).
@@ -199,8 +182,8 @@ pub fn onnx_bytes(trainer: &Trainer, name: &str) -> Result<Vec<u8>, TrainError> 
     let mut g = Graph::new();
     let (inputs, outputs) = match &trainer.ac.actor {
         ActorNet::Mlp(mlp) => {
-            let first = folded(&mlp.layers[0], trainer)?;
-            g.mlp("obs", mlp, Some(first), "actions")?;
+            let x = normalise(&mut g, trainer);
+            g.mlp(&x, mlp, "actions")?;
             (
                 vec![value_info("obs", &[1, obs_len])],
                 vec![value_info("actions", &[1, 12])],
@@ -208,18 +191,12 @@ pub fn onnx_bytes(trainer: &Trainer, name: &str) -> Result<Vec<u8>, TrainError> 
         }
         ActorNet::Gru { gru, head } => {
             let hs = gru.hidden as i64;
+            let norm = normalise(&mut g, trainer);
             let axes = g.i64_const("axes", vec![0]);
-            let x = g.op("Unsqueeze", &["obs", &axes], None, vec![]);
-            // Input weights with the normalisation folded in; the folded offset joins Wb.
-            let (w, wb) = fold(
-                &f32s(gru.w.as_tensor())?,
-                &f32s(gru.wb.as_tensor())?,
-                &trainer.ac.obs_norm.mean,
-                &trainer.ac.obs_norm.inv_std(),
-            );
-            let wn = g.f32_const("gru_w", w, &[1, 3 * hs, obs_len]);
+            let x = g.op("Unsqueeze", &[&norm, &axes], None, vec![]);
+            let wn = g.f32_const("gru_w", f32s(gru.w.as_tensor())?, &[1, 3 * hs, obs_len]);
             let rn = g.f32_const("gru_r", f32s(gru.r.as_tensor())?, &[1, 3 * hs, hs]);
-            let mut bias = wb;
+            let mut bias = f32s(gru.wb.as_tensor())?;
             bias.extend(f32s(gru.rb.as_tensor())?);
             let bn = g.f32_const("gru_b", bias, &[1, 6 * hs]);
             g.op(
@@ -233,7 +210,7 @@ pub fn onnx_bytes(trainer: &Trainer, name: &str) -> Result<Vec<u8>, TrainError> 
             );
             let shape = g.i64_const("shape", vec![1, hs]);
             let feat = g.op("Reshape", &["h_out", &shape], None, vec![]);
-            g.mlp(&feat, head, None, "actions")?;
+            g.mlp(&feat, head, "actions")?;
             (
                 vec![
                     value_info("obs", &[1, obs_len]),

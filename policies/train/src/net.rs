@@ -168,9 +168,13 @@ pub struct RunningNorm {
     pub count: f64,
 }
 
-/// Standard deviations below this are treated as this: a component that never moved in
-/// training (a constant slot) must not amplify a deploy-time deviation a million times.
-pub const MIN_STD: f64 = 1e-2;
+/// Standard deviations below this are treated as this: a component that barely moved in
+/// training (a constant slot, a target that was seldom seen) must not turn a small deviation
+/// into a huge input.
+pub const MIN_STD: f64 = 0.05;
+/// Normalised inputs are clipped to ±this (as SB3's VecNormalize does): one outlier reading
+/// cannot saturate the network.
+pub const NORM_CLIP: f64 = 5.0;
 
 impl RunningNorm {
     /// Identity statistics for `n` components.
@@ -331,16 +335,20 @@ impl ActorCritic {
         v
     }
 
-    /// Normalise actor inputs `[B, n]`.
+    /// Normalise actor inputs `[B, n]` (then clip to ±[`NORM_CLIP`]).
     pub fn norm_obs(&self, x: &Tensor) -> CResult<Tensor> {
         let (m, s) = self.obs_norm.tensors()?;
-        x.broadcast_sub(&m)?.broadcast_mul(&s)
+        x.broadcast_sub(&m)?
+            .broadcast_mul(&s)?
+            .clamp(-NORM_CLIP, NORM_CLIP)
     }
 
-    /// Normalise critic inputs `[B, n]`.
+    /// Normalise critic inputs `[B, n]` (then clip to ±[`NORM_CLIP`]).
     pub fn norm_critic(&self, x: &Tensor) -> CResult<Tensor> {
         let (m, s) = self.critic_norm.tensors()?;
-        x.broadcast_sub(&m)?.broadcast_mul(&s)
+        x.broadcast_sub(&m)?
+            .broadcast_mul(&s)?
+            .clamp(-NORM_CLIP, NORM_CLIP)
     }
 
     /// Action mean for normalised inputs `[B, n]` (feed-forward) or one step of the GRU

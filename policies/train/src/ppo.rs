@@ -87,7 +87,6 @@ pub struct Trainer {
     hidden: Vec<f32>,
     /// Highest curriculum level any environment reached.
     pub max_level_reached: u32,
-    norm_started: bool,
 }
 
 struct Batch {
@@ -159,7 +158,6 @@ impl Trainer {
             env_steps: 0,
             wall_before_s: 0.0,
             cfg,
-            norm_started: false,
         };
         t.observe_all();
         Ok(t)
@@ -226,11 +224,6 @@ impl Trainer {
     /// One PPO iteration: collect a rollout, update, return what it measured.
     pub fn iterate(&mut self) -> Result<IterStats, TrainError> {
         let started = std::time::Instant::now();
-        if !self.norm_started {
-            self.ac.obs_norm.update(&self.obs);
-            self.ac.critic_norm.update(&self.critic_obs);
-            self.norm_started = true;
-        }
         let (batch, infos) = self.rollout()?;
         let rollout_s = started.elapsed().as_secs_f64();
         let (policy_loss, value_loss, kl) = self.update(&batch)?;
@@ -533,6 +526,14 @@ impl Trainer {
                 };
                 let (pl, vl, ent, kl) = self.losses(&mu, &mb, &sigma_old)?;
                 let kl_v = f64::from(kl.to_scalar::<f32>()?);
+                if std::env::var_os("DOGGY_TRAIN_DEBUG").is_some() {
+                    eprintln!(
+                        "epoch {epoch} kl {kl_v:.5} lr {:.2e} pl {:.4} vl {:.4}",
+                        self.opt.lr,
+                        pl.to_scalar::<f32>()?,
+                        vl.to_scalar::<f32>()?
+                    );
+                }
                 if p.desired_kl > 0.0 {
                     if kl_v > 2.0 * p.desired_kl {
                         self.opt.lr = (self.opt.lr / 1.5).max(1e-5);

@@ -10,13 +10,15 @@ use serde::Deserialize;
 pub const DEFAULT_CONFIG: &str = include_str!("../default.toml");
 
 /// Tasks the runtime knows how to build.
-pub const KNOWN_TASKS: [&str; 6] = [
+pub const KNOWN_TASKS: [&str; 8] = [
     "pd",
     "policy",
     "perception",
     "camera",
     "monitor",
     "recorder",
+    "command",
+    "referee",
 ];
 
 /// Robot watch settings (`[robot]`): what counts as a fall.
@@ -75,6 +77,27 @@ pub struct RuntimeConfig {
     /// Safety supervisor margins, damping and watchdog periods (see docs/safety.md).
     #[serde(default)]
     pub safety: doggy_safety::SafetyConfig,
+    /// Scripted operator commands (`[[command]] at_s, mode, vx, vy, yaw_rate`), published
+    /// by the command task; `start --command` replaces them.
+    #[serde(default)]
+    pub command: Vec<doggy_operator::ScheduledCommand>,
+    /// The ground-truth perception of `--perception truth` (field of view, latency, noise,
+    /// dropouts).
+    #[serde(default)]
+    pub truth_perception: doggy_sensor_model::TruthPerceptionConfig,
+    /// `doggy-rt eval`: the trial rules and layout ranges (docs/eval.md).
+    #[serde(default)]
+    pub eval: EvalConfig,
+}
+
+/// `[eval]`: `[eval.rules]` and `[eval.layout]`.
+#[derive(Debug, Clone, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalConfig {
+    /// What a trial is and when it succeeds.
+    pub rules: doggy_eval::TrialRules,
+    /// Where the robot and the ball start.
+    pub layout: doggy_eval::LayoutConfig,
 }
 
 /// A configuration that could not be used. The message names the file and, from the TOML

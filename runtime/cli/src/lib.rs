@@ -16,16 +16,20 @@
 //!     report_dir: None,
 //!     record_video: None,
 //!     policy: None,
+//!     perception: doggy_rt::run::PerceptionMode::Camera,
+//!     command: None,
 //! };
 //! let outcome = start(&opts, &doggy_sched::StopFlag::new()).unwrap();
 //! println!("trace_hash {:016x}", outcome.trace_hash);
 //! ```
 
 pub mod config;
+pub mod eval;
 pub mod go2_sim;
 pub mod html;
 pub mod instance_lock;
 pub mod monitor;
+pub mod operator;
 pub mod record_inputs;
 pub mod recorder;
 pub mod report;

@@ -91,6 +91,45 @@ enum Command {
     /// Go2 emulator: the robot's side of unitree_sdk2's DDS topics (rt/lowstate out,
     /// rt/lowcmd in), backed by the MuJoCo backend.
     Go2Sim(doggy_rt::go2_sim::Go2SimArgs),
+    /// Score a policy on the paper's catch protocol: lockstep trials per ball height, success
+    /// rates with 95 % intervals against Table I → table, DIR/eval.json, DIR/eval.html.
+    Eval(EvalArgs),
+    /// Send an operator command to a running runtime: MODE (stand, walk, catch, stop) and an
+    /// optional velocity VX VY YAW (m/s, m/s, rad/s, body frame).
+    #[command(name = "command")]
+    Order {
+        /// Instance of the running runtime.
+        #[arg(long, default_value = "doggy")]
+        instance: String,
+        /// stand, walk, catch or stop.
+        mode: String,
+        /// Forward speed, m/s.
+        #[arg(allow_negative_numbers = true)]
+        vx: Option<f32>,
+        /// Lateral speed (+ left), m/s.
+        #[arg(allow_negative_numbers = true)]
+        vy: Option<f32>,
+        /// Yaw rate (+ counter-clockwise), rad/s.
+        #[arg(allow_negative_numbers = true)]
+        yaw: Option<f32>,
+        /// Hold the command this long (re-sent at 10 Hz), then send stand. Without it the
+        /// command is sent once and stays in force.
+        #[arg(long, value_name = "SECONDS")]
+        duration: Option<f64>,
+    },
+    /// Drive a running runtime from the keyboard (keys shown on screen; piped standard input
+    /// is read as key presses) and a Linux gamepad when one is present.
+    Teleop {
+        /// Instance of the running runtime.
+        #[arg(long, default_value = "doggy")]
+        instance: String,
+        /// Joystick device (default: the first /dev/input/js*).
+        #[arg(long, value_name = "PATH")]
+        gamepad: Option<PathBuf>,
+        /// Do not look for a gamepad.
+        #[arg(long)]
+        no_gamepad: bool,
+    },
     /// Print a saved report (`--report DIR` of `start`) and re-render its report.html from the
     /// saved files; with two directories, compare the runs side by side.
     Report {
@@ -157,16 +196,50 @@ struct StartArgs {
     /// hold, without the remote.
     #[arg(long)]
     auto: bool,
+    /// What produces the Target topic: the camera detector, or the simulator's ground truth
+    /// through the modelled camera (MuJoCo only).
+    #[arg(long, value_enum, default_value_t = run::PerceptionMode::Camera)]
+    perception: run::PerceptionMode,
+    /// Operator command held for the run: MODE[:VX,VY,YAW], e.g. walk:0.5,0,0 or catch
+    /// (replaces the config's [[command]] schedule).
+    #[arg(long, value_name = "MODE[:VX,VY,YAW]")]
+    command: Option<doggy_operator::OperatorCommand>,
+}
+
+#[derive(clap::Args)]
+struct EvalArgs {
+    /// Policy spec; without it the built-in stand policy is scored (a baseline).
+    #[arg(long, value_name = "SPEC")]
+    policy: Option<PathBuf>,
+    /// Ball heights, m, comma-separated.
+    #[arg(long, default_value = "0.5,0.7,0.9")]
+    heights: String,
+    /// Trials per height.
+    #[arg(long, default_value_t = 20)]
+    trials: usize,
+    /// Seed of every trial's layout and noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// camera: the detector on rendered frames; truth: ground truth through the modelled
+    /// camera (fast; what training sees).
+    #[arg(long, value_enum, default_value_t = run::PerceptionMode::Truth)]
+    perception: run::PerceptionMode,
+    /// Trials run in parallel (default: one per core).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Robot MJCF instead of the built-in model.
+    #[arg(long, value_name = "PATH")]
+    mjcf: Option<PathBuf>,
+    /// Runtime configuration (TOML; [eval.rules], [eval.layout], [truth_perception] …).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Output directory for eval.json and eval.html.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
 }
 
 fn start(args: StartArgs) -> Result<()> {
-    let (mut config, config_source) = match &args.config {
-        Some(path) => (RuntimeConfig::load(path)?, path.display().to_string()),
-        None => (
-            RuntimeConfig::default_config(),
-            "<built-in default>".to_string(),
-        ),
-    };
+    let (mut config, config_source) = load_config(&args.config)?;
     if let Some(mjcf) = args.mjcf {
         config.mujoco.mjcf = Some(mjcf);
     }
@@ -196,6 +269,8 @@ fn start(args: StartArgs) -> Result<()> {
         report_dir: args.report,
         record_video: args.record_video,
         policy: args.policy,
+        perception: args.perception,
+        command: args.command,
     };
     let stop = StopFlag::new();
     let flag = stop.clone();
@@ -230,6 +305,47 @@ fn start(args: StartArgs) -> Result<()> {
             doggy_rt::report::REPORT_HTML
         );
     }
+    Ok(())
+}
+
+fn load_config(path: &Option<PathBuf>) -> Result<(RuntimeConfig, String)> {
+    Ok(match path {
+        Some(path) => (RuntimeConfig::load(path)?, path.display().to_string()),
+        None => (
+            RuntimeConfig::default_config(),
+            "<built-in default>".to_string(),
+        ),
+    })
+}
+
+fn eval(args: EvalArgs) -> Result<()> {
+    use std::io::IsTerminal;
+    let (mut config, config_source) = load_config(&args.config)?;
+    if let Some(mjcf) = args.mjcf {
+        config.mujoco.mjcf = Some(mjcf);
+    }
+    let jobs = args
+        .jobs
+        .unwrap_or_else(|| run::usable_cores().len().max(1));
+    let opts = doggy_rt::eval::EvalOptions {
+        policy: args.policy,
+        heights: doggy_rt::eval::parse_heights(&args.heights)?,
+        trials: args.trials,
+        seed: args.seed,
+        perception: args.perception,
+        jobs,
+        config,
+        config_source,
+        out: args.out.clone(),
+        progress: std::io::stderr().is_terminal(),
+    };
+    let report = doggy_rt::eval::eval(&opts)?;
+    print!("{}", report.table());
+    println!(
+        "wrote {} and {}",
+        args.out.join("eval.json").display(),
+        args.out.join("eval.html").display()
+    );
     Ok(())
 }
 
@@ -335,6 +451,20 @@ fn main() -> ExitCode {
         } => record(&instance, duration, rate, &out),
         Command::Go2Sim(args) => doggy_rt::go2_sim::main(args),
         Command::Reset { instance, timeout } => reset(&instance, timeout),
+        Command::Eval(args) => eval(args),
+        Command::Order {
+            instance,
+            mode,
+            vx,
+            vy,
+            yaw,
+            duration,
+        } => doggy_rt::operator::send(&instance, &mode, [vx, vy, yaw], duration),
+        Command::Teleop {
+            instance,
+            gamepad,
+            no_gamepad,
+        } => doggy_rt::operator::teleop(&instance, gamepad, no_gamepad),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

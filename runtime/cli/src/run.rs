@@ -58,6 +58,32 @@ pub struct StartOptions {
     pub record_video: Option<PathBuf>,
     /// Policy spec (TOML beside its ONNX file); `None` runs the stand policy.
     pub policy: Option<PathBuf>,
+    /// What fills the perception slot: the camera detector or the ground-truth perception.
+    pub perception: PerceptionMode,
+    /// `--command`: one operator command held for the run (replaces the config's
+    /// `[[command]]` schedule).
+    pub command: Option<doggy_operator::OperatorCommand>,
+}
+
+/// What produces the `Target` topic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum PerceptionMode {
+    /// Rendered RGB-D frames through the HSV detector (the real robot's path).
+    #[default]
+    Camera,
+    /// The simulator's ground truth through the modelled camera: field of view, in-order
+    /// latency, noise, dropouts (`[truth_perception]`). What the trainer trains on.
+    Truth,
+}
+
+impl PerceptionMode {
+    /// Name in reports.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PerceptionMode::Camera => "camera",
+            PerceptionMode::Truth => "truth",
+        }
+    }
 }
 
 /// The outcome of a run.
@@ -90,7 +116,7 @@ pub struct RunOutcome {
     pub drift: Vec<(String, crate::soak::DriftSummary)>,
 }
 
-pub(crate) type TraceSink = Arc<Mutex<Vec<(String, Trace)>>>;
+pub type TraceSink = Arc<Mutex<Vec<(String, Trace)>>>;
 
 /// Wraps a service: publishes its per-tick timing as telemetry and hands its publishers'
 /// traces to the run when it finishes.
@@ -106,7 +132,7 @@ struct Wired<T: Task + Traced> {
     _bus: Bus,
 }
 
-pub(crate) type DriftSink = Arc<Mutex<Vec<(String, crate::soak::DriftSummary)>>>;
+pub type DriftSink = Arc<Mutex<Vec<(String, crate::soak::DriftSummary)>>>;
 
 impl<T: Task + Traced> Wired<T> {
     fn new(
@@ -201,6 +227,20 @@ pub(crate) fn wired<T: Task + Traced + 'static>(
     (name.to_string(), factory)
 }
 
+/// A task of the caller's for [`start_with`], wired like the runtime's own (telemetry,
+/// traces, virtual-time bus stamps) once the run's sinks exist. Build it with
+/// [`wired_factory`].
+pub type ExtraTask = Box<dyn FnOnce(&(TraceSink, DriftSink, u64)) -> (String, TaskFactory) + Send>;
+
+/// An [`ExtraTask`] named `name` (its schedule slot), built on the run's thread by `build`.
+pub fn wired_factory<T: Task + Traced + 'static>(
+    name: &'static str,
+    instance: String,
+    build: impl FnOnce(&str) -> Result<T, TaskError> + Send + 'static,
+) -> ExtraTask {
+    Box::new(move |sinks| wired(name, instance, sinks, build))
+}
+
 /// Cores this process may run on.
 pub fn usable_cores() -> Vec<usize> {
     let mut ids: Vec<usize> = core_affinity::get_core_ids()
@@ -214,7 +254,17 @@ pub fn usable_cores() -> Vec<usize> {
 
 /// Run the runtime until the duration ends or `stop` is raised.
 pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
-    start_impl(opts, stop, None)
+    start_impl(opts, stop, None, Vec::new())
+}
+
+/// [`start`] with more tasks of the caller's, each in the schedule slot of its name (which
+/// the config must enable): how `doggy-rt eval` adds its referee.
+pub fn start_with(
+    opts: &StartOptions,
+    stop: &StopFlag,
+    extra: Vec<ExtraTask>,
+) -> Result<RunOutcome> {
+    start_impl(opts, stop, None, extra)
 }
 
 /// [`start`] with the policy and perception tasks in supervised child processes
@@ -224,13 +274,14 @@ pub fn start_isolated(
     stop: &StopFlag,
     iso: &crate::supervisor::IsolateOptions,
 ) -> Result<RunOutcome> {
-    start_impl(opts, stop, Some(iso))
+    start_impl(opts, stop, Some(iso), Vec::new())
 }
 
 fn start_impl(
     opts: &StartOptions,
     stop: &StopFlag,
     iso: Option<&crate::supervisor::IsolateOptions>,
+    extra: Vec<ExtraTask>,
 ) -> Result<RunOutcome> {
     if iso.is_some() && opts.lockstep {
         bail!("--isolate runs tasks as separate real-time processes; it cannot be combined with --lockstep (one thread, virtual time): drop one of them");
@@ -290,23 +341,54 @@ fn start_impl(
         }
     }
 
+    let commands = match opts.command {
+        Some(c) => doggy_operator::CommandSchedule::hold(c),
+        None => doggy_operator::CommandSchedule::from_entries(&cfg.command)
+            .with_context(|| format!("[[command]] in {}", opts.config_source))?,
+    };
+    if commands.is_empty() && schedule.task("command").is_some() {
+        schedule = schedule.without("command")?;
+    }
+    let truth_perception = opts.perception == PerceptionMode::Truth;
+    if truth_perception {
+        if opts.backend != Backend::Mujoco {
+            bail!("--perception truth needs the simulator's ground truth (--backend mujoco); on a robot the camera is the only perception");
+        }
+        cfg.truth_perception
+            .validate()
+            .with_context(|| format!("[truth_perception] in {}", opts.config_source))?;
+        if iso.is_some() {
+            bail!("--perception truth runs in the runtime's process; it cannot be combined with --isolate");
+        }
+    }
     let mut go2_sink = None;
     let mut go2_remote = None;
+    let mut camera_fov = None;
     let (hal, camera_parts): (Box<dyn doggy_hal::RobotHal>, _) = match opts.backend {
         Backend::Mujoco => {
             let backend = doggy_mujoco::MujocoBackend::open(&cfg.mujoco, opts.seed)
                 .context("MuJoCo backend")?;
-            let camera_parts = if opts.no_camera || schedule.task("camera").is_none() {
-                None
-            } else {
-                cfg.camera.validate().context("[camera] config")?;
-                let name = cfg
-                    .camera
-                    .camera
-                    .clone()
-                    .unwrap_or_else(|| backend.camera_name().to_string());
-                Some((backend.model(), backend.snapshots(), name))
-            };
+            let model = backend.model();
+            let fovy = model
+                .camera_id(backend.camera_name())
+                .map_or(58.0, |c| model.cam_fovy()[c]);
+            camera_fov = Some(doggy_sensor_model::CameraFov::from_fovy(
+                fovy,
+                cfg.camera.width,
+                cfg.camera.height,
+            ));
+            let camera_parts =
+                if opts.no_camera || truth_perception || schedule.task("camera").is_none() {
+                    None
+                } else {
+                    cfg.camera.validate().context("[camera] config")?;
+                    let name = cfg
+                        .camera
+                        .camera
+                        .clone()
+                        .unwrap_or_else(|| backend.camera_name().to_string());
+                    Some((backend.model(), backend.snapshots(), name))
+                };
             (Box::new(backend), camera_parts)
         }
         Backend::Go2 => {
@@ -348,10 +430,26 @@ fn start_impl(
             doggy_stand::StandTask::new(i, &stand)
         })),
     }
-    let perception = cfg.perception.clone();
-    factories.push(wired("perception", instance.clone(), &sink, move |i| {
-        doggy_perception::PerceptionTask::with_config(i, &perception)
-    }));
+    match (truth_perception, camera_fov) {
+        (true, Some(fov)) => {
+            let truth = cfg.truth_perception.clone();
+            let seed = opts.seed;
+            factories.push(wired("perception", instance.clone(), &sink, move |i| {
+                doggy_truth_perception::TruthPerceptionTask::new(i, &truth, fov, seed)
+            }));
+        }
+        _ => {
+            let perception = cfg.perception.clone();
+            factories.push(wired("perception", instance.clone(), &sink, move |i| {
+                doggy_perception::PerceptionTask::with_config(i, &perception)
+            }));
+        }
+    }
+    if !commands.is_empty() {
+        factories.push(wired("command", instance.clone(), &sink, move |i| {
+            doggy_operator::CommandTask::new(i, commands)
+        }));
+    }
     if let Some((model, snapshots, name)) = camera_parts {
         let camera_cfg = cfg.camera.clone();
         let seed = opts.seed;
@@ -378,6 +476,13 @@ fn start_impl(
     factories.push(wired("monitor", instance.clone(), &sink, move |i| {
         MonitorTask::new(i, &watch, &perception, out)
     }));
+    for build in extra {
+        let (name, factory) = build(&sink);
+        if schedule.task(&name).is_none() {
+            bail!("task `{name}` has no enabled [schedule.{name}] slot");
+        }
+        factories.push((name, factory));
+    }
     let full_schedule = schedule.clone();
     // --isolate: the isolated slots leave this process's schedule for child processes.
     let mut isolated = Vec::new();
