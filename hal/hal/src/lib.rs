@@ -118,10 +118,12 @@ pub trait CameraHal: Send {
     /// caller (a real camera's exposure time), else `None`.
     fn capture(&mut self, frame: &mut CameraFrame) -> Result<Option<u64>, HalError>;
 
-    /// Modelled transport and processing latency for the frame just captured, ns: how long
-    /// after capture the frame may be delivered. Zero for real cameras, whose latency is real.
-    fn modelled_latency_ns(&mut self) -> u64 {
-        0
+    /// When the frame just captured at `capture_ns` may be delivered (capture plus the
+    /// modelled transport and processing latency), ns on the executor clock. Ready times
+    /// never decrease from one frame to the next: a camera pipeline delivers frames in order.
+    /// A real camera returns `capture_ns` (its latency is real).
+    fn modelled_ready_ns(&mut self, capture_ns: u64) -> u64 {
+        capture_ns
     }
 
     /// Do the expensive one-time work of the first capture (driver contexts, shader

@@ -11,7 +11,8 @@
 //!   buffers allocated once. [`Renderer::render`] writes into the caller's frame in place.
 //! - [`SimCamera`] is the [`doggy_hal::CameraHal`] of the MuJoCo backend: it reads the newest
 //!   snapshot from the physics thread and renders it; it also models camera latency.
-//! - [`LatencyModel`] draws a deterministic, seeded, uniform latency per frame.
+//! - the camera's latency is [`doggy_sensor_model::InOrderLatency`]: one seeded latency per run,
+//!   optional in-order jitter, frames never overtake each other.
 //! - [`VideoRecorder`] pipes frames into `ffmpeg` to write a video file (for recording runs).
 //!
 //! The OpenGL context is created lazily on the first render, made current for each frame and
@@ -32,7 +33,7 @@
 //! let mut frame = doggy_mujoco_render::new_boxed_frame();
 //! camera.capture(&mut frame)?; // header geometry, BGR8 and depth (mm) are filled
 //! assert_eq!((frame.header.width, frame.header.height), (640, 480));
-//! assert!(camera.modelled_latency_ns() >= 30_000_000);
+//! assert!(camera.modelled_ready_ns(0) >= 30_000_000);
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
@@ -42,11 +43,9 @@
 
 mod egl;
 mod gl;
-mod latency;
 mod sim_camera;
 mod video;
 
-pub use latency::LatencyModel;
 pub use sim_camera::SimCamera;
 pub use video::{VideoError, VideoOptions, VideoRecorder};
 
@@ -98,8 +97,11 @@ pub struct CameraConfig {
     pub height: u32,
     /// Smallest modelled latency from capture to delivery, s.
     pub latency_min_s: f64,
-    /// Largest modelled latency, s (uniform in `[latency_min_s, latency_max_s]`).
+    /// Largest modelled latency, s: one latency uniform in `[latency_min_s, latency_max_s]`
+    /// is drawn per run (per episode), so frames keep their order.
     pub latency_max_s: f64,
+    /// Extra per-frame delay uniform in `[0, this]`, s; frames still arrive in order.
+    pub latency_jitter_s: f64,
     /// Depth beyond this is reported as 0 ("no measurement"), m (at most 65.535).
     pub max_depth_m: f64,
     /// Camera name in the model; `None` uses the backend's camera (`depth_camera`).
@@ -114,6 +116,7 @@ impl Default for CameraConfig {
             // The paper's best camera latency band.
             latency_min_s: 0.03,
             latency_max_s: 0.08,
+            latency_jitter_s: 0.0,
             max_depth_m: 10.0,
             camera: None,
         }
@@ -131,9 +134,15 @@ impl CameraConfig {
             )));
         }
         let (lo, hi) = (self.latency_min_s, self.latency_max_s);
-        if !(lo.is_finite() && hi.is_finite() && lo >= 0.0 && hi >= lo && hi <= 10.0) {
+        if !(lo.is_finite() && hi.is_finite() && lo >= 0.0 && hi >= lo && hi <= 1.0) {
             return Err(RenderError::Config(format!(
-                "latency range [{lo}, {hi}] s must be finite with 0 <= min <= max <= 10"
+                "latency range [{lo}, {hi}] s must be finite with 0 <= min <= max <= 1"
+            )));
+        }
+        let j = self.latency_jitter_s;
+        if !(j.is_finite() && (0.0..=0.1).contains(&j)) {
+            return Err(RenderError::Config(format!(
+                "latency_jitter_s {j} must be in 0..=0.1 s"
             )));
         }
         let d = self.max_depth_m;

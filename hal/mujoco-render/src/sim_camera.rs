@@ -6,7 +6,9 @@ use doggy_contract::{CameraFrame, CameraHeader};
 use doggy_hal::{CameraHal, HalError};
 use doggy_mujoco::{Model, MujocoBackend, Snapshot, SnapshotReader};
 
-use crate::{CameraConfig, LatencyModel, RenderError, Renderer};
+use doggy_sensor_model::InOrderLatency;
+
+use crate::{CameraConfig, RenderError, Renderer};
 
 /// The simulated RGB-D camera: renders the newest physics snapshot on each
 /// [`CameraHal::capture`] and models the camera's transport latency.
@@ -20,7 +22,7 @@ pub struct SimCamera {
     current: Snapshot,
     /// Where the next snapshot is read to (swapped with `current` on success).
     scratch: Snapshot,
-    latency: LatencyModel,
+    latency: InOrderLatency,
     _model: Arc<Model>,
 }
 
@@ -35,7 +37,8 @@ impl std::fmt::Debug for SimCamera {
 
 impl SimCamera {
     /// A camera for `camera` of `model`, reading state from `snapshots`. `seed` drives the
-    /// latency model (same seed, same latencies).
+    /// latency model: one latency in `[latency_min_s, latency_max_s]` for the run, plus the
+    /// configured in-order jitter per frame (same seed, same latencies).
     pub fn new(
         model: Arc<Model>,
         snapshots: SnapshotReader,
@@ -60,7 +63,13 @@ impl SimCamera {
             snapshots,
             current: Snapshot::default(),
             scratch: Snapshot::default(),
-            latency: LatencyModel::new(config.latency_min_s, config.latency_max_s, seed),
+            latency: InOrderLatency::new(
+                config.latency_min_s,
+                config.latency_max_s,
+                config.latency_jitter_s,
+                seed,
+            )
+            .map_err(|e| RenderError::Config(e.to_string()))?,
             _model: model,
         })
     }
@@ -87,6 +96,11 @@ impl SimCamera {
     /// Sequence number of that snapshot (0: nothing rendered yet).
     pub fn last_snapshot_seq(&self) -> u64 {
         self.current.seq
+    }
+
+    /// This run's base camera latency, ns.
+    pub fn latency_ns(&self) -> u64 {
+        self.latency.base_latency_ns()
     }
 
     /// The renderer (camera pose, clip planes, body positions of the last frame).
@@ -121,8 +135,8 @@ impl CameraHal for SimCamera {
         Ok(None)
     }
 
-    fn modelled_latency_ns(&mut self) -> u64 {
-        self.latency.sample_ns()
+    fn modelled_ready_ns(&mut self, capture_ns: u64) -> u64 {
+        self.latency.ready_ns(capture_ns)
     }
 
     fn warm_up(&mut self) -> Result<(), HalError> {

@@ -1,7 +1,7 @@
 //! `[camera]` configuration parsing and validation (no rendering).
 
 use doggy_contract::CameraHeader;
-use doggy_mujoco_render::{linearize_depth, CameraConfig, LatencyModel};
+use doggy_mujoco_render::{linearize_depth, CameraConfig};
 
 #[test]
 fn defaults_and_toml() {
@@ -73,22 +73,4 @@ fn intrinsics_follow_fovy() {
 fn depth_linearisation_end_points() {
     assert!((linearize_depth(0.0, 0.1, 50.0) - 0.1).abs() < 1e-9);
     assert!((linearize_depth(1.0, 0.1, 50.0) - 50.0).abs() < 1e-3);
-}
-
-#[test]
-fn latency_samples_are_in_range_and_deterministic() {
-    let mut a = LatencyModel::new(0.03, 0.08, 5);
-    let mut b = LatencyModel::new(0.03, 0.08, 5);
-    let xs: Vec<u64> = (0..10_000).map(|_| a.sample_ns()).collect();
-    assert!(xs
-        .iter()
-        .zip((0..).map(|_| b.sample_ns()))
-        .all(|(x, y)| *x == y));
-    assert!(xs.iter().all(|x| (30_000_000..=80_000_000).contains(x)));
-    // Roughly uniform: each tenth of the range gets 10% ± 2%.
-    let mut bins = [0usize; 10];
-    for x in &xs {
-        bins[(((x - 30_000_000) * 10) / 50_000_001) as usize] += 1;
-    }
-    assert!(bins.iter().all(|n| (800..1200).contains(n)), "{bins:?}");
 }

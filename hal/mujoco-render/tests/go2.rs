@@ -63,20 +63,39 @@ fn go2_camera_sees_the_ball_where_projection_says() {
 }
 
 #[test]
-fn latency_is_seeded_and_in_range() {
+fn latency_is_seeded_in_range_and_keeps_frame_order() {
     let sim = MujocoBackend::open(&MujocoConfig::default(), 7).unwrap();
-    let cfg = CameraConfig::default();
-    let mut a = SimCamera::for_backend(&sim, &cfg, 42).unwrap();
-    let mut b = SimCamera::for_backend(&sim, &cfg, 42).unwrap();
-    let mut c = SimCamera::for_backend(&sim, &cfg, 43).unwrap();
-    let la: Vec<u64> = (0..1000).map(|_| a.modelled_latency_ns()).collect();
-    let lb: Vec<u64> = (0..1000).map(|_| b.modelled_latency_ns()).collect();
-    let lc: Vec<u64> = (0..1000).map(|_| c.modelled_latency_ns()).collect();
-    assert_eq!(la, lb);
-    assert_ne!(la, lc);
-    assert!(la.iter().all(|l| (30_000_000..=80_000_000).contains(l)));
-    let mean = la.iter().sum::<u64>() as f64 / 1000.0;
-    assert!((mean - 55e6).abs() < 2e6, "mean {mean}");
+    let cfg = CameraConfig {
+        latency_jitter_s: 0.01,
+        ..CameraConfig::default()
+    };
+    let frame_ns = 33_333_333u64;
+    let ready = |seed: u64| -> Vec<u64> {
+        let mut cam = SimCamera::for_backend(&sim, &cfg, seed).unwrap();
+        (0..300)
+            .map(|k| cam.modelled_ready_ns(k * frame_ns))
+            .collect()
+    };
+    let (a, b, c) = (ready(42), ready(42), ready(43));
+    assert_eq!(a, b);
+    assert_ne!(a, c);
+    // In order, and every latency within [min, max + jitter].
+    assert!(a.windows(2).all(|w| w[1] >= w[0]), "frames never overtake");
+    for (k, r) in a.iter().enumerate() {
+        let l = r - k as u64 * frame_ns;
+        assert!((30_000_000..=90_000_000).contains(&l), "frame {k}: {l} ns");
+    }
+    // One base latency per run: across runs (seeds) it spreads over the range.
+    let bases: Vec<u64> = (0..200)
+        .map(|s| {
+            SimCamera::for_backend(&sim, &CameraConfig::default(), s)
+                .unwrap()
+                .latency_ns()
+        })
+        .collect();
+    let mean = bases.iter().sum::<u64>() as f64 / bases.len() as f64;
+    assert!((mean - 55e6).abs() < 4e6, "mean {mean}");
+    assert!(bases.iter().all(|l| (30_000_000..=80_000_000).contains(l)));
 }
 
 #[test]

@@ -168,6 +168,7 @@ fn missing_additions(model: &Model, cfg: &MujocoConfig) -> Additions {
         imu_quat: model.sensor_id(&n.imu_quat_sensor).is_none(),
         imu_gyro: model.sensor_id(&n.imu_gyro_sensor).is_none(),
         imu_accel: model.sensor_id(&n.imu_accel_sensor).is_none(),
+        keyframes_extended: 0,
     }
 }
 
@@ -228,7 +229,7 @@ fn load_model(cfg: &MujocoConfig) -> Result<(Model, Additions), MujocoError> {
             let origin = path.display().to_string();
             let first = Model::from_xml_file(path)?;
             check_robot_names(&first, cfg, &origin)?;
-            let add = missing_additions(&first, cfg);
+            let mut add = missing_additions(&first, cfg);
             if add.is_empty() {
                 return Ok((first, add));
             }
@@ -247,7 +248,7 @@ fn load_model(cfg: &MujocoConfig) -> Result<(Model, Additions), MujocoError> {
                 ball_body: &n.ball_body,
                 floor: &n.floor_geom,
             };
-            let edited = mjcf::complete_user_mjcf(&text, &add, &names)?;
+            let edited = mjcf::complete_user_mjcf(&text, &mut add, &names)?;
             let dir = path
                 .parent()
                 .filter(|p| !p.as_os_str().is_empty())

@@ -24,6 +24,9 @@ pub struct Additions {
     pub imu_gyro: bool,
     /// Add the accelerometer sensor.
     pub imu_accel: bool,
+    /// Keyframes whose `qpos`/`qvel` were extended by the added ball's free joint (a keyframe
+    /// of the user's robot no longer fits the model once the ball is in it).
+    pub keyframes_extended: u32,
 }
 
 impl Additions {
@@ -46,8 +49,14 @@ impl Additions {
             (self.imu_accel, "IMU accelerometer"),
         ] {
             if b {
-                v.push(n);
+                v.push(n.to_string());
             }
+        }
+        if self.keyframes_extended > 0 {
+            v.push(format!(
+                "the ball's free joint to {} keyframe(s)",
+                self.keyframes_extended
+            ));
         }
         v.join(", ")
     }
@@ -117,11 +126,68 @@ fn tag_has_name(tag: &str, name: &str) -> bool {
     false
 }
 
-/// Insert what `add` asks for into `xml` (a user MJCF text). Errors if the base body's start
-/// tag or the `</worldbody>` / `</mujoco>` closing tags cannot be found.
+/// The ball's free joint in a keyframe: at its start position, at rest.
+const BALL_KEY_QPOS: &str = "0.8 0 0.5 1 0 0 0";
+const BALL_KEY_QVEL: &str = "0 0 0 0 0 0";
+
+/// Append `extra` to the value of attribute `attr` inside one start tag; false if absent.
+fn append_to_attr(tag: &mut String, attr: &str, extra: &str) -> bool {
+    for q in ['"', '\''] {
+        let pat = format!("{attr}={q}");
+        let mut from = 0;
+        while let Some(rel) = tag[from..].find(&pat) {
+            let at = from + rel;
+            if tag[..at].ends_with(char::is_whitespace) {
+                let start = at + pat.len();
+                if let Some(len) = tag[start..].find(q) {
+                    tag.insert_str(start + len, &format!(" {extra}"));
+                    return true;
+                }
+            }
+            from = at + pat.len();
+        }
+    }
+    false
+}
+
+/// Extend every `<key>` that sets `qpos` (or `qvel`) by the ball's free joint, which the
+/// backend appends as the last body of the world. Returns how many keys were changed.
+fn extend_keyframes(xml: &mut String) -> u32 {
+    let mut changed = 0;
+    let mut from = 0;
+    while let Some(rel) = xml[from..].find("<key") {
+        let start = from + rel;
+        let after = start + 4;
+        let Some(next) = xml[after..].chars().next() else {
+            break;
+        };
+        let Some(len) = xml[start..].find('>') else {
+            break;
+        };
+        let end = start + len;
+        if !(next.is_whitespace() || next == '/' || next == '>') {
+            from = end;
+            continue;
+        }
+        let mut tag = xml[start..end].to_string();
+        let a = append_to_attr(&mut tag, "qpos", BALL_KEY_QPOS);
+        let b = append_to_attr(&mut tag, "qvel", BALL_KEY_QVEL);
+        if a || b {
+            changed += 1;
+        }
+        let new_end = start + tag.len();
+        xml.replace_range(start..end, &tag);
+        from = new_end;
+    }
+    changed
+}
+
+/// Insert what `add` asks for into `xml` (a user MJCF text); when the ball is added, the
+/// user's keyframes are extended to fit (counted in `add.keyframes_extended`). Errors if the
+/// base body's start tag or the `</worldbody>` / `</mujoco>` closing tags cannot be found.
 pub fn complete_user_mjcf(
     xml: &str,
-    add: &Additions,
+    add: &mut Additions,
     n: &AddNames<'_>,
 ) -> Result<String, MujocoError> {
     for s in [
@@ -208,6 +274,9 @@ pub fn complete_user_mjcf(
     }
 
     let mut out = xml.to_string();
+    if add.ball {
+        add.keyframes_extended = extend_keyframes(&mut out);
+    }
     // Insert from the back of the text to the front so earlier offsets stay valid.
     if !sensor_insert.is_empty() {
         let at = out
@@ -244,5 +313,20 @@ mod tests {
         let at = body_start_tag_end(xml, "base").expect("found");
         assert!(xml[..at].ends_with("name='base'>"));
         assert!(body_start_tag_end(xml, "nope").is_none());
+    }
+
+    #[test]
+    fn keyframes_grow_by_the_balls_free_joint() {
+        let mut xml = String::from(
+            "<keyframe>\n  <key name=\"home\" qpos=\"0 0 0.27 1 0 0 0\" ctrl=\"1 2\"/>\n               <key name='v' qvel='0 0 0 0 0 0'/>\n  <key name=\"t\" time=\"1\"/>\n</keyframe>\n<keyx qpos=\"1\"/>",
+        );
+        assert_eq!(extend_keyframes(&mut xml), 2);
+        assert!(
+            xml.contains("qpos=\"0 0 0.27 1 0 0 0 0.8 0 0.5 1 0 0 0\""),
+            "{xml}"
+        );
+        assert!(xml.contains("qvel='0 0 0 0 0 0 0 0 0 0 0 0'"), "{xml}");
+        assert!(xml.contains("ctrl=\"1 2\""), "ctrl is untouched: {xml}");
+        assert!(xml.contains("<keyx qpos=\"1\"/>"), "only <key> tags: {xml}");
     }
 }

@@ -188,3 +188,200 @@ fn completed_user_model_still_resolves_relative_includes() {
     assert!(!sim.additions().is_empty());
     assert!(sim.model().site_id("from_include").is_some());
 }
+
+/// A binary STL tetrahedron (what a Menagerie mesh asset is to the loader).
+fn tetra_stl() -> Vec<u8> {
+    let v = [
+        [0.0f32, 0.0, 0.0],
+        [0.05, 0.0, 0.0],
+        [0.0, 0.05, 0.0],
+        [0.0, 0.0, 0.05],
+    ];
+    let faces = [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]];
+    let mut b = vec![0u8; 80];
+    b.extend_from_slice(&(faces.len() as u32).to_le_bytes());
+    for f in faces {
+        b.extend_from_slice(&[0u8; 12]); // normal: the loader computes it
+        for i in f {
+            for c in v[i] {
+                b.extend_from_slice(&c.to_le_bytes());
+            }
+        }
+        b.extend_from_slice(&[0, 0]);
+    }
+    b
+}
+
+/// An MJCF with the structure of MuJoCo Menagerie's `unitree_go2/go2.xml`: `meshdir`, nested
+/// default classes with `childclass`, mesh visuals, motors listed in SDK order, an `imu` site,
+/// no floor, no sensors, and a `home` keyframe sized for the robot alone.
+fn menagerie_like_go2() -> String {
+    let mut legs = String::new();
+    for (leg, x, y, thigh_class) in [
+        ("FL", 0.1934, 0.0465, "front_hip"),
+        ("FR", 0.1934, -0.0465, "front_hip"),
+        ("RL", -0.1934, 0.0465, "back_hip"),
+        ("RR", -0.1934, -0.0465, "back_hip"),
+    ] {
+        let side = if y > 0.0 { 1.0 } else { -1.0 };
+        legs.push_str(&format!(
+            r#"
+      <body name="{leg}_hip" pos="{x} {y} 0">
+        <inertial pos="0 0 0" mass="0.678" diaginertia="8.8e-4 6.0e-4 4.8e-4"/>
+        <joint name="{leg}_hip_joint" class="abduction"/>
+        <geom class="visual" mesh="part"/>
+        <body name="{leg}_thigh" pos="0 {t} 0">
+          <inertial pos="-0.0037 {ty} -0.033" mass="1.152" diaginertia="5.9e-3 5.8e-3 8.8e-4"/>
+          <joint name="{leg}_thigh_joint" class="{thigh_class}"/>
+          <geom class="collision" size="0.1065 0.01225 0.017" pos="0 0 -0.1065" quat="0.707107 0 0.707107 0" type="box"/>
+          <body name="{leg}_calf" pos="0 0 -0.213">
+            <inertial pos="0.006 0 -0.141" mass="0.241" diaginertia="1.49e-3 1.46e-3 5.3e-5"/>
+            <joint name="{leg}_calf_joint" class="knee"/>
+            <geom class="collision" size="0.012 0.06" pos="0.008 0 -0.06" quat="0.994493 0 -0.104807 0" type="cylinder"/>
+            <geom name="{leg}" class="foot" pos="-0.002 0 -0.213"/>
+          </body>
+        </body>
+      </body>"#,
+            t = 0.0955 * side,
+            ty = -0.022 * side,
+        ));
+    }
+    let mut motors = String::new();
+    for leg in ["FR", "FL", "RR", "RL"] {
+        motors.push_str(&format!(
+            r#"
+    <motor class="abduction" name="{leg}_hip" joint="{leg}_hip_joint"/>
+    <motor class="hip" name="{leg}_thigh" joint="{leg}_thigh_joint"/>
+    <motor class="knee" name="{leg}_calf" joint="{leg}_calf_joint"/>"#
+        ));
+    }
+    format!(
+        r#"<mujoco model="go2">
+  <compiler angle="radian" meshdir="assets" autolimits="true"/>
+  <option cone="elliptic" impratio="100"/>
+  <default>
+    <default class="go2">
+      <geom friction="0.4" margin="0.001" condim="1"/>
+      <joint axis="0 1 0" damping="0.1" armature="0.01" frictionloss="0.2"/>
+      <motor ctrlrange="-23.7 23.7"/>
+      <default class="abduction">
+        <joint axis="1 0 0" range="-1.0472 1.0472"/>
+      </default>
+      <default class="hip">
+        <default class="front_hip">
+          <joint range="-1.5708 3.4907"/>
+        </default>
+        <default class="back_hip">
+          <joint range="-0.5236 4.5379"/>
+        </default>
+      </default>
+      <default class="knee">
+        <joint range="-2.7227 -0.83776"/>
+        <motor ctrlrange="-45.43 45.43"/>
+      </default>
+      <default class="visual">
+        <geom type="mesh" contype="0" conaffinity="0" group="2"/>
+      </default>
+      <default class="collision">
+        <geom group="3"/>
+        <default class="foot">
+          <geom size="0.022" pos="-0.002 0 -0.213" priority="1" condim="6" friction="0.4 0.02 0.01"/>
+        </default>
+      </default>
+    </default>
+  </default>
+  <asset>
+    <mesh name="part" file="part.stl"/>
+  </asset>
+  <worldbody>
+    <body name="base" pos="0 0 0.445" childclass="go2">
+      <inertial pos="0.021112 0 -0.005366" quat="-0.000543471 0.713435 -0.00173769 0.700719" mass="6.921" diaginertia="0.107027 0.0980771 0.0244531"/>
+      <freejoint/>
+      <geom class="visual" mesh="part"/>
+      <geom size="0.1881 0.04675 0.057" type="box" class="collision"/>
+      <site name="imu" pos="-0.02557 0 0.04232"/>{legs}
+    </body>
+  </worldbody>
+  <actuator>{motors}
+  </actuator>
+  <keyframe>
+    <key name="home" qpos="0 0 0.27 1 0 0 0 0 0.9 -1.8 0 0.9 -1.8 0 0.9 -1.8 0 0.9 -1.8"
+      ctrl="0 0.9 -1.8 0 0.9 -1.8 0 0.9 -1.8 0 0.9 -1.8"/>
+  </keyframe>
+</mujoco>
+"#
+    )
+}
+
+#[test]
+fn a_menagerie_structured_go2_loads_with_its_keyframe_and_meshes() {
+    let dir = tempfile::tempdir().expect("tmp");
+    std::fs::create_dir_all(dir.path().join("assets")).expect("assets");
+    std::fs::write(dir.path().join("assets/part.stl"), tetra_stl()).expect("mesh");
+    let path = dir.path().join("go2.xml");
+    std::fs::write(&path, menagerie_like_go2()).expect("model");
+    let cfg = MujocoConfig {
+        mjcf: Some(path.clone()),
+        ..MujocoConfig::default()
+    };
+    let mut sim = MujocoBackend::open(&cfg, 0).expect("Menagerie-structured go2.xml loads");
+    let added = sim.additions().describe();
+    assert!(
+        added.contains("ball") && added.contains("floor") && added.contains("1 keyframe"),
+        "the note names what was added: {added}"
+    );
+    assert!(
+        !sim.additions().imu_site,
+        "the model's own imu site is used"
+    );
+    // It stands on the added floor with the motors mapped by name (listed in SDK order).
+    let mut t = doggy_contract::JointTargets::default();
+    for i in 0..NUM_JOINTS {
+        t.q[i] = doggy_mujoco::DEFAULT_STAND_POSE[i] as f32;
+        t.kp[i] = 35.0;
+        t.kd[i] = 0.6;
+    }
+    let mut s = LowState::default();
+    for _ in 0..1000 {
+        sim.apply(Actuation::PdSetpoints(&t)).expect("apply");
+        sim.advance(TICK_NS).expect("advance");
+    }
+    sim.read_state(&mut s).expect("state");
+    let (p, _) = sim.base_pose();
+    assert!(p[2] > 0.2, "standing: base at {} m", p[2]);
+    for i in 0..NUM_JOINTS {
+        assert!(
+            (s.q[i] - t.q[i]).abs() < 0.25,
+            "{} at {}",
+            JOINT_NAMES[i],
+            s.q[i]
+        );
+    }
+    // A mesh file that is not there is named in the error.
+    std::fs::remove_file(dir.path().join("assets/part.stl")).expect("rm");
+    let err = MujocoBackend::open(&cfg, 0)
+        .expect_err("missing mesh")
+        .to_string();
+    assert!(err.contains("part.stl"), "{err}");
+}
+
+#[test]
+fn a_model_without_the_robots_joints_names_what_is_missing() {
+    let dir = tempfile::tempdir().expect("tmp");
+    std::fs::create_dir_all(dir.path().join("assets")).expect("assets");
+    std::fs::write(dir.path().join("assets/part.stl"), tetra_stl()).expect("mesh");
+    let path = dir.path().join("go2.xml");
+    let text = menagerie_like_go2().replace("RR_calf_joint", "RR_knee");
+    std::fs::write(&path, text).expect("model");
+    let cfg = MujocoConfig {
+        mjcf: Some(path),
+        ..MujocoConfig::default()
+    };
+    let err = MujocoBackend::open(&cfg, 0)
+        .expect_err("unmappable")
+        .to_string();
+    assert!(
+        err.contains("joint 'RR_calf_joint' (contract RR_calf)"),
+        "the error names the missing joint: {err}"
+    );
+}

@@ -368,6 +368,13 @@ fn start_impl(
         Backend::Mujoco => {
             let backend = doggy_mujoco::MujocoBackend::open(&cfg.mujoco, opts.seed)
                 .context("MuJoCo backend")?;
+            if let (Some(path), false) = (&cfg.mujoco.mjcf, backend.additions().is_empty()) {
+                eprintln!(
+                    "note: {} lacks what doggy-rt needs; added {}",
+                    path.display(),
+                    backend.additions().describe()
+                );
+            }
             let model = backend.model();
             let fovy = model
                 .camera_id(backend.camera_name())

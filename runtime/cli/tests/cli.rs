@@ -397,6 +397,22 @@ fn swinging_ball_is_scored_against_ground_truth_in_the_report() {
 }
 
 #[test]
+fn perception_processes_every_camera_frame_in_order() {
+    // One latency per run, frames in order: each 30 Hz perception tick finds exactly one new
+    // ready frame. (With a latency drawn per frame, frames overtook each other and a quarter
+    // of them were never processed.)
+    let (r, _) = start_ok("everyframe", &["--lockstep", "--duration", "20"]);
+    let frames = r["perception"]["frames"].as_u64().unwrap();
+    let camera = r["tasks"]["camera"]["ticks"].as_u64().unwrap();
+    assert!(camera >= 599, "camera frames in 20 s: {camera}");
+    // The last frames of the run are still in flight (their latency has not passed).
+    assert!(
+        frames as f64 >= 0.99 * camera as f64 - 3.0,
+        "perception processed {frames} of {camera} frames"
+    );
+}
+
+#[test]
 fn a_ball_out_of_view_gives_no_phantom_targets() {
     // The ball hangs 1 m to the robot's left: outside the camera's 87° horizontal view.
     let cfg = config_file(

@@ -2,8 +2,8 @@
 //! directly into a loaned shared-memory sample and sent without a copy.
 //!
 //! Each frame carries three stamps: `capture_ns` (the scene instant), `ready_ns` (capture
-//! plus the backend's modelled latency: the simulator's stand-in for a real camera's
-//! transport delay; consumers must not use a frame before it) and `publish_ns` (when it was
+//! plus the backend's modelled latency, in frame order: the simulator's stand-in for a real
+//! camera's transport delay; consumers must not use a frame before it) and `publish_ns` (when it was
 //! actually sent). Rendering never runs on the PD thread: the simulator renders a state
 //! snapshot here, on the camera task's own thread.
 //!
@@ -57,14 +57,14 @@ impl Task for CameraTask {
             .capture(frame)
             .map_err(|e| TaskError::new(e.to_string()))?
             .unwrap_or(ctx.now_ns);
-        let latency_ns = self.camera.modelled_latency_ns();
+        let ready_ns = self.camera.modelled_ready_ns(capture_ns);
         self.seq += 1;
         let publish_ns = ctx.clock_ns();
         let h = &mut frame.header;
         h.seq = self.seq;
         h.capture_ns = capture_ns;
         h.publish_ns = publish_ns;
-        h.ready_ns = (capture_ns + latency_ns).max(publish_ns);
+        h.ready_ns = ready_ns.max(publish_ns);
         self.frames_out
             .send(loan)
             .map_err(|e| TaskError::new(e.to_string()))
