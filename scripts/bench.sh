@@ -9,6 +9,7 @@
 #   3. Policy step: tract (doggy-policy bench_gru) vs onnxruntime         (from the policy issue)
 #   4. Detector: doggy-perception detector_bench vs Python OpenCV         (from the perception issue)
 #   5. Lockstep throughput of the full stack vs a Python MuJoCo + onnxruntime loop  goal ≥ 5×
+#   6. Eval throughput: full-stack trials vs the bare physics loop, --jobs 2 vs 1 (bench_eval.sh)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=bench-out
@@ -67,6 +68,8 @@ for r in 1 2 3; do
   w=$(py 'd["wall_s"]' "$out/lockstep_python.json")
   best_py=$(python3 -c "print(round(min($best_py, $w), 3))")
 done
+echo "bench 6/6: eval throughput (scripts/bench_eval.sh)"
+./scripts/bench_eval.sh "$out" >"$out/eval.txt"
 mj=$(py 'd["mujoco"]' "$out/lockstep_python.json")
 phys=$(py 'round(d["physics_only_s"], 3)' "$out/lockstep_python.json")
 ortv=$(py 'd["onnxruntime"]' "$out/lockstep_python.json")
@@ -82,6 +85,7 @@ ortv=$(py 'd["onnxruntime"]' "$out/lockstep_python.json")
   echo "| IPC hop p50 (LowState, busy-poll ping-pong) | $(py 'd["bus_p50_us"]' "$out/ipc_hop.json") µs | bare iceoryx2 $(py 'd["bare_p50_us"]' "$out/ipc_hop.json") µs | $(py 'd["ratio_p50"]' "$out/ipc_hop.json")× | ≤ 1.1× |"
   echo "| IPC hop p99 | $(py 'd["bus_p99_us"]' "$out/ipc_hop.json") µs | $(py 'd["bare_p99_us"]' "$out/ipc_hop.json") µs | $(py 'd["ratio_p99"]' "$out/ipc_hop.json")× | ≤ 1.1× |"
   echo "| lockstep, 10 s simulated, PD 500 Hz + GRU policy 50 Hz, no camera (best of 3 wall) | ${best_rs} s | Python loop, MuJoCo ${mj} + onnxruntime ${ortv}: ${best_py} s | $(ratio "$best_py" "$best_rs")× faster | ≥ 5× |"
+  cat "$out/eval.md"
   echo
   echo "Lockstep: the Python loop's bare mj_step calls alone (MuJoCo ${mj}) took ${phys} s of its ${best_py} s; doggy-rt runs MuJoCo 2.2.2 (Debian) and, per PD tick, also publishes LowState, GroundTruth and telemetry, hashes every byte for trace_hash, runs the monitor and the perception task and records every hop."
   echo
