@@ -168,7 +168,9 @@ pub struct TruthPerceptionConfig {
     pub latency_min_s: f64,
     /// Largest latency, s; one value in `[min, max]` is drawn per episode.
     pub latency_max_s: f64,
-    /// Per-frame extra delay, uniform in `[0, this]`, s; frames still arrive in order.
+    /// Per-frame extra delay, uniform in `[0, this]`, s; frames still arrive in order, but a
+    /// consumer polling at the frame rate then sees two frames ready in one tick for up to a
+    /// quarter of frames and keeps the newer (0, the default, delivers every frame).
     pub latency_jitter_s: f64,
     /// Position noise, uniform in ±this per axis and frame, m.
     pub noise_m: f64,
@@ -432,28 +434,37 @@ mod tests {
 
     #[test]
     fn every_frame_is_delivered_in_order_whatever_the_latency() {
-        for seed in 0..20 {
-            let cfg = TruthPerceptionConfig {
-                latency_jitter_s: 0.01,
-                ..Default::default()
-            };
-            let mut tp = TruthPerception::new(&cfg, CameraFov::from_fovy(58.0, 640, 480), seed)
-                .expect("valid");
-            let gt = in_view_truth();
-            let mut out = Target::default();
-            let mut last_capture = None;
-            for k in 0..600u64 {
-                if tp.tick(k * FRAME_NS, &gt, &mut out) {
-                    assert!(last_capture.is_none_or(|c| out.capture_ns > c), "order");
-                    last_capture = Some(out.capture_ns);
+        // Without jitter a consumer ticking at the frame rate gets every frame. With jitter,
+        // two frames land in one tick interval when a tick boundary falls inside the jitter
+        // band and frame k's jitter crosses it while frame k+1's does not: at most
+        // P(cross) * P(not cross) = 1/4 of frames, depending on the episode's latency phase.
+        for (jitter_s, max_skipped) in [(0.0, 0u64), (0.01, 600 / 4 + 600 / 20)] {
+            for seed in 0..20 {
+                let cfg = TruthPerceptionConfig {
+                    latency_jitter_s: jitter_s,
+                    ..Default::default()
+                };
+                let mut tp = TruthPerception::new(&cfg, CameraFov::from_fovy(58.0, 640, 480), seed)
+                    .expect("valid");
+                let gt = in_view_truth();
+                let mut out = Target::default();
+                let mut last_capture = None;
+                for k in 0..600u64 {
+                    if tp.tick(k * FRAME_NS, &gt, &mut out) {
+                        assert!(last_capture.is_none_or(|c| out.capture_ns > c), "order");
+                        last_capture = Some(out.capture_ns);
+                    }
                 }
+                let c = tp.counters();
+                assert_eq!(c.frames, 600);
+                // Only the frames still in flight at the end are neither delivered nor skipped.
+                assert!(c.delivered + c.skipped >= 596, "{c:?}");
+                // The 1/4 bound plus sampling slack.
+                assert!(
+                    c.skipped <= max_skipped,
+                    "jitter {jitter_s} s, seed {seed}: {c:?}"
+                );
             }
-            let c = tp.counters();
-            assert_eq!(c.frames, 600);
-            // Every frame but the last few in flight, and (almost) none skipped: jitter
-            // smaller than a frame interval can make two frames ready within one tick.
-            assert!(c.delivered + c.skipped >= 596, "{c:?}");
-            assert!(c.skipped <= 6, "seed {seed}: {c:?}");
         }
     }
 

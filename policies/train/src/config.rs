@@ -140,6 +140,10 @@ pub struct NetworkConfig {
     pub init_std: f64,
     /// Floor of the action standard deviation.
     pub min_std: f64,
+    /// Ceiling of the action standard deviation. With no entropy bonus, PPO on a noisy
+    /// return still pushed σ from 0.5 to 0.75 in 3 M steps (run catch_mlp_v2) while falls
+    /// rose; the ceiling keeps exploration at what the robot survives.
+    pub max_std: f64,
 }
 
 impl Default for NetworkConfig {
@@ -151,6 +155,7 @@ impl Default for NetworkConfig {
             critic_hidden: vec![256, 128, 64],
             init_std: 0.5,
             min_std: 0.05,
+            max_std: 0.6,
         }
     }
 }
@@ -443,8 +448,12 @@ impl TrainConfig {
         {
             return Err("network layer sizes must be in 1..=4096".into());
         }
-        if !(n.init_std > 0.0 && n.min_std > 0.0 && n.min_std <= n.init_std) {
-            return Err("network: need 0 < min_std <= init_std".into());
+        if !(n.init_std > 0.0
+            && n.min_std > 0.0
+            && n.min_std <= n.init_std
+            && n.init_std <= n.max_std)
+        {
+            return Err("network: need 0 < min_std <= init_std <= max_std".into());
         }
         let c = &self.curriculum;
         if c.start_max_level > c.max_level {

@@ -265,6 +265,8 @@ pub struct ActorCritic {
     pub critic_norm: RunningNorm,
     /// Floor of σ.
     pub min_std: f64,
+    /// Ceiling of σ.
+    pub max_std: f64,
     /// Number of actions.
     pub actions: usize,
 }
@@ -308,6 +310,7 @@ impl ActorCritic {
             obs_norm: RunningNorm::new(obs_len),
             critic_norm: RunningNorm::new(critic_len),
             min_std: cfg.min_std,
+            max_std: cfg.max_std,
             actions,
         })
     }
@@ -366,9 +369,23 @@ impl ActorCritic {
         }
     }
 
-    /// σ of the action noise, `[12]`, floored at `min_std`.
+    /// σ of the action noise, `[12]`, within `[min_std, max_std]`.
     pub fn std(&self) -> CResult<Tensor> {
-        self.log_std.as_tensor().exp()?.maximum(self.min_std)
+        self.log_std
+            .as_tensor()
+            .exp()?
+            .maximum(self.min_std)?
+            .minimum(self.max_std)
+    }
+
+    /// Pull log σ back into `[ln min_std, ln max_std]` after an optimiser step, so that a
+    /// parameter pushed past a bound (where [`Self::std`] has no gradient) cannot sit there.
+    pub fn clamp_log_std(&self) -> CResult<()> {
+        let clamped = self
+            .log_std
+            .as_tensor()
+            .clamp(self.min_std.ln(), self.max_std.ln())?;
+        self.log_std.set(&clamped)
     }
 
     /// Critic values `[B]` for normalised inputs.

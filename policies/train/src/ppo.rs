@@ -28,6 +28,10 @@ pub struct IterStats {
     pub steps_per_s: f64,
     /// Share of the iteration spent collecting the rollout.
     pub rollout_share: f64,
+    /// Episodes that ended in this iteration.
+    pub episodes: u32,
+    /// … of which by a fall or a safety trip.
+    pub falls: u32,
     /// Mean episode return of episodes that ended.
     pub mean_return: f64,
     /// Mean episode length, s.
@@ -285,6 +289,8 @@ impl Trainer {
             wall_s: self.wall_before_s,
             steps_per_s: steps as f64 / iter_s.max(1e-9),
             rollout_share: rollout_s / iter_s.max(1e-9),
+            episodes: infos.len() as u32,
+            falls: infos.iter().filter(|e| e.fell).count() as u32,
             mean_return: infos.iter().map(|e| e.ret).sum::<f64>() / n,
             mean_episode_s: infos.iter().map(|e| e.steps as f64).sum::<f64>() / n
                 * self.shared.spec.period_s,
@@ -544,6 +550,7 @@ impl Trainer {
                 let loss = ((&pl + (&vl * p.value_coef)?)? - (&ent * p.entropy_coef)?)?;
                 let grads = loss.backward()?;
                 self.opt.step(&grads, p.max_grad_norm)?;
+                self.ac.clamp_log_std()?;
                 pl_sum += f64::from(pl.to_scalar::<f32>()?);
                 vl_sum += f64::from(vl.to_scalar::<f32>()?);
                 count += 1;
