@@ -1,0 +1,405 @@
+//! The writing side: a thread of its own (ordinary scheduling, pinned where asked) that turns
+//! copied samples into JSON, images into JPEG, and both into MCAP records. The recording task
+//! only copies samples into a bounded queue; in real time a full queue drops (and counts) a
+//! sample instead of waiting, in lockstep it waits, so a lockstep recording is complete.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
+
+use base64::Engine as _;
+use doggy_contract::{
+    topic, CameraHeader, Command, GroundTruth, JointTargets, LowState, SafetyReset, SafetyStatus,
+    TaskTiming, Target,
+};
+use mcap::records::MessageHeader;
+use serde_json::Value;
+
+use crate::foxglove::{self, CameraMount};
+use crate::json::JsonRecord;
+use crate::{RecordConfig, RecordError, RecordSummary};
+
+/// One copied sample, with the bus's send stamp.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum Payload {
+    LowState(LowState),
+    JointTargets(JointTargets),
+    Target(Target),
+    Command(Command),
+    TaskTiming(TaskTiming),
+    GroundTruth(GroundTruth),
+    SafetyStatus(SafetyStatus),
+    SafetyReset(SafetyReset),
+    CameraHeader(CameraHeader),
+}
+
+/// What the task hands the writer.
+pub(crate) enum Item {
+    Sample {
+        sent_ns: u64,
+        payload: Payload,
+    },
+    /// A downscaled BGR image (a pooled buffer, returned after encoding).
+    Image {
+        sent_ns: u64,
+        header: CameraHeader,
+        width: u32,
+        height: u32,
+        bgr: Vec<u8>,
+    },
+}
+
+/// Where the frame transforms come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TransformSource {
+    /// Simulation ground truth (base, camera, mouth, ball).
+    GroundTruth,
+    /// The robot state (base orientation from the IMU, camera).
+    LowState,
+}
+
+/// Channel names in the file: `/<topic>` for contract messages.
+pub const TF_TOPIC: &str = "/tf";
+/// Compressed camera images.
+pub const IMAGE_TOPIC: &str = "/camera/image";
+/// Camera intrinsics beside each image.
+pub const CALIBRATION_TOPIC: &str = "/camera/calibration";
+
+/// The topic of a contract message in the file.
+pub fn channel_topic(t: &str) -> String {
+    format!("/{t}")
+}
+
+struct Channels {
+    ids: BTreeMap<String, u16>,
+    counts: BTreeMap<String, u64>,
+}
+
+struct Encoder {
+    out: mcap::Writer<BufWriter<File>>,
+    channels: Channels,
+    mount: CameraMount,
+    tf_source: TransformSource,
+    tf_every: u64,
+    tf_seen: u64,
+    scale: u32,
+    quality: u8,
+    jpeg: Vec<u8>,
+    seq: u32,
+}
+
+impl Encoder {
+    fn channel(&mut self, topic: &str, schema: &str, doc: &Value) -> Result<u16, RecordError> {
+        if let Some(id) = self.channels.ids.get(topic) {
+            return Ok(*id);
+        }
+        let text = serde_json::to_vec(doc).map_err(|e| RecordError::Encode(e.to_string()))?;
+        let sid = self.out.add_schema(schema, "jsonschema", &text)?;
+        let id = self
+            .out
+            .add_channel(sid, topic, "json", &BTreeMap::new())?;
+        self.channels.ids.insert(topic.to_string(), id);
+        Ok(id)
+    }
+
+    fn write(
+        &mut self,
+        topic: &str,
+        schema: &str,
+        doc: fn() -> Value,
+        log_ns: u64,
+        publish_ns: u64,
+        msg: &Value,
+    ) -> Result<(), RecordError> {
+        let id = match self.channels.ids.get(topic) {
+            Some(id) => *id,
+            None => self.channel(topic, schema, &doc())?,
+        };
+        let data = serde_json::to_vec(msg).map_err(|e| RecordError::Encode(e.to_string()))?;
+        self.seq = self.seq.wrapping_add(1);
+        self.out.write_to_known_channel(
+            &MessageHeader {
+                channel_id: id,
+                sequence: self.seq,
+                log_time: log_ns,
+                publish_time: publish_ns,
+            },
+            &data,
+        )?;
+        *self.channels.counts.entry(topic.to_string()).or_default() += 1;
+        Ok(())
+    }
+
+    fn record<M: JsonRecord>(&mut self, name: &str, sent_ns: u64, m: &M) -> Result<(), RecordError> {
+        let stamp = match m.stamp_ns() {
+            0 => sent_ns,
+            s => s,
+        };
+        self.write(
+            &channel_topic(name),
+            M::SCHEMA_NAME,
+            M::json_schema,
+            sent_ns,
+            stamp,
+            &m.record_json(),
+        )
+    }
+
+    fn transforms(&mut self, sent_ns: u64, stamp_ns: u64, doc: Value) -> Result<(), RecordError> {
+        self.tf_seen += 1;
+        if (self.tf_seen - 1) % self.tf_every != 0 {
+            return Ok(());
+        }
+        self.write(
+            TF_TOPIC,
+            foxglove::FRAME_TRANSFORMS,
+            foxglove::frame_transforms_schema,
+            sent_ns,
+            stamp_ns,
+            &doc,
+        )
+    }
+
+    fn item(&mut self, item: &Item) -> Result<(), RecordError> {
+        match item {
+            Item::Sample { sent_ns, payload } => {
+                let t = *sent_ns;
+                match payload {
+                    Payload::LowState(m) => {
+                        self.record(topic::LOW_STATE, t, m)?;
+                        if self.tf_source == TransformSource::LowState {
+                            let doc = foxglove::transforms_from_state(m.stamp_ns, m, &self.mount);
+                            self.transforms(t, m.stamp_ns, doc)?;
+                        }
+                    }
+                    Payload::GroundTruth(m) => {
+                        self.record(topic::GROUND_TRUTH, t, m)?;
+                        if self.tf_source == TransformSource::GroundTruth {
+                            let doc = foxglove::transforms_from_truth(m.stamp_ns, m, &self.mount);
+                            self.transforms(t, m.stamp_ns, doc)?;
+                        }
+                    }
+                    Payload::JointTargets(m) => self.record(topic::JOINT_TARGETS, t, m)?,
+                    Payload::Target(m) => self.record(topic::TARGET, t, m)?,
+                    Payload::Command(m) => self.record(topic::COMMAND, t, m)?,
+                    Payload::TaskTiming(m) => self.record(topic::TELEMETRY, t, m)?,
+                    Payload::SafetyStatus(m) => self.record(topic::SAFETY_STATUS, t, m)?,
+                    Payload::SafetyReset(m) => self.record(topic::SAFETY_RESET, t, m)?,
+                    Payload::CameraHeader(m) => self.record(topic::CAMERA_FRAME, t, m)?,
+                }
+            }
+            Item::Image {
+                sent_ns,
+                header,
+                width,
+                height,
+                bgr,
+            } => {
+                self.jpeg.clear();
+                jpeg_encoder::Encoder::new(&mut self.jpeg, self.quality)
+                    .encode(bgr, *width as u16, *height as u16, jpeg_encoder::ColorType::Bgr)
+                    .map_err(|e| RecordError::Encode(format!("jpeg: {e}")))?;
+                let ns = header.capture_ns;
+                let msg = serde_json::json!({
+                    "timestamp": foxglove::time(ns),
+                    "frame_id": "camera",
+                    "data": base64::engine::general_purpose::STANDARD.encode(&self.jpeg),
+                    "format": "jpeg",
+                });
+                self.write(
+                    IMAGE_TOPIC,
+                    foxglove::COMPRESSED_IMAGE,
+                    foxglove::compressed_image_schema,
+                    *sent_ns,
+                    ns,
+                    &msg,
+                )?;
+                let cal = foxglove::camera_calibration(ns, header, self.scale);
+                self.write(
+                    CALIBRATION_TOPIC,
+                    foxglove::CAMERA_CALIBRATION,
+                    foxglove::camera_calibration_schema,
+                    *sent_ns,
+                    ns,
+                    &cal,
+                )?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The task's end of the writer: a bounded queue, a pool of image buffers, the thread.
+pub(crate) struct Sink {
+    tx: Option<SyncSender<Item>>,
+    pool: Receiver<Vec<u8>>,
+    lossless: bool,
+    pub(crate) queue_drops: u64,
+    thread: Option<std::thread::JoinHandle<Result<WriterOutcome, RecordError>>>,
+    path: PathBuf,
+}
+
+pub(crate) struct WriterOutcome {
+    pub(crate) counts: BTreeMap<String, u64>,
+    pub(crate) images: u64,
+}
+
+/// Everything the writer thread needs.
+pub(crate) struct SinkOptions<'a> {
+    pub(crate) path: &'a Path,
+    pub(crate) config: &'a RecordConfig,
+    pub(crate) mount: CameraMount,
+    pub(crate) tf_source: TransformSource,
+    pub(crate) lossless: bool,
+    pub(crate) core: Option<usize>,
+    pub(crate) metadata: BTreeMap<String, String>,
+    pub(crate) image_bytes: usize,
+}
+
+impl Sink {
+    pub(crate) fn start(o: SinkOptions<'_>) -> Result<Self, RecordError> {
+        let file = File::create(o.path).map_err(|e| RecordError::Io {
+            path: o.path.to_path_buf(),
+            reason: e.to_string(),
+        })?;
+        let compression = o.config.zstd.then_some(mcap::Compression::Zstd);
+        let mut out = mcap::WriteOptions::new()
+            .compression(compression)
+            // One thread: the writer's own (zstd would otherwise start one per core, the
+            // PD loop's included).
+            .compression_threads(0)
+            .profile("")
+            .library(concat!("doggy-record ", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::with_capacity(1 << 20, file))?;
+        out.write_metadata(&mcap::records::Metadata {
+            name: "doggy-rt".into(),
+            metadata: o.metadata,
+        })?;
+        let (tx, rx) = mpsc::sync_channel::<Item>(o.config.queue);
+        let (pool_tx, pool) = mpsc::channel::<Vec<u8>>();
+        for _ in 0..o.config.image_buffers {
+            let _ = pool_tx.send(vec![0u8; o.image_bytes]);
+        }
+        let enc = Encoder {
+            out,
+            channels: Channels {
+                ids: BTreeMap::new(),
+                counts: BTreeMap::new(),
+            },
+            mount: o.mount,
+            tf_source: o.tf_source,
+            tf_every: o.config.tf_every.max(1) as u64,
+            tf_seen: 0,
+            scale: o.config.image_downscale.max(1),
+            quality: o.config.jpeg_quality,
+            jpeg: Vec::with_capacity(256 << 10),
+            seq: 0,
+        };
+        let core = o.core;
+        let thread = std::thread::Builder::new()
+            .name("mcap-writer".into())
+            .spawn(move || writer_loop(enc, rx, pool_tx, core))
+            .map_err(|e| RecordError::Io {
+                path: PathBuf::from("<thread>"),
+                reason: e.to_string(),
+            })?;
+        Ok(Self {
+            tx: Some(tx),
+            pool,
+            lossless: o.lossless,
+            queue_drops: 0,
+            thread: Some(thread),
+            path: o.path.to_path_buf(),
+        })
+    }
+
+    /// Queue an item; in real time a full queue drops it (counted), in lockstep it waits.
+    /// `false` when the writer has stopped (an error it reports at [`Sink::finish`]).
+    pub(crate) fn push(&mut self, item: Item) -> bool {
+        let Some(tx) = &self.tx else { return false };
+        if self.lossless {
+            return tx.send(item).is_ok();
+        }
+        match tx.try_send(item) {
+            Ok(()) => true,
+            Err(TrySendError::Full(_)) => {
+                self.queue_drops += 1;
+                true
+            }
+            Err(TrySendError::Disconnected(_)) => false,
+        }
+    }
+
+    /// An image buffer from the pool, if one is free (otherwise the image is skipped).
+    pub(crate) fn image_buffer(&mut self) -> Option<Vec<u8>> {
+        if self.lossless {
+            // Lockstep waits for a buffer, as it waits for the queue.
+            return self.pool.recv().ok();
+        }
+        self.pool.try_recv().ok()
+    }
+
+    /// Close the queue, wait for the writer to flush and finish the file.
+    pub(crate) fn finish(&mut self) -> Result<(WriterOutcome, u64), RecordError> {
+        drop(self.tx.take());
+        let thread = self
+            .thread
+            .take()
+            .ok_or_else(|| RecordError::Encode("recording already finished".into()))?;
+        let outcome = thread.join().map_err(|_| RecordError::Io {
+            path: self.path.clone(),
+            reason: "the MCAP writer thread panicked".into(),
+        })??;
+        let bytes = std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0);
+        Ok((outcome, bytes))
+    }
+}
+
+fn writer_loop(
+    mut enc: Encoder,
+    rx: Receiver<Item>,
+    pool: mpsc::Sender<Vec<u8>>,
+    core: Option<usize>,
+) -> Result<WriterOutcome, RecordError> {
+    if let Some(id) = core {
+        core_affinity::set_for_current(core_affinity::CoreId { id });
+    }
+    // Below every other thread of the machine's ordinary ones: the writer only has to keep up
+    // on average.
+    // SAFETY: setpriority on this thread (who = 0 with PRIO_PROCESS names the calling thread
+    // on Linux); it touches no memory.
+    unsafe {
+        libc::setpriority(libc::PRIO_PROCESS, 0, 10);
+    }
+    let mut images = 0;
+    let mut result = Ok(());
+    for item in rx.iter() {
+        if result.is_ok() {
+            result = enc.item(&item);
+        }
+        if let Item::Image { bgr, .. } = item {
+            images += 1;
+            let _ = pool.send(bgr);
+        }
+        if result.is_err() {
+            // Stop taking items: the task sees a closed queue and reports at the end.
+            break;
+        }
+    }
+    result?;
+    enc.out.finish()?;
+    Ok(WriterOutcome {
+        counts: enc.channels.counts,
+        images,
+    })
+}
+
+impl RecordSummary {
+    pub(crate) fn fill_from(&mut self, outcome: WriterOutcome, bytes: u64) {
+        self.messages = outcome.counts;
+        self.images = outcome.images;
+        self.bytes = bytes;
+    }
+}
