@@ -5,6 +5,8 @@
 //!   receiver, and per end-to-end part: log-scale latency axis, log-scale counts so the tail
 //!   is visible, p50 / p99 / p99.9 / max marked;
 //! - a wakeup-latency time series per task (maximum per bucket of ticks, so every spike shows);
+//! - the robot: base path, height, tilt, velocity vs command, mouth–ball distance, detection
+//!   and safety-mode timelines (`robot_html`);
 //! - RSS over the run.
 //!
 //! Every plot is a `<div class="plot" id="…" data-kind="histogram|series">`; a small inline
@@ -345,6 +347,7 @@ pub fn render(saved: &Saved) -> String {
             c.min, c.max
         );
     }
+    crate::robot_html::section(&mut page, saved);
     let m = &r.memory;
     if m.series.len() >= 2 {
         page.push_str("<h2>Memory</h2>\n");

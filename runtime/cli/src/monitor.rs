@@ -4,12 +4,13 @@
 use std::sync::{Arc, Mutex};
 
 use doggy_bus::{Bus, Subscriber, Trace, Traced};
-use doggy_contract::{CameraFrame, GroundTruth, SafetyCause, SafetyStatus, Target};
+use doggy_contract::{CameraFrame, Command, GroundTruth, SafetyCause, SafetyStatus, Target};
 use doggy_perception::evaluate::{PerceptionSummary, Scorer};
 use doggy_sched::{Task, TaskError, TickContext};
 use serde::Serialize;
 
 use crate::config::RobotWatch;
+use crate::track::{RobotSeries, Tracker};
 
 /// What the robot did during the run (simulation: from ground truth).
 #[derive(Debug, Clone, Default, Serialize, serde::Deserialize, PartialEq)]
@@ -28,6 +29,9 @@ pub struct RobotSummary {
     pub fell: bool,
     /// Simulated seconds with the ball held in the mouth.
     pub caught_s: f64,
+    /// Where it went: path, final pose, velocity tracking, catches.
+    #[serde(flatten)]
+    pub track: crate::track::TrackSummary,
 }
 
 /// One latched safety trip, as the PD loop published it.
@@ -81,6 +85,8 @@ pub struct MonitorReport {
     pub perception: PerceptionSummary,
     /// Safety trips.
     pub safety: SafetySummary,
+    /// Time series for the report's robot plots.
+    pub series: RobotSeries,
 }
 
 /// Reads every ground-truth sample and target (the services buffer 64, the monitor drains at
@@ -90,6 +96,8 @@ pub struct MonitorTask {
     targets_in: Subscriber<Target>,
     frames_in: Subscriber<CameraFrame>,
     safety_in: Subscriber<SafetyStatus>,
+    command_in: Subscriber<Command>,
+    tracker: Tracker,
     safety: SafetySummary,
     last_status: Option<SafetyStatus>,
     first_status_ns: Option<u64>,
@@ -119,6 +127,8 @@ impl MonitorTask {
             targets_in: bus.subscriber().map_err(err)?,
             frames_in: bus.subscriber().map_err(err)?,
             safety_in: bus.subscriber().map_err(err)?,
+            command_in: bus.subscriber().map_err(err)?,
+            tracker: Tracker::new(watch.settle_s),
             safety: SafetySummary::default(),
             last_status: None,
             first_status_ns: None,
@@ -138,6 +148,7 @@ impl MonitorTask {
     /// hold entered, a reset.
     fn observe_safety(&mut self, s: &SafetyStatus) {
         let prev = self.last_status.replace(*s);
+        self.tracker.safety_mode(s.mode);
         // The PD loop publishes its first status at its first tick: the run's start.
         let start_ns = *self.first_status_ns.get_or_insert(s.stamp_ns);
         let was_latched = prev.is_some_and(|p| p.latched != 0);
@@ -232,17 +243,22 @@ impl Task for MonitorTask {
         if let Some(frame) = self.frames_in.latest_sample().map_err(err)? {
             self.scorer.set_camera(&frame.payload().header);
         }
-        while let Some(sample) = self.truth_in.receive().map_err(err)? {
-            let truth = *sample.payload();
-            self.observe_truth(&truth);
-            self.scorer.add_truth(&truth);
-        }
-        while let Some(sample) = self.targets_in.receive().map_err(err)? {
-            self.scorer.add_target(sample.payload());
+        while let Some(sample) = self.command_in.receive().map_err(err)? {
+            self.tracker.command(sample.payload());
         }
         while let Some(sample) = self.safety_in.receive().map_err(err)? {
             let status = *sample.payload();
             self.observe_safety(&status);
+        }
+        while let Some(sample) = self.truth_in.receive().map_err(err)? {
+            let truth = *sample.payload();
+            self.observe_truth(&truth);
+            self.tracker.truth(&truth);
+            self.scorer.add_truth(&truth);
+        }
+        while let Some(sample) = self.targets_in.receive().map_err(err)? {
+            self.scorer.add_target(sample.payload());
+            self.tracker.detection(sample.payload().detected != 0);
         }
         self.scorer.score();
         Ok(())
@@ -251,10 +267,13 @@ impl Task for MonitorTask {
     fn finish(&mut self) -> Result<(), TaskError> {
         // Samples published after the last tick (the PD loop stops after the monitor).
         self.tick(&TickContext::final_drain())?;
+        let mut robot = self.summary.clone();
+        robot.track = self.tracker.summary.clone();
         *self.out.lock().unwrap_or_else(|p| p.into_inner()) = MonitorReport {
-            robot: self.summary.clone(),
+            robot,
             perception: self.scorer.summary(),
             safety: self.safety.clone(),
+            series: std::mem::take(&mut self.tracker.series),
         };
         Ok(())
     }

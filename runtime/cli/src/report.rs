@@ -26,6 +26,8 @@ pub const HDR_LOG: &str = "latency.hlog";
 pub const WAKEUP_SERIES: &str = "wakeup_series.json";
 /// The self-contained HTML report.
 pub const REPORT_HTML: &str = "report.html";
+/// The robot's time series (path, height, tilt, velocity, …) the robot plots are drawn from.
+pub const ROBOT_SERIES: &str = "robot_series.json";
 
 /// Which task's receive latency a hop's headline figure is (the control consumer).
 pub const HOP_RECEIVERS: [(&str, &str); 4] = [
@@ -211,6 +213,9 @@ pub struct Report {
     /// Safety supervisor: trips with their causes and values, holds, resets.
     #[serde(default)]
     pub safety: crate::monitor::SafetySummary,
+    /// `--record`: the MCAP file, messages per channel, what was lost.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub record: Option<doggy_record::RecordSummary>,
 }
 
 /// Every histogram of a run by tag (`task.<name>.<wakeup_latency|exec_time|period_jitter>`,
@@ -372,6 +377,7 @@ impl Report {
             restarts: run.restarts.clone(),
             go2: run.go2.clone(),
             safety: run.safety.clone(),
+            record: run.record.clone(),
         }
     }
 
@@ -576,6 +582,9 @@ impl Report {
             f(r.pitch_max_deg, "°"),
             if r.fell { "YES" } else { "no" }
         );
+        if let Some(line) = crate::track::summary_line(&r.track) {
+            let _ = writeln!(s, "{line}");
+        }
         if !self.restarts.is_empty() {
             let list: Vec<String> = self
                 .restarts
@@ -662,6 +671,8 @@ pub struct Saved {
     pub histograms: Histograms,
     /// `wakeup_series.json`.
     pub series: Series,
+    /// `robot_series.json` (empty for a run without ground truth, or an older report).
+    pub robot_series: crate::track::RobotSeries,
 }
 
 impl Saved {
@@ -671,6 +682,7 @@ impl Saved {
             report: Report::new(opts, run),
             histograms: histograms(run),
             series: series(run),
+            robot_series: run.robot_series.clone(),
         }
     }
 
@@ -681,6 +693,9 @@ impl Saved {
         let series = dir.join(WAKEUP_SERIES);
         std::fs::write(&series, serde_json::to_string(&self.series)?)
             .with_context(|| format!("cannot write {}", series.display()))?;
+        let robot = dir.join(ROBOT_SERIES);
+        std::fs::write(&robot, serde_json::to_string(&self.robot_series)?)
+            .with_context(|| format!("cannot write {}", robot.display()))?;
         self.write_html(dir)?;
         Ok(path)
     }
@@ -712,10 +727,17 @@ impl Saved {
                 .with_context(|| format!("{} is malformed", series_path.display()))?,
             Err(_) => Series::new(),
         };
+        let robot_path = dir.join(ROBOT_SERIES);
+        let robot_series = match std::fs::read_to_string(&robot_path) {
+            Ok(t) => serde_json::from_str(&t)
+                .with_context(|| format!("{} is malformed", robot_path.display()))?,
+            Err(_) => crate::track::RobotSeries::default(),
+        };
         Ok(Self {
             report,
             histograms,
             series,
+            robot_series,
         })
     }
 }
