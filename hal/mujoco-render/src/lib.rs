@@ -40,6 +40,7 @@
 #![deny(unsafe_op_in_unsafe_fn)]
 #![warn(clippy::undocumented_unsafe_blocks)]
 
+pub mod chase;
 mod egl;
 mod gl;
 mod latency;
@@ -229,6 +230,12 @@ pub struct Renderer {
     zs: Vec<u32>,
     gl: Option<GlState>,
     timings: RenderTimings,
+    /// Start of the frame being rendered (for [`RenderTimings::scene_ns`]).
+    frame_start: Option<std::time::Instant>,
+    /// A free camera instead of the fixed one ([`Renderer::set_free_camera`]).
+    free: Option<chase::FreeCamera>,
+    /// Text drawn over the image: (grid position, left column, right column).
+    overlay: Vec<(i32, CString, CString)>,
 }
 
 // SAFETY: the model and data pointers are owned exclusively by the renderer (never shared),
@@ -290,6 +297,9 @@ impl Renderer {
             zs: Vec::new(),
             gl: None,
             timings: RenderTimings::default(),
+            frame_start: None,
+            free: None,
+            overlay: Vec::new(),
         };
         // SAFETY: `m` is a valid model we own exclusively; the name is NUL-terminated.
         let cam_id = unsafe { mj::mj_name2id(m, mj::mjtObj::mjOBJ_CAMERA as i32, cname.as_ptr()) };
@@ -387,6 +397,47 @@ impl Renderer {
         }
     }
 
+    /// World pose of body `name` in the state set last: position and orientation
+    /// quaternion (w, x, y, z).
+    pub fn body_pose(&self, name: &str) -> Option<([f64; 3], [f64; 4])> {
+        let cname = CString::new(name).ok()?;
+        // SAFETY: model/data valid and owned; id checked before indexing xpos (nbody×3) and
+        // xquat (nbody×4).
+        unsafe {
+            let id = mj::mj_name2id(self.model, mj::mjtObj::mjOBJ_BODY as i32, cname.as_ptr());
+            if id < 0 {
+                return None;
+            }
+            let xp = (*self.data).xpos.add(3 * id as usize);
+            let xq = (*self.data).xquat.add(4 * id as usize);
+            Some((
+                [*xp, *xp.add(1), *xp.add(2)],
+                [*xq, *xq.add(1), *xq.add(2), *xq.add(3)],
+            ))
+        }
+    }
+
+    /// Look from a free camera (the chase view) instead of the model's fixed camera; `None`
+    /// goes back to the fixed camera. Takes effect at the next [`Renderer::draw`].
+    pub fn set_free_camera(&mut self, camera: Option<chase::FreeCamera>) {
+        self.free = camera;
+    }
+
+    /// Text to draw over the next frames: `(left, right)` columns at the top left and at the
+    /// bottom left of the image (newlines separate lines; empty strings draw nothing).
+    pub fn set_overlay(&mut self, top: (&str, &str), bottom: (&str, &str)) {
+        let c = |s: &str| CString::new(s.replace('\0', "")).unwrap_or_default();
+        self.overlay.clear();
+        for (pos, (l, r)) in [
+            (mj::mjtGridPos::mjGRID_TOPLEFT, top),
+            (mj::mjtGridPos::mjGRID_BOTTOMLEFT, bottom),
+        ] {
+            if !l.is_empty() || !r.is_empty() {
+                self.overlay.push((pos as i32, c(l), c(r)));
+            }
+        }
+    }
+
     /// Has the GL context been created (by a render or [`Renderer::warm_up`])?
     pub fn is_warm(&self) -> bool {
         self.gl.is_some()
@@ -469,6 +520,13 @@ impl Renderer {
         time: f64,
         frame: &mut CameraFrame,
     ) -> Result<(), RenderError> {
+        self.set_state(qpos, time)?;
+        self.draw(frame)
+    }
+
+    /// First half of [`Renderer::render`]: take the state and compute its kinematics (body
+    /// poses are then readable with [`Renderer::body_pose`], to aim a free camera).
+    pub fn set_state(&mut self, qpos: &[f64], time: f64) -> Result<(), RenderError> {
         let nq = self.nq();
         if qpos.len() != nq {
             return Err(RenderError::BadState(format!(
@@ -493,6 +551,16 @@ impl Renderer {
             mj::mj_comPos(self.model, self.data);
             mj::mj_camlight(self.model, self.data);
         }
+        self.frame_start = Some(t0);
+        Ok(())
+    }
+
+    /// Second half of [`Renderer::render`]: draw the state set last into `frame`.
+    pub fn draw(&mut self, frame: &mut CameraFrame) -> Result<(), RenderError> {
+        let t0 = self
+            .frame_start
+            .take()
+            .ok_or_else(|| RenderError::BadState("draw without set_state".into()))?;
         let (w, h) = (self.header.width, self.header.height);
         let (m, d) = (self.model as *const mj::mjModel, self.data);
         self.ensure_gl()?;
@@ -520,6 +588,19 @@ impl Renderer {
             ] {
                 gl.scene.flags[f as usize] = 0;
             }
+            match &self.free {
+                Some(c) => {
+                    gl.cam.type_ = mj::mjtCamera::mjCAMERA_FREE as i32;
+                    gl.cam.lookat = c.lookat;
+                    gl.cam.distance = c.distance;
+                    gl.cam.azimuth = c.azimuth_deg;
+                    gl.cam.elevation = c.elevation_deg;
+                }
+                None => {
+                    gl.cam.type_ = mj::mjtCamera::mjCAMERA_FIXED as i32;
+                    gl.cam.fixedcamid = self.cam_id;
+                }
+            }
             mj::mjv_updateScene(
                 m,
                 d,
@@ -535,6 +616,16 @@ impl Renderer {
         unsafe {
             mj::mjr_setBuffer(mj::mjtFramebuffer::mjFB_OFFSCREEN as i32, &mut *gl.con);
             mj::mjr_render(viewport, &mut *gl.scene, &*gl.con);
+            for (pos, left, right) in &self.overlay {
+                mj::mjr_overlay(
+                    mj::mjtFont::mjFONT_NORMAL as i32,
+                    *pos,
+                    viewport,
+                    left.as_ptr(),
+                    right.as_ptr(),
+                    &*gl.con,
+                );
+            }
         }
         let t2 = std::time::Instant::now();
         let (wu, hu) = (w as usize, h as usize);

@@ -1,50 +1,155 @@
-//! The recorder task: every camera frame it receives, read in place, piped to a video file.
+//! The recorder task of `--record-video`: one video frame per release (30 Hz, simulated time
+//! in lockstep), piped to ffmpeg. What the frame shows is `[video] view`: the chase camera
+//! (rendered here from the physics snapshot), the robot's camera frames (read in place from
+//! the bus), or both (see `video`).
 
 use std::path::{Path, PathBuf};
 
 use doggy_bus::{Bus, Subscriber, Trace, Traced};
-use doggy_contract::CameraFrame;
+use doggy_contract::{CameraFrame, Command, GroundTruth};
 use doggy_mujoco_render::{VideoOptions, VideoRecorder};
 use doggy_sched::{Task, TaskError, TickContext};
 
+use crate::video::{ChaseView, OverlayState, View};
+
+/// Where the chase view comes from (MuJoCo backend only).
+pub struct ChaseParts {
+    /// The backend's model.
+    pub model: std::sync::Arc<doggy_mujoco::Model>,
+    /// The backend's state snapshots.
+    pub snapshots: doggy_mujoco::SnapshotReader,
+    /// A camera of the model (for the frame size and GL setup).
+    pub camera: String,
+}
+
 /// Writes frames to a video; lowest priority, never on a control thread.
 pub struct RecorderTask {
-    frames_in: Subscriber<CameraFrame>,
+    view: View,
+    frames_in: Option<Subscriber<CameraFrame>>,
+    commands_in: Subscriber<Command>,
+    truth_in: Subscriber<GroundTruth>,
+    chase: Option<ChaseView>,
+    /// The robot camera's newest frame (picture-in-picture).
+    inset: Option<Box<CameraFrame>>,
+    overlay: OverlayState,
     video: Option<VideoRecorder>,
     path: PathBuf,
     _bus: Bus,
 }
 
 impl RecorderTask {
-    /// Subscribe to frames on `instance` and start the encoder for `path`.
-    pub fn new(instance: &str, path: &Path) -> Result<Self, TaskError> {
-        let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
+    /// Subscribe on `instance` and start the encoder for `path`. `chase` is needed for the
+    /// chase and picture-in-picture views.
+    pub fn new(
+        instance: &str,
+        path: &Path,
+        config: &crate::video::VideoConfig,
+        chase: Option<ChaseParts>,
+    ) -> Result<Self, TaskError> {
+        let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
+        let bus = Bus::open(instance).map_err(err)?;
+        let chase = match (config.view, chase) {
+            (View::Robot, _) => None,
+            (_, Some(p)) => Some(
+                ChaseView::new(p.model, p.snapshots, &p.camera, config.overlay)
+                    .map_err(|e| TaskError::new(format!("--record-video chase view: {e}")))?,
+            ),
+            (_, None) => {
+                return Err(TaskError::new(
+                    "--record-video: the chase view needs the MuJoCo backend; set [video] view = \"robot\"",
+                ))
+            }
+        };
         let video = VideoRecorder::for_frames(path, &VideoOptions::default())
             .map_err(|e| TaskError::new(format!("--record-video {}: {e}", path.display())))?;
         Ok(Self {
-            frames_in: bus
-                .subscriber()
-                .map_err(|e| TaskError::new(e.to_string()))?,
+            view: config.view,
+            frames_in: if config.needs_camera() {
+                Some(bus.subscriber().map_err(err)?)
+            } else {
+                None
+            },
+            commands_in: bus.subscriber().map_err(err)?,
+            truth_in: bus.subscriber().map_err(err)?,
+            chase,
+            inset: (config.view == View::Pip).then(doggy_mujoco_render::new_boxed_frame),
+            overlay: OverlayState::default(),
             video: Some(video),
             path: path.to_path_buf(),
             _bus: bus,
         })
     }
+
+    fn update_overlay(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
+        let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
+        let mut c = Command::default();
+        if self.commands_in.latest_into(&mut c).map_err(err)? {
+            self.overlay.command = Some(c);
+        }
+        while let Some(s) = self.truth_in.receive().map_err(err)? {
+            let g = s.payload();
+            let held = g.caught != 0;
+            if held && !self.overlay.holding {
+                self.overlay.catches += 1;
+                self.overlay.last_catch_s = Some(g.sim_time_s);
+            }
+            self.overlay.holding = held;
+        }
+        // The chase view draws the snapshot's simulated time.
+        self.overlay.time_s = ctx.now_ns as f64 * 1e-9;
+        Ok(())
+    }
 }
 
 impl Task for RecorderTask {
-    fn tick(&mut self, _ctx: &TickContext) -> Result<(), TaskError> {
-        let Some(video) = self.video.as_mut() else {
+    fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
+        if self.video.is_none() {
             return Ok(());
-        };
-        while let Some(frame) = self
-            .frames_in
-            .receive()
-            .map_err(|e| TaskError::new(e.to_string()))?
-        {
-            video
-                .write_frame(frame.payload())
-                .map_err(|e| TaskError::new(e.to_string()))?;
+        }
+        self.update_overlay(ctx)?;
+        let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
+        match self.view {
+            View::Robot => {
+                let Some(frames) = self.frames_in.as_mut() else {
+                    return Ok(());
+                };
+                while let Some(frame) = frames.receive().map_err(err)? {
+                    if let Some(video) = self.video.as_mut() {
+                        video
+                            .write_frame(frame.payload())
+                            .map_err(|e| TaskError::new(e.to_string()))?;
+                    }
+                }
+            }
+            View::Chase | View::Pip => {
+                if let (Some(frames), Some(inset)) = (self.frames_in.as_mut(), self.inset.as_mut())
+                {
+                    if let Some(f) = frames.latest_sample().map_err(err)? {
+                        inset.header = f.payload().header;
+                        inset.bgr.copy_from_slice(&f.payload().bgr);
+                    }
+                }
+                let Some(chase) = self.chase.as_mut() else {
+                    return Ok(());
+                };
+                let rendered = chase
+                    .render(&self.overlay)
+                    .map_err(|e| TaskError::new(format!("chase view: {e}")))?
+                    .is_some();
+                if !rendered {
+                    return Ok(());
+                }
+                if let Some(inset) = &self.inset {
+                    if inset.header.width > 0 {
+                        crate::video::picture_in_picture(chase.frame_mut(), inset);
+                    }
+                }
+                if let Some(video) = self.video.as_mut() {
+                    video
+                        .write_frame(chase.frame_mut())
+                        .map_err(|e| TaskError::new(e.to_string()))?;
+                }
+            }
         }
         Ok(())
     }
