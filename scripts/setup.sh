@@ -42,5 +42,15 @@ if ! "$go2_venv/bin/python" -c "import cyclonedds" 2>/dev/null; then
   "$go2_venv/bin/pip" install --quiet --only-binary=:all: cyclonedds==11.0.1
 fi
 
+# The MCAP test's independent reader: the MCAP project's own Python library (with its chunk
+# decompressors), pinned, in a venv outside the clone.
+mcap_venv=${DOGGY_MCAP_VENV:-/var/cache/doggy-rt/venv-mcap}
+if ! "$mcap_venv/bin/python" -c "import mcap, zstandard" 2>/dev/null; then
+  echo "setup: making $mcap_venv with mcap 1.6.0"
+  mkdir -p "$(dirname "$mcap_venv")"
+  python3 -m venv "$mcap_venv"
+  "$mcap_venv/bin/pip" install --quiet --only-binary=:all: mcap==1.6.0 zstandard==0.26.0 lz4==4.4.5
+fi
+
 command -v cargo >/dev/null || { echo "setup: cargo not found: install a Rust toolchain (rustup, Rust >= 1.89)" >&2; exit 1; }
 echo "setup: all packages present"

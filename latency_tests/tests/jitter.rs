@@ -27,6 +27,7 @@ fn options(tag: &str, config: RuntimeConfig, lockstep: bool, duration_s: f64) ->
         no_camera: true,
         instance: format!("jitter-{tag}-{}", std::process::id()),
         report_dir: None,
+        record: None,
         record_video: None,
         policy: None,
     }

@@ -10,13 +10,14 @@ use serde::Deserialize;
 pub const DEFAULT_CONFIG: &str = include_str!("../default.toml");
 
 /// Tasks the runtime knows how to build.
-pub const KNOWN_TASKS: [&str; 6] = [
+pub const KNOWN_TASKS: [&str; 7] = [
     "pd",
     "policy",
     "perception",
     "camera",
     "monitor",
     "recorder",
+    "mcap",
 ];
 
 /// Robot watch settings (`[robot]`): what counts as a fall.
@@ -75,6 +76,12 @@ pub struct RuntimeConfig {
     /// Safety supervisor margins, damping and watchdog periods (see docs/safety.md).
     #[serde(default)]
     pub safety: doggy_safety::SafetyConfig,
+    /// MCAP recording (`--record`, `doggy-rt record`): image rate, transform rate, queue.
+    #[serde(default)]
+    pub record: doggy_record::RecordConfig,
+    /// The video of `--record-video`: which view, overlay.
+    #[serde(default)]
+    pub video: crate::video::VideoConfig,
 }
 
 /// A configuration that could not be used. The message names the file and, from the TOML
@@ -141,6 +148,14 @@ impl RuntimeConfig {
                 known: KNOWN_TASKS.join(", "),
             });
         }
+        config.record.validate().map_err(|e| ConfigError::Parse {
+            path: path.to_string(),
+            message: e.to_string(),
+        })?;
+        config.video.validate().map_err(|message| ConfigError::Parse {
+            path: path.to_string(),
+            message,
+        })?;
         config
             .safety
             .validate()

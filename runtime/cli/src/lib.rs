@@ -14,6 +14,7 @@
 //!     no_camera: true,
 //!     instance: "example".into(),
 //!     report_dir: None,
+//!     record: None,
 //!     record_video: None,
 //!     policy: None,
 //! };
@@ -21,16 +22,24 @@
 //! println!("trace_hash {:016x}", outcome.trace_hash);
 //! ```
 
+pub mod commands;
 pub mod config;
 pub mod go2_sim;
 pub mod html;
 pub mod instance_lock;
 pub mod monitor;
+pub mod progress;
+pub mod record;
 pub mod record_inputs;
 pub mod recorder;
+pub mod replay;
 pub mod report;
 pub mod reset;
+pub mod robot_html;
 pub mod run;
 pub mod soak;
 pub mod supervisor;
 pub mod task;
+pub mod top;
+pub mod track;
+pub mod video;

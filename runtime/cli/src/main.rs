@@ -91,6 +91,46 @@ enum Command {
     /// Go2 emulator: the robot's side of unitree_sdk2's DDS topics (rt/lowstate out,
     /// rt/lowcmd in), backed by the MuJoCo backend.
     Go2Sim(doggy_rt::go2_sim::Go2SimArgs),
+    /// Record every topic of a running instance to MCAP (Foxglove), beside it, until
+    /// --duration, Ctrl-C or the instance stops.
+    Record {
+        /// Instance of the running runtime.
+        #[arg(long, default_value = "doggy")]
+        instance: String,
+        /// Output file (.mcap).
+        #[arg(long, value_name = "PATH")]
+        out: PathBuf,
+        /// Seconds to record; without it, until Ctrl-C.
+        #[arg(long)]
+        duration: Option<f64>,
+        /// TOML configuration for `[record]` (image rate, transform rate).
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Re-run a policy on the inputs an MCAP recording holds and compare its actions with the
+    /// recorded ones (exit 1 when they differ by more than --tolerance).
+    Replay {
+        /// Recording (`start --record`).
+        path: PathBuf,
+        /// Policy spec (TOML beside its ONNX file).
+        #[arg(long, value_name = "SPEC")]
+        policy: PathBuf,
+        /// Largest |Δq*| accepted, rad.
+        #[arg(long, default_value_t = 1e-5)]
+        tolerance: f64,
+    },
+    /// Live monitor of a running instance: task rates, wakeup latency, misses, safety, robot.
+    Top {
+        /// Instance of the running runtime.
+        #[arg(long, default_value = "doggy")]
+        instance: String,
+        /// Print one snapshot and exit.
+        #[arg(long)]
+        once: bool,
+        /// Seconds of history the figures cover.
+        #[arg(long, default_value_t = 2.0)]
+        window: f64,
+    },
     /// Print a saved report (`--report DIR` of `start`) and re-render its report.html from the
     /// saved files; with two directories, compare the runs side by side.
     Report {
@@ -133,9 +173,13 @@ struct StartArgs {
     /// Scenario (MuJoCo backend): hanging, swing, or one defined in the config.
     #[arg(long)]
     scenario: Option<String>,
-    /// Write the camera's frames to a video file (needs ffmpeg).
+    /// Write a video (needs ffmpeg): a chase camera following the robot by default, see
+    /// `[video]`.
     #[arg(long, value_name = "PATH")]
     record_video: Option<PathBuf>,
+    /// Record every topic to an MCAP file (Foxglove), off the real-time path.
+    #[arg(long, value_name = "PATH")]
+    record: Option<PathBuf>,
     /// Learned policy spec (TOML beside its ONNX file) for the policy slot; without it the
     /// stand policy runs.
     #[arg(long, value_name = "SPEC")]
@@ -194,6 +238,7 @@ fn start(args: StartArgs) -> Result<()> {
         no_camera: args.no_camera,
         instance: args.instance,
         report_dir: args.report,
+        record: args.record,
         record_video: args.record_video,
         policy: args.policy,
     };
@@ -222,6 +267,9 @@ fn start(args: StartArgs) -> Result<()> {
     };
     let saved = Saved::from_run(&opts, &outcome);
     print!("{}", saved.report.table());
+    if let Some(r) = &outcome.record {
+        println!("{}", doggy_rt::record::summary_line(r));
+    }
     if let Some(dir) = &opts.report_dir {
         let path = saved.write(dir)?;
         println!(
@@ -335,6 +383,22 @@ fn main() -> ExitCode {
         } => record(&instance, duration, rate, &out),
         Command::Go2Sim(args) => doggy_rt::go2_sim::main(args),
         Command::Reset { instance, timeout } => reset(&instance, timeout),
+        Command::Record {
+            instance,
+            out,
+            duration,
+            config,
+        } => doggy_rt::commands::record(&instance, &out, duration, config.as_deref()),
+        Command::Replay {
+            path,
+            policy,
+            tolerance,
+        } => doggy_rt::commands::replay(&path, &policy, tolerance),
+        Command::Top {
+            instance,
+            once,
+            window,
+        } => doggy_rt::commands::top(&instance, once, window),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

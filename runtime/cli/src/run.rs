@@ -54,6 +54,8 @@ pub struct StartOptions {
     pub instance: String,
     /// Directory for `report.json`.
     pub report_dir: Option<PathBuf>,
+    /// Record every topic to this MCAP file (`--record`).
+    pub record: Option<PathBuf>,
     /// Write the camera's frames to this video file.
     pub record_video: Option<PathBuf>,
     /// Policy spec (TOML beside its ONNX file); `None` runs the stand policy.
@@ -88,6 +90,10 @@ pub struct RunOutcome {
     pub memory: crate::soak::MemorySummary,
     /// Release-schedule drift per task (soak figures).
     pub drift: Vec<(String, crate::soak::DriftSummary)>,
+    /// `--record`: what the MCAP recording wrote and lost.
+    pub record: Option<doggy_record::RecordSummary>,
+    /// The robot's time series (height, tilt, velocity, …) for the report's plots.
+    pub robot_series: crate::track::RobotSeries,
 }
 
 pub(crate) type TraceSink = Arc<Mutex<Vec<(String, Trace)>>>;
@@ -161,6 +167,7 @@ impl<T: Task + Traced> Task for Wired<T> {
         t.deadline_misses = r.deadline_misses;
         t.skipped_releases = r.skipped_releases;
         self.drift.observe(r);
+        crate::progress::observe(&self.timing.name, r.release_ns);
         // Telemetry is best effort: a full buffer never stops a control task.
         let _ = self.telemetry.publish(&self.timing);
     }
@@ -264,11 +271,16 @@ fn start_impl(
         None => None,
     };
     if opts.record_video.is_some() {
-        if opts.no_camera {
-            bail!("--record-video needs the camera; drop --no-camera");
+        if opts.no_camera && config.video.needs_camera() {
+            bail!("--record-video with [video] view = robot or pip needs the camera; drop --no-camera");
         }
         if let Some(recorder) = config.schedule.get_mut("recorder") {
             recorder.enabled = true;
+        }
+    }
+    if opts.record.is_some() {
+        if let Some(slot) = config.schedule.get_mut(crate::record::TASK) {
+            slot.enabled = true;
         }
     }
     if opts.backend == Backend::Go2 {
@@ -292,10 +304,16 @@ fn start_impl(
 
     let mut go2_sink = None;
     let mut go2_remote = None;
+    let mut chase_parts = None;
     let (hal, camera_parts): (Box<dyn doggy_hal::RobotHal>, _) = match opts.backend {
         Backend::Mujoco => {
             let backend = doggy_mujoco::MujocoBackend::open(&cfg.mujoco, opts.seed)
                 .context("MuJoCo backend")?;
+            chase_parts = Some(crate::recorder::ChaseParts {
+                model: backend.model(),
+                snapshots: backend.snapshots(),
+                camera: backend.camera_name().to_string(),
+            });
             let camera_parts = if opts.no_camera || schedule.task("camera").is_none() {
                 None
             } else {
@@ -363,14 +381,27 @@ fn start_impl(
         }));
     }
     if let Some(path) = opts.record_video.clone() {
+        let video = cfg.video.clone();
         factories.push(wired("recorder", instance.clone(), &sink, move |i| {
-            crate::recorder::RecorderTask::new(i, &path)
+            crate::recorder::RecorderTask::new(i, &path, &video, chase_parts)
         }));
     }
     if let Some(share) = go2_remote {
         factories.push(wired("remote", instance.clone(), &sink, move |i| {
             crate::go2_sim::RemoteCommandTask::new(i, share)
         }));
+    }
+    let record_summary: doggy_record::SummarySink = Arc::default();
+    if let Some(path) = opts.record.clone() {
+        let core = schedule.task(crate::record::TASK).map(|t| t.core);
+        factories.push(crate::record::factory(
+            path,
+            opts,
+            cfg,
+            core,
+            &sink,
+            record_summary.clone(),
+        ));
     }
     let watch = cfg.robot.clone();
     let perception = cfg.perception.clone();
@@ -413,11 +444,13 @@ fn start_impl(
         .duration_s
         .map_or(RunLimit::until_stopped(), RunLimit::duration_s);
     let rss = crate::soak::RssSampler::start(std::time::Duration::from_secs(1));
+    let progress = crate::progress::Watcher::start(opts.duration_s, run_label(opts.lockstep));
     let stats = if opts.lockstep {
         doggy_sched::lockstep::run_until(&schedule, factories, limit, stop)?
     } else {
         doggy_sched::realtime::run(&schedule, factories, limit, exec_stop)?
     };
+    drop(progress);
     let memory = rss.finish();
     let mut stats = stats;
     let mut traces = std::mem::take(&mut *sink.0.lock().unwrap_or_else(|p| p.into_inner()));
@@ -445,6 +478,7 @@ fn start_impl(
         robot,
         perception,
         safety,
+        series: robot_series,
     } = monitor_report
         .lock()
         .unwrap_or_else(|p| p.into_inner())
@@ -462,7 +496,20 @@ fn start_impl(
         latencies,
         memory,
         drift,
+        record: record_summary
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .take(),
+        robot_series,
     })
+}
+
+fn run_label(lockstep: bool) -> &'static str {
+    if lockstep {
+        "lockstep"
+    } else {
+        "real time"
+    }
 }
 
 /// The mode name for reports.

@@ -1,0 +1,162 @@
+//! MCAP recording of a run: `start --record PATH.mcap` (the `mcap` task, lowest priority) and
+//! `doggy-rt record` (the same task in a process of its own, beside a running instance).
+//! What is recorded and how is `doggy-record`'s business; this wires it to the schedule and
+//! the command line.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use doggy_bus::Bus;
+use doggy_contract::{GroundTruth, LowState};
+use doggy_record::{foxglove::CameraMount, RecordOptions, RecordSummary, RecordTask, SummarySink};
+use doggy_sched::realtime::{monotonic_ns, sleep_until_ns};
+use doggy_sched::{StopFlag, TaskError, TaskFactory};
+
+use crate::config::RuntimeConfig;
+use crate::run::{wired, Backend, DriftSink, StartOptions, TraceSink};
+
+/// Name of the recording task in the schedule.
+pub const TASK: &str = "mcap";
+
+/// The recording task of `start --record`.
+pub(crate) fn factory(
+    path: PathBuf,
+    opts: &StartOptions,
+    cfg: &RuntimeConfig,
+    core: Option<usize>,
+    sinks: &(TraceSink, DriftSink, u64),
+    out: SummarySink,
+) -> (String, TaskFactory) {
+    let (backend, lockstep) = (opts.backend, opts.lockstep);
+    let mut metadata = BTreeMap::new();
+    metadata.insert("backend".into(), backend.as_str().to_string());
+    metadata.insert(
+        "clock".into(),
+        if lockstep { "virtual" } else { "CLOCK_MONOTONIC" }.to_string(),
+    );
+    let options = RecordOptions {
+        config: cfg.record.clone(),
+        tf_source: match backend {
+            Backend::Mujoco => doggy_record::TransformSource::GroundTruth,
+            Backend::Go2 => doggy_record::TransformSource::LowState,
+        },
+        mount: CameraMount::builtin(),
+        lossless: lockstep,
+        core,
+        metadata,
+    };
+    wired(TASK, opts.instance.clone(), sinks, move |i| {
+        RecordTask::new(i, &path, &options, Some(out))
+            .map_err(|e| TaskError::new(format!("--record {}: {e}", path.display())))
+    })
+}
+
+/// One line for the terminal after a run.
+pub fn summary_line(s: &RecordSummary) -> String {
+    let messages: u64 = s.messages.values().sum();
+    let lost = s.total_lost();
+    format!(
+        "recorded {messages} messages ({} images) to {} ({:.1} MB); lost {lost}{}",
+        s.images,
+        s.path,
+        s.bytes as f64 / 1e6,
+        if lost == 0 {
+            String::new()
+        } else {
+            format!(
+                " ({} before the recorder, {} at its queue)",
+                s.lost_upstream.values().sum::<u64>(),
+                s.dropped_queue
+            )
+        }
+    )
+}
+
+/// How long `doggy-rt record` waits for the instance's first robot state.
+const FIRST_STATE_TIMEOUT_NS: u64 = 3_000_000_000;
+
+/// `doggy-rt record`: record `instance` into `out` until `duration_s` (or Ctrl-C, or the
+/// instance going quiet for 2 s).
+pub fn record(
+    instance: &str,
+    out: &Path,
+    duration_s: Option<f64>,
+    config: &RuntimeConfig,
+    stop: &StopFlag,
+) -> Result<RecordSummary> {
+    if let Some(d) = duration_s {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("--duration must be a positive number of seconds, got {d}");
+        }
+    }
+    // Ground truth or not decides where the frame transforms come from: look before
+    // recording.
+    let bus = Bus::open(instance).with_context(|| format!("instance `{instance}`"))?;
+    let mut states = bus.subscriber::<LowState>()?;
+    let mut truth = bus.subscriber::<GroundTruth>()?;
+    let t0 = monotonic_ns();
+    let mut s = LowState::default();
+    let mut g = GroundTruth::default();
+    let mut has_truth = false;
+    loop {
+        has_truth |= truth.latest_into(&mut g)?;
+        if states.latest_into(&mut s)? {
+            has_truth |= truth.latest_into(&mut g)?;
+            break;
+        }
+        if stop.is_raised() {
+            bail!("stopped before the instance answered");
+        }
+        if monotonic_ns() - t0 > FIRST_STATE_TIMEOUT_NS {
+            bail!(
+                "no LowState on instance `{instance}` within {} s: is `doggy-rt start --instance {instance}` running?",
+                FIRST_STATE_TIMEOUT_NS / 1_000_000_000
+            );
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    drop((states, truth));
+    let slot = config.schedule.get(TASK);
+    let rate_hz = slot.map_or(25.0, |t| t.rate_hz);
+    let mut metadata = BTreeMap::new();
+    metadata.insert("clock".into(), "CLOCK_MONOTONIC".to_string());
+    metadata.insert("recorded_by".into(), "doggy-rt record".to_string());
+    let options = RecordOptions {
+        config: config.record.clone(),
+        tf_source: if has_truth {
+            doggy_record::TransformSource::GroundTruth
+        } else {
+            doggy_record::TransformSource::LowState
+        },
+        mount: CameraMount::builtin(),
+        lossless: false,
+        core: None,
+        metadata,
+    };
+    let mut task = RecordTask::new(instance, out, &options, None)
+        .with_context(|| format!("recording to {}", out.display()))?;
+    let mut quiet = bus.subscriber::<LowState>()?;
+    let period = (1e9 / rate_hz) as u64;
+    let start = monotonic_ns();
+    let end = duration_s.map(|d| start + (d * 1e9) as u64);
+    let mut next = start;
+    let mut last_state = start;
+    let mut scratch = LowState::default();
+    let mut progress = crate::progress::Progress::new(duration_s, "recording");
+    while !stop.is_raised() && end.is_none_or(|e| next < e) {
+        sleep_until_ns(next);
+        next += period;
+        task.drain_all()?;
+        let now = monotonic_ns();
+        if quiet.latest_into(&mut scratch)? {
+            last_state = now;
+        } else if now - last_state > 2_000_000_000 {
+            eprintln!("doggy-rt record: instance `{instance}` went quiet; stopping");
+            break;
+        }
+        progress.set((now - start) as f64 * 1e-9);
+    }
+    progress.finish();
+    Ok(task.finish_recording()?)
+}
