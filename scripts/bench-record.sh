@@ -3,14 +3,20 @@
 # of the full stack (camera, GRU policy), alternating without and with --record, and the PD
 # wakeup p99 of each. The noise is the difference between the two runs without recording.
 #   ./scripts/bench-record.sh [SECONDS]      → bench-out/record.md
+# (bench-out/ is not committed; docs/timing.md quotes the measured figures.)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 secs=${1:-20}
 out=bench-out/record
 mkdir -p "$out"
 target="${CARGO_TARGET_DIR:-target}"
-cargo build -q --release -p doggy-rt
-rt="$target/release/doggy-rt"
+# DOGGY_RT=path/to/doggy-rt measures that binary instead of a fresh release build.
+if [[ -n ${DOGGY_RT:-} ]]; then
+  rt=$DOGGY_RT
+else
+  cargo build -q --release -p doggy-rt
+  rt="$target/release/doggy-rt"
+fi
 py() { python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print($1)" "$2"; }
 rows=()
 for run in off1 on1 off2 on2; do

@@ -106,12 +106,18 @@ mod tests {
         assert_eq!(cam.azimuth_deg, 35.0);
         // The robot turns left by 90°: the camera follows a quarter of the way per frame.
         let cam = c.update([0.0, 0.0, 0.3], std::f64::consts::FRAC_PI_2, None);
-        assert!((cam.azimuth_deg - (35.0 + 0.25 * 90.0)).abs() < 1e-9, "{cam:?}");
+        assert!(
+            (cam.azimuth_deg - (35.0 + 0.25 * 90.0)).abs() < 1e-9,
+            "{cam:?}"
+        );
         // Across ±180° it takes the short way round.
         let mut c = Chase::default();
         c.update([0.0; 3], 140f64.to_radians(), None);
         let cam = c.update([0.0; 3], (-140f64).to_radians(), None);
-        assert!(cam.azimuth_deg < -150.0 || cam.azimuth_deg > 175.0, "{cam:?}");
+        assert!(
+            cam.azimuth_deg < -150.0 || cam.azimuth_deg > 175.0,
+            "{cam:?}"
+        );
         // A far ball is not chased.
         let mut c = Chase::default();
         let cam = c.update([0.0, 0.0, 0.3], 0.0, Some([10.0, 0.0, 0.0]));

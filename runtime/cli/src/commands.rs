@@ -17,7 +17,12 @@ fn stop_on_ctrl_c() -> Result<StopFlag> {
 }
 
 /// `doggy-rt record`.
-pub fn record(instance: &str, out: &Path, duration: Option<f64>, config: Option<&Path>) -> Result<()> {
+pub fn record(
+    instance: &str,
+    out: &Path,
+    duration: Option<f64>,
+    config: Option<&Path>,
+) -> Result<()> {
     let config = match config {
         Some(p) => RuntimeConfig::load(p)?,
         None => RuntimeConfig::default_config(),

@@ -152,10 +152,13 @@ impl RuntimeConfig {
             path: path.to_string(),
             message: e.to_string(),
         })?;
-        config.video.validate().map_err(|message| ConfigError::Parse {
-            path: path.to_string(),
-            message,
-        })?;
+        config
+            .video
+            .validate()
+            .map_err(|message| ConfigError::Parse {
+                path: path.to_string(),
+                message,
+            })?;
         config
             .safety
             .validate()

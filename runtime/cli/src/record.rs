@@ -33,7 +33,12 @@ pub(crate) fn factory(
     metadata.insert("backend".into(), backend.as_str().to_string());
     metadata.insert(
         "clock".into(),
-        if lockstep { "virtual" } else { "CLOCK_MONOTONIC" }.to_string(),
+        if lockstep {
+            "virtual"
+        } else {
+            "CLOCK_MONOTONIC"
+        }
+        .to_string(),
     );
     let options = RecordOptions {
         config: cfg.record.clone(),

@@ -58,7 +58,8 @@ impl fmt::Display for ReplayReport {
 
 /// Replay `path` through the policy of `spec_path`.
 pub fn replay(path: &Path, spec_path: &Path) -> Result<ReplayReport> {
-    let spec = PolicySpec::load(spec_path).with_context(|| format!("--policy {}", spec_path.display()))?;
+    let spec =
+        PolicySpec::load(spec_path).with_context(|| format!("--policy {}", spec_path.display()))?;
     let rec = Recording::open(path)?;
     let states: Vec<LowState> = rec.messages(&channel_topic(topic::LOW_STATE))?;
     let targets: Vec<Target> = rec.messages(&channel_topic(topic::TARGET))?;
@@ -137,7 +138,11 @@ pub fn replay(path: &Path, spec_path: &Path) -> Result<ReplayReport> {
         let mut same = true;
         for j in 0..NUM_JOINTS {
             let d = (got.q[j] as f64 - jt.q[j] as f64).abs();
-            worst = if d.is_nan() { f64::INFINITY } else { worst.max(d) };
+            worst = if d.is_nan() {
+                f64::INFINITY
+            } else {
+                worst.max(d)
+            };
             same &= got.q[j].to_bits() == jt.q[j].to_bits()
                 && got.kp[j].to_bits() == jt.kp[j].to_bits()
                 && got.kd[j].to_bits() == jt.kd[j].to_bits();

@@ -122,7 +122,14 @@ fn draw(
     Ok(())
 }
 
-fn svg(title: &str, x_desc: &str, y_desc: &str, lines: &[Line<'_>], marks: &[f64], square: bool) -> String {
+fn svg(
+    title: &str,
+    x_desc: &str,
+    y_desc: &str,
+    lines: &[Line<'_>],
+    marks: &[f64],
+    square: bool,
+) -> String {
     let mut s = String::new();
     if let Err(e) = draw(&mut s, title, x_desc, y_desc, lines, marks, square) {
         return format!("<p>cannot draw {title}: {e}</p>");
@@ -142,12 +149,18 @@ pub fn section(page: &mut String, saved: &Saved) {
     let s: &RobotSeries = &saved.robot_series;
     page.push_str("<h2>Robot</h2>\n");
     if s.len() < 2 {
-        page.push_str("<p>No robot series in this run (ground truth comes from the simulator).</p>\n");
+        page.push_str(
+            "<p>No robot series in this run (ground truth comes from the simulator).</p>\n",
+        );
         return;
     }
     let r = &saved.report.robot;
     if let Some(line) = crate::track::summary_line(&r.track) {
-        let _ = writeln!(page, "<p>{}</p>", line.replace('&', "&amp;").replace('<', "&lt;"));
+        let _ = writeln!(
+            page,
+            "<p>{}</p>",
+            line.replace('&', "&amp;").replace('<', "&lt;")
+        );
     }
     let catches: Vec<f64> = r.track.catches.iter().map(|c| c.time_s).collect();
     let t = &s.t_s;
@@ -200,9 +213,27 @@ pub fn section(page: &mut String, saved: &Saved) {
         ),
     );
     for (id, title, unit, measured, command) in [
-        ("robot-vx", "forward velocity vs command (body frame)", "m/s", &s.vx, &s.cmd_vx),
-        ("robot-vy", "lateral velocity vs command (body frame)", "m/s", &s.vy, &s.cmd_vy),
-        ("robot-yaw-rate", "yaw rate vs command", "rad/s", &s.yaw_rate, &s.cmd_yaw_rate),
+        (
+            "robot-vx",
+            "forward velocity vs command (body frame)",
+            "m/s",
+            &s.vx,
+            &s.cmd_vx,
+        ),
+        (
+            "robot-vy",
+            "lateral velocity vs command (body frame)",
+            "m/s",
+            &s.vy,
+            &s.cmd_vy,
+        ),
+        (
+            "robot-yaw-rate",
+            "yaw rate vs command",
+            "rad/s",
+            &s.yaw_rate,
+            &s.cmd_yaw_rate,
+        ),
     ] {
         let mut lines = vec![Line {
             label: "measured",

@@ -474,6 +474,10 @@ fn start_impl(
     latencies.extend(child_latencies);
     latencies.sort_by(|a, b| (&a.service, &a.owner).cmp(&(&b.service, &b.owner)));
     let trace_hash = doggy_bus::combine_traces(&traces);
+    let record = record_summary
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .take();
     let MonitorReport {
         robot,
         perception,
@@ -496,10 +500,7 @@ fn start_impl(
         latencies,
         memory,
         drift,
-        record: record_summary
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .take(),
+        record,
         robot_series,
     })
 }

@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use doggy_bus::{Bus, Subscriber};
-use doggy_contract::{GroundTruth, LowState, SafetyStatus, TaskTiming, Target};
+use doggy_contract::{GroundTruth, LowState, SafetyStatus, Target, TaskTiming};
 use doggy_sched::realtime::monotonic_ns;
 use doggy_sched::StopFlag;
 
@@ -112,7 +112,10 @@ fn percentile(sorted: &[u64], q: f64) -> f64 {
 
 fn tilt_deg(q: [f32; 4]) -> f64 {
     let [_, x, y, _] = q.map(|v| v as f64);
-    (1.0 - 2.0 * (x * x + y * y)).clamp(-1.0, 1.0).acos().to_degrees()
+    (1.0 - 2.0 * (x * x + y * y))
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees()
 }
 
 impl Monitor {
@@ -152,7 +155,8 @@ impl Monitor {
                 exec_ns: t.exec_ns,
                 skipped: t.skipped_releases,
             });
-            w.misses_at_window_start.get_or_insert((t.deadline_misses, now));
+            w.misses_at_window_start
+                .get_or_insert((t.deadline_misses, now));
         }
         while let Some(s) = self.safety.receive()? {
             let st = *s.payload();
@@ -170,7 +174,8 @@ impl Monitor {
             self.last_state = Some(s);
         }
         while let Some(t) = self.targets.receive()? {
-            self.target_times.push_back((t.payload().publish_ns, t.payload().detected != 0));
+            self.target_times
+                .push_back((t.payload().publish_ns, t.payload().detected != 0));
         }
         // Keep the window: by the samples' own executor time for telemetry (so the rate is
         // ticks per executor second), by arrival for the rest.
@@ -185,7 +190,11 @@ impl Monitor {
                     w.ticks.pop_front();
                 }
             }
-            while w.ticks.front().is_some_and(|t| now.saturating_sub(t.at_ns) > 4 * window) {
+            while w
+                .ticks
+                .front()
+                .is_some_and(|t| now.saturating_sub(t.at_ns) > 4 * window)
+            {
                 w.ticks.pop_front();
             }
         }
@@ -247,16 +256,17 @@ impl Monitor {
             (Some(g), _) => (
                 Some(g.base_pos[2] as f64),
                 Some(tilt_deg(g.base_quat)),
-                Some(((g.base_lin_vel_world[0] as f64).powi(2)
-                    + (g.base_lin_vel_world[1] as f64).powi(2))
-                .sqrt()),
+                Some(
+                    ((g.base_lin_vel_world[0] as f64).powi(2)
+                        + (g.base_lin_vel_world[1] as f64).powi(2))
+                    .sqrt(),
+                ),
             ),
             (None, Some(s)) => (
                 None,
                 Some(tilt_deg(s.imu.quat)),
                 (s.base_lin_vel_valid != 0).then(|| {
-                    ((s.base_lin_vel[0] as f64).powi(2) + (s.base_lin_vel[1] as f64).powi(2))
-                        .sqrt()
+                    ((s.base_lin_vel[0] as f64).powi(2) + (s.base_lin_vel[1] as f64).powi(2)).sqrt()
                 }),
             ),
             _ => (None, None, None),
@@ -303,7 +313,9 @@ fn mode_name(mode: u8) -> &'static str {
 fn runtime_pid(instance: &str) -> Option<u32> {
     let path = crate::instance_lock::lock_dir().join(format!("{instance}.lock"));
     let pid: u32 = std::fs::read_to_string(path).ok()?.trim().parse().ok()?;
-    std::path::Path::new(&format!("/proc/{pid}")).exists().then_some(pid)
+    std::path::Path::new(&format!("/proc/{pid}"))
+        .exists()
+        .then_some(pid)
 }
 
 fn rss_kb(pid: u32) -> Option<u64> {
@@ -381,8 +393,10 @@ impl Snapshot {
         let _ = writeln!(
             s,
             "memory: {}{}",
-            self.rss_kb
-                .map_or("-".to_string(), |kb| format!("{:.1} MiB RSS", kb as f64 / 1024.0)),
+            self.rss_kb.map_or("-".to_string(), |kb| format!(
+                "{:.1} MiB RSS",
+                kb as f64 / 1024.0
+            )),
             self.pid.map_or(String::new(), |p| format!(" (pid {p})"))
         );
         s
@@ -445,9 +459,7 @@ pub fn live(instance: &str, window_s: f64, stop: &StopFlag) -> Result<()> {
                 let title = if quiet {
                     nothing_running(instance)
                 } else {
-                    format!(
-                        "doggy-rt top — instance `{instance}`, last {window_s:.1} s — q quits"
-                    )
+                    format!("doggy-rt top — instance `{instance}`, last {window_s:.1} s — q quits")
                 };
                 f.render_widget(Paragraph::new(title), head);
                 let rows = snap.tasks.iter().map(|t| {
@@ -467,8 +479,15 @@ pub fn live(instance: &str, window_s: f64, stop: &StopFlag) -> Result<()> {
                     .into_iter()
                     .chain(std::iter::repeat_n(Constraint::Length(11), 8));
                 let header = Row::new(vec![
-                    "task", "rate Hz", "wake p50µs", "wake p99µs", "wake maxµs", "exec p99µs",
-                    "misses", "new", "skipped",
+                    "task",
+                    "rate Hz",
+                    "wake p50µs",
+                    "wake p99µs",
+                    "wake maxµs",
+                    "exec p99µs",
+                    "misses",
+                    "new",
+                    "skipped",
                 ])
                 .style(Style::default().add_modifier(Modifier::BOLD));
                 f.render_widget(
@@ -495,8 +514,8 @@ pub fn live(instance: &str, window_s: f64, stop: &StopFlag) -> Result<()> {
             }
             if event::poll(Duration::from_millis(250))? {
                 if let Event::Key(k) = event::read()? {
-                    let ctrl_c = k.code == KeyCode::Char('c')
-                        && k.modifiers.contains(KeyModifiers::CONTROL);
+                    let ctrl_c =
+                        k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL);
                     if matches!(k.code, KeyCode::Char('q') | KeyCode::Esc) || ctrl_c {
                         return Ok(());
                     }

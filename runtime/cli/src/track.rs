@@ -157,7 +157,11 @@ impl Tracker {
     pub fn truth(&mut self, g: &GroundTruth) {
         let first = *self.first_ns.get_or_insert(g.stamp_ns);
         let t = g.stamp_ns.saturating_sub(first) as f64 * 1e-9;
-        let pos = DVec3::new(g.base_pos[0] as f64, g.base_pos[1] as f64, g.base_pos[2] as f64);
+        let pos = DVec3::new(
+            g.base_pos[0] as f64,
+            g.base_pos[1] as f64,
+            g.base_pos[2] as f64,
+        );
         let [w, x, y, z] = g.base_quat.map(|v| v as f64);
         let q = DQuat::from_xyzw(x, y, z, w);
         let q = if q.length_squared() > 0.0 {

@@ -227,12 +227,12 @@ mod tests {
             holding: false,
         };
         let (top, bottom) = s.lines();
-        assert!(top.1.contains("3.20 s") && top.1.contains("walk vx +0.50"), "{top:?}");
+        assert!(
+            top.1.contains("3.20 s") && top.1.contains("walk vx +0.50"),
+            "{top:?}"
+        );
         assert_eq!(bottom.0, "CATCH");
-        let later = OverlayState {
-            time_s: 9.0,
-            ..s
-        };
+        let later = OverlayState { time_s: 9.0, ..s };
         assert_eq!(later.lines().1 .0, "");
     }
 

@@ -108,7 +108,14 @@ fn a_10_s_run_recorded_to_mcap_reads_back_in_the_mcap_python_library() {
     std::fs::write(&config, "[record]\nimage_hz = 5\ntf_every = 4\n").unwrap();
     let inst = instance("mcap");
     let out = bin()
-        .args(["start", "--backend", "mujoco", "--lockstep", "--duration", "10"])
+        .args([
+            "start",
+            "--backend",
+            "mujoco",
+            "--lockstep",
+            "--duration",
+            "10",
+        ])
         .args(["--seed", "3", "--instance", &inst, "--config"])
         .arg(&config)
         .arg("--record")
@@ -118,7 +125,10 @@ fn a_10_s_run_recorded_to_mcap_reads_back_in_the_mcap_python_library() {
         .output()
         .unwrap();
     let stdout = ok(out, "start --record");
-    assert!(stdout.contains("recorded ") && stdout.contains("lost 0"), "{stdout}");
+    assert!(
+        stdout.contains("recorded ") && stdout.contains("lost 0"),
+        "{stdout}"
+    );
     let seen = read_with_python(&mcap);
     let ch = &seen["channels"];
     let count = |t: &str| ch[t]["count"].as_u64().unwrap_or(0);
@@ -126,10 +136,13 @@ fn a_10_s_run_recorded_to_mcap_reads_back_in_the_mcap_python_library() {
     within(count("/low_state"), 5000.0, "/low_state (500 Hz)");
     within(count("/ground_truth"), 5000.0, "/ground_truth (500 Hz)");
     within(count("/joint_targets"), 500.0, "/joint_targets (50 Hz)");
-    within(count("/target"), 300.0, "/target (30 Hz)");
     within(count("/camera_frame"), 300.0, "/camera_frame (30 Hz)");
     within(count("/camera/image"), 50.0, "/camera/image (5 Hz)");
-    within(count("/camera/calibration"), 50.0, "/camera/calibration (5 Hz)");
+    within(
+        count("/camera/calibration"),
+        50.0,
+        "/camera/calibration (5 Hz)",
+    );
     within(count("/tf"), 1250.0, "/tf (every 4th PD tick)");
     // Every task's telemetry: pd 500 + policy 50 + perception 30 + camera 30 + monitor 25
     // + mcap 25 Hz.
@@ -155,10 +168,21 @@ fn a_10_s_run_recorded_to_mcap_reads_back_in_the_mcap_python_library() {
         serde_json::json!(["ball", "base", "camera", "mouth"])
     );
     assert_eq!(seen["backwards"], 0, "log times run forward per channel");
-    // The run's report says the same.
+    // Every sample every publisher sent is in the file: lockstep waits for the writer.
     let report: Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("report.json")).unwrap())
             .unwrap();
+    let services = report["services"].as_object().unwrap();
+    for (topic, trace) in services {
+        assert_eq!(
+            Some(count(&format!("/{topic}"))),
+            trace["sent"].as_u64(),
+            "/{topic}: recorded vs sent"
+        );
+    }
+    // Perception publishes one target per frame that became ready (the modelled camera
+    // latency decides how many): sent == recorded above, and some at least.
+    assert!(count("/target") > 150, "{ch}");
     let rec = &report["record"];
     assert_eq!(rec["dropped_queue"], 0);
     assert_eq!(rec["lost_upstream"], serde_json::json!({}));
@@ -167,7 +191,10 @@ fn a_10_s_run_recorded_to_mcap_reads_back_in_the_mcap_python_library() {
     // …and the robot section of the report has its data.
     let robot = &report["robot"];
     assert!(robot["distance_m"].as_f64().is_some(), "{robot}");
-    assert!(robot["final_base_pos"][2].as_f64().unwrap() > 0.15, "{robot}");
+    assert!(
+        robot["final_base_pos"][2].as_f64().unwrap() > 0.15,
+        "{robot}"
+    );
     let series: Value = serde_json::from_str(
         &std::fs::read_to_string(dir.path().join("robot_series.json")).unwrap(),
     )
@@ -175,7 +202,13 @@ fn a_10_s_run_recorded_to_mcap_reads_back_in_the_mcap_python_library() {
     let n = series["t_s"].as_array().unwrap().len();
     assert!((249..=251).contains(&n), "25 points a second for 10 s: {n}");
     let html = std::fs::read_to_string(dir.path().join("report.html")).unwrap();
-    for id in ["robot-path", "robot-height", "robot-vx", "robot-mouth-ball", "robot-timelines"] {
+    for id in [
+        "robot-path",
+        "robot-height",
+        "robot-vx",
+        "robot-mouth-ball",
+        "robot-timelines",
+    ] {
         assert!(html.contains(&format!("id=\"{id}\"")), "{id} missing");
     }
 }
@@ -184,11 +217,29 @@ fn a_10_s_run_recorded_to_mcap_reads_back_in_the_mcap_python_library() {
 fn replay_reproduces_the_recorded_actions_of_a_learned_policy() {
     let dir = tempfile::tempdir().unwrap();
     let mcap = dir.path().join("gru.mcap");
-    let spec = concat!(env!("CARGO_MANIFEST_DIR"), "/../../policies/doggybot_gru.toml");
+    let spec = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../policies/doggybot_gru.toml"
+    );
     let inst = instance("replay");
     let out = bin()
-        .args(["start", "--backend", "mujoco", "--lockstep", "--duration", "5"])
-        .args(["--no-camera", "--seed", "5", "--instance", &inst, "--policy", spec])
+        .args([
+            "start",
+            "--backend",
+            "mujoco",
+            "--lockstep",
+            "--duration",
+            "6",
+        ])
+        .args([
+            "--no-camera",
+            "--seed",
+            "5",
+            "--instance",
+            &inst,
+            "--policy",
+            spec,
+        ])
         .arg("--record")
         .arg(&mcap)
         .output()
@@ -207,9 +258,13 @@ fn replay_reproduces_the_recorded_actions_of_a_learned_policy() {
         .filter_map(|w| w.parse().ok())
         .collect();
     assert!(nums.len() >= 3, "{text}");
-    assert_eq!(nums[0], 250, "50 Hz for 5 s: {text}");
-    assert!(nums[1] > 100, "most outputs come from the model: {text}");
-    assert_eq!(nums[1], nums[2], "every compared output is bit-identical: {text}");
+    assert_eq!(nums[0], 300, "50 Hz for 6 s: {text}");
+    // The spec's stand ramp and hold (3 s) come first; the model's outputs after it.
+    assert!(nums[1] >= 140, "the model's outputs are compared: {text}");
+    assert_eq!(
+        nums[1], nums[2],
+        "every compared output is bit-identical: {text}"
+    );
 }
 
 fn wait_for_telemetry(inst: &str, deadline: Duration) -> bool {
@@ -249,7 +304,14 @@ fn top_shows_every_task_at_its_rate_and_record_attaches_beside_a_running_instanc
     let dir = tempfile::tempdir().unwrap();
     let inst = instance("top");
     let mut child = bin()
-        .args(["start", "--backend", "mujoco", "--duration", "12", "--no-camera"])
+        .args([
+            "start",
+            "--backend",
+            "mujoco",
+            "--duration",
+            "12",
+            "--no-camera",
+        ])
         .args(["--instance", &inst])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -265,7 +327,12 @@ fn top_shows_every_task_at_its_rate_and_record_attaches_beside_a_running_instanc
         .unwrap();
     let text = ok(out, "top --once");
     let rows = top_rates(&text);
-    let schedule = [("pd", 500.0), ("policy", 50.0), ("perception", 30.0), ("monitor", 25.0)];
+    let schedule = [
+        ("pd", 500.0),
+        ("policy", 50.0),
+        ("perception", 30.0),
+        ("monitor", 25.0),
+    ];
     for (task, hz) in schedule {
         let (_, rate, skipped) = rows
             .iter()
@@ -295,7 +362,10 @@ fn top_shows_every_task_at_its_rate_and_record_attaches_beside_a_running_instanc
     let low_state = seen["channels"]["/low_state"]["count"].as_u64().unwrap();
     // 2 s at 500 Hz, give or take start-up and a stalled host: at least 80 %.
     assert!(low_state >= 800, "{seen}");
-    assert_eq!(seen["channels"]["/tf"]["schema"], "foxglove.FrameTransforms");
+    assert_eq!(
+        seen["channels"]["/tf"]["schema"],
+        "foxglove.FrameTransforms"
+    );
     let status = child.wait().unwrap();
     assert!(status.success());
     let _ = child.stdout.take();
@@ -328,13 +398,9 @@ fn a_chase_camera_frame_shows_the_robot_near_the_centre() {
     let mut sim =
         doggy_mujoco::MujocoBackend::open(&doggy_mujoco::MujocoConfig::default(), 1).unwrap();
     sim.advance(2_000_000).unwrap(); // publishes the first snapshot
-    let mut view = doggy_rt::video::ChaseView::new(
-        sim.model(),
-        sim.snapshots(),
-        sim.camera_name(),
-        true,
-    )
-    .unwrap();
+    let mut view =
+        doggy_rt::video::ChaseView::new(sim.model(), sim.snapshots(), sim.camera_name(), true)
+            .unwrap();
     let overlay = doggy_rt::video::OverlayState::default();
     let t0 = Instant::now();
     let frames = 20;
@@ -360,7 +426,8 @@ fn a_chase_camera_frame_shows_the_robot_near_the_centre() {
     assert!(n > w * h / 100, "robot pixels: {n} of {}", w * h);
     let (cx, cy) = (sx as f64 / n as f64, sy as f64 / n as f64);
     assert!(
-        (cx - w as f64 / 2.0).abs() < w as f64 / 5.0 && (cy - h as f64 / 2.0).abs() < h as f64 / 4.0,
+        (cx - w as f64 / 2.0).abs() < w as f64 / 5.0
+            && (cy - h as f64 / 2.0).abs() < h as f64 / 4.0,
         "the robot's pixels centre at ({cx:.0}, {cy:.0}) in a {w}x{h} frame"
     );
 }

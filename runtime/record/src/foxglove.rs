@@ -75,7 +75,8 @@ pub fn compressed_image_schema() -> Value {
 
 /// JSON Schema of `foxglove.CameraCalibration`.
 pub fn camera_calibration_schema() -> Value {
-    let numbers = |n: usize| json!({ "type": "array", "items": { "type": "number" }, "maxItems": n });
+    let numbers =
+        |n: usize| json!({ "type": "array", "items": { "type": "number" }, "maxItems": n });
     json!({
         "title": CAMERA_CALIBRATION,
         "type": "object",

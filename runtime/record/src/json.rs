@@ -8,7 +8,7 @@
 
 use doggy_contract::{
     CameraHeader, Command, GroundTruth, Imu, JointTargets, LowState, SafetyReset, SafetyStatus,
-    TaskTiming, Target,
+    Target, TaskTiming,
 };
 use serde_json::{json, Map, Value};
 

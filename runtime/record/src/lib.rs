@@ -103,7 +103,10 @@ impl RecordConfig {
     pub fn validate(&self) -> Result<(), RecordError> {
         let bad = |m: String| Err(RecordError::Config(m));
         if !(self.image_hz.is_finite() && (0.0..=1000.0).contains(&self.image_hz)) {
-            return bad(format!("[record] image_hz {} not in [0, 1000]", self.image_hz));
+            return bad(format!(
+                "[record] image_hz {} not in [0, 1000]",
+                self.image_hz
+            ));
         }
         if ![1, 2, 4].contains(&self.image_downscale) {
             return bad(format!(

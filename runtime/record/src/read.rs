@@ -85,10 +85,6 @@ impl Recording {
 
     /// Every message on `topic`, decoded.
     pub fn messages<T: JsonRecord>(&self, topic: &str) -> Result<Vec<T>, RecordError> {
-        Ok(self
-            .stamped(topic)?
-            .into_iter()
-            .map(|s| s.msg)
-            .collect())
+        Ok(self.stamped(topic)?.into_iter().map(|s| s.msg).collect())
     }
 }

@@ -7,8 +7,8 @@ use std::path::Path;
 
 use doggy_bus::{Bus, BusError, Subscriber, Topic, Trace, Traced};
 use doggy_contract::{
-    CameraFrame, Command, GroundTruth, JointTargets, LowState, SafetyReset, SafetyStatus,
-    TaskTiming, Target, CAMERA_HEIGHT, CAMERA_WIDTH,
+    CameraFrame, Command, GroundTruth, JointTargets, LowState, SafetyReset, SafetyStatus, Target,
+    TaskTiming, CAMERA_HEIGHT, CAMERA_WIDTH,
 };
 use doggy_sched::{Task, TaskError, TickContext};
 
@@ -187,13 +187,33 @@ impl RecordTask {
             };
         }
         use doggy_contract::topic as t;
-        take!(ground_truth, GroundTruth, t::GROUND_TRUTH, |m: &GroundTruth| m.seq);
+        take!(
+            ground_truth,
+            GroundTruth,
+            t::GROUND_TRUTH,
+            |m: &GroundTruth| m.seq
+        );
         take!(low_state, LowState, t::LOW_STATE, |m: &LowState| m.seq);
-        take!(joint_targets, JointTargets, t::JOINT_TARGETS, |m: &JointTargets| m.seq);
+        take!(
+            joint_targets,
+            JointTargets,
+            t::JOINT_TARGETS,
+            |m: &JointTargets| m.seq
+        );
         take!(target, Target, t::TARGET, |m: &Target| m.seq);
         take!(command, Command, t::COMMAND, |m: &Command| m.seq);
-        take!(safety_status, SafetyStatus, t::SAFETY_STATUS, |m: &SafetyStatus| m.seq);
-        take!(safety_reset, SafetyReset, t::SAFETY_RESET, |m: &SafetyReset| m.seq);
+        take!(
+            safety_status,
+            SafetyStatus,
+            t::SAFETY_STATUS,
+            |m: &SafetyStatus| m.seq
+        );
+        take!(
+            safety_reset,
+            SafetyReset,
+            t::SAFETY_RESET,
+            |m: &SafetyReset| m.seq
+        );
         take!(telemetry, TaskTiming, t::TELEMETRY, |_m: &TaskTiming| 0);
         for (sent_ns, payload, topic, seq) in items {
             *self.summary.received.entry(topic.to_string()).or_default() += 1;
@@ -257,7 +277,11 @@ impl RecordTask {
         let (outcome, bytes) = finished?;
         let s = &mut self.summary;
         s.fill_from(outcome, bytes);
-        s.lost_upstream = self.gaps.iter().map(|(k, g)| (k.to_string(), g.lost)).collect();
+        s.lost_upstream = self
+            .gaps
+            .iter()
+            .map(|(k, g)| (k.to_string(), g.lost))
+            .collect();
         if self.telemetry_gaps.lost > 0 {
             s.lost_upstream.insert(
                 doggy_contract::topic::TELEMETRY.to_string(),

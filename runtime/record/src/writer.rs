@@ -12,7 +12,7 @@ use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
 use base64::Engine as _;
 use doggy_contract::{
     topic, CameraHeader, Command, GroundTruth, JointTargets, LowState, SafetyReset, SafetyStatus,
-    TaskTiming, Target,
+    Target, TaskTiming,
 };
 use mcap::records::MessageHeader;
 use serde_json::Value;
@@ -97,9 +97,7 @@ impl Encoder {
         }
         let text = serde_json::to_vec(doc).map_err(|e| RecordError::Encode(e.to_string()))?;
         let sid = self.out.add_schema(schema, "jsonschema", &text)?;
-        let id = self
-            .out
-            .add_channel(sid, topic, "json", &BTreeMap::new())?;
+        let id = self.out.add_channel(sid, topic, "json", &BTreeMap::new())?;
         self.channels.ids.insert(topic.to_string(), id);
         Ok(id)
     }
@@ -132,7 +130,12 @@ impl Encoder {
         Ok(())
     }
 
-    fn record<M: JsonRecord>(&mut self, name: &str, sent_ns: u64, m: &M) -> Result<(), RecordError> {
+    fn record<M: JsonRecord>(
+        &mut self,
+        name: &str,
+        sent_ns: u64,
+        m: &M,
+    ) -> Result<(), RecordError> {
         let stamp = match m.stamp_ns() {
             0 => sent_ns,
             s => s,
@@ -199,7 +202,12 @@ impl Encoder {
             } => {
                 self.jpeg.clear();
                 jpeg_encoder::Encoder::new(&mut self.jpeg, self.quality)
-                    .encode(bgr, *width as u16, *height as u16, jpeg_encoder::ColorType::Bgr)
+                    .encode(
+                        bgr,
+                        *width as u16,
+                        *height as u16,
+                        jpeg_encoder::ColorType::Bgr,
+                    )
                     .map_err(|e| RecordError::Encode(format!("jpeg: {e}")))?;
                 let ns = header.capture_ns;
                 let msg = serde_json::json!({

@@ -629,7 +629,7 @@ mod tests {
             std::mem::size_of::<CameraFrame>(),
             std::mem::size_of::<CameraHeader>() + CAMERA_PIXELS * 5
         );
-        assert_eq!(std::mem::size_of::<GroundTruth>(), 8 * 3 + 4 * 22 + 8);
+        assert_eq!(std::mem::size_of::<GroundTruth>(), 8 * 3 + 4 * 25 + 4);
         assert_eq!(
             std::mem::size_of::<SafetyStatus>(),
             8 * 4 + 4 * 3 + 4 + SAFETY_DETAIL_LEN
