@@ -431,3 +431,31 @@ fn a_chase_camera_frame_shows_the_robot_near_the_centre() {
         "the robot's pixels centre at ({cx:.0}, {cy:.0}) in a {w}x{h} frame"
     );
 }
+
+#[test]
+fn record_video_films_the_chase_view_at_30_simulated_fps_in_lockstep() {
+    let dir = tempfile::tempdir().unwrap();
+    let video = dir.path().join("chase.mp4");
+    let out = bin()
+        .args([
+            "start",
+            "--backend",
+            "mujoco",
+            "--lockstep",
+            "--duration",
+            "2",
+        ])
+        .args([
+            "--no-camera",
+            "--instance",
+            &instance("video"),
+            "--record-video",
+        ])
+        .arg(&video)
+        .output()
+        .unwrap();
+    ok(out.clone(), "start --record-video");
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(said.contains("recorded 60 frames"), "{said}");
+    assert!(std::fs::metadata(&video).unwrap().len() > 10_000);
+}

@@ -152,7 +152,7 @@ impl Encoder {
 
     fn transforms(&mut self, sent_ns: u64, stamp_ns: u64, doc: Value) -> Result<(), RecordError> {
         self.tf_seen += 1;
-        if (self.tf_seen - 1) % self.tf_every != 0 {
+        if !(self.tf_seen - 1).is_multiple_of(self.tf_every) {
             return Ok(());
         }
         self.write(
