@@ -10,13 +10,14 @@ use serde::Deserialize;
 pub const DEFAULT_CONFIG: &str = include_str!("../default.toml");
 
 /// Tasks the runtime knows how to build.
-pub const KNOWN_TASKS: [&str; 8] = [
+pub const KNOWN_TASKS: [&str; 9] = [
     "pd",
     "policy",
     "perception",
     "camera",
     "monitor",
     "recorder",
+    "mcap",
     "command",
     "referee",
 ];
@@ -88,6 +89,12 @@ pub struct RuntimeConfig {
     /// `doggy-rt eval`: the trial rules and layout ranges (docs/eval.md).
     #[serde(default)]
     pub eval: EvalConfig,
+    /// MCAP recording (`--record`, `doggy-rt record`): image rate, transform rate, queue.
+    #[serde(default)]
+    pub record: doggy_record::RecordConfig,
+    /// The video of `--record-video`: which view, overlay.
+    #[serde(default)]
+    pub video: crate::video::VideoConfig,
 }
 
 /// `[eval]`: `[eval.rules]` and `[eval.layout]`.
@@ -164,6 +171,17 @@ impl RuntimeConfig {
                 known: KNOWN_TASKS.join(", "),
             });
         }
+        config.record.validate().map_err(|e| ConfigError::Parse {
+            path: path.to_string(),
+            message: e.to_string(),
+        })?;
+        config
+            .video
+            .validate()
+            .map_err(|message| ConfigError::Parse {
+                path: path.to_string(),
+                message,
+            })?;
         config
             .safety
             .validate()

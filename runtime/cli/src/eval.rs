@@ -151,6 +151,7 @@ pub fn run_trial(
         no_camera: opts.perception == PerceptionMode::Truth,
         instance: instance.to_string(),
         report_dir: None,
+        record: None,
         record_video: None,
         policy: opts.policy.clone(),
         perception: opts.perception,
