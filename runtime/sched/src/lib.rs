@@ -51,13 +51,76 @@ pub use schedule::{Schedule, ScheduleError, TaskConfig, TaskSpec};
 pub use stats::{RunStats, TaskStats, LATENCY_SERIES_MAX};
 pub use task::{Mode, RunLimit, StopFlag, Task, TaskError, TaskFactory, TickContext, TickRecord};
 
+/// Where in its life a task failed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FailurePhase {
+    /// In a tick (or in `observe` right after it).
+    Tick,
+    /// In `finish`, after its last tick.
+    Finish,
+}
+
+/// A task that failed after the run started: it returned an error or panicked. The executor
+/// stops the run at once, in order (lowest priority first, the PD loop last), after telling
+/// every other task ([`Task::run_failing`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TaskFailure {
+    /// Task name.
+    pub task: String,
+    /// The tick that failed (for a failure in `finish`: the last tick it ran, if any).
+    pub tick: Option<u64>,
+    /// Tick or finish.
+    pub phase: FailurePhase,
+    /// True for a panic, false for an error the task returned.
+    pub panicked: bool,
+    /// The error's text, or the panic message.
+    pub message: String,
+    /// Executor time the failure was seen, ns (CLOCK_MONOTONIC in real time; virtual in
+    /// lockstep).
+    pub at_ns: u64,
+}
+
+impl std::fmt::Display for TaskFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let what = if self.panicked { "panicked" } else { "failed" };
+        match (self.phase, self.tick) {
+            (FailurePhase::Tick, Some(t)) => {
+                write!(
+                    f,
+                    "task `{}` {what} at tick {t}: {}",
+                    self.task, self.message
+                )
+            }
+            (FailurePhase::Tick, None) => {
+                write!(f, "task `{}` {what}: {}", self.task, self.message)
+            }
+            (FailurePhase::Finish, _) => write!(
+                f,
+                "task `{}` {what} while shutting down: {}",
+                self.task, self.message
+            ),
+        }
+    }
+}
+
+/// The text of a caught panic's payload (`panic!` with a literal or a formatted message).
+pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    if let Some(s) = payload.downcast_ref::<&str>() {
+        (*s).to_string()
+    } else if let Some(s) = payload.downcast_ref::<String>() {
+        s.clone()
+    } else {
+        "a panic with a non-text payload".to_string()
+    }
+}
+
 /// Why a run could not start or did not finish.
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
     /// The schedule names a task with no factory, or a factory has no task in the schedule.
     #[error("task `{0}` {1}")]
     Wiring(String, &'static str),
-    /// A task could not be built.
+    /// A task could not be built (its factory returned an error or panicked).
     #[error("task `{task}` failed to start: {error}")]
     Start {
         /// Task name.
@@ -65,30 +128,29 @@ pub enum RunError {
         /// What went wrong.
         error: TaskError,
     },
-    /// A task failed during the run; the run was stopped in order.
-    #[error("task `{task}` failed at tick {tick}: {error}")]
-    Tick {
-        /// Task name.
-        task: String,
-        /// Tick that failed.
-        tick: u64,
-        /// What went wrong.
-        error: TaskError,
-    },
-    /// A task's `finish` failed.
-    #[error("task `{task}` failed to shut down: {error}")]
-    Finish {
-        /// Task name.
-        task: String,
-        /// What went wrong.
-        error: TaskError,
+    /// A task failed during the run (an error or a panic, in a tick or in `finish`); the run
+    /// was stopped in order. What every task measured until then comes with it, for the
+    /// report.
+    #[error("{failure}")]
+    Failed {
+        /// Which task, at which tick, why.
+        failure: TaskFailure,
+        /// The run's statistics up to the stop.
+        stats: Box<RunStats>,
     },
     /// The OS refused a thread.
     #[error("could not spawn the thread of task `{0}`: {1}")]
     Spawn(String, std::io::Error),
-    /// A task thread panicked.
-    #[error("task `{0}` panicked")]
-    Panicked(String),
+}
+
+impl RunError {
+    /// The failed task, for a run that started and then lost a task.
+    pub fn failure(&self) -> Option<&TaskFailure> {
+        match self {
+            RunError::Failed { failure, .. } => Some(failure),
+            _ => None,
+        }
+    }
 }
 
 /// Match factories to the schedule's tasks, in schedule order.

@@ -5,12 +5,22 @@
 //! run goes as fast as the CPU allows, and given the same tasks and inputs it is the same run
 //! every time: the basis of `trace_hash`.
 
+use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::time::Instant;
 
 use crate::{
-    pair_factories, Mode, RunError, RunLimit, RunStats, Schedule, StopFlag, TaskStats, TickContext,
-    TickRecord,
+    pair_factories, panic_message, FailurePhase, Mode, RunError, RunLimit, RunStats, Schedule,
+    StopFlag, TaskError, TaskFailure, TaskStats, TickContext, TickRecord,
 };
+
+/// An error or a caught panic as (panicked, message).
+fn guarded(f: impl FnOnce() -> Result<(), TaskError>) -> Result<(), (bool, String)> {
+    match catch_unwind(AssertUnwindSafe(f)) {
+        Ok(Ok(())) => Ok(()),
+        Ok(Err(e)) => Err((false, e.0)),
+        Err(p) => Err((true, panic_message(p.as_ref()))),
+    }
+}
 
 /// Run `schedule` to `limit` on this thread.
 pub fn run(
@@ -32,7 +42,14 @@ pub fn run_until(
     let mut tasks = Vec::with_capacity(paired.len());
     let mut stats = Vec::with_capacity(paired.len());
     for (spec, factory) in paired {
-        let task = factory().map_err(|error| RunError::Start {
+        let task = match catch_unwind(AssertUnwindSafe(factory)) {
+            Ok(t) => t,
+            Err(p) => Err(TaskError::new(format!(
+                "panicked: {}",
+                panic_message(p.as_ref())
+            ))),
+        }
+        .map_err(|error| RunError::Start {
             task: spec.name.clone(),
             error,
         })?;
@@ -77,7 +94,7 @@ pub fn run_until(
             mode: Mode::Lockstep,
         };
         let started = Instant::now();
-        let result = task.tick(&ctx);
+        let result = guarded(|| task.tick(&ctx));
         let exec_ns = started.elapsed().as_nanos() as u64;
         let s = &mut stats[i];
         if tick == 0 {
@@ -86,7 +103,7 @@ pub fn run_until(
         s.last_release_ns = release_ns;
         s.ticks += 1;
         s.record(0, exec_ns, (tick > 0).then_some(0));
-        task.observe(&TickRecord {
+        let record = TickRecord {
             tick,
             release_ns,
             start_ns: release_ns,
@@ -94,39 +111,58 @@ pub fn run_until(
             exec_ns,
             deadline_misses: 0,
             skipped_releases: 0,
+        };
+        let result = result.and_then(|()| {
+            guarded(|| {
+                task.observe(&record);
+                Ok(())
+            })
         });
         next_tick[i] += 1;
-        if let Err(error) = result {
-            failure = Some(RunError::Tick {
+        if let Err((panicked, message)) = result {
+            failure = Some(TaskFailure {
                 task: spec.name.clone(),
-                tick,
-                error,
+                tick: Some(tick),
+                phase: FailurePhase::Tick,
+                panicked,
+                message,
+                at_ns: release_ns,
             });
             break;
         }
     }
-    let duration_ns = limit
-        .duration_ns
-        .unwrap_or_else(|| stats.iter().map(|s| s.last_release_ns).max().unwrap_or(0));
+    let last_release = stats.iter().map(|s| s.last_release_ns).max().unwrap_or(0);
+    let duration_ns = match (&failure, limit.duration_ns) {
+        (None, Some(d)) => d,
+        _ => last_release,
+    };
     // Shut down lowest priority first: the PD loop keeps the robot safe to the end.
-    for (spec, task) in tasks.iter_mut().rev() {
-        if let Err(error) = task.finish() {
-            failure.get_or_insert(RunError::Finish {
+    for (i, (spec, task)) in tasks.iter_mut().enumerate().rev() {
+        if let Err((panicked, message)) = guarded(|| task.finish()) {
+            failure.get_or_insert(TaskFailure {
                 task: spec.name.clone(),
-                error,
+                tick: next_tick[i].checked_sub(1),
+                phase: FailurePhase::Finish,
+                panicked,
+                message,
+                at_ns: duration_ns,
             });
         }
     }
-    if let Some(err) = failure {
-        return Err(err);
-    }
-    Ok(RunStats {
+    let stats = RunStats {
         mode: Mode::Lockstep,
         duration_ns,
         wall_ns: wall_start.elapsed().as_nanos() as u64,
         tasks: stats,
         stopped_early,
-    })
+    };
+    match failure {
+        None => Ok(stats),
+        Some(failure) => Err(RunError::Failed {
+            failure,
+            stats: Box::new(stats),
+        }),
+    }
 }
 
 #[cfg(test)]
@@ -230,6 +266,37 @@ mod tests {
         ];
         let err = run(&schedule(), f, RunLimit::duration_s(2.0)).unwrap_err();
         assert_eq!(err.to_string(), "task `policy` failed at tick 3: boom");
+    }
+
+    #[test]
+    fn a_panicking_task_stops_the_run_with_its_tick_message_and_the_stats_so_far() {
+        struct Boom;
+        impl Task for Boom {
+            fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
+                assert!(ctx.tick < 7, "tick {} is one too many", ctx.tick);
+                Ok(())
+            }
+        }
+        let log = Arc::new(Mutex::new(Vec::new()));
+        let f = vec![
+            factory("perception", &log, None),
+            factory("pd", &log, None),
+            (
+                "policy".to_string(),
+                Box::new(|| Ok(Box::new(Boom) as Box<dyn Task>)) as TaskFactory,
+            ),
+        ];
+        let err = run(&schedule(), f, RunLimit::duration_s(2.0)).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "task `policy` panicked at tick 7: tick 7 is one too many"
+        );
+        let RunError::Failed { failure, stats } = err else {
+            panic!("not a task failure")
+        };
+        assert_eq!(failure.at_ns, 500_000 + 7 * 20_000_000);
+        assert_eq!(stats.task("policy").unwrap().ticks, 8);
+        assert_eq!(stats.duration_ns, failure.at_ns);
     }
 
     #[test]

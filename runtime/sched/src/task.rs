@@ -102,6 +102,12 @@ pub trait Task {
     /// Not part of the tick's measured execution time.
     fn observe(&mut self, _record: &TickRecord) {}
 
+    /// Called once on the task's own thread, before its next tick, when another task of the
+    /// run has failed (returned an error or panicked) and the run is stopping. A task that
+    /// drives actuators must go to a safe state here (the PD loop latches damping); the rest
+    /// keep ticking until they are stopped, lowest priority first.
+    fn run_failing(&mut self) {}
+
     /// Called once on the task's own thread after its last tick, in shutdown order.
     fn finish(&mut self) -> Result<(), TaskError> {
         Ok(())
