@@ -68,14 +68,16 @@ impl TaskSpec {
         self.priority = priority;
         self
     }
-    /// Phase offset in µs.
+    /// Phase offset in µs (one too large for ns saturates, which [`Schedule::new`] refuses:
+    /// a phase must be smaller than the period).
     pub fn phase_us(mut self, phase_us: u64) -> Self {
-        self.phase_ns = phase_us * 1000;
+        self.phase_ns = phase_us.saturating_mul(1000);
         self
     }
-    /// Relative deadline in µs.
+    /// Relative deadline in µs (saturating like [`TaskSpec::phase_us`]; a deadline must not
+    /// exceed the period).
     pub fn deadline_us(mut self, deadline_us: u64) -> Self {
-        self.deadline_ns = deadline_us * 1000;
+        self.deadline_ns = deadline_us.saturating_mul(1000);
         self
     }
     /// Release rate implied by the period, Hz.
@@ -92,13 +94,34 @@ impl TaskSpec {
             task: name.to_string(),
             rate_hz: c.rate_hz,
         })?;
+        // µs → ns, checked: a value that does not fit is refused by name, never wrapped into
+        // a small one that would pass the checks below.
+        let period_us = period_ns / 1000;
+        let phase_ns =
+            c.phase_us
+                .checked_mul(1000)
+                .ok_or_else(|| ScheduleError::PhaseTooLarge {
+                    task: name.to_string(),
+                    phase_us: c.phase_us,
+                    period_us,
+                })?;
+        let deadline_ns = match c.deadline_us {
+            None => period_ns,
+            Some(d) => d
+                .checked_mul(1000)
+                .ok_or_else(|| ScheduleError::BadDeadline {
+                    task: name.to_string(),
+                    deadline_us: d,
+                    period_us,
+                })?,
+        };
         Ok(Self {
             name: name.to_string(),
             period_ns,
-            phase_ns: c.phase_us * 1000,
+            phase_ns,
             core: c.core,
             priority: c.priority,
-            deadline_ns: c.deadline_us.map(|d| d * 1000).unwrap_or(period_ns),
+            deadline_ns,
         })
     }
 }
@@ -377,6 +400,27 @@ mod tests {
         let fastest = cfg(MAX_RATE_HZ);
         let s = Schedule::from_configs([("fast", &fastest)]).unwrap();
         assert_eq!(s.tasks()[0].period_ns, 100_000);
+    }
+
+    #[test]
+    fn microseconds_that_overflow_nanoseconds_are_refused_not_wrapped() {
+        // 2^64 / 1000 + 1 µs wraps to 384 ns in u64 ns: a tiny phase/deadline that used to pass.
+        let wraps = u64::MAX / 1000 + 1;
+        assert_eq!(wraps.wrapping_mul(1000), 384);
+        let cfg = |phase_us, deadline_us| TaskConfig {
+            rate_hz: 500.0,
+            phase_us,
+            core: 0,
+            priority: 10,
+            deadline_us,
+            enabled: true,
+        };
+        let err = Schedule::from_configs([("pd", &cfg(wraps, None))]).unwrap_err();
+        assert!(matches!(err, ScheduleError::PhaseTooLarge { .. }), "{err}");
+        let err = Schedule::from_configs([("pd", &cfg(0, Some(wraps)))]).unwrap_err();
+        assert!(matches!(err, ScheduleError::BadDeadline { .. }), "{err}");
+        let err = Schedule::new(vec![TaskSpec::new("pd", 500.0).phase_us(wraps)]).unwrap_err();
+        assert!(matches!(err, ScheduleError::PhaseTooLarge { .. }), "{err}");
     }
 
     #[test]
