@@ -16,14 +16,28 @@
 //! // One PD tick, written against the trait only.
 //! fn pd_tick(hal: &mut dyn RobotHal, state: &mut LowState, tau: &[f32; NUM_JOINTS])
 //!     -> Result<(), doggy_hal::HalError> {
-//!     hal.read_state(state)?;
+//!     // Every backend says how old the state is; 100 ms is too old to control with.
+//!     hal.read_state(state)?.check(100_000_000)?;
 //!     hal.apply(Actuation::Torque(tau))?;
 //!     hal.advance(2_000_000)
 //! }
+//!
+//! // The fake backend of the tests: a frozen state source goes stale in robot time.
+//! let mut fake = doggy_hal::fake::FakeRobot::new();
+//! let mut state = LowState::default();
+//! assert!(pd_tick(&mut fake, &mut state, &[0.0; NUM_JOINTS]).is_ok());
+//! fake.freeze(true);
+//! for _ in 0..51 {
+//!     fake.advance(2_000_000).unwrap();
+//! }
+//! let err = pd_tick(&mut fake, &mut state, &[0.0; NUM_JOINTS]).unwrap_err();
+//! assert!(matches!(err, doggy_hal::HalError::StateStale { .. }), "{err}");
 //! ```
 #![forbid(unsafe_code)]
 
 use doggy_contract::{CameraFrame, CameraHeader, GroundTruth, JointTargets, LowState, NUM_JOINTS};
+
+pub mod fake;
 
 /// What went wrong talking to the robot. Backends give the detail in the message.
 #[derive(Debug, thiserror::Error)]
@@ -34,6 +48,15 @@ pub enum HalError {
     /// No fresh state could be read (link down, timeout, simulator diverged).
     #[error("robot state unavailable: {0}")]
     StateUnavailable(String),
+    /// The newest state is older than allowed (the robot stopped publishing, a simulator was
+    /// paused). Carries numbers only, so that building it never allocates on the hot path.
+    #[error("robot state stale: the newest is {:.1} ms old (limit {:.1} ms)", *age_ns as f64 * 1e-6, *limit_ns as f64 * 1e-6)]
+    StateStale {
+        /// Age of the newest state, ns of robot time.
+        age_ns: u64,
+        /// The limit it broke, ns.
+        limit_ns: u64,
+    },
     /// The command was refused (wrong actuation kind for this backend, non-finite values).
     #[error("command rejected: {0}")]
     CommandRejected(String),
@@ -74,6 +97,39 @@ pub struct Capabilities {
     pub velocity_limit: [f32; NUM_JOINTS],
 }
 
+/// How fresh a state from [`RobotHal::read_state`] is, on the backend's robot clock
+/// (simulated time for a simulator; the backend's monotonic clock for a real robot).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Freshness {
+    /// When the robot measured this state, ns on the robot clock. Grows with every new
+    /// measurement; equal to the previous read's when nothing new arrived.
+    pub measured_ns: u64,
+    /// Robot time between that measurement and this read, ns.
+    pub age_ns: u64,
+}
+
+impl Freshness {
+    /// A state measured just now, at `now_ns`.
+    pub fn fresh(now_ns: u64) -> Self {
+        Self {
+            measured_ns: now_ns,
+            age_ns: 0,
+        }
+    }
+
+    /// [`HalError::StateStale`] when the state is older than `limit_ns`.
+    pub fn check(self, limit_ns: u64) -> Result<Self, HalError> {
+        if self.age_ns > limit_ns {
+            Err(HalError::StateStale {
+                age_ns: self.age_ns,
+                limit_ns,
+            })
+        } else {
+            Ok(self)
+        }
+    }
+}
+
 /// The robot side of a backend. Owned by the PD service, called once per PD tick.
 ///
 /// Implementations must not allocate or block in these calls once running: they are on the
@@ -83,8 +139,12 @@ pub trait RobotHal: Send {
     fn capabilities(&self) -> &Capabilities;
 
     /// Fill the proprioceptive fields of `state` (q, dq, tau_est, imu, foot_force,
-    /// base_lin_vel). Sequence numbers and stamps are the caller's business.
-    fn read_state(&mut self, state: &mut LowState) -> Result<(), HalError>;
+    /// base_lin_vel) from the newest measurement, and say when it was measured and how old it
+    /// is now. A backend whose source went quiet returns the last measurement with its true,
+    /// growing age — never as fresh: the caller judges the age against its limit
+    /// ([`Freshness::check`]; the PD loop's `[safety] max_state_age_ms`). Sequence numbers and
+    /// the executor's stamps are the caller's business.
+    fn read_state(&mut self, state: &mut LowState) -> Result<Freshness, HalError>;
 
     /// Set what the joints should do until the next call.
     fn apply(&mut self, actuation: Actuation<'_>) -> Result<(), HalError>;

@@ -4,7 +4,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use doggy_contract::{GroundTruth, JointTargets, LowState, JOINT_NAMES, NUM_FEET, NUM_JOINTS};
-use doggy_hal::{Actuation, Capabilities, HalError, RobotHal};
+use doggy_hal::{Actuation, Capabilities, Freshness, HalError, RobotHal};
 use mujoco_sys as sys;
 
 use crate::config::{MujocoConfig, ScenarioConfig, TorqueVia};
@@ -39,6 +39,17 @@ enum Mode {
         kd: [f64; NUM_JOINTS],
         ff: [f64; NUM_JOINTS],
     },
+}
+
+/// What drives the joints ([`MujocoBackend::motor_drive`]), contract order.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MotorDrive {
+    /// Position gain of the set-points, N·m/rad (0 under a torque command).
+    pub kp: [f64; NUM_JOINTS],
+    /// Velocity gain, N·m·s/rad.
+    pub kd: [f64; NUM_JOINTS],
+    /// Torque of the last physics step, N·m (after the limit).
+    pub tau: [f64; NUM_JOINTS],
 }
 
 /// Resolved model indices.
@@ -99,6 +110,11 @@ pub struct MujocoBackend {
     reader: SnapshotReader,
     additions: Additions,
     seed: u64,
+    /// Robot time `advance` was asked to reach, ns (= simulated time unless paused).
+    clock_ns: u64,
+    /// Simulated time of the state `read_state` returns, ns.
+    measured_ns: u64,
+    paused: bool,
 }
 
 impl std::fmt::Debug for MujocoBackend {
@@ -467,6 +483,9 @@ impl MujocoBackend {
             reader,
             additions,
             seed,
+            clock_ns: 0,
+            measured_ns: 0,
+            paused: false,
         };
         be.reset();
         Ok(be)
@@ -514,7 +533,30 @@ impl MujocoBackend {
         self.base_push = [0.0; 6];
         self.data.clear_warnings();
         self.warnings_seen = [0; 8];
+        self.clock_ns = 0;
+        self.measured_ns = 0;
         self.refresh();
+    }
+
+    /// Pause (true) or resume (false) the physics: while paused, `advance` moves only the
+    /// robot clock, so the state `read_state` returns grows older — a simulator stopped in a
+    /// debugger, or a sensor that froze. Resuming steps on from the paused state.
+    pub fn set_paused(&mut self, paused: bool) {
+        self.paused = paused;
+    }
+
+    /// What drives the joints now, contract order: the gains of the last `apply` (0 for a
+    /// torque command) and the torque of the last physics step.
+    pub fn motor_drive(&self) -> MotorDrive {
+        let (kp, kd) = match &self.mode {
+            Mode::Torque(_) => ([0.0; NUM_JOINTS], [0.0; NUM_JOINTS]),
+            Mode::Pd { kp, kd, .. } => (*kp, *kd),
+        };
+        MotorDrive {
+            kp,
+            kd,
+            tau: self.tau_applied,
+        }
     }
 
     /// Simulation-only: start a new episode with another layout — `scenario` (where the ball
@@ -822,7 +864,7 @@ impl RobotHal for MujocoBackend {
         &self.caps
     }
 
-    fn read_state(&mut self, state: &mut LowState) -> Result<(), HalError> {
+    fn read_state(&mut self, state: &mut LowState) -> Result<Freshness, HalError> {
         let q = self.data.qpos();
         let dq = self.data.qvel();
         let s = self.data.sensordata();
@@ -856,7 +898,10 @@ impl RobotHal for MujocoBackend {
                 "simulator state is not finite".into(),
             ));
         }
-        Ok(())
+        Ok(Freshness {
+            measured_ns: self.measured_ns,
+            age_ns: self.clock_ns.saturating_sub(self.measured_ns),
+        })
     }
 
     fn apply(&mut self, actuation: Actuation<'_>) -> Result<(), HalError> {
@@ -902,10 +947,17 @@ impl RobotHal for MujocoBackend {
     }
 
     fn advance(&mut self, dt_ns: u64) -> Result<(), HalError> {
+        self.clock_ns = self.clock_ns.saturating_add(dt_ns);
+        if self.paused {
+            return Ok(());
+        }
         let n = dt_ns.div_ceil(self.steps_per_ns);
         for _ in 0..n {
             self.step_once()?;
         }
+        self.measured_ns = (self.data.time() * 1e9).round() as u64;
+        // Steps are whole: simulated time may run a little ahead of the clock.
+        self.clock_ns = self.clock_ns.max(self.measured_ns);
         self.writer.publish(self.data.time(), self.data.qpos());
         Ok(())
     }

@@ -36,7 +36,7 @@ pub mod mjcf;
 pub mod scenario;
 pub mod snapshot;
 
-pub use backend::MujocoBackend;
+pub use backend::{MotorDrive, MujocoBackend};
 pub use config::{
     scenario_names, CatchConfig, MujocoConfig, NameMap, ScenarioConfig, ScenarioKind, TorqueVia,
     DEFAULT_STAND_POSE,
