@@ -25,7 +25,7 @@ use iceoryx2::prelude::ZeroCopySend;
 /// Bumped whenever any payload's layout or meaning changes. Services are opened with this
 /// value as a required attribute, so a runtime and a tool built from different contracts
 /// refuse to talk instead of misreading each other's bytes.
-pub const CONTRACT_VERSION: u32 = 2;
+pub const CONTRACT_VERSION: u32 = 3;
 
 /// Number of actuated joints of the Go2.
 pub const NUM_JOINTS: usize = 12;
@@ -407,10 +407,15 @@ pub enum SafetyCause {
     /// No new joint targets for `[safety] damp_after_periods` policy periods; value and
     /// limit in ms.
     TargetsStale = 11,
-    /// The HAL could not read the robot state; value is the number of failed reads in a row.
+    /// No usable robot state: the HAL's newest state is older than `[safety]
+    /// max_state_age_ms` (value and limit: its age and the limit, ms), or the read failed
+    /// (value: failed reads in a row).
     StateStale = 12,
     /// The PD loop kept missing its deadline; value is the late ticks in a row.
     Overrun = 13,
+    /// Another task of the run failed (returned an error or panicked) and the run is
+    /// stopping: the PD loop damps from its next tick until it is stopped last.
+    TaskFailed = 14,
 }
 
 impl SafetyCause {
@@ -432,6 +437,7 @@ impl SafetyCause {
             11 => TargetsStale,
             12 => StateStale,
             13 => Overrun,
+            14 => TaskFailed,
             _ => return Option::None,
         })
     }
@@ -454,6 +460,7 @@ impl SafetyCause {
             TargetsStale => "targets_stale",
             StateStale => "state_stale",
             Overrun => "overrun",
+            TaskFailed => "task_failed",
         }
     }
 }
@@ -629,7 +636,7 @@ mod tests {
             std::mem::size_of::<CameraFrame>(),
             std::mem::size_of::<CameraHeader>() + CAMERA_PIXELS * 5
         );
-        assert_eq!(std::mem::size_of::<GroundTruth>(), 8 * 3 + 4 * 22 + 8);
+        assert_eq!(std::mem::size_of::<GroundTruth>(), 8 * 3 + 4 * 25 + 4);
         assert_eq!(
             std::mem::size_of::<SafetyStatus>(),
             8 * 4 + 4 * 3 + 4 + SAFETY_DETAIL_LEN
@@ -645,12 +652,12 @@ mod tests {
 
     #[test]
     fn safety_causes_round_trip_and_unknown_bytes_are_rejected() {
-        for v in 0..=13u8 {
+        for v in 0..=14u8 {
             let c = SafetyCause::from_u8(v).unwrap();
             assert_eq!(c as u8, v);
             assert!(!c.as_str().is_empty());
         }
-        assert_eq!(SafetyCause::from_u8(14), None);
+        assert_eq!(SafetyCause::from_u8(15), None);
         let mut s = SafetyStatus::default();
         assert_eq!(s.joint_name(), None);
         s.joint = 2;

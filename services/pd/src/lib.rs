@@ -13,7 +13,10 @@
 //!   (`LowState::damping` = 2); for `damp_after_periods` → damping, latched;
 //! - `state_stale_reads` failed state reads in a row → damping, latched, with the HAL's error
 //!   in the status detail (the tick itself damps without a state: PD set-points kp 0 where the
-//!   backend's drivers take them, else 0 N·m);
+//!   backend's drivers take them, else 0 N·m). A state the HAL reports older than
+//!   `max_state_age_ms` is a failed read: a robot that stopped publishing is not "fresh";
+//! - another task of the run failed ([`Task::run_failing`]) → damping, latched, from the next
+//!   tick until the executor stops the PD loop last;
 //! - `overrun_misses` ticks in a row that end after their deadline (from the executor's tick
 //!   records; one long stall that skips releases counts once) → damping, latched.
 //!
@@ -130,6 +133,9 @@ pub struct PdTask {
     hold_after_ns: u64,
     damp_after_ns: u64,
     read_failures: u32,
+    max_state_age_ns: u64,
+    /// Set by [`Task::run_failing`]: trip at the next tick.
+    run_failing: bool,
     last_misses: u64,
     last_skipped: u64,
     late_streak: u64,
@@ -178,6 +184,9 @@ impl PdTask {
         let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
         let mut damp_setpoints = JointTargets::default();
         damp_setpoints.kd = [safety.damping_kd; NUM_JOINTS];
+        let (hold_after_ns, damp_after_ns) = safety
+            .target_watchdog_ns(policy_period_ns)
+            .map_err(|e| TaskError::new(format!("PD: {e}")))?;
         Ok(Self {
             state_out: bus.publisher().map_err(err)?,
             truth_out: if caps.simulated {
@@ -193,7 +202,7 @@ impl PdTask {
             targets_rx_ns: 0,
             resume_pending: false,
             resume: None,
-            resume_ramp_ns: (f64::from(safety.resume_ramp_s) * 1e9) as u64,
+            resume_ramp_ns: safety.resume_ramp_ns(),
             ramped: JointTargets::default(),
             idle_kd: config.idle_kd,
             damp_setpoints,
@@ -202,10 +211,12 @@ impl PdTask {
             truth: GroundTruth::default(),
             torque: [0.0; NUM_JOINTS],
             supervisor: Supervisor::new(limits),
-            hold_after_ns: safety.hold_after_periods as u64 * policy_period_ns,
-            damp_after_ns: safety.damp_after_periods as u64 * policy_period_ns,
+            hold_after_ns,
+            damp_after_ns,
             safety: safety.clone(),
             read_failures: 0,
+            max_state_age_ns: safety.max_state_age_ns(),
+            run_failing: false,
             last_misses: 0,
             last_skipped: 0,
             late_streak: 0,
@@ -296,13 +307,20 @@ impl PdTask {
         error: doggy_hal::HalError,
     ) -> Result<(), TaskError> {
         self.read_failures = self.read_failures.saturating_add(1);
-        if self.read_failures >= self.safety.state_stale_reads
-            && self.supervisor.trip_cause(
-                SafetyCause::StateStale,
+        // A stale state trips with its age and the limit (ms), a failed read with the count.
+        let (value, limit) = match error {
+            doggy_hal::HalError::StateStale { age_ns, limit_ns } => {
+                (age_ns as f32 * 1e-6, limit_ns as f32 * 1e-6)
+            }
+            _ => (
                 self.read_failures as f32,
                 self.safety.state_stale_reads as f32,
-                ctx.tick,
-            )
+            ),
+        };
+        if self.read_failures >= self.safety.state_stale_reads
+            && self
+                .supervisor
+                .trip_cause(SafetyCause::StateStale, value, limit, ctx.tick)
         {
             self.detail = [0; SAFETY_DETAIL_LEN];
             let mut w = Detail {
@@ -360,7 +378,16 @@ impl Task for PdTask {
             self.late_streak = 0;
             self.status_dirty = true;
         }
-        if let Err(error) = self.hal.read_state(&mut self.state) {
+        if std::mem::take(&mut self.run_failing) {
+            self.supervisor
+                .trip_cause(SafetyCause::TaskFailed, 0.0, 0.0, ctx.tick);
+        }
+        let max_age = self.max_state_age_ns;
+        if let Err(error) = self
+            .hal
+            .read_state(&mut self.state)
+            .and_then(|f| f.check(max_age))
+        {
             return self.tick_without_state(ctx, error);
         }
         self.read_failures = 0;
@@ -436,6 +463,10 @@ impl Task for PdTask {
         self.publish_status(ctx, decision.mode)?;
         self.stall.apply(ctx.tick);
         self.hal.advance(ctx.period_ns).map_err(hal_err)
+    }
+
+    fn run_failing(&mut self) {
+        self.run_failing = true;
     }
 
     fn observe(&mut self, record: &TickRecord) {

@@ -11,7 +11,7 @@ use doggy_contract::{
     JointTargets, LowState, SafetyCause, SafetyReset, MODE_DAMPING, MODE_FOLLOWING, MODE_HOLDING,
     NUM_JOINTS,
 };
-use doggy_hal::{Actuation, Capabilities, HalError, RobotHal};
+use doggy_hal::{Actuation, Capabilities, Freshness, HalError, RobotHal};
 use doggy_sched::{Mode, Task, TickContext, TickRecord};
 
 #[global_allocator]
@@ -27,7 +27,7 @@ impl RobotHal for FakeHal {
     fn capabilities(&self) -> &Capabilities {
         &self.caps
     }
-    fn read_state(&mut self, state: &mut LowState) -> Result<(), HalError> {
+    fn read_state(&mut self, state: &mut LowState) -> Result<Freshness, HalError> {
         if self.fail_reads.load(Ordering::Relaxed) {
             // `String::new()` does not allocate: only the PD side is measured.
             return Err(HalError::StateUnavailable(String::new()));
@@ -35,7 +35,7 @@ impl RobotHal for FakeHal {
         state.q = [0.1; NUM_JOINTS];
         state.dq = [if self.nan_state { f32::NAN } else { 0.2 }; NUM_JOINTS];
         state.imu.quat = [1.0, 0.0, 0.0, 0.0];
-        Ok(())
+        Ok(Freshness::fresh(0))
     }
     fn apply(&mut self, _actuation: Actuation<'_>) -> Result<(), HalError> {
         Ok(())

@@ -34,8 +34,13 @@ pub struct SafetyConfig {
     pub hold_after_periods: u32,
     /// No new joint targets for this many policy periods: damp (latched).
     pub damp_after_periods: u32,
-    /// This many failed robot-state reads in a row: damp (latched).
+    /// This many failed robot-state reads in a row: damp (latched). A state older than
+    /// `max_state_age_ms` counts as a failed read.
     pub state_stale_reads: u32,
+    /// A robot state older than this (robot time since it was measured, as the HAL reports
+    /// it) is not used: the tick damps, and after `state_stale_reads` such ticks the damping
+    /// latches, ms.
+    pub max_state_age_ms: u32,
     /// This many PD ticks in a row ending after their deadline: damp (latched). One long
     /// stall that skips releases counts as one late tick.
     pub overrun_misses: u32,
@@ -61,6 +66,7 @@ impl Default for SafetyConfig {
             hold_after_periods: 3,
             damp_after_periods: 15,
             state_stale_reads: 1,
+            max_state_age_ms: 100,
             overrun_misses: 10,
             resume_ramp_s: 1.0,
         }
@@ -141,6 +147,13 @@ impl SafetyConfig {
                 return bad(key, "at least 1", v.to_string());
             }
         }
+        if !(1..=MAX_STATE_AGE_MS).contains(&self.max_state_age_ms) {
+            return bad(
+                "max_state_age_ms",
+                "a time in 1..=10000 ms",
+                self.max_state_age_ms.to_string(),
+            );
+        }
         if self.damp_after_periods <= self.hold_after_periods {
             return bad(
                 "damp_after_periods",
@@ -150,7 +163,38 @@ impl SafetyConfig {
         }
         Ok(())
     }
+
+    /// The target watchdog's hold and damp thresholds for a policy period, ns: checked
+    /// (a period that makes them overflow is an error, never a wrapped, tiny threshold).
+    pub fn target_watchdog_ns(&self, policy_period_ns: u64) -> Result<(u64, u64), SafetyError> {
+        let times = |key: &'static str, periods: u32| {
+            u64::from(periods)
+                .checked_mul(policy_period_ns)
+                .ok_or_else(|| SafetyError::Bad {
+                    key,
+                    expected: "a number of policy periods that fits in 2^64 ns",
+                    got: format!("{periods} × {policy_period_ns} ns"),
+                })
+        };
+        Ok((
+            times("hold_after_periods", self.hold_after_periods)?,
+            times("damp_after_periods", self.damp_after_periods)?,
+        ))
+    }
+
+    /// `max_state_age_ms` in ns (never overflows: the key is at most 10 s).
+    pub fn max_state_age_ns(&self) -> u64 {
+        u64::from(self.max_state_age_ms) * 1_000_000
+    }
+
+    /// `resume_ramp_s` in ns (validated to [0, 10] s).
+    pub fn resume_ramp_ns(&self) -> u64 {
+        (f64::from(self.resume_ramp_s.clamp(0.0, 10.0)) * 1e9).round() as u64
+    }
 }
+
+/// Largest `max_state_age_ms`: ten seconds of a robot nobody hears from is long past unsafe.
+pub const MAX_STATE_AGE_MS: u32 = 10_000;
 
 #[cfg(test)]
 mod tests {
@@ -207,5 +251,31 @@ mod tests {
         }
         c.resume_ramp_s = 0.0;
         c.validate().unwrap();
+        for bad in [0, 10_001] {
+            c.max_state_age_ms = bad;
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains("max_state_age_ms"), "{e}");
+        }
+        c.max_state_age_ms = 100;
+        c.validate().unwrap();
+    }
+
+    #[test]
+    fn watchdog_thresholds_never_wrap() {
+        let c = SafetyConfig::default();
+        assert_eq!(
+            c.target_watchdog_ns(20_000_000).unwrap(),
+            (60_000_000, 300_000_000)
+        );
+        assert_eq!(c.max_state_age_ns(), 100_000_000);
+        let huge = SafetyConfig {
+            damp_after_periods: u32::MAX,
+            ..c
+        };
+        let e = huge
+            .target_watchdog_ns(1_000_000_000_000)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("damp_after_periods"), "{e}");
     }
 }

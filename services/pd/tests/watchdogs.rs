@@ -1,0 +1,178 @@
+//! The PD loop's state-age watchdog and its reaction to a failing sibling task, on the fake
+//! robot (`doggy_hal::fake`): a state stream that stops is never "fresh" — the tick after it
+//! grows older than `[safety] max_state_age_ms` damps and latches, and neither path
+//! allocates.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+use doggy_alloc_count::{counted, CountingAllocator};
+use doggy_bus::Bus;
+use doggy_contract::{
+    JointTargets, LowState, SafetyCause, SafetyStatus, MODE_DAMPING, MODE_FOLLOWING, NUM_JOINTS,
+};
+use doggy_hal::fake::{FakeRobot, MotorCommand};
+use doggy_hal::{Actuation, Capabilities, Freshness, HalError, RobotHal};
+use doggy_sched::{Mode, Task, TickContext};
+
+#[global_allocator]
+static ALLOCATOR: CountingAllocator = CountingAllocator;
+
+/// The fake robot with its state stream switchable from the test and its motors visible.
+struct Shared {
+    robot: FakeRobot,
+    frozen: Arc<AtomicBool>,
+    motors: Arc<Mutex<Option<MotorCommand>>>,
+}
+
+impl RobotHal for Shared {
+    fn capabilities(&self) -> &Capabilities {
+        self.robot.capabilities()
+    }
+    fn read_state(&mut self, state: &mut LowState) -> Result<Freshness, HalError> {
+        self.robot.freeze(self.frozen.load(Ordering::Relaxed));
+        self.robot.read_state(state)
+    }
+    fn apply(&mut self, a: Actuation<'_>) -> Result<(), HalError> {
+        let r = self.robot.apply(a);
+        *self.motors.lock().unwrap() = self.robot.motors();
+        r
+    }
+    fn advance(&mut self, dt_ns: u64) -> Result<(), HalError> {
+        self.robot.advance(dt_ns)
+    }
+}
+
+struct Rig {
+    pd: doggy_pd::PdTask,
+    frozen: Arc<AtomicBool>,
+    motors: Arc<Mutex<Option<MotorCommand>>>,
+    targets_out: doggy_bus::Publisher<JointTargets>,
+    status_in: doggy_bus::Subscriber<SafetyStatus>,
+    targets: JointTargets,
+    k: u64,
+    _bus: Bus,
+}
+
+impl Rig {
+    fn new(tag: &str) -> Rig {
+        let instance = format!("pd-watch-{tag}-{}", std::process::id());
+        let (frozen, motors) = (Arc::new(AtomicBool::new(false)), Arc::default());
+        let hal = Shared {
+            robot: FakeRobot::new(),
+            frozen: Arc::clone(&frozen),
+            motors: Arc::clone(&motors),
+        };
+        let pd = doggy_pd::PdTask::new(&instance, Box::new(hal), &Default::default()).unwrap();
+        let bus = Bus::open(&instance).unwrap();
+        let mut targets = JointTargets::default();
+        targets.kp = [35.0; NUM_JOINTS];
+        targets.kd = [0.6; NUM_JOINTS];
+        Rig {
+            pd,
+            frozen,
+            motors,
+            targets_out: bus.publisher().unwrap(),
+            status_in: bus.subscriber().unwrap(),
+            targets,
+            k: 0,
+            _bus: bus,
+        }
+    }
+
+    /// One PD tick at 2 ms, with fresh targets every 10th (the policy's 50 Hz).
+    fn tick(&mut self) {
+        if self.k.is_multiple_of(10) {
+            self.targets.seq += 1;
+            self.targets_out.publish(&self.targets).unwrap();
+        }
+        let ctx = TickContext {
+            tick: self.k,
+            release_ns: self.k * 2_000_000,
+            now_ns: self.k * 2_000_000,
+            period_ns: 2_000_000,
+            mode: Mode::Lockstep,
+        };
+        self.pd.tick(&ctx).unwrap();
+        self.k += 1;
+    }
+
+    fn motors(&self) -> MotorCommand {
+        self.motors.lock().unwrap().expect("a command")
+    }
+
+    fn last_status(&mut self) -> SafetyStatus {
+        let mut s = SafetyStatus::default();
+        self.status_in.latest_into(&mut s).unwrap();
+        s
+    }
+}
+
+#[test]
+fn a_frozen_state_stream_damps_after_the_age_limit_latched_and_without_allocating() {
+    let mut rig = Rig::new("stale");
+    for _ in 0..100 {
+        rig.tick();
+    }
+    // Following: the PD law goes to the motors as torque (no driver gains).
+    assert_eq!(rig.pd.status().mode, MODE_FOLLOWING);
+    assert_eq!(rig.motors().kd[0], 0.0);
+    let (frozen_at, allocations) = counted(|| {
+        rig.frozen.store(true, Ordering::Relaxed);
+        let frozen_at = rig.k;
+        while rig.motors().kd[0] == 0.0 {
+            rig.tick();
+            assert!(rig.k < frozen_at + 200, "never damped");
+        }
+        frozen_at
+    });
+    assert_eq!(
+        allocations, 0,
+        "the stale path allocated {allocations} times"
+    );
+    // The state ages 2 ms per tick: ticks 0..=50 after the freeze (0 … 100 ms old) follow,
+    // tick 51 (102 ms > the 100 ms limit) damps.
+    let ticks_run = rig.k - frozen_at;
+    assert_eq!(
+        ticks_run,
+        52,
+        "damped at tick {} after the freeze",
+        ticks_run - 1
+    );
+    let m = rig.motors();
+    assert_eq!((m.kp[0], m.kd[0]), (0.0, 0.5), "driver damping");
+    let s = rig.last_status();
+    assert_eq!(s.cause(), SafetyCause::StateStale);
+    assert!((s.value - 102.0).abs() < 0.01 && s.limit == 100.0, "{s:?}");
+    assert!(s.detail().contains("stale"), "{}", s.detail());
+    // The stream comes back: still damping, latched until an operator reset.
+    rig.frozen.store(false, Ordering::Relaxed);
+    for _ in 0..50 {
+        rig.tick();
+    }
+    assert_eq!(rig.pd.status().mode, MODE_DAMPING);
+    assert!(rig.pd.supervisor().latched().is_some());
+    assert_eq!(rig.pd.supervisor().trips(), 1);
+}
+
+#[test]
+fn a_failing_sibling_task_damps_at_the_next_tick() {
+    let mut rig = Rig::new("sibling");
+    for _ in 0..100 {
+        rig.tick();
+    }
+    assert_eq!(rig.pd.status().mode, MODE_FOLLOWING);
+    let ((), n) = counted(|| {
+        rig.pd.run_failing();
+        rig.tick();
+    });
+    assert_eq!(n, 0);
+    assert_eq!(
+        rig.pd.status().mode,
+        MODE_DAMPING,
+        "damping in the very next tick"
+    );
+    let s = rig.last_status();
+    assert_eq!(s.cause(), SafetyCause::TaskFailed);
+    assert_eq!(s.trip_tick, 100);
+}
