@@ -10,6 +10,10 @@ Rust side but the facts. It plays the robot:
   remote keys 0x0204; CRC computed by this file's own CRC code;
 - takes `rt/lowcmd` (LowCmd_), rebuilds the C in-memory image with `struct`, checks the CRC
   with its own code and the fields the SDK requires;
+- serves the motion switcher (`rt/api/motion_switcher/request` → `.../response`, Request_ /
+  Response_ written here from the SDK's IDL field lists): it starts in sport mode `normal`,
+  answers CheckMode (1001) with `{"form": "0", "name": ...}` and drops the mode on ReleaseMode
+  (1003); LowCmds that arrive while the mode is still on are counted as a protocol error;
 - after `--count` LowCmds (or `--timeout` s) prints one JSON line with what it saw.
 
 Usage: sdk_peer.py --domain N [--interface lo] [--count 100] [--timeout 20]
@@ -131,7 +135,9 @@ def main():
     import cyclonedds.idl.annotations as annotate
     from cyclonedds.domain import DomainParticipant
     from cyclonedds.idl import IdlStruct
-    from cyclonedds.idl.types import array, float32, int16, int32, uint8, uint16, uint32
+    from cyclonedds.idl.types import (
+        array, float32, int16, int32, int64, sequence, uint8, uint16, uint32,
+    )
     from cyclonedds.pub import DataWriter
     from cyclonedds.qos import Policy, Qos
     from cyclonedds.sub import DataReader
@@ -235,7 +241,63 @@ def main():
         reserve: uint32
         crc: uint32
 
+    @dataclass
+    @annotate.final
+    class RequestIdentity_(IdlStruct, typename="unitree_api.msg.dds_.RequestIdentity_"):
+        id: int64
+        api_id: int64
+
+    @dataclass
+    @annotate.final
+    class RequestLease_(IdlStruct, typename="unitree_api.msg.dds_.RequestLease_"):
+        id: int64
+
+    @dataclass
+    @annotate.final
+    class RequestPolicy_(IdlStruct, typename="unitree_api.msg.dds_.RequestPolicy_"):
+        priority: int32
+        noreply: bool
+
+    @dataclass
+    @annotate.final
+    class RequestHeader_(IdlStruct, typename="unitree_api.msg.dds_.RequestHeader_"):
+        identity: RequestIdentity_
+        lease: RequestLease_
+        policy: RequestPolicy_
+
+    @dataclass
+    @annotate.final
+    class Request_(IdlStruct, typename="unitree_api.msg.dds_.Request_"):
+        header: RequestHeader_
+        parameter: str
+        binary: sequence[uint8]
+
+    @dataclass
+    @annotate.final
+    class ResponseStatus_(IdlStruct, typename="unitree_api.msg.dds_.ResponseStatus_"):
+        code: int32
+
+    @dataclass
+    @annotate.final
+    class ResponseHeader_(IdlStruct, typename="unitree_api.msg.dds_.ResponseHeader_"):
+        identity: RequestIdentity_
+        status: ResponseStatus_
+
+    @dataclass
+    @annotate.final
+    class Response_(IdlStruct, typename="unitree_api.msg.dds_.Response_"):
+        header: ResponseHeader_
+        data: str
+        binary: sequence[uint8]
+
     dp = DomainParticipant(args.domain)
+    ms_requests = DataReader(
+        dp,
+        Topic(dp, "rt/api/motion_switcher/request", Request_),
+        qos=Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(16)),
+    )
+    ms_responses = DataWriter(dp, Topic(dp, "rt/api/motion_switcher/response", Response_))
+    mode = "normal"
     reader = DataReader(
         dp,
         Topic(dp, "rt/lowcmd", LowCmd_),
@@ -264,7 +326,9 @@ def main():
     )
 
     seen = {"lowcmd_received": 0, "crc_ok": 0, "crc_bad": 0, "head_ok": 0, "mode_servo_ok": 0,
-            "stopped_12_19_ok": 0, "reserve_increasing": True, "lowstate_sent": 0}
+            "stopped_12_19_ok": 0, "reserve_increasing": True, "lowstate_sent": 0,
+            "ms_check_mode": 0, "ms_release_mode": 0, "ms_other": 0,
+            "lowcmd_while_sport_mode": 0}
     last_reserve = None
     first = None
     t0 = time.monotonic()
@@ -276,9 +340,33 @@ def main():
         state.crc = image_crc(lowstate_image(state))
         writer.write(state)
         seen["lowstate_sent"] += 1
+        for r in ms_requests.take(N=16):
+            if not isinstance(r, Request_):
+                continue
+            api = r.header.identity.api_id
+            data, code = "", 0
+            if api == 1001:
+                seen["ms_check_mode"] += 1
+                data = json.dumps({"form": "0", "name": mode})
+            elif api == 1003:
+                seen["ms_release_mode"] += 1
+                mode = ""
+            else:
+                seen["ms_other"] += 1
+                code = 3203
+            ms_responses.write(Response_(
+                header=ResponseHeader_(
+                    identity=RequestIdentity_(r.header.identity.id, api),
+                    status=ResponseStatus_(code),
+                ),
+                data=data,
+                binary=[],
+            ))
         for c in reader.take(N=32):
             if not isinstance(c, LowCmd_):
                 continue
+            if mode:
+                seen["lowcmd_while_sport_mode"] += 1
             seen["lowcmd_received"] += 1
             img = lowcmd_image(c)
             if image_crc(img) == c.crc:

@@ -14,7 +14,7 @@ use std::sync::Arc;
 
 use crate::wire::{LowCmd, LowState, WirelessController};
 
-type Entity = i32;
+pub(crate) type Entity = i32;
 
 extern "C" {
     fn dds_create_domain(domain: u32, config: *const c_char) -> Entity;
@@ -29,6 +29,25 @@ extern "C" {
     fn doggy_go2_matched_publications(reader: Entity) -> i32;
     fn doggy_go2_matched_subscriptions(writer: Entity) -> i32;
     fn doggy_go2_layout(which: c_int) -> usize;
+    pub(crate) fn doggy_go2_request_write(
+        writer: Entity,
+        head: *const crate::rpc::RpcHead,
+        parameter: *const c_char,
+    ) -> i32;
+    pub(crate) fn doggy_go2_response_write(
+        writer: Entity,
+        head: *const crate::rpc::RpcHead,
+        data: *const c_char,
+    ) -> i32;
+    pub(crate) fn doggy_go2_rpc_take(
+        reader: Entity,
+        kind: c_int,
+        head: *mut crate::rpc::RpcHead,
+        text: *mut c_char,
+        cap: u32,
+        len: *mut u32,
+        binary_len: *mut u32,
+    ) -> i32;
 }
 
 /// The layout of the idlc-generated C structs (`which` as in `src/shim.c`), for tests.
@@ -63,7 +82,7 @@ pub enum DdsError {
     },
 }
 
-fn check(rc: i32, what: impl FnOnce() -> String) -> Result<i32, DdsError> {
+pub(crate) fn check(rc: i32, what: impl FnOnce() -> String) -> Result<i32, DdsError> {
     if rc >= 0 {
         return Ok(rc);
     }
@@ -225,10 +244,39 @@ impl Participant {
     }
 
     fn topic<T: DdsType>(&self, name: &str) -> Result<Entity, DdsError> {
+        self.topic_of(T::KIND, T::TYPE_NAME, name)
+    }
+
+    fn topic_of(&self, kind: c_int, type_name: &str, name: &str) -> Result<Entity, DdsError> {
         let c = CString::new(name).map_err(|_| DdsError::BadName(name.into()))?;
         // SAFETY: valid participant and C string.
-        let t = unsafe { doggy_go2_topic(self.inner.participant, T::KIND, c.as_ptr()) };
-        check(t, || format!("creating topic {name} ({})", T::TYPE_NAME))
+        let t = unsafe { doggy_go2_topic(self.inner.participant, kind, c.as_ptr()) };
+        check(t, || format!("creating topic {name} ({type_name})"))
+    }
+
+    /// A writer (reliable, keep last 1) or best-effort reader (keep last `depth`) of the
+    /// descriptor `kind` on topic `name`, for types that are not plain memory (the RPC's).
+    pub(crate) fn endpoint(
+        &self,
+        kind: c_int,
+        type_name: &str,
+        name: &str,
+        reader_depth: Option<i32>,
+    ) -> Result<Endpoint, DdsError> {
+        let t = self.topic_of(kind, type_name, name)?;
+        // SAFETY: valid entities.
+        let e = unsafe {
+            match reader_depth {
+                Some(d) => doggy_go2_reader(self.inner.participant, t, d.max(1)),
+                None => doggy_go2_writer(self.inner.participant, t),
+            }
+        };
+        let entity = check(e, || format!("creating an endpoint on {name}"))?;
+        Ok(Endpoint {
+            entity,
+            topic: name.to_string(),
+            _p: self.inner.clone(),
+        })
     }
 
     /// A writer of `T` on topic `name`.
@@ -257,6 +305,27 @@ impl Participant {
             _p: self.inner.clone(),
             _t: PhantomData,
         })
+    }
+}
+
+/// A reader or writer of a type that is not plain memory; the participant stays alive with it.
+pub(crate) struct Endpoint {
+    pub(crate) entity: Entity,
+    pub(crate) topic: String,
+    _p: Arc<Inner>,
+}
+
+impl Endpoint {
+    /// Matched writers (of a reader) or readers (of a writer).
+    pub(crate) fn matched(&self, reader: bool) -> i32 {
+        // SAFETY: valid entity of the stated kind.
+        unsafe {
+            if reader {
+                doggy_go2_matched_publications(self.entity)
+            } else {
+                doggy_go2_matched_subscriptions(self.entity)
+            }
+        }
     }
 }
 
@@ -392,6 +461,7 @@ mod tests {
             (42, offset_of!(BmsState, cell_vol)),
             (50, size_of::<WirelessController>()),
             (51, offset_of!(WirelessController, keys)),
+            (60, size_of::<crate::rpc::RpcHead>()),
         ];
         for &(which, rust) in cases {
             assert_eq!(c_layout(which), rust, "layout entry {which}");

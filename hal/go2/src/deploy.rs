@@ -75,8 +75,6 @@ pub enum Request {
 /// Why the machine went to damping on its own.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Fault {
-    /// No fresh LowState for this long, ms.
-    StateTimeout(u32),
     /// The PD loop's safety supervisor latched damping (its checks of the state: NaN, joint
     /// range, velocity, estimated torque, tilt, …; docs/safety.md).
     Supervisor(SafetyCause),
@@ -89,7 +87,6 @@ pub enum Fault {
 impl std::fmt::Display for Fault {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match *self {
-            Fault::StateTimeout(ms) => write!(f, "no fresh LowState for {ms} ms"),
             Fault::Supervisor(c) => write!(f, "safety supervisor: {}", c.as_str()),
             Fault::NonFinite => write!(f, "non-finite command"),
             Fault::NegativeGain(j, g) => write!(f, "{} commanded with gain {g}", JOINT_NAMES[j]),

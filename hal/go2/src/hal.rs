@@ -1,11 +1,18 @@
 //! [`Go2Hal`]: the `RobotHal` of a Go2 over unitree_sdk2's DDS topics.
 //!
+//! At connect: wait for a valid `rt/lowstate`, then ask the robot's motion switcher whether
+//! its own controller (sport mode) is active and, live, release it
+//! ([`crate::motion_switcher`]); only then is the `rt/lowcmd` writer created.
+//!
 //! Every PD tick: `read_state` takes the newest `rt/lowstate` (bad CRC: dropped and
-//! counted), maps it to the contract's joint order, feeds the remote's keys and the limits
-//! to the [`Deploy`] state machine; `apply` turns the phase's command into a sealed `LowCmd`
-//! (mode 0x01, motors 12–19 stopped) and writes it — on `rt/lowcmd` when live, on the
-//! dry-run topic otherwise; `advance` only moves the state machine's clock (the robot's
-//! time passes by itself). Dropping the HAL sends damping for `exit_damping_s`.
+//! counted), maps it to the contract's joint order, reports its age (time since the newest
+//! valid sample arrived: a robot that went quiet is never "fresh"), feeds the remote's keys
+//! (from `rt/wirelesscontroller`, or from `LowState.wireless_remote` when that topic has been
+//! quiet for `remote_timeout_ms`) to the [`Deploy`] state machine; `apply` turns the phase's
+//! command into a sealed `LowCmd` (mode 0x01, motors 12–19 stopped) and writes it — on
+//! `rt/lowcmd` when live, on the dry-run topic otherwise; `advance` only moves the state
+//! machine's clock (the robot's time passes by itself). Dropping the HAL sends damping for
+//! `exit_damping_s`.
 
 use std::f32::consts::{FRAC_PI_2, FRAC_PI_3, FRAC_PI_6};
 use std::sync::atomic::{AtomicU32, AtomicU64, AtomicU8, Ordering};
@@ -13,12 +20,13 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use doggy_contract::{LowState as ContractState, NUM_JOINTS};
-use doggy_hal::{Actuation, Capabilities, HalError, RobotHal};
+use doggy_hal::{Actuation, Capabilities, Freshness, HalError, RobotHal};
 use serde::{Deserialize, Serialize};
 
 use crate::dds::{DdsConfig, DdsError, Participant, Reader, Writer};
 use crate::deploy::{Deploy, DeployConfig, Fault, JointCmd, Phase, Request};
 use crate::joints::{contract_feet_to_sdk, contract_to_sdk};
+use crate::motion_switcher::{SportModeConfig, SportModeError, SportModeReport};
 use crate::remote::Remote;
 use crate::wire::{LowCmd, LowState, MotorCmd, WirelessController, POS_STOP_F, VEL_STOP_F};
 
@@ -57,10 +65,13 @@ pub struct Go2Config {
     pub actuation: ActuationMode,
     /// How long to wait for the first `rt/lowstate` at start, s.
     pub connect_timeout_s: f64,
-    /// No fresh LowState for this long while running is a fault (damping), ms.
-    pub state_timeout_ms: u32,
     /// Damping commands sent when the HAL is dropped (exit, Ctrl-C, task error), s.
     pub exit_damping_s: f64,
+    /// `rt/wirelesscontroller` silent for longer than this: take the remote's keys and
+    /// sticks from `LowState.wireless_remote` again, ms.
+    pub remote_timeout_ms: u32,
+    /// Releasing the robot's own controller before a live run.
+    pub sport_mode: SportModeConfig,
     /// Stand up as soon as the robot answers, and start the policy after
     /// `auto_policy_after_s` of hold (the CLI's `--auto`; otherwise the remote decides).
     pub auto: bool,
@@ -82,14 +93,77 @@ impl Default for Go2Config {
             domain: 0,
             actuation: ActuationMode::Torque,
             connect_timeout_s: 3.0,
-            state_timeout_ms: 100,
             exit_damping_s: 1.0,
+            remote_timeout_ms: 500,
+            sport_mode: SportModeConfig::default(),
             auto: false,
             auto_policy_after_s: 1.0,
             stick_dead_band: 0.1,
             stick_scale: [1.0, 0.5, 1.0],
             deploy: DeployConfig::default(),
         }
+    }
+}
+
+impl Go2Config {
+    /// Every number in range, so that no conversion to a duration or a count can overflow:
+    /// the error names the key.
+    pub fn validate(&self) -> Result<(), Go2Error> {
+        let time = |key: &str, v: f64, lo_open: bool, max: f64| {
+            let lo_ok = if lo_open { v > 0.0 } else { v >= 0.0 };
+            if v.is_finite() && lo_ok && v <= max {
+                Ok(())
+            } else {
+                Err(Go2Error::Config(format!(
+                    "{key} must be a time in {}0, {max}] s, got {v}",
+                    if lo_open { "(" } else { "[" }
+                )))
+            }
+        };
+        time("connect_timeout_s", self.connect_timeout_s, true, 600.0)?;
+        time("exit_damping_s", self.exit_damping_s, false, 10.0)?;
+        time(
+            "auto_policy_after_s",
+            f64::from(self.auto_policy_after_s),
+            false,
+            3600.0,
+        )?;
+        if !(1..=60_000).contains(&self.remote_timeout_ms) {
+            return Err(Go2Error::Config(format!(
+                "remote_timeout_ms must be in 1..=60000, got {}",
+                self.remote_timeout_ms
+            )));
+        }
+        let d = &self.deploy;
+        if !(d.damping_kd.is_finite()
+            && d.damping_kd >= 0.0
+            && d.stand_kp.is_finite()
+            && d.stand_kp >= 0.0
+            && d.stand_kd.is_finite()
+            && d.stand_kd >= 0.0)
+        {
+            return Err(Go2Error::Config(
+                "gains must be finite and not negative".into(),
+            ));
+        }
+        time("deploy.ramp_s", f64::from(d.ramp_s), false, 60.0)?;
+        if !(self.stick_dead_band.is_finite() && (0.0..1.0).contains(&self.stick_dead_band)) {
+            return Err(Go2Error::Config(format!(
+                "stick_dead_band must be in [0, 1), got {}",
+                self.stick_dead_band
+            )));
+        }
+        if !self
+            .stick_scale
+            .iter()
+            .all(|v| v.is_finite() && v.abs() <= 10.0)
+        {
+            return Err(Go2Error::Config(format!(
+                "stick_scale must be finite and within ±10, got {:?}",
+                self.stick_scale
+            )));
+        }
+        self.sport_mode.validate().map_err(Go2Error::Config)
     }
 }
 
@@ -118,6 +192,10 @@ pub enum Go2Error {
     /// A configuration value is out of range.
     #[error("[go2] {0}")]
     Config(String),
+    /// The robot's own controller could not be released (or its state not learnt): the run
+    /// is refused before anything is written on `rt/lowcmd`.
+    #[error(transparent)]
+    SportMode(#[from] SportModeError),
 }
 
 /// Run statistics, filled when the HAL is dropped.
@@ -141,6 +219,13 @@ pub struct Go2Stats {
     pub lowstate_crc_drops: u64,
     /// PD ticks that found no new LowState.
     pub stale_ticks: u64,
+    /// The robot's motion switcher at connect: what was active and what was done.
+    pub sport_mode: SportModeReport,
+    /// `rt/wirelesscontroller` samples taken.
+    pub remote_controller_samples: u64,
+    /// Times the remote fell back to `LowState.wireless_remote` because
+    /// `rt/wirelesscontroller` went quiet for `remote_timeout_ms`.
+    pub remote_fallbacks: u64,
     /// Round trip LowCmd write → first LowState echoing it (needs an echoing peer such as
     /// `doggy-rt go2-sim`), µs: samples, p50, p99, max.
     pub round_trip_samples: u64,
@@ -197,8 +282,9 @@ pub struct Go2Hal {
     cfg: Go2Config,
     caps: Capabilities,
     live: bool,
-    _participant: Participant,
-    cmd_out: Writer<LowCmd>,
+    participant: Participant,
+    /// Created only once the robot's own controller is known to be off (or on a dry run).
+    cmd_out: Option<Writer<LowCmd>>,
     state_in: Reader<LowState>,
     remote_in: Reader<WirelessController>,
     deploy: Deploy,
@@ -206,7 +292,11 @@ pub struct Go2Hal {
     rx: LowState,
     latest: LowState,
     controller: WirelessController,
+    /// When the newest WirelessController sample arrived (None: never).
+    controller_rx_ns: Option<u64>,
+    /// The remote came from `rt/wirelesscontroller` in the last tick.
     use_controller: bool,
+    remote_timeout_ns: u64,
     remote: Remote,
     policy: Option<JointCmd>,
     q: [f32; NUM_JOINTS],
@@ -266,14 +356,7 @@ impl Go2Hal {
     /// Open DDS on the configured interface and domain and wait for the first valid
     /// `rt/lowstate`. `live`: publish on `rt/lowcmd`; otherwise on [`TOPIC_LOWCMD_DRY_RUN`].
     pub fn connect(cfg: &Go2Config, live: bool, sink: StatsSink) -> Result<Go2Hal, Go2Error> {
-        if !(cfg.connect_timeout_s.is_finite() && cfg.connect_timeout_s > 0.0) {
-            return Err(Go2Error::Config(
-                "connect_timeout_s must be positive".into(),
-            ));
-        }
-        if cfg.deploy.damping_kd < 0.0 || cfg.deploy.stand_kp < 0.0 || cfg.deploy.stand_kd < 0.0 {
-            return Err(Go2Error::Config("gains must not be negative".into()));
-        }
+        cfg.validate()?;
         let dds = DdsConfig {
             domain: cfg.domain,
             interface: cfg.network_interface.clone(),
@@ -284,14 +367,13 @@ impl Go2Hal {
         } else {
             TOPIC_LOWCMD_DRY_RUN
         };
-        let cmd_out = participant.writer::<LowCmd>(topic)?;
         let state_in = participant.reader::<LowState>(TOPIC_LOWSTATE, 8)?;
         let remote_in = participant.reader::<WirelessController>(TOPIC_WIRELESS, 4)?;
         let caps = capabilities(cfg.actuation);
         let mut hal = Go2Hal {
             live,
-            _participant: participant,
-            cmd_out,
+            participant,
+            cmd_out: None,
             state_in,
             remote_in,
             deploy: Deploy::new(cfg.deploy.clone()).with_joint_range(caps.joint_range),
@@ -300,7 +382,9 @@ impl Go2Hal {
             rx: LowState::new(),
             latest: LowState::new(),
             controller: WirelessController::default(),
+            controller_rx_ns: None,
             use_controller: false,
+            remote_timeout_ns: u64::from(cfg.remote_timeout_ms) * 1_000_000,
             remote: Remote::default(),
             policy: None,
             q: [0.0; NUM_JOINTS],
@@ -343,6 +427,10 @@ impl Go2Hal {
             }
             std::thread::sleep(Duration::from_millis(5));
         }
+        // Two controllers must never drive the motors: the robot's own goes first.
+        hal.stats.sport_mode =
+            crate::motion_switcher::ensure_released(&hal.participant, &cfg.sport_mode, live)?;
+        hal.cmd_out = Some(hal.participant.writer::<LowCmd>(topic)?);
         hal.connected = true;
         Ok(hal)
     }
@@ -433,7 +521,8 @@ impl Go2Hal {
             }
         }
         while let Ok(true) = self.remote_in.take(&mut self.controller) {
-            self.use_controller = true;
+            self.stats.remote_controller_samples += 1;
+            self.controller_rx_ns = Some(self.now_ns());
         }
         if fresh {
             self.last_rx_ns = self.now_ns();
@@ -464,7 +553,11 @@ impl Go2Hal {
     fn send(&mut self) {
         let now = self.now_ns();
         self.sent_at[self.seq as usize % RING] = now;
-        match self.cmd_out.write(&self.cmd) {
+        let Some(out) = &self.cmd_out else {
+            self.stats.lowcmd_write_errors += 1;
+            return;
+        };
+        match out.write(&self.cmd) {
             Ok(()) => {
                 self.stats.lowcmd_sent += 1;
                 self.first_tx_ns.get_or_insert(now);
@@ -564,26 +657,32 @@ impl RobotHal for Go2Hal {
         &self.caps
     }
 
-    fn read_state(&mut self, state: &mut ContractState) -> Result<(), HalError> {
+    fn read_state(&mut self, state: &mut ContractState) -> Result<Freshness, HalError> {
         if !self.drain_state() {
             self.stats.stale_ticks += 1;
-            let age_ms = (self.now_ns() - self.last_rx_ns) / 1_000_000;
-            if age_ms > u64::from(self.cfg.state_timeout_ms) {
-                self.deploy.on_fault(Fault::StateTimeout(age_ms as u32));
-            }
         }
+        let now = self.now_ns();
         let s = &self.latest;
         to_contract_state(s, &self.to_sdk, &self.feet_to_sdk, state);
         self.q = state.q;
         self.dq = state.dq;
-        self.remote = if self.use_controller {
+        // The remote's own topic while it talks; LowState's remote bytes once it went quiet
+        // (its receiver may sit on either path).
+        let controller = self
+            .controller_rx_ns
+            .is_some_and(|t| now.saturating_sub(t) <= self.remote_timeout_ns);
+        if self.use_controller && !controller {
+            self.stats.remote_fallbacks += 1;
+        }
+        self.use_controller = controller;
+        self.remote = if controller {
             Remote::from_controller(&self.controller)
         } else {
             Remote::from_bytes(&s.wireless_remote)
         };
         let q = self.q;
         self.deploy.on_keys(self.remote.keys, &q);
-        self.remote_seen |= self.use_controller || s.wireless_remote.iter().any(|&b| b != 0);
+        self.remote_seen |= controller || s.wireless_remote.iter().any(|&b| b != 0);
         if self.remote_seen {
             let mode = match self.deploy.phase() {
                 Phase::Policy => doggy_contract::CommandMode::Walk,
@@ -605,7 +704,10 @@ impl RobotHal for Go2Hal {
         }
         self.note_phase();
         state.damping = u8::from(self.deploy.phase() == Phase::Damping);
-        Ok(())
+        Ok(Freshness {
+            measured_ns: self.last_rx_ns,
+            age_ns: now.saturating_sub(self.last_rx_ns),
+        })
     }
 
     fn apply(&mut self, actuation: Actuation<'_>) -> Result<(), HalError> {

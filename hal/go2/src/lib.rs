@@ -8,6 +8,9 @@
 //!   readers and writers).
 //! - [`deploy`]: the deployment state machine (zero torque → stand-up → hold → policy →
 //!   damping), pure and driven by keys, CLI requests and faults.
+//! - [`rpc`]: unitree_sdk2's request/response calls (`rt/api/<service>/request|response`).
+//! - [`motion_switcher`]: release the robot's own controller (sport mode) before a live run,
+//!   and the robot's side of that service for the emulator.
 //! - [`hal`]: [`Go2Hal`], the `doggy_hal::RobotHal` of a real (or emulated) Go2.
 //!
 //! ```
@@ -26,7 +29,9 @@ pub mod dds;
 pub mod deploy;
 pub mod hal;
 pub mod joints;
+pub mod motion_switcher;
 pub mod remote;
+pub mod rpc;
 pub mod wire;
 
 pub use hal::{ActuationMode, Go2Config, Go2Error, Go2Hal, Go2Stats, RemoteCommand, StatsSink};

@@ -49,8 +49,12 @@ fn lowcmd_and_lowstate_interoperate_with_cyclone_python() {
         domain,
         actuation: ActuationMode::PdSetpoints,
         connect_timeout_s: 30.0,
-        state_timeout_ms: 10_000,
         exit_damping_s: 0.0,
+        sport_mode: doggy_go2::motion_switcher::SportModeConfig {
+            recheck_after_s: 0.2,
+            call_timeout_s: 30.0,
+            ..Default::default()
+        },
         ..Go2Config::default()
     };
     let sink = StatsSink::default();
@@ -121,6 +125,12 @@ fn lowcmd_and_lowstate_interoperate_with_cyclone_python() {
     assert_eq!(seen["mode_servo_ok"].as_u64(), Some(n));
     assert_eq!(seen["stopped_12_19_ok"].as_u64(), Some(n));
     assert_eq!(seen["reserve_increasing"], true);
+    // The motion switcher: the peer's sport mode was checked, released and checked off before
+    // the first LowCmd; our Request_/Response_ types match the Python binding's.
+    assert!(seen["ms_release_mode"].as_u64().unwrap() >= 1, "{seen}");
+    assert!(seen["ms_check_mode"].as_u64().unwrap() >= 2, "{seen}");
+    assert_eq!(seen["ms_other"].as_u64(), Some(0), "{seen}");
+    assert_eq!(seen["lowcmd_while_sport_mode"].as_u64(), Some(0), "{seen}");
     let first = &seen["first"];
     assert_eq!(first["image_len"], 812);
     for j in 0..12 {
@@ -128,6 +138,8 @@ fn lowcmd_and_lowstate_interoperate_with_cyclone_python() {
         assert_eq!(first["kd"][j].as_f64(), Some(1.0));
     }
     let stats = sink.lock().unwrap().clone().unwrap();
+    assert_eq!(stats.sport_mode.outcome, "released");
+    assert_eq!(stats.sport_mode.found.as_deref(), Some("normal"));
     assert_eq!(stats.lowstate_crc_drops, 0);
     assert!(stats.lowstate_received > 0);
 }

@@ -45,15 +45,19 @@ impl FakeRobot {
         }
     }
 
-    /// A dry-run, `--auto` HAL config for this robot.
+    /// A dry-run, `--auto` HAL config for this robot (which has no motion switcher: the dry
+    /// run's check gives up after 0.2 s and says so).
     pub fn config(domain: u32) -> Go2Config {
         Go2Config {
             network_interface: "lo".into(),
             domain,
             auto: true,
             connect_timeout_s: 10.0,
-            state_timeout_ms: 5_000,
             exit_damping_s: 0.0,
+            sport_mode: doggy_go2::motion_switcher::SportModeConfig {
+                call_timeout_s: 0.2,
+                ..Default::default()
+            },
             ..Go2Config::default()
         }
     }
