@@ -40,9 +40,37 @@ pub fn config(data: &[u8]) {
     let _ = cfg.perception.validate();
     let _ = cfg.mujoco.validate();
     let _ = cfg.mujoco.scenario(&cfg.mujoco.scenario);
-    let _ = doggy_sched::Schedule::from_configs(cfg.schedule.iter().map(|(k, v)| (k.as_str(), v)));
+    let _ = cfg.isolate.validate();
+    let _ = cfg.go2.validate();
+    let schedule =
+        doggy_sched::Schedule::from_configs(cfg.schedule.iter().map(|(k, v)| (k.as_str(), v)));
     // A config that parsed has a valid [safety]: the limits always resolve.
     assert!(Limits::new(&go2_caps(), &cfg.safety).is_ok());
+    // No conversion wraps: every accepted time is the exact product, in 128 bits, of what the
+    // file says; a product that does not fit in 64 bits is refused, never wrapped.
+    if let Ok(schedule) = &schedule {
+        for spec in schedule.tasks() {
+            let c = &cfg.schedule[&spec.name];
+            assert_eq!(u128::from(spec.phase_ns), u128::from(c.phase_us) * 1000);
+            if let Some(d) = c.deadline_us {
+                assert_eq!(u128::from(spec.deadline_ns), u128::from(d) * 1000);
+            }
+            assert!(spec.phase_ns < spec.period_ns && spec.deadline_ns <= spec.period_ns);
+        }
+        let policy_ns = schedule.task("policy").map_or(20_000_000, |t| t.period_ns);
+        let exact = |periods: u32| u128::from(periods) * u128::from(policy_ns);
+        match cfg.safety.target_watchdog_ns(policy_ns) {
+            Ok((hold, damp)) => {
+                assert_eq!(u128::from(hold), exact(cfg.safety.hold_after_periods));
+                assert_eq!(u128::from(damp), exact(cfg.safety.damp_after_periods));
+            }
+            Err(_) => assert!(exact(cfg.safety.damp_after_periods) > u128::from(u64::MAX)),
+        }
+    }
+    assert_eq!(
+        u128::from(cfg.safety.max_state_age_ns()),
+        u128::from(cfg.safety.max_state_age_ms) * 1_000_000
+    );
 }
 
 /// The policy spec parser (TOML text → validated, resolved spec).

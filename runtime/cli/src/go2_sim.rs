@@ -9,6 +9,14 @@
 //! (doggy-rt's sequence number, for round-trip measurement). The loop runs at the model's
 //! timestep (2 ms with the built-in model, where MuJoCo evaluates the PD each step) in real
 //! time.
+//!
+//! It also serves the robot's motion switcher (`rt/api/motion_switcher/*`). With
+//! `--sport-mode` the robot starts under its own controller (sport mode `normal`): it stands
+//! by itself and **ignores every LowCmd** (counted) until a ReleaseMode has taken effect
+//! (`--release-after` s later; never with `--sport-mode-refuse`), as the real robot's own
+//! controller would fight them. `--freeze-after S` stops `rt/lowstate` at simulated time S
+//! (the robot keeps applying its last command); `--wireless-until S` publishes the remote on
+//! `rt/wirelesscontroller` too, until S (afterwards only `LowState.wireless_remote` carries it).
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -18,10 +26,11 @@ use anyhow::{bail, Context, Result};
 use doggy_bus::{Bus, Publisher, Traced};
 use doggy_contract::{Command, JointTargets, LowState as ContractState, NUM_JOINTS};
 use doggy_go2::dds::{DdsConfig, Participant};
-use doggy_go2::hal::{TOPIC_LOWCMD, TOPIC_LOWSTATE};
+use doggy_go2::hal::{TOPIC_LOWCMD, TOPIC_LOWSTATE, TOPIC_WIRELESS};
 use doggy_go2::joints::{contract_feet_to_sdk, contract_to_sdk};
+use doggy_go2::motion_switcher::{ReleaseBehaviour, Switcher, SwitcherStats};
 use doggy_go2::remote::{Key, Remote};
-use doggy_go2::wire::{LowCmd, LowState, MODE_OFF, POS_STOP_F, VEL_STOP_F};
+use doggy_go2::wire::{LowCmd, LowState, WirelessController, MODE_OFF, POS_STOP_F, VEL_STOP_F};
 use doggy_hal::{Actuation, RobotHal};
 use doggy_sched::{StopFlag, Task, TaskError, TickContext};
 use serde::Serialize;
@@ -61,6 +70,23 @@ pub struct Go2SimArgs {
     /// Corrupt the CRC of every Nth LowState (tests the receiver's CRC check).
     #[arg(long, value_name = "N", default_value_t = 0)]
     pub corrupt_every: u64,
+    /// Start under the robot's own controller (sport mode `normal`): it stands by itself and
+    /// ignores LowCmd until its motion switcher has released it.
+    #[arg(long)]
+    pub sport_mode: bool,
+    /// With `--sport-mode`: ReleaseMode takes effect this many seconds after the request.
+    #[arg(long, value_name = "S", default_value_t = 0.5)]
+    pub release_after: f64,
+    /// With `--sport-mode`: answer ReleaseMode but never release (a robot that will not let go).
+    #[arg(long)]
+    pub sport_mode_refuse: bool,
+    /// Stop publishing rt/lowstate at this simulated time, s (a robot whose state stream
+    /// died; it keeps applying its last command).
+    #[arg(long, value_name = "S")]
+    pub freeze_after: Option<f64>,
+    /// Also publish the remote on rt/wirelesscontroller, until this simulated time, s.
+    #[arg(long, value_name = "S")]
+    pub wireless_until: Option<f64>,
     /// Write DIR/go2_sim.json.
     #[arg(long, value_name = "DIR")]
     pub report: Option<PathBuf>,
@@ -100,6 +126,21 @@ pub struct SimReport {
     pub last_cmd_kd: f32,
     /// Loop steps that started more than one step late.
     pub late_steps: u64,
+    /// The motion switcher: mode at start, requests, when it released.
+    pub sport_mode: SwitcherStats,
+    /// Valid LowCmds that arrived while sport mode was active (ignored, never applied).
+    pub lowcmd_ignored_sport_mode: u64,
+    /// Simulated time rt/lowstate stopped (`--freeze-after`), s.
+    pub lowstate_frozen_at_s: Option<f64>,
+    /// WirelessController samples published.
+    pub wireless_sent: u64,
+    /// `reserve` (doggy-rt's sequence number) of the first damping LowCmd, and of the
+    /// LowCmd received just before it (0: none).
+    pub first_damping_seq: u32,
+    /// See `first_damping_seq`.
+    pub seq_before_damping: u32,
+    /// Simulated time the first damping LowCmd arrived, s (0: none).
+    pub first_damping_at_s: f64,
 }
 
 struct Press {
@@ -185,16 +226,36 @@ pub fn state_to_sdk(
 
 /// Run the emulator until the duration ends or `stop` is raised.
 pub fn run_sim(args: &Go2SimArgs, stop: &StopFlag) -> Result<SimReport> {
+    run_sim_with(args, stop, &StopFlag::new())
+}
+
+/// [`run_sim`], also stopping `rt/lowstate` while `freeze` is raised (for tests that freeze
+/// the robot's state stream at a moment of their choosing).
+pub fn run_sim_with(args: &Go2SimArgs, stop: &StopFlag, freeze: &StopFlag) -> Result<SimReport> {
     let presses = parse_presses(&args.press)?;
     let sticks: [f32; 4] = match args.sticks.as_slice() {
         [] => [0.0; 4],
         &[a, b, c, d] if [a, b, c, d].iter().all(|v| (-1.0..=1.0).contains(v)) => [a, b, c, d],
         other => bail!("--sticks needs four values in -1 … 1, got {other:?}"),
     };
+    let time_arg = |name: &str, v: Option<f64>| -> Result<()> {
+        match v {
+            Some(d) if !(d.is_finite() && (0.0..=1e6).contains(&d)) => {
+                bail!("--{name} must be a number of seconds in [0, 10^6], got {d}")
+            }
+            _ => Ok(()),
+        }
+    };
     if let Some(d) = args.duration {
         if !(d.is_finite() && d > 0.0) {
             bail!("--duration must be a positive number of seconds, got {d}");
         }
+    }
+    time_arg("release-after", Some(args.release_after))?;
+    time_arg("freeze-after", args.freeze_after)?;
+    time_arg("wireless-until", args.wireless_until)?;
+    if args.sport_mode_refuse && !args.sport_mode {
+        bail!("--sport-mode-refuse is an option of --sport-mode");
     }
     let config = match &args.config {
         Some(p) => RuntimeConfig::load(p)?,
@@ -210,22 +271,39 @@ pub fn run_sim(args: &Go2SimArgs, stop: &StopFlag) -> Result<SimReport> {
     })?;
     let cmd_in = participant.reader::<LowCmd>(TOPIC_LOWCMD, 8)?;
     let state_out = participant.writer::<LowState>(TOPIC_LOWSTATE)?;
+    let wireless_out = match args.wireless_until {
+        Some(_) => Some(participant.writer::<WirelessController>(TOPIC_WIRELESS)?),
+        None => None,
+    };
+    let behaviour = if args.sport_mode_refuse {
+        ReleaseBehaviour::Refuse
+    } else {
+        ReleaseBehaviour::After(args.release_after)
+    };
+    let mut switcher = Switcher::new(&participant, args.sport_mode.then_some("normal"), behaviour)?;
     eprintln!(
-        "doggy-rt go2-sim: serving {TOPIC_LOWSTATE} / {TOPIC_LOWCMD} on `{}`, domain {}, physics step {:.1} ms{}",
+        "doggy-rt go2-sim: serving {TOPIC_LOWSTATE} / {TOPIC_LOWCMD} on `{}`, domain {}, physics step {:.1} ms{}{}",
         args.network_interface,
         args.domain,
         dt_s * 1e3,
-        args.duration.map_or(" until Ctrl-C".into(), |d| format!(", {d} s"))
+        args.duration.map_or(" until Ctrl-C".into(), |d| format!(", {d} s")),
+        if args.sport_mode { ", sport mode on" } else { "" }
     );
 
     let to_sdk = contract_to_sdk();
     let feet = contract_feet_to_sdk();
+    // The robot's own controller while sport mode is on: stand at the deploy pose.
+    let mut sport = JointTargets::default();
+    sport.q = doggy_go2::deploy::DEFAULT_POSE;
+    sport.kp = [40.0; NUM_JOINTS];
+    sport.kd = [1.0; NUM_JOINTS];
     let mut rep = SimReport::default();
     let mut rx = LowCmd::new();
     let mut cmd: Option<LowCmd> = None;
     let mut jt = JointTargets::default();
     let mut cs = ContractState::default();
     let mut ls = LowState::new();
+    let mut last_seq = 0u32;
     let (mut first_rx, mut last_rx): (Option<Instant>, Instant) = (None, Instant::now());
     let start = Instant::now();
     let mut next = start;
@@ -235,28 +313,39 @@ pub fn run_sim(args: &Go2SimArgs, stop: &StopFlag) -> Result<SimReport> {
         if args.duration.is_some_and(|d| t >= d) {
             break;
         }
+        switcher.poll(t)?;
+        let sport_on = switcher.active().is_some();
         while cmd_in.take(&mut rx)? {
-            if rx.crc_ok() {
-                rep.lowcmd_received += 1;
-                let now = Instant::now();
-                first_rx.get_or_insert(now);
-                last_rx = now;
-                let damping = (0..NUM_JOINTS).all(|j| {
-                    let m = &rx.motor_cmd[to_sdk[j]];
-                    m.kp == 0.0 && m.kd > 0.0 && m.tau == 0.0
-                });
-                if damping && rep.damping_cmds == 0 {
-                    rep.base_height_at_damping_m = sim.base_pose().0[2];
-                }
-                rep.damping_cmds += u64::from(damping);
-                cmd = Some(rx);
-            } else {
+            if !rx.crc_ok() {
                 rep.lowcmd_crc_drops += 1;
+                continue;
             }
+            if sport_on {
+                rep.lowcmd_ignored_sport_mode += 1;
+                continue;
+            }
+            rep.lowcmd_received += 1;
+            let now = Instant::now();
+            first_rx.get_or_insert(now);
+            last_rx = now;
+            let damping = (0..NUM_JOINTS).all(|j| {
+                let m = &rx.motor_cmd[to_sdk[j]];
+                m.kp == 0.0 && m.kd > 0.0 && m.tau == 0.0
+            });
+            if damping && rep.damping_cmds == 0 {
+                rep.base_height_at_damping_m = sim.base_pose().0[2];
+                rep.first_damping_seq = rx.reserve;
+                rep.seq_before_damping = last_seq;
+                rep.first_damping_at_s = t;
+            }
+            rep.damping_cmds += u64::from(damping);
+            last_seq = rx.reserve;
+            cmd = Some(rx);
         }
-        match &cmd {
-            Some(c) => cmd_to_setpoints(c, &to_sdk, &mut jt),
-            None => jt = JointTargets::default(),
+        match (&cmd, sport_on) {
+            (_, true) => jt = sport,
+            (Some(c), false) => cmd_to_setpoints(c, &to_sdk, &mut jt),
+            (None, false) => jt = JointTargets::default(),
         }
         sim.apply(Actuation::PdSetpoints(&jt))?;
         sim.advance(dt_ns)?;
@@ -270,23 +359,37 @@ pub fn run_sim(args: &Go2SimArgs, stop: &StopFlag) -> Result<SimReport> {
             .iter()
             .filter(|p| t >= p.at_s && t < p.at_s + 0.2)
             .fold(0u16, |k, p| k | p.key.bit());
-        ls.wireless_remote = Remote {
+        let remote = Remote {
             keys,
             lx: sticks[0],
             ly: sticks[1],
             rx: sticks[2],
             ry: sticks[3],
             l2: 0.0,
-        }
-        .to_bytes();
+        };
+        ls.wireless_remote = remote.to_bytes();
         ls.reserve = cmd.as_ref().map_or(0, |c| c.reserve);
         ls.seal();
         if args.corrupt_every > 0 && (rep.lowstate_sent + 1) % args.corrupt_every == 0 {
             ls.crc ^= 0x0000_0100;
             rep.lowstate_corrupted += 1;
         }
-        state_out.write(&ls)?;
-        rep.lowstate_sent += 1;
+        let frozen = freeze.is_raised() || args.freeze_after.is_some_and(|f| t >= f);
+        if frozen {
+            rep.lowstate_frozen_at_s.get_or_insert(t);
+        } else {
+            state_out.write(&ls)?;
+            rep.lowstate_sent += 1;
+        }
+        if let (Some(out), Some(until)) = (&wireless_out, args.wireless_until) {
+            if t < until {
+                let mut w = WirelessController::default();
+                (w.lx, w.ly, w.rx, w.ry, w.keys) =
+                    (remote.lx, remote.ly, remote.rx, remote.ry, remote.keys);
+                out.write(&w)?;
+                rep.wireless_sent += 1;
+            }
+        }
 
         let z = sim.base_pose().0[2];
         if cmd.is_some() {
@@ -313,6 +416,7 @@ pub fn run_sim(args: &Go2SimArgs, stop: &StopFlag) -> Result<SimReport> {
         }
     }
     rep.sim_time_s = step as f64 * dt_s;
+    rep.sport_mode = switcher.stats().clone();
     if let (Some(first), Some(c)) = (first_rx, &cmd) {
         let span = (last_rx - first).as_secs_f64();
         if rep.lowcmd_received > 1 && span > 0.0 {
@@ -333,6 +437,17 @@ pub fn main(args: Go2SimArgs) -> Result<()> {
     ctrlc::set_handler(move || flag.raise())
         .context("cannot install the Ctrl-C / SIGTERM handler")?;
     let rep = run_sim(&args, &stop)?;
+    if rep.sport_mode.initial.is_some() {
+        println!(
+            "go2-sim: sport mode {}: {} CheckMode, {} ReleaseMode, {} LowCmd ignored while it was on",
+            rep.sport_mode
+                .released_at_s
+                .map_or("never released".to_string(), |t| format!("released at {t:.2} s")),
+            rep.sport_mode.checks,
+            rep.sport_mode.releases,
+            rep.lowcmd_ignored_sport_mode
+        );
+    }
     println!(
         "go2-sim: {:.1} s simulated, LowCmd {} received at {:.1} Hz ({} bad CRC, {} damping), LowState {} sent ({} corrupted on purpose), base height max {:.3} m final {:.3} m, standing {:.1} s, {} late steps",
         rep.sim_time_s,
@@ -457,6 +572,22 @@ pub fn connect(config: &RuntimeConfig) -> Result<Go2Parts> {
     );
     let sink = doggy_go2::StatsSink::default();
     let hal = doggy_go2::Go2Hal::connect(g, g.live, sink.clone()).context("go2 backend")?;
+    let sm = hal.stats().sport_mode;
+    let found = sm.found.as_deref().unwrap_or("");
+    eprintln!(
+        "doggy-rt: go2 sport mode: {}",
+        match sm.outcome.as_str() {
+            "released" => format!(
+                "`{found}` was active, released ({} ReleaseMode, {:.1} s)",
+                sm.release_requests, sm.time_s
+            ),
+            "checked" =>
+                format!("`{found}` is active; a --live run releases it before its first LowCmd"),
+            "no_answer" =>
+                "the motion switcher did not answer; a --live run would refuse to start".into(),
+            _ => "none active".into(),
+        }
+    );
     Ok(Go2Parts {
         remote: hal.remote_command(),
         hal: Box::new(hal),

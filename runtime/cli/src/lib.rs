@@ -22,6 +22,7 @@
 //! ```
 
 pub mod config;
+pub mod fault_inject;
 pub mod go2_sim;
 pub mod html;
 pub mod instance_lock;

@@ -230,6 +230,10 @@ fn start(args: StartArgs) -> Result<()> {
             doggy_rt::report::REPORT_HTML
         );
     }
+    // No silent task death: a task that failed mid-run fails the command.
+    if let Some(f) = &outcome.failure {
+        anyhow::bail!("{f}; the run was stopped with the PD loop damping");
+    }
     Ok(())
 }
 

@@ -211,6 +211,50 @@ pub struct Report {
     /// Safety supervisor: trips with their causes and values, holds, resets.
     #[serde(default)]
     pub safety: crate::monitor::SafetySummary,
+    /// The task whose error or panic stopped the run (`None`: no task failed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failure: Option<FailureReport>,
+}
+
+/// A task that failed mid-run and stopped it (`report.json` → `failure`).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct FailureReport {
+    /// Task name.
+    pub task: String,
+    /// Its tick that failed (for `finish`: its last tick).
+    pub tick: Option<u64>,
+    /// `tick` or `finish`.
+    pub phase: String,
+    /// True for a panic, false for an error the task returned.
+    pub panicked: bool,
+    /// The error text or the panic message.
+    pub message: String,
+    /// When it was seen, s after the run's first release.
+    pub time_s: f64,
+}
+
+impl FailureReport {
+    fn new(f: &doggy_sched::TaskFailure, stats: &doggy_sched::RunStats) -> Self {
+        let start = stats
+            .tasks
+            .iter()
+            .filter(|t| t.ticks > 0)
+            .map(|t| t.first_release_ns)
+            .min()
+            .unwrap_or(f.at_ns);
+        Self {
+            task: f.task.clone(),
+            tick: f.tick,
+            phase: match f.phase {
+                doggy_sched::FailurePhase::Tick => "tick",
+                doggy_sched::FailurePhase::Finish => "finish",
+            }
+            .to_string(),
+            panicked: f.panicked,
+            message: f.message.clone(),
+            time_s: f.at_ns.saturating_sub(start) as f64 * 1e-9,
+        }
+    }
 }
 
 /// Every histogram of a run by tag (`task.<name>.<wakeup_latency|exec_time|period_jitter>`,
@@ -372,6 +416,10 @@ impl Report {
             restarts: run.restarts.clone(),
             go2: run.go2.clone(),
             safety: run.safety.clone(),
+            failure: run
+                .failure
+                .as_ref()
+                .map(|f| FailureReport::new(f, &run.stats)),
         }
     }
 
@@ -476,6 +524,18 @@ impl Report {
             "doggy-rt {} run, backend {}, {:.1} s ({:.2} s wall), seed {}, trace_hash {}",
             self.mode, self.backend, self.duration_s, self.wall_time_s, self.seed, self.trace_hash
         );
+        if let Some(f) = &self.failure {
+            let _ = writeln!(
+                s,
+                "FAILED: task `{}` {} {} at {:.3} s: {} — the run was stopped, the PD loop damping",
+                f.task,
+                if f.panicked { "panicked" } else { "failed" },
+                f.tick
+                    .map_or(format!("in {}", f.phase), |t| format!("in {} {t}", f.phase)),
+                f.time_s,
+                f.message
+            );
+        }
         let _ = writeln!(
             s,
             "{:<11} {:>8} {:>7} {:>4} {:<14} {:>9} {:>9} {:>9} {:>9} {:>10} {:>7}",

@@ -88,6 +88,8 @@ pub struct RunOutcome {
     pub memory: crate::soak::MemorySummary,
     /// Release-schedule drift per task (soak figures).
     pub drift: Vec<(String, crate::soak::DriftSummary)>,
+    /// The task whose error or panic stopped the run (the statistics above run to the stop).
+    pub failure: Option<doggy_sched::TaskFailure>,
 }
 
 pub(crate) type TraceSink = Arc<Mutex<Vec<(String, Trace)>>>;
@@ -150,6 +152,10 @@ impl<T: Task + Traced> Task for Wired<T> {
         result
     }
 
+    fn run_failing(&mut self) {
+        self.inner.run_failing();
+    }
+
     fn observe(&mut self, r: &TickRecord) {
         self.inner.observe(r);
         let t = &mut self.timing;
@@ -194,9 +200,10 @@ pub(crate) fn wired<T: Task + Traced + 'static>(
         doggy_bus::latency::set_owner(name);
         let inner = build(&instance);
         doggy_bus::latency::set_owner("");
-        Ok(Box::new(Wired::new(
+        let task = Box::new(Wired::new(
             name, &instance, inner?, sink, drift_sink, window_ns,
-        )?) as Box<dyn Task>)
+        )?) as Box<dyn Task>;
+        Ok(crate::fault_inject::wrap(name, task))
     });
     (name.to_string(), factory)
 }
@@ -413,13 +420,18 @@ fn start_impl(
         .duration_s
         .map_or(RunLimit::until_stopped(), RunLimit::duration_s);
     let rss = crate::soak::RssSampler::start(std::time::Duration::from_secs(1));
-    let stats = if opts.lockstep {
-        doggy_sched::lockstep::run_until(&schedule, factories, limit, stop)?
+    let result = if opts.lockstep {
+        doggy_sched::lockstep::run_until(&schedule, factories, limit, stop)
     } else {
-        doggy_sched::realtime::run(&schedule, factories, limit, exec_stop)?
+        doggy_sched::realtime::run(&schedule, factories, limit, exec_stop)
+    };
+    // A task that failed mid-run still gets its report: the run up to the stop, and why.
+    let (mut stats, failure) = match result {
+        Ok(stats) => (stats, None),
+        Err(doggy_sched::RunError::Failed { failure, stats }) => (*stats, Some(failure)),
+        Err(e) => return Err(e.into()),
     };
     let memory = rss.finish();
-    let mut stats = stats;
     let mut traces = std::mem::take(&mut *sink.0.lock().unwrap_or_else(|p| p.into_inner()));
     let mut drift = std::mem::take(&mut *sink.1.lock().unwrap_or_else(|p| p.into_inner()));
     drift.sort_by(|a, b| a.0.cmp(&b.0));
@@ -462,6 +474,7 @@ fn start_impl(
         latencies,
         memory,
         drift,
+        failure,
     })
 }
 

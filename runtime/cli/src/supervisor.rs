@@ -51,6 +51,24 @@ pub struct IsolateConfig {
     pub restart_backoff_max_ms: u64,
 }
 
+impl IsolateConfig {
+    /// `0 < restart_backoff_ms ≤ restart_backoff_max_ms ≤ 600000` (ten minutes: the doubling
+    /// of the backoff then never overflows).
+    pub fn validate(&self) -> Result<()> {
+        if self.restart_backoff_ms == 0
+            || self.restart_backoff_max_ms < self.restart_backoff_ms
+            || self.restart_backoff_max_ms > 600_000
+        {
+            bail!(
+                "[isolate] restart_backoff_ms must be > 0 and ≤ restart_backoff_max_ms ≤ 600000 (got {} and {})",
+                self.restart_backoff_ms,
+                self.restart_backoff_max_ms
+            );
+        }
+        Ok(())
+    }
+}
+
 impl Default for IsolateConfig {
     fn default() -> Self {
         Self {
@@ -279,15 +297,7 @@ impl Supervisor {
         restart: &IsolateConfig,
         operator_stop: &StopFlag,
     ) -> Result<Self> {
-        if restart.restart_backoff_ms == 0
-            || restart.restart_backoff_max_ms < restart.restart_backoff_ms
-        {
-            bail!(
-                "[isolate] restart_backoff_ms must be > 0 and ≤ restart_backoff_max_ms (got {} and {})",
-                restart.restart_backoff_ms,
-                restart.restart_backoff_max_ms
-            );
-        }
+        restart.validate()?;
         let stats_dir = crate::instance_lock::lock_dir().join(format!("{instance}.children"));
         std::fs::create_dir_all(&stats_dir)
             .with_context(|| format!("cannot create {}", stats_dir.display()))?;
@@ -505,7 +515,7 @@ fn supervise(
                 } else if slot.restarts == 0 {
                     slot.backoff
                 } else {
-                    (slot.backoff * 2).min(backoff_max)
+                    slot.backoff.saturating_mul(2).min(backoff_max)
                 };
                 tracing::warn!(
                     "isolated task `{name}` (pid {pid}) {} after {:.2} s; restarting in {} ms",

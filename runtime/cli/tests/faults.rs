@@ -17,7 +17,7 @@ use doggy_contract::{
     GroundTruth, JointTargets, LowState, SafetyCause, SafetyReset, SafetyStatus, Target,
     MODE_DAMPING, MODE_FOLLOWING, MODE_HOLDING, NUM_JOINTS,
 };
-use doggy_hal::{Actuation, Capabilities, HalError, RobotHal};
+use doggy_hal::{Actuation, Capabilities, Freshness, HalError, RobotHal};
 use doggy_rt::monitor::{MonitorReport, MonitorTask, SafetySummary};
 use doggy_safety::SafetyConfig;
 use doggy_sched::{
@@ -89,7 +89,7 @@ impl RobotHal for RecordingHal {
     fn capabilities(&self) -> &Capabilities {
         self.inner.capabilities()
     }
-    fn read_state(&mut self, state: &mut LowState) -> Result<(), HalError> {
+    fn read_state(&mut self, state: &mut LowState) -> Result<Freshness, HalError> {
         self.current = Rec {
             tick: self.tick,
             state: None,
@@ -106,9 +106,9 @@ impl RobotHal for RecordingHal {
         {
             return Err(HalError::StateUnavailable("injected: link down".into()));
         }
-        self.inner.read_state(state)?;
+        let fresh = self.inner.read_state(state)?;
         self.current.state = Some(*state);
-        Ok(())
+        Ok(fresh)
     }
     fn apply(&mut self, actuation: Actuation<'_>) -> Result<(), HalError> {
         match actuation {

@@ -65,16 +65,36 @@ fn sim(domain: u32, dir: &Path, extra: &[&str]) -> Child {
 }
 
 /// `start --backend go2` with a long connect timeout (the emulator may still be loading its
-/// model on a busy machine) and a lenient state timeout (a loaded CI host stalls processes
+/// model on a busy machine) and a lenient state age limit (a loaded CI host stalls processes
 /// for tens of ms; these tests are about the protocol, not the watchdog).
 fn start_go2(tag: &str, domain: u32, dir: &Path, extra: &[&str]) -> Child {
+    start_go2_with(
+        tag,
+        domain,
+        dir,
+        extra,
+        "[safety]\nmax_state_age_ms = 1000\n",
+        &[],
+    )
+}
+
+/// [`start_go2`] with more config (`toml`, after `[go2] connect_timeout_s`) and environment.
+fn start_go2_with(
+    tag: &str,
+    domain: u32,
+    dir: &Path,
+    extra: &[&str],
+    toml: &str,
+    env: &[(&str, &str)],
+) -> Child {
     let cfg = dir.join("go2.toml");
     std::fs::write(
         &cfg,
-        "[go2]\nconnect_timeout_s = 30.0\nstate_timeout_ms = 1000\n",
+        format!("[go2]\nconnect_timeout_s = 30.0\n[go2.sport_mode]\nrecheck_after_s = 0.3\n{toml}"),
     )
     .unwrap();
     bin()
+        .envs(env.iter().copied())
         .args([
             "start",
             "--backend",
@@ -313,4 +333,250 @@ fn remote_keys_in_the_emulator_drive_the_state_machine_and_select_is_an_e_stop()
     );
     // Damping from Select until the end of the run (about 2.5 s at 500 Hz), not only at exit.
     assert!(s["damping_cmds"].as_u64().unwrap() > 1000, "{s}");
+}
+
+fn phases(g: &Value) -> Vec<String> {
+    g["phases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p.as_str().unwrap().to_string())
+        .collect()
+}
+
+#[test]
+fn sport_mode_on_is_released_before_the_first_lowcmd_then_the_run_goes_live() {
+    let _serial = serial();
+    let (sim_dir, run_dir) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let robot = sim(
+        15,
+        sim_dir.path(),
+        &["--sport-mode", "--release-after", "0.5"],
+    );
+    let rt = start_go2(
+        "sport",
+        15,
+        run_dir.path(),
+        &["--live", "--auto", "--duration", "6"],
+    );
+    let out = finish(rt, "doggy-rt start");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("sport mode `normal` is active: releasing it"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("released"), "{stderr}");
+    sigterm(&robot);
+    finish(robot, "go2-sim");
+    let g = json(&run_dir.path().join("report.json"))["go2"].clone();
+    let s = json(&sim_dir.path().join("go2_sim.json"));
+    eprintln!("run go2: {g}\nsim: {s}");
+    let sm = &g["sport_mode"];
+    assert_eq!(sm["outcome"], "released", "{g}");
+    assert_eq!(sm["found"], "normal");
+    assert!(sm["release_requests"].as_u64().unwrap() >= 1);
+    // The robot saw the release, and not one LowCmd while its own controller ran.
+    assert!(s["sport_mode"]["released_at_s"].is_number(), "{s}");
+    assert_eq!(s["lowcmd_ignored_sport_mode"], 0, "{s}");
+    // Then the run was live: the robot stood under doggy-rt's commands.
+    assert!(s["lowcmd_received"].as_u64().unwrap() > 1000, "{s}");
+    assert!(s["standing_s"].as_f64().unwrap() > 1.0, "{s}");
+    assert_eq!(phases(&g)[..3], ["zero_torque", "stand_up", "hold"]);
+}
+
+#[test]
+fn a_sport_mode_that_will_not_release_refuses_the_run_and_nothing_reaches_rt_lowcmd() {
+    let _serial = serial();
+    let (sim_dir, run_dir) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let robot = sim(16, sim_dir.path(), &["--sport-mode", "--sport-mode-refuse"]);
+    let rt = start_go2_with(
+        "refuse",
+        16,
+        run_dir.path(),
+        &["--live", "--auto", "--duration", "5"],
+        "release_timeout_s = 2.0\n",
+        &[],
+    );
+    let out = rt.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "the run must be refused: {stderr}");
+    let errors: Vec<&str> = stderr.lines().filter(|l| l.starts_with("error:")).collect();
+    assert_eq!(errors.len(), 1, "{stderr}");
+    for want in [
+        "sport mode `normal` is still active",
+        "refusing to go live",
+        "nothing was sent on rt/lowcmd",
+    ] {
+        assert!(errors[0].contains(want), "`{want}` missing: {}", errors[0]);
+    }
+    assert!(!run_dir.path().join("report.json").exists());
+    std::thread::sleep(Duration::from_millis(300));
+    sigterm(&robot);
+    finish(robot, "go2-sim");
+    let s = json(&sim_dir.path().join("go2_sim.json"));
+    eprintln!("sim: {s}");
+    assert!(s["sport_mode"]["releases"].as_u64().unwrap() >= 2, "{s}");
+    assert!(s["sport_mode"]["released_at_s"].is_null());
+    // Not a single LowCmd on rt/lowcmd, applied or ignored.
+    assert_eq!(s["lowcmd_received"], 0, "{s}");
+    assert_eq!(s["lowcmd_ignored_sport_mode"], 0, "{s}");
+    assert_eq!(s["lowcmd_crc_drops"], 0, "{s}");
+}
+
+#[test]
+fn a_frozen_rt_lowstate_damps_within_the_state_age_limit_and_stays_latched() {
+    let _serial = serial();
+    let (sim_dir, run_dir) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    // The stream stops at 5 s of the emulator's time (the robot is in the policy phase then).
+    let robot = sim(17, sim_dir.path(), &["--freeze-after", "5"]);
+    let rt = start_go2_with(
+        "freeze",
+        17,
+        run_dir.path(),
+        &["--live", "--auto", "--duration", "8"],
+        "[safety]\nmax_state_age_ms = 300\n",
+        &[],
+    );
+    let out = finish(rt, "doggy-rt start");
+    let _ = out;
+    sigterm(&robot);
+    finish(robot, "go2-sim");
+    let r = json(&run_dir.path().join("report.json"));
+    let s = json(&sim_dir.path().join("go2_sim.json"));
+    let (g, safety) = (&r["go2"], &r["safety"]);
+    eprintln!("run go2: {g}\nsafety: {safety}\nsim: {s}");
+    let trips = safety["trips"].as_array().unwrap();
+    assert_eq!(trips.len(), 1, "{safety}");
+    let t = &trips[0];
+    assert_eq!(t["cause"], "state_stale", "{t}");
+    // Tripped on the age itself: just over the 300 ms limit (a stalled host adds to it).
+    let age = t["value"].as_f64().unwrap();
+    assert!(age > 300.0 && age < 1000.0, "tripped at age {age} ms");
+    assert_eq!(t["limit"].as_f64(), Some(300.0));
+    assert!(t["detail"].as_str().unwrap().contains("stale"), "{t}");
+    assert_eq!(safety["latched_at_end"], true);
+    assert_eq!(safety["final_mode"], "damping");
+    // The robot got damping after the freeze, within the limit plus a few periods.
+    let frozen = s["lowstate_frozen_at_s"].as_f64().unwrap();
+    let damped = s["first_damping_at_s"].as_f64().unwrap();
+    let delay = damped - frozen;
+    assert!(
+        delay > 0.29 && delay < 1.0,
+        "damping {delay:.3} s after the freeze: {s}"
+    );
+    assert!(
+        s["base_height_at_damping_m"].as_f64().unwrap() > 0.25,
+        "{s}"
+    );
+    assert_eq!(s["last_cmd_kp"].as_f64(), Some(0.0));
+    assert!(
+        s["damping_cmds"].as_u64().unwrap() > 500,
+        "damping stayed: {s}"
+    );
+    assert_eq!(phases(g).last().map(String::as_str), Some("damping"));
+}
+
+#[test]
+fn a_silent_remote_topic_falls_back_to_lowstate_and_its_select_damps() {
+    let _serial = serial();
+    let (sim_dir, run_dir) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    // rt/wirelesscontroller carries the remote until 5 s, then only LowState does.
+    let robot = sim(
+        18,
+        sim_dir.path(),
+        &[
+            "--wireless-until",
+            "5",
+            "--press",
+            "start@3",
+            "--press",
+            "select@7.5",
+        ],
+    );
+    let rt = start_go2(
+        "remote",
+        18,
+        run_dir.path(),
+        &["--live", "--duration", "10"],
+    );
+    finish(rt, "doggy-rt start");
+    sigterm(&robot);
+    finish(robot, "go2-sim");
+    let g = json(&run_dir.path().join("report.json"))["go2"].clone();
+    let s = json(&sim_dir.path().join("go2_sim.json"));
+    eprintln!("run go2: {g}\nsim: {s}");
+    assert!(
+        g["remote_controller_samples"].as_u64().unwrap() > 100,
+        "{g}"
+    );
+    assert_eq!(g["remote_fallbacks"], 1, "{g}");
+    // Start came over rt/wirelesscontroller, Select over LowState after the fallback.
+    assert_eq!(
+        phases(&g),
+        ["zero_torque", "stand_up", "hold", "damping"],
+        "{g}"
+    );
+    assert!(g["fault"].is_null(), "{g}");
+    assert!(
+        s["base_height_at_damping_m"].as_f64().unwrap() > 0.25,
+        "{s}"
+    );
+    assert!(s["damping_cmds"].as_u64().unwrap() > 500, "{s}");
+}
+
+#[test]
+fn a_panicking_pd_task_ends_the_run_with_the_robot_damped_at_the_next_command() {
+    let _serial = serial();
+    let (sim_dir, run_dir) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let robot = sim(19, sim_dir.path(), &[]);
+    // PD tick 2500 = 5 s: standing, policy phase. Debug builds only (the test build).
+    let rt = start_go2_with(
+        "pdpanic",
+        19,
+        run_dir.path(),
+        &["--live", "--auto", "--duration", "10"],
+        "[safety]\nmax_state_age_ms = 1000\n",
+        &[("DOGGY_RT_TEST_PANIC", "pd@2500")],
+    );
+    let out = rt.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success(),
+        "a panicking PD must fail the run: {stderr}"
+    );
+    let errors: Vec<&str> = stderr.lines().filter(|l| l.starts_with("error:")).collect();
+    assert_eq!(errors.len(), 1, "{stderr}");
+    assert!(
+        errors[0].contains("task `pd` panicked at tick 25") && errors[0].contains("injected fault"),
+        "{}",
+        errors[0]
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    sigterm(&robot);
+    finish(robot, "go2-sim");
+    let r = json(&run_dir.path().join("report.json"));
+    let s = json(&sim_dir.path().join("go2_sim.json"));
+    eprintln!("failure: {}\nsim: {s}", r["failure"]);
+    let f = &r["failure"];
+    assert_eq!(f["task"], "pd");
+    // Tick 2500, or the next one run if the host skipped that release.
+    assert!((2500..2510).contains(&f["tick"].as_u64().unwrap()), "{f}");
+    assert_eq!(f["panicked"], true);
+    assert!(f["message"].as_str().unwrap().contains("injected fault"));
+    assert!(
+        r["duration_s"].as_f64().unwrap() < 7.0,
+        "the run went on: {r}"
+    );
+    // The command right after the last normal one is damping: within one PD period.
+    let first = s["first_damping_seq"].as_u64().unwrap();
+    assert_eq!(first, s["seq_before_damping"].as_u64().unwrap() + 1, "{s}");
+    assert!(
+        s["base_height_at_damping_m"].as_f64().unwrap() > 0.25,
+        "{s}"
+    );
+    assert!(s["damping_cmds"].as_u64().unwrap() > 100, "{s}");
+    assert_eq!(
+        (s["last_cmd_kp"].as_f64(), s["last_cmd_kd"].as_f64()),
+        (Some(0.0), Some(8.0))
+    );
 }
