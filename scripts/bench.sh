@@ -3,8 +3,9 @@
 #   ./scripts/bench.sh            → bench-out/summary.md (and the raw outputs beside it)
 # Benchmarks (not tests: nothing here fails on a slow machine; every ratio is printed with the
 # baseline measured in the same run):
-#   1. PD wakeup latency, full stack running, vs cyclictest on the same core at the same
-#      priority at the same time                                          goal ≤ 1.2×
+#   1. PD wakeup latency, full stack running, vs the cyclictest floor of the PD core measured
+#      right before and right after the run (never at the same time: two FIFO-80 threads on
+#      one core disturb each other), two rounds alternating              goal ≤ 1.2×
 #   2. IPC hop: doggy-bus vs bare iceoryx2 ping-pong                      goal ≤ 1.1×
 #   3. Policy step: tract (doggy-policy bench_gru) vs onnxruntime         (from the policy issue)
 #   4. Detector: doggy-perception detector_bench vs Python OpenCV         (from the perception issue)
@@ -25,18 +26,25 @@ cargo build -q --release -p doggy-perception --example detector_bench
 rt="$target/release/doggy-rt"
 py() { python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print($1)" "$2"; }
 
-# 1. PD wakeup vs cyclictest, same run.
-echo "bench 1/5: PD wakeup vs cyclictest (25 s full stack; cyclictest 20 s on the PD core meanwhile)"
-"$rt" start --backend mujoco --duration 25 --policy policies/doggybot_gru.toml \
-  --instance "bench-$$" --report "$out/stack" >"$out/stack.txt" 2>&1 &
-stack=$!
-sleep 3
-cyclictest -m -q -t1 -a1 -p80 -i2000 -D20 -h20000 >"$out/cyclictest.txt" 2>&1 || true
-wait "$stack"
+# 1. PD wakeup vs cyclictest, alternating on the PD core: floor, stack, floor, stack, floor.
+# The floor is every cyclictest sample pooled; the PD figure is the pooled stack runs.
+pd_core=$(awk '/^\[schedule.pd\]/{p=1} p&&/^core/{print $3; exit}' runtime/cli/default.toml)
+pd_prio=$(awk '/^\[schedule.pd\]/{p=1} p&&/^priority/{print $3; exit}' runtime/cli/default.toml)
+echo "bench 1/5: PD wakeup vs the cyclictest floor of core $pd_core (alternating: 3 × 10 s cyclictest, 2 × 25 s full stack)"
+: >"$out/cyclictest.txt"
+for round in 1 2 3; do
+  cyclictest -m -q -t1 -a"$pd_core" -p"$pd_prio" -i2000 -D10 -h20000 >>"$out/cyclictest.txt" 2>&1 || true
+  [ "$round" = 3 ] && break
+  "$rt" start --backend mujoco --duration 25 --policy policies/doggybot_gru.toml \
+    --instance "bench-$$-$round" --report "$out/stack$round" >"$out/stack$round.txt" 2>&1
+done
 python3 bench/cyclictest_hist.py <"$out/cyclictest.txt" >"$out/cyclictest.json"
-pd_p99=$(py 'd["tasks"]["pd"]["wakeup_latency_us"]["p99"]' "$out/stack/report.json")
-pd_p50=$(py 'd["tasks"]["pd"]["wakeup_latency_us"]["p50"]' "$out/stack/report.json")
-pd_p999=$(py 'd["tasks"]["pd"]["wakeup_latency_us"]["p999"]' "$out/stack/report.json")
+rm -rf "$out/stack" && cp -r "$out/stack2" "$out/stack"
+# The two stack runs' PD wakeups, pooled (every tick of a 25 s run is in its wakeup series).
+python3 bench/pd_wakeup.py "$out/stack1/wakeup_series.json" "$out/stack2/wakeup_series.json" >"$out/pd_wakeup.json"
+pd_p99=$(py 'd["p99_us"]' "$out/pd_wakeup.json")
+pd_p50=$(py 'd["p50_us"]' "$out/pd_wakeup.json")
+pd_p999=$(py 'd["p999_us"]' "$out/pd_wakeup.json")
 ct_p99=$(py 'd["p99_us"]' "$out/cyclictest.json")
 ct_p50=$(py 'd["p50_us"]' "$out/cyclictest.json")
 ct_p999=$(py 'd["p999_us"]' "$out/cyclictest.json")
@@ -78,7 +86,7 @@ ortv=$(py 'd["onnxruntime"]' "$out/lockstep_python.json")
   echo
   echo "| benchmark | doggy-rt | same-run baseline | ratio | goal |"
   echo "|---|---|---|---|---|"
-  echo "| PD wakeup p99 (full stack, 25 s) vs cyclictest (core 1, FIFO 80, 2 ms, 20 s during the run) | ${pd_p99} µs (p50 ${pd_p50}, p99.9 ${pd_p999}) | ${ct_p99} µs (p50 ${ct_p50}, p99.9 ${ct_p999}) | $(ratio "$pd_p99" "$ct_p99")× | ≤ 1.2× |"
+  echo "| PD wakeup p99 (full stack, 2 × 25 s) vs the cyclictest floor (core ${pd_core}, FIFO ${pd_prio}, 2 ms, 3 × 10 s before, between and after the runs) | ${pd_p99} µs (p50 ${pd_p50}, p99.9 ${pd_p999}) | ${ct_p99} µs (p50 ${ct_p50}, p99.9 ${ct_p999}) | $(ratio "$pd_p99" "$ct_p99")× | ≤ 1.2× |"
   echo "| IPC hop p50 (LowState, busy-poll ping-pong) | $(py 'd["bus_p50_us"]' "$out/ipc_hop.json") µs | bare iceoryx2 $(py 'd["bare_p50_us"]' "$out/ipc_hop.json") µs | $(py 'd["ratio_p50"]' "$out/ipc_hop.json")× | ≤ 1.1× |"
   echo "| IPC hop p99 | $(py 'd["bus_p99_us"]' "$out/ipc_hop.json") µs | $(py 'd["bare_p99_us"]' "$out/ipc_hop.json") µs | $(py 'd["ratio_p99"]' "$out/ipc_hop.json")× | ≤ 1.1× |"
   echo "| lockstep, 10 s simulated, PD 500 Hz + GRU policy 50 Hz, no camera (best of 3 wall) | ${best_rs} s | Python loop, MuJoCo ${mj} + onnxruntime ${ortv}: ${best_py} s | $(ratio "$best_py" "$best_rs")× faster | ≥ 5× |"

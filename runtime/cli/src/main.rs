@@ -87,6 +87,9 @@ enum Command {
         /// Write the task's scheduling policy and traces here when it stops.
         #[arg(long, value_name = "FILE")]
         stats: Option<PathBuf>,
+        /// The runtime's pid: die with it.
+        #[arg(long)]
+        parent_pid: Option<i32>,
     },
     /// Go2 emulator: the robot's side of unitree_sdk2's DDS topics (rt/lowstate out,
     /// rt/lowcmd in), backed by the MuJoCo backend.
@@ -322,12 +325,14 @@ fn main() -> ExitCode {
             config,
             policy,
             stats,
+            parent_pid,
         } => doggy_rt::task::run_task(&doggy_rt::task::TaskOptions {
             name,
             instance,
             config,
             policy,
             stats,
+            parent_pid,
         }),
         Command::Check { policy, inputs } => check(&policy, inputs.as_deref())
             .with_context(|| format!("policy check of {}", policy.display())),

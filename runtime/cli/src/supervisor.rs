@@ -7,9 +7,15 @@
 //! - A child that exits later is logged with its status and restarted after a backoff
 //!   (`[isolate] restart_backoff_ms`; each further exit sooner than [`STABLE_AFTER`] after a
 //!   restart doubles it, up to `restart_backoff_max_ms`); every restart is logged and counted.
-//! - Children die with the runtime: `PR_SET_PDEATHSIG(SIGKILL)` (tied to the supervisor
-//!   thread that spawned them, which lives until they are stopped), and their own process
-//!   group, so a terminal's Ctrl-C reaches only the runtime, which then stops them in order.
+//! - Children die with the runtime: `PR_SET_PDEATHSIG(SIGKILL)`, set by the child itself first
+//!   thing (then it checks that its parent is still the runtime, `--parent-pid`), tied to the
+//!   supervisor thread that spawned them, which lives until they are stopped; and their own
+//!   process group, so a terminal's Ctrl-C reaches only the runtime, which then stops them in
+//!   order.
+//! - A restart must not disturb the PD loop: the supervisor thread is confined to the
+//!   isolated tasks' cores, spawns with posix_spawn (no fork of this mlock'ed process), and
+//!   the child pins itself to its slot's core before any start-up work and locks its memory
+//!   on fault rather than all at once (`doggy-rt task`).
 //! - On an operator stop the children are stopped first, lowest priority first (SIGTERM,
 //!   SIGKILL after [`STOP_TIMEOUT`]), and only then the in-process tasks (PD last).
 //! - Their timing comes from their `TaskTiming` telemetry, aggregated here over every
@@ -233,31 +239,36 @@ impl Launcher {
         if let Some(p) = &self.policy {
             cmd.arg("--policy").arg(p);
         }
+        // The child ties its life to ours itself (PR_SET_PDEATHSIG, then a check that we are
+        // still its parent): no `pre_exec` hook, so std spawns with posix_spawn (vfork, shared
+        // page tables) instead of fork. A fork would copy the page tables of this whole
+        // mlock'ed process under its mm lock and leave every page copy-on-write, and the PD
+        // thread's next writes would fault: a restart the PD loop can feel.
         // SAFETY: getpid has no preconditions.
         let parent = unsafe { libc::getpid() };
+        cmd.arg("--parent-pid").arg(parent.to_string());
         cmd.stdin(Stdio::null()).process_group(0);
-        // SAFETY: runs in the forked child before exec; prctl, getppid and _exit are
-        // async-signal-safe and touch no memory of the parent.
-        unsafe {
-            cmd.pre_exec(move || {
-                if libc::prctl(
-                    libc::PR_SET_PDEATHSIG,
-                    libc::SIGKILL as libc::c_ulong,
-                    0,
-                    0,
-                    0,
-                ) != 0
-                {
-                    return Err(std::io::Error::last_os_error());
-                }
-                // The parent may have died between fork and prctl: then nobody would kill us.
-                if libc::getppid() != parent {
-                    libc::_exit(1);
-                }
-                Ok(())
-            });
-        }
         cmd.spawn()
+    }
+}
+
+/// Keep the calling thread (and what it spawns) off every core but `cores`: the
+/// supervisor's own work, the spawn and the child's start-up then never run on the PD loop's
+/// core. Returns false if the OS refused.
+pub fn confine_to(cores: &[usize]) -> bool {
+    if cores.is_empty() {
+        return false;
+    }
+    // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET writes within it for ids below
+    // CPU_SETSIZE; sched_setaffinity(0, ..) affects the calling thread only.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for &c in cores {
+            if c < libc::CPU_SETSIZE as usize {
+                libc::CPU_SET(c, &mut set);
+            }
+        }
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
     }
 }
 
@@ -432,6 +443,13 @@ fn supervise(
             .unwrap_or_else(|p| p.into_inner())
             .get_or_insert(why);
     };
+    // This thread spawns the children: keep it (and so their start-up) on their own cores.
+    let mut cores: Vec<usize> = tasks.iter().map(|t| t.core).collect();
+    cores.sort_unstable();
+    cores.dedup();
+    if !confine_to(&cores) {
+        tracing::warn!("supervisor: could not confine itself to cores {cores:?}; restarts may run on the PD core");
+    }
     // The bus lives on this thread (an iceoryx2 node belongs to the thread that made it).
     let bus = match Bus::open(instance) {
         Ok(b) => b,

@@ -4,8 +4,8 @@
 //! The child builds the same task the in-process runtime would (same config, same spec, same
 //! `Wired` telemetry) and runs it with the real-time executor on the instance's iceoryx2
 //! services. It runs until SIGTERM/SIGINT, then writes what only it knows (the scheduling
-//! policy it got, its publishers' traces) to `--stats FILE` for the parent's report. The
-//! parent set `PR_SET_PDEATHSIG`, so the child dies with the runtime.
+//! policy it got, its publishers' traces) to `--stats FILE` for the parent's report. It sets
+//! `PR_SET_PDEATHSIG` itself first thing (`--parent-pid`), so it dies with the runtime.
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -84,6 +84,34 @@ pub struct TaskOptions {
     pub policy: Option<PathBuf>,
     /// Where to write [`ChildStats`] at the end.
     pub stats: Option<PathBuf>,
+    /// The runtime that spawned this child: die with it (`PR_SET_PDEATHSIG`), and refuse to
+    /// start if it is already gone.
+    pub parent_pid: Option<i32>,
+}
+
+/// Die with the process that spawned us (SIGKILL when its spawning thread ends); fail if
+/// `parent` is no longer our parent (it died before we could ask).
+fn die_with(parent: i32) -> Result<()> {
+    // SAFETY: prctl with PR_SET_PDEATHSIG takes a signal number; getppid has no preconditions.
+    unsafe {
+        if libc::prctl(
+            libc::PR_SET_PDEATHSIG,
+            libc::SIGKILL as libc::c_ulong,
+            0,
+            0,
+            0,
+        ) != 0
+        {
+            bail!(
+                "cannot tie this task to its runtime (PR_SET_PDEATHSIG): {}",
+                std::io::Error::last_os_error()
+            );
+        }
+        if libc::getppid() != parent {
+            bail!("the runtime (pid {parent}) that started this task is gone");
+        }
+    }
+    Ok(())
 }
 
 /// The configuration and single-slot schedule a child runs (the parent checks the same
@@ -128,8 +156,16 @@ pub fn child_schedule(
 
 /// Run one isolated task until SIGTERM/SIGINT.
 pub fn run_task(opts: &TaskOptions) -> Result<()> {
+    if let Some(parent) = opts.parent_pid {
+        die_with(parent)?;
+    }
     let (cfg, schedule, spec) =
         child_schedule(&opts.name, opts.config.as_deref(), opts.policy.as_deref())?;
+    // Before any start-up work (model load and optimisation, page locking): onto the slot's
+    // core, off the PD loop's.
+    if let Some(slot) = schedule.tasks().first() {
+        crate::supervisor::confine_to(&[slot.core]);
+    }
     let stop = StopFlag::new();
     let flag = stop.clone();
     ctrlc::set_handler(move || flag.raise()).context("cannot install the SIGTERM handler")?;
@@ -157,9 +193,16 @@ pub fn run_task(opts: &TaskOptions) -> Result<()> {
             })
         }
     };
-    let stats =
-        doggy_sched::realtime::run(&schedule, vec![factory], RunLimit::until_stopped(), &stop)
-            .with_context(|| format!("isolated task `{}`", opts.name))?;
+    // Pages are locked as they are touched, not all at once: this process may start while the
+    // PD loop runs (a restart).
+    let stats = doggy_sched::realtime::run_with(
+        &schedule,
+        vec![factory],
+        RunLimit::until_stopped(),
+        &stop,
+        doggy_sched::realtime::LockMemory::OnFault,
+    )
+    .with_context(|| format!("isolated task `{}`", opts.name))?;
     if let Some(path) = &opts.stats {
         let task = stats.tasks.first();
         let out = ChildStats {
