@@ -27,6 +27,7 @@
 pub mod commands;
 pub mod config;
 pub mod eval;
+pub mod fault_inject;
 pub mod go2_sim;
 pub mod html;
 pub mod instance_lock;
