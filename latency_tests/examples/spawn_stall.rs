@@ -134,5 +134,8 @@ fn main() {
             pct(&mut worst_wake, 0.5),
         ));
     }
-    println!("{{\"rss_mb\": {rss_mb}, \"rounds\": {rounds}, {}}}", out.join(", "));
+    println!(
+        "{{\"rss_mb\": {rss_mb}, \"rounds\": {rounds}, {}}}",
+        out.join(", ")
+    );
 }

@@ -25,7 +25,7 @@ use iceoryx2::prelude::ZeroCopySend;
 /// Bumped whenever any payload's layout or meaning changes. Services are opened with this
 /// value as a required attribute, so a runtime and a tool built from different contracts
 /// refuse to talk instead of misreading each other's bytes.
-pub const CONTRACT_VERSION: u32 = 3;
+pub const CONTRACT_VERSION: u32 = 4;
 
 /// Number of actuated joints of the Go2.
 pub const NUM_JOINTS: usize = 12;
