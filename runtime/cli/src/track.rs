@@ -52,33 +52,52 @@ pub struct TrackSummary {
     pub catches: Vec<CatchEvent>,
 }
 
+/// JSON has no NaN: serde_json writes a NaN point (no command yet, no ball) as `null`; read it
+/// back as NaN so a saved run re-renders.
+fn nan_for_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+    let v: Vec<Option<f64>> = serde::Deserialize::deserialize(d)?;
+    Ok(v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect())
+}
+
 /// Time series for the plots (`robot_series.json`), one point every [`SERIES_PERIOD_S`].
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 #[serde(default)]
 pub struct RobotSeries {
     /// Time from the first ground-truth sample, s.
+    #[serde(deserialize_with = "nan_for_null")]
     pub t_s: Vec<f64>,
     /// Base x, m.
+    #[serde(deserialize_with = "nan_for_null")]
     pub x: Vec<f64>,
     /// Base y, m.
+    #[serde(deserialize_with = "nan_for_null")]
     pub y: Vec<f64>,
     /// Base height, m.
+    #[serde(deserialize_with = "nan_for_null")]
     pub z: Vec<f64>,
     /// Tilt of the body z axis from vertical, degrees.
+    #[serde(deserialize_with = "nan_for_null")]
     pub tilt_deg: Vec<f64>,
     /// Body-frame forward velocity, m/s.
+    #[serde(deserialize_with = "nan_for_null")]
     pub vx: Vec<f64>,
     /// Body-frame lateral velocity, m/s.
+    #[serde(deserialize_with = "nan_for_null")]
     pub vy: Vec<f64>,
     /// Yaw rate, rad/s.
+    #[serde(deserialize_with = "nan_for_null")]
     pub yaw_rate: Vec<f64>,
     /// Commanded vx (NaN: no command yet).
+    #[serde(deserialize_with = "nan_for_null")]
     pub cmd_vx: Vec<f64>,
     /// Commanded vy.
+    #[serde(deserialize_with = "nan_for_null")]
     pub cmd_vy: Vec<f64>,
     /// Commanded yaw rate.
+    #[serde(deserialize_with = "nan_for_null")]
     pub cmd_yaw_rate: Vec<f64>,
     /// Mouth site to ball centre, m.
+    #[serde(deserialize_with = "nan_for_null")]
     pub mouth_ball_m: Vec<f64>,
     /// 1 when perception's newest target was a detection.
     pub detected: Vec<u8>,
@@ -327,5 +346,18 @@ mod tests {
         assert!((t.summary.catches[0].time_s - 0.5).abs() < 1e-9);
         assert!((t.summary.catches[0].mouth_ball_m - 0.01).abs() < 1e-6);
         assert!(t.summary.tracking.is_none(), "no command, no tracking");
+    }
+
+    #[test]
+    fn a_saved_series_with_nan_points_reads_back() {
+        let mut s = RobotSeries::default();
+        s.t_s = vec![0.0, 0.04];
+        s.cmd_vx = vec![f64::NAN, 0.5];
+        let text = serde_json::to_string(&s).expect("serialise");
+        assert!(text.contains("null"), "NaN is written as null: {text}");
+        let back: RobotSeries = serde_json::from_str(&text).expect("reads back");
+        assert!(back.cmd_vx[0].is_nan());
+        assert_eq!(back.cmd_vx[1], 0.5);
+        assert_eq!(back.t_s, s.t_s);
     }
 }
