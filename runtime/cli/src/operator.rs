@@ -18,6 +18,8 @@ use doggy_operator::OperatorCommand;
 
 const ATTACH_TIMEOUT: Duration = Duration::from_secs(2);
 /// Re-send period of a held command: a policy process restarted by `--isolate` picks it up.
+/// How long a one-shot `doggy-rt command` stays to hand its command over.
+const HANDOVER: Duration = Duration::from_millis(500);
 const RESEND: Duration = Duration::from_millis(100);
 
 /// A command publisher attached to a running instance.
@@ -96,7 +98,17 @@ pub fn send(
     let mut op = Operator::attach(instance)?;
     op.send(&cmd)?;
     match duration {
-        None => println!("sent {cmd} to instance `{instance}`"),
+        None => {
+            // An iceoryx2 sample lives in its publisher's shared memory and goes with this
+            // process: stay (re-sending) long enough for every reader to have copied it — the
+            // policy reads at 50 Hz. A one-shot send that exited at once was lost.
+            let t0 = Instant::now();
+            while t0.elapsed() < HANDOVER {
+                std::thread::sleep(RESEND);
+                op.send(&cmd)?;
+            }
+            println!("sent {cmd} to instance `{instance}`");
+        }
         Some(d) => {
             let t0 = Instant::now();
             while t0.elapsed().as_secs_f64() < d {
