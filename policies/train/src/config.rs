@@ -75,6 +75,11 @@ pub struct EnvConfig {
     pub yaw_rate_range: [f64; 2],
     /// Walk: probability of a zero command (stand still).
     pub zero_command_prob: f64,
+    /// Walk: probability that the ball hangs where a Catch episode would put it (in view)
+    /// instead of far away. Without it a policy never sees the ball outside Catch mode, and a
+    /// robot standing or walking with the ball in view is outside its training: the first
+    /// shipped policy, left in Stand mode 0.8 m from the ball, walked into it.
+    pub walk_ball_near_prob: f64,
     /// Walk: the command is redrawn this often, s.
     pub command_resample_s: f64,
     /// Catch: ball distance from the robot's start, m.
@@ -102,6 +107,7 @@ impl Default for EnvConfig {
             vy_range: [-0.4, 0.4],
             yaw_rate_range: [-1.0, 1.0],
             zero_command_prob: 0.15,
+            walk_ball_near_prob: 0.5,
             command_resample_s: 4.0,
             ball_distance_m: [0.6, 1.6],
             ball_bearing_rad: [-0.5, 0.5],
@@ -398,6 +404,9 @@ impl TrainConfig {
                 "env.episode_s {} must be in 0.1..=600",
                 e.episode_s
             ));
+        }
+        if !(e.walk_ball_near_prob.is_finite() && (0.0..=1.0).contains(&e.walk_ball_near_prob)) {
+            return Err("env.walk_ball_near_prob must be in [0, 1]".into());
         }
         if !(e.walk_fraction.is_finite() && (0.0..=1.0).contains(&e.walk_fraction)) {
             return Err("env.walk_fraction must be in 0..=1".into());

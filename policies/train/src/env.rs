@@ -408,7 +408,13 @@ impl CatchEnv {
                     (shared.level_height(self.level) + jitter).max(0.05),
                 )
             }
-            // Out of the way: nothing to catch while walking.
+            // Near and in view (the policy must learn to ignore it outside Catch mode), or
+            // out of the way.
+            EpisodeMode::Walk if self.rng.next_f64() < c.walk_ball_near_prob => (
+                self.rng.range(c.ball_distance_m[0], c.ball_distance_m[1]),
+                self.rng.range(c.ball_bearing_rad[0], c.ball_bearing_rad[1]),
+                shared.level_height(self.level).max(0.05),
+            ),
             EpisodeMode::Walk => (8.0, self.rng.range(-PI, PI), 0.3),
         };
         self.ball_height = height;
