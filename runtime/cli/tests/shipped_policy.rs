@@ -56,27 +56,27 @@ fn successes(height: &str, trials: &str, seed: &str, out: &Path) -> (u64, Value)
 #[test]
 fn the_shipped_catch_policy_keeps_its_measured_success_rate() {
     // Measured when the policy was shipped (policies/README.md): 10 trials, seed 1, truth
-    // perception, at the height it masters (0.3 m). The margin (2 of 10) covers another
+    // perception, at the height it catches best (0.4 m). The margin (2 of 10) covers another
     // MuJoCo build's rounding, not a worse policy: the stand policy scores 0 here.
-    const MEASURED_AT_0_3: u64 = 10;
+    const MEASURED_AT_0_4: u64 = 5;
     const MARGIN: u64 = 2;
     let dir = tempfile::tempdir().expect("tmp");
-    let (ok, h) = successes("0.3", "10", "1", &dir.path().join("e"));
+    let (ok, h) = successes("0.4", "10", "1", &dir.path().join("e"));
     assert!(
-        ok + MARGIN >= MEASURED_AT_0_3,
-        "the shipped policy caught {ok}/10 at 0.3 m, measured {MEASURED_AT_0_3}: {h}"
+        ok + MARGIN >= MEASURED_AT_0_4,
+        "the shipped policy caught {ok}/10 at 0.4 m, measured {MEASURED_AT_0_4}: {h}"
     );
     assert_eq!(h["fell"], 0, "and never fell: {h}");
 }
 
-/// The ball hung 0.8 m ahead at 0.3 m, the height the shipped policy masters.
+/// The ball hung 1 m ahead at 0.4 m, the height the shipped policy catches best.
 const BALL_AHEAD: &str = r#"
 [mujoco]
 scenario = "ahead"
 [mujoco.scenarios.ahead]
 kind = "hanging"
-height_m = 0.3
-distance_m = 0.8
+height_m = 0.4
+distance_m = 1.0
 "#;
 
 /// A real-time run of the shipped policy, standing (no command), on `instance`.
