@@ -31,7 +31,7 @@ py() { python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print($1)" "
 # The floor is every cyclictest sample pooled; the PD figure is the pooled stack runs.
 pd_core=$(awk '/^\[schedule.pd\]/{p=1} p&&/^core/{print $3; exit}' runtime/cli/default.toml)
 pd_prio=$(awk '/^\[schedule.pd\]/{p=1} p&&/^priority/{print $3; exit}' runtime/cli/default.toml)
-echo "bench 1/5: PD wakeup vs the cyclictest floor of core $pd_core (alternating: 3 × 10 s cyclictest, 2 × 25 s full stack)"
+echo "bench 1/6: PD wakeup vs the cyclictest floor of core $pd_core (alternating: 3 × 10 s cyclictest, 2 × 25 s full stack)"
 : >"$out/cyclictest.txt"
 for round in 1 2 3; do
   cyclictest -m -q -t1 -a"$pd_core" -p"$pd_prio" -i2000 -D10 -h20000 >>"$out/cyclictest.txt" 2>&1 || true
@@ -52,19 +52,19 @@ ct_p999=$(py 'd["p999_us"]' "$out/cyclictest.json")
 ratio() { python3 -c "import sys; a,b=float(sys.argv[1]),float(sys.argv[2]); print(f'{a/b:.2f}' if b>0 else 'n/a')" "$1" "$2"; }
 
 # 2. IPC hop.
-echo "bench 2/5: IPC hop, doggy-bus vs bare iceoryx2"
+echo "bench 2/6: IPC hop, doggy-bus vs bare iceoryx2"
 "$target/release/examples/ipc_hop" 6 20000 | tail -1 >"$out/ipc_hop.json"
 
 # 3. Policy step.
-echo "bench 3/5: policy step, tract vs onnxruntime"
+echo "bench 3/6: policy step, tract vs onnxruntime"
 "$target/release/examples/bench_gru" >"$out/policy.txt" 2>&1 || true
 
 # 4. Detector.
-echo "bench 4/5: detector, Rust vs Python OpenCV"
+echo "bench 4/6: detector, Rust vs Python OpenCV"
 "$target/release/examples/detector_bench" >"$out/detector.txt" 2>&1 || true
 
 # 5. Lockstep throughput.
-echo "bench 5/5: lockstep throughput, full stack vs Python loop (10 s simulated each, 3 rounds alternating)"
+echo "bench 5/6: lockstep throughput, full stack vs Python loop (10 s simulated each, 3 rounds alternating)"
 best_rs=1e9
 best_py=1e9
 for r in 1 2 3; do
