@@ -440,6 +440,17 @@ impl<T: Topic> Publisher<T> {
         Ok(())
     }
 
+    /// Connect the subscribers that appeared since the last send and hand them the history.
+    /// A send does this by itself; a publisher that sends only on change (`SafetyStatus`)
+    /// must call it now and then, or a late reader (`doggy-rt top`) never sees the value in
+    /// force. Allocation-free unless a subscriber came or went.
+    pub fn update_connections(&mut self) -> Result<(), BusError> {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        self.inner
+            .update_connections()
+            .map_err(|e| self.err("update connections", e))
+    }
+
     /// Count and hash of everything sent so far.
     pub fn trace(&self) -> Trace {
         Trace {

@@ -47,6 +47,10 @@ use doggy_safety::{Demand, Limits, SafetyConfig, Supervisor};
 use doggy_sched::{Task, TaskError, TickContext, TickRecord};
 use serde::Deserialize;
 
+/// PD ticks between two connection updates of the on-change `SafetyStatus` publisher (10 Hz
+/// at 500 Hz).
+const STATUS_CONNECT_EVERY: u64 = 50;
+
 /// The policy period assumed by [`PdTask::new`] (the paper's 50 Hz).
 pub const DEFAULT_POLICY_PERIOD_NS: u64 = 20_000_000;
 pub mod timing;
@@ -258,6 +262,13 @@ impl PdTask {
             && s.trips == trips
             && (s.latched != 0) == latched.is_some()
         {
+            // Unchanged, so nothing is sent: let a reader that attached since (`top`) have
+            // the status in force, ten times a second.
+            if ctx.tick.is_multiple_of(STATUS_CONNECT_EVERY) {
+                self.status_out
+                    .update_connections()
+                    .map_err(|e| TaskError::new(e.to_string()))?;
+            }
             return Ok(());
         }
         self.status_dirty = false;
