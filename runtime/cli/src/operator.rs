@@ -70,6 +70,21 @@ impl Operator {
         Ok(())
     }
 
+    /// Stay, re-sending the last command, until every reader has copied it: an iceoryx2
+    /// sample lives in its publisher's shared memory and goes with this process (the policy
+    /// reads at 50 Hz). Called before every exit, so neither a one-shot `command` nor
+    /// teleop's closing `stand` is lost.
+    fn hand_over(&mut self) -> Result<()> {
+        let t0 = Instant::now();
+        while t0.elapsed() < HANDOVER {
+            std::thread::sleep(RESEND);
+            self.msg.seq += 1;
+            self.msg.stamp_ns = doggy_sched::realtime::monotonic_ns();
+            self.out.publish(&self.msg)?;
+        }
+        Ok(())
+    }
+
     /// Newest body-frame speed, when the backend measures it.
     fn speed(&mut self) -> Option<[f32; 3]> {
         let _ = self.state_in.latest_into(&mut self.state);
@@ -99,14 +114,7 @@ pub fn send(
     op.send(&cmd)?;
     match duration {
         None => {
-            // An iceoryx2 sample lives in its publisher's shared memory and goes with this
-            // process: stay (re-sending) long enough for every reader to have copied it — the
-            // policy reads at 50 Hz. A one-shot send that exited at once was lost.
-            let t0 = Instant::now();
-            while t0.elapsed() < HANDOVER {
-                std::thread::sleep(RESEND);
-                op.send(&cmd)?;
-            }
+            op.hand_over()?;
             println!("sent {cmd} to instance `{instance}`");
         }
         Some(d) => {
@@ -116,6 +124,7 @@ pub fn send(
                 op.send(&cmd)?;
             }
             op.send(&OperatorCommand::stand())?;
+            op.hand_over()?;
             println!("held {cmd} on instance `{instance}` for {d} s, then sent stand");
         }
     }
@@ -203,6 +212,7 @@ pub fn teleop(instance: &str, gamepad: Option<PathBuf>, no_gamepad: bool) -> Res
     }
     // Whatever happened, leave the robot standing.
     op.send(&OperatorCommand::stand())?;
+    op.hand_over()?;
     println!("teleop: sent stand to instance `{instance}`");
     result
 }
