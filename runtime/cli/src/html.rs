@@ -168,19 +168,7 @@ fn draw_series(
     let y_hi = points.iter().map(|p| p.1).fold(0.0, f64::max).max(1e-3) * 1.1;
     let y_lo = points.iter().map(|p| p.1).fold(f64::MAX, f64::min).min(0.0);
     let root = SVGBackend::with_string(out, (W, H)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 13))
-        .margin(8)
-        .x_label_area_size(32)
-        .y_label_area_size(56)
-        .build_cartesian_2d(x_lo..x_hi, y_lo..y_hi)?;
-    chart
-        .configure_mesh()
-        .x_desc(x_desc)
-        .y_desc(y_desc)
-        .label_style(("sans-serif", 11))
-        .draw()?;
+    let mut chart = chart_frame(&root, title, x_desc, y_desc, x_lo..x_hi, y_lo..y_hi)?;
     chart.draw_series(LineSeries::new(
         points.iter().copied(),
         RGBColor(200, 60, 40),
@@ -191,6 +179,39 @@ fn draw_series(
 
 /// Reduce a wakeup series (ns per tick) to at most [`SERIES_POINTS`] points of (seconds since
 /// the first release, maximum µs in the bucket).
+/// The frame every line chart of the reports shares: white background, caption, labelled
+/// mesh over `x` × `y`.
+pub(crate) fn chart_frame<'a, 'b>(
+    root: &'a DrawingArea<SVGBackend<'b>, plotters::coord::Shift>,
+    title: &str,
+    x_desc: &str,
+    y_desc: &str,
+    x: std::ops::Range<f64>,
+    y: std::ops::Range<f64>,
+) -> Result<
+    ChartContext<
+        'a,
+        SVGBackend<'b>,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+    Box<dyn std::error::Error>,
+> {
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(root)
+        .caption(title, ("sans-serif", 13))
+        .margin(8)
+        .x_label_area_size(32)
+        .y_label_area_size(56)
+        .build_cartesian_2d(x, y)?;
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .label_style(("sans-serif", 11))
+        .draw()?;
+    Ok(chart)
+}
+
 pub fn bucket_max(series: &[u32], period_s: f64) -> Vec<(f64, f64)> {
     let per = series.len().div_ceil(SERIES_POINTS).max(1);
     series

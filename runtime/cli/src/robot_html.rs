@@ -84,19 +84,7 @@ fn draw(
         (y0, y1) = (cy - span / 2.0, cy + span / 2.0);
     }
     let root = SVGBackend::with_string(out, (W, H)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 13))
-        .margin(8)
-        .x_label_area_size(32)
-        .y_label_area_size(56)
-        .build_cartesian_2d(x0..x1, y0..y1)?;
-    chart
-        .configure_mesh()
-        .x_desc(x_desc)
-        .y_desc(y_desc)
-        .label_style(("sans-serif", 11))
-        .draw()?;
+    let mut chart = crate::html::chart_frame(&root, title, x_desc, y_desc, x0..x1, y0..y1)?;
     for t in marks {
         chart.draw_series(LineSeries::new(
             vec![(*t, y0), (*t, y1)],
