@@ -86,6 +86,9 @@ pub struct Latency {
     pub owner: String,
     /// Every sample, ns.
     pub histogram: Histogram<u64>,
+    /// Samples the receiver's check refused ([`crate::Subscriber::checked`]): not handed out,
+    /// not in `histogram`.
+    pub refused: u64,
 }
 
 static COLLECTED: Mutex<Vec<Latency>> = Mutex::new(Vec::new());
@@ -95,6 +98,7 @@ pub struct Recorder {
     service: String,
     owner: &'static str,
     histogram: Histogram<u64>,
+    refused: u64,
 }
 
 impl Recorder {
@@ -104,7 +108,19 @@ impl Recorder {
             service: service.to_string(),
             owner: OWNER.with(|o| o.get()),
             histogram: histogram(),
+            refused: 0,
         }
+    }
+
+    /// Count one refused sample.
+    #[inline]
+    pub fn refuse(&mut self) {
+        self.refused += 1;
+    }
+
+    /// Samples refused so far.
+    pub fn refused(&self) -> u64 {
+        self.refused
     }
 
     /// Record one latency, ns. Never allocates.
@@ -121,7 +137,7 @@ impl Recorder {
 
 impl Drop for Recorder {
     fn drop(&mut self) {
-        if self.histogram.is_empty() {
+        if self.histogram.is_empty() && self.refused == 0 {
             return;
         }
         let mut all = COLLECTED.lock().unwrap_or_else(|p| p.into_inner());
@@ -131,12 +147,14 @@ impl Drop for Recorder {
         {
             // Same bounds on both sides: the add cannot fail.
             let _ = l.histogram.add(&self.histogram);
+            l.refused += self.refused;
             return;
         }
         all.push(Latency {
             service: std::mem::take(&mut self.service),
             owner: self.owner.to_string(),
             histogram: std::mem::replace(&mut self.histogram, Histogram::new(1).expect("1 sigfig")),
+            refused: self.refused,
         });
     }
 }

@@ -343,6 +343,7 @@ impl Bus {
             service: name,
             latency,
             last_sent_ns: 0,
+            check: None,
             _t: PhantomData,
         })
     }
@@ -490,10 +491,26 @@ pub struct Subscriber<T: Topic> {
     service: String,
     latency: latency::Recorder,
     last_sent_ns: u64,
+    check: Option<fn(&T) -> bool>,
     _t: PhantomData<T>,
 }
 
 impl<T: Topic> Subscriber<T> {
+    /// Hand out only samples for which `check` holds; the others are dropped unread and
+    /// counted ([`Subscriber::refused`], and [`latency::Latency::refused`] after the run).
+    /// For samples that may come from another process: the bytes are in shared memory that
+    /// any process of the user can write (see `docs/isolation.md`, "Trust boundaries").
+    /// `check` runs on the sample in place; it must not allocate (it runs in the hot loops).
+    pub fn checked(mut self, check: fn(&T) -> bool) -> Self {
+        self.check = Some(check);
+        self
+    }
+
+    /// Samples refused by the [`Subscriber::checked`] check so far.
+    pub fn refused(&self) -> u64 {
+        self.latency.refused()
+    }
+
     /// Drain everything queued and copy the newest into `dst`. Returns whether anything new
     /// arrived. Periodic consumers want the freshest value, not a backlog.
     pub fn latest_into(&mut self, dst: &mut T) -> Result<bool, BusError> {
@@ -541,11 +558,17 @@ impl<T: Topic> Subscriber<T> {
     }
 
     fn take(&mut self) -> Result<Option<Sample<T>>, BusError> {
-        self.inner.receive().map_err(|e| BusError::Transfer {
-            op: "receive",
-            service: self.service.clone(),
-            reason: format!("{e:?}"),
-        })
+        loop {
+            let sample = self.inner.receive().map_err(|e| BusError::Transfer {
+                op: "receive",
+                service: self.service.clone(),
+                reason: format!("{e:?}"),
+            })?;
+            match (sample, self.check) {
+                (Some(s), Some(check)) if !check(s.payload()) => self.latency.refuse(),
+                (sample, _) => return Ok(sample),
+            }
+        }
     }
 
     fn received(&mut self, sent_ns: u64) {
@@ -770,6 +793,45 @@ mod tests {
         let h = &latency::take(&name)[0].histogram;
         assert_eq!(h.len(), 1, "superseded samples are not receptions");
         assert_eq!(h.max(), 700, "the newest: sent at 300, taken at 1000");
+    }
+
+    #[test]
+    fn a_checked_subscriber_hands_out_only_samples_that_pass_and_counts_the_rest() {
+        let name = instance("checked");
+        let bus = Bus::open(&name).unwrap();
+        let mut p = bus.publisher::<Small>().unwrap();
+        let mut s = bus
+            .subscriber::<Small>()
+            .unwrap()
+            .checked(|m: &Small| m.b == 0);
+        for (a, b) in [(1, 0), (2, 7), (3, 0), (4, 9)] {
+            p.publish(&Small { a, b }).unwrap();
+        }
+        let mut seen = Vec::new();
+        assert_eq!(s.drain(|m| seen.push(m.a)).unwrap(), 2);
+        assert_eq!(seen, [1, 3], "good samples in order, bad ones skipped");
+        assert_eq!(s.refused(), 2);
+        // The newest is refused: a latest-value reader keeps the newest good one.
+        p.publish(&Small { a: 5, b: 0 }).unwrap();
+        p.publish(&Small { a: 6, b: 1 }).unwrap();
+        let mut got = Small::default();
+        assert!(s.latest_into(&mut got).unwrap());
+        assert_eq!(got.a, 5);
+        p.publish(&Small { a: 7, b: 1 }).unwrap();
+        assert!(
+            !s.latest_into(&mut got).unwrap(),
+            "only a refused sample: nothing new"
+        );
+        assert_eq!(got.a, 5, "the kept value is untouched");
+        drop(s);
+        let got = latency::take(&name);
+        assert_eq!(got.len(), 1);
+        assert_eq!(got[0].refused, 4, "the count reaches the run's collection");
+        assert_eq!(
+            got[0].histogram.len(),
+            3,
+            "refused samples are not receptions"
+        );
     }
 
     #[test]

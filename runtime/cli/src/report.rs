@@ -83,6 +83,10 @@ pub struct HopReport {
     pub latency_us: Option<Percentiles>,
     /// The same for every task that subscribes to the topic.
     pub by_receiver: BTreeMap<String, Percentiles>,
+    /// Samples each receiving task refused as implausible (its subscriber's check, see
+    /// `docs/isolation.md`, "Trust boundaries"); only receivers that refused any.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub refused: BTreeMap<String, u64>,
 }
 
 /// Configured modelled camera latency (simulation).
@@ -326,6 +330,7 @@ fn hops_from(hists: &Histograms, clock: &str) -> BTreeMap<String, HopReport> {
             clock: clock.to_string(),
             latency_us: None,
             by_receiver: BTreeMap::new(),
+            refused: BTreeMap::new(),
         });
         hop.by_receiver.insert(receiver.to_string(), p);
     }
@@ -346,6 +351,30 @@ fn hops_from(hists: &Histograms, clock: &str) -> BTreeMap<String, HopReport> {
             hop.latency_us = hop.by_receiver.get(&r).cloned();
             hop.receiver = r;
         }
+    }
+    hops
+}
+
+/// Add what each hop's receivers refused ([`doggy_bus::latency::Latency::refused`]).
+fn with_refused(
+    mut hops: BTreeMap<String, HopReport>,
+    latencies: &[doggy_bus::latency::Latency],
+    clock: &str,
+) -> BTreeMap<String, HopReport> {
+    for l in latencies.iter().filter(|l| l.refused > 0) {
+        let topic = l
+            .service
+            .split_once('/')
+            .map_or(l.service.as_str(), |(_, n)| n);
+        let owner = if l.owner.is_empty() { "?" } else { &l.owner };
+        let hop = hops.entry(topic.to_string()).or_insert_with(|| HopReport {
+            receiver: owner.to_string(),
+            clock: clock.to_string(),
+            latency_us: None,
+            by_receiver: BTreeMap::new(),
+            refused: BTreeMap::new(),
+        });
+        *hop.refused.entry(owner.to_string()).or_default() += l.refused;
     }
     hops
 }
@@ -399,7 +428,7 @@ impl Report {
                 .iter()
                 .map(|s| (s.name.clone(), TaskReport::from_stats(s)))
                 .collect(),
-            hops: hops_from(&hists, clock),
+            hops: with_refused(hops_from(&hists, clock), &run.latencies, clock),
             end_to_end_us: e2e_from(&hists, clock, camera),
             memory: run.memory.clone(),
             drift: run.drift.iter().cloned().collect(),
@@ -587,6 +616,12 @@ impl Report {
                     p.max,
                     p.count,
                     if h.clock == "virtual" { ", virtual time" } else { "" }
+                );
+            }
+            for (receiver, n) in &h.refused {
+                let _ = writeln!(
+                    s,
+                    "hop {topic:<14} → {receiver:<11} REFUSED {n} implausible samples (not used)"
                 );
             }
         }

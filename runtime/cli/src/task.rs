@@ -33,20 +33,29 @@ pub struct ChildStats {
     /// latencies, this incarnation only: the parent's report shows the hops into the child.
     #[serde(default)]
     pub latencies: Vec<(String, String, Vec<u8>)>,
+    /// (service, owner, samples refused by the receiver's check), in `latencies`' order.
+    #[serde(default)]
+    pub refused: Vec<(String, String, u64)>,
 }
 
 impl ChildStats {
     /// The latencies as the bus collects them in-process.
     pub fn take_latencies(&mut self) -> Vec<doggy_bus::latency::Latency> {
         let mut reader = hdrhistogram::serialization::Deserializer::new();
+        let refused = std::mem::take(&mut self.refused);
         std::mem::take(&mut self.latencies)
             .into_iter()
             .filter_map(|(service, owner, bytes)| {
                 let histogram = reader.deserialize(&mut bytes.as_slice()).ok()?;
+                let refused = refused
+                    .iter()
+                    .find(|(s, o, _)| *s == service && *o == owner)
+                    .map_or(0, |r| r.2);
                 Some(doggy_bus::latency::Latency {
                     service,
                     owner,
                     histogram,
+                    refused,
                 })
             })
             .collect()
@@ -205,6 +214,7 @@ pub fn run_task(opts: &TaskOptions) -> Result<()> {
     .with_context(|| format!("isolated task `{}`", opts.name))?;
     if let Some(path) = &opts.stats {
         let task = stats.tasks.first();
+        let latencies = doggy_bus::latency::take(&opts.instance);
         let out = ChildStats {
             sched_policy: task.map(|t| t.sched_policy.clone()).unwrap_or_default(),
             pinned: task.is_some_and(|t| t.pinned),
@@ -215,8 +225,12 @@ pub fn run_task(opts: &TaskOptions) -> Result<()> {
                 .iter()
                 .map(|(topic, t)| (topic.clone(), t.sent, t.hash))
                 .collect(),
+            refused: latencies
+                .iter()
+                .map(|l| (l.service.clone(), l.owner.clone(), l.refused))
+                .collect(),
             // The task and its subscribers are dropped: their recorders are collected.
-            latencies: serialize_latencies(doggy_bus::latency::take(&opts.instance))?,
+            latencies: serialize_latencies(latencies)?,
         };
         std::fs::write(path, serde_json::to_string(&out)?)
             .with_context(|| format!("cannot write {}", path.display()))?;

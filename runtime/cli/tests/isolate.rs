@@ -884,3 +884,70 @@ fn isolate_is_refused_with_lockstep_and_a_child_that_cannot_start_fails_the_star
     assert!(!err.contains("restart"), "{err}");
     assert!(t0.elapsed() < Duration::from_secs(20));
 }
+
+/// Trust boundary (docs/isolation.md): another process of the user writes implausible
+/// samples into the isolated policy's inputs. The policy refuses every one (never feeds them
+/// to the network), the report counts them per hop and receiver, and the robot stands.
+#[test]
+fn implausible_samples_from_another_process_are_refused_counted_and_change_nothing() {
+    use doggy_bus::Topic;
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let inst = instance("garbage");
+    let dir = tempfile::tempdir().unwrap();
+    let policy = standing_policy(dir.path());
+    let policy = policy.to_str().unwrap();
+    let rt = Runtime::spawn(
+        &inst,
+        &[
+            "--isolate",
+            "--duration",
+            "6",
+            "--no-camera",
+            "--policy",
+            policy,
+        ],
+    );
+    let obs = Observer::start(&inst);
+    obs.wait_for("the policy to publish", Duration::from_secs(20), |s| {
+        s.joint_targets.len() >= 25
+    });
+    let bus = Bus::open(&inst).unwrap();
+    let mut states = bus.publisher::<LowState>().unwrap();
+    let mut targets = bus.publisher::<Target>().unwrap();
+    let mut state = LowState::default();
+    state.tau_est[4] = 1e6; // no motor makes 1000 kN·m
+    let mut target = Target::default();
+    target.position = [f32::NAN, 0.0, 0.2];
+    target.detected = 1;
+    let mut sent = 0u64;
+    let until = Instant::now() + Duration::from_secs(2);
+    while Instant::now() < until {
+        states.publish(&state).unwrap();
+        targets.publish(&target).unwrap();
+        sent += 1;
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    drop((states, targets, bus));
+    let (r, stderr) = rt.finish();
+    obs.stop();
+    let refused = |topic: &str| r["hops"][topic]["refused"]["policy"].as_u64().unwrap_or(0);
+    let (low, tgt) = (refused(LowState::NAME), refused(Target::NAME));
+    eprintln!("sent {sent} of each; policy refused {low} states, {tgt} targets");
+    // A latest-value reader drains its queue every tick: it sees (and refuses) every garbage
+    // sample that reached its queue; a few may be lost to a full queue, none are let through.
+    assert!(
+        low >= sent / 2 && low <= sent,
+        "refused {low} of {sent} states: {}",
+        r["hops"]
+    );
+    assert!(
+        tgt >= sent / 2 && tgt <= sent,
+        "refused {tgt} of {sent} targets: {}",
+        r["hops"]
+    );
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert_pd_on_schedule(&r);
+    assert_standing(&r);
+    let trips = r["safety"]["trips"].as_array().unwrap();
+    assert!(trips.is_empty(), "no safety trip: {trips:?}");
+}

@@ -65,7 +65,11 @@ impl PerceptionTask {
         let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
         let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
         Ok(Self {
-            frames_in: bus.subscriber().map_err(err)?,
+            // Frames may come from a camera driver in another process: geometry outside the
+            // fixed buffers would make the detector read past them.
+            frames_in: bus.subscriber().map_err(err)?.checked(|f: &CameraFrame| {
+                doggy_safety::wire::check_camera_header(&f.header).is_ok()
+            }),
             target_out: bus.publisher().map_err(err)?,
             pending: VecDeque::with_capacity(MAX_PENDING),
             target: Target::default(),

@@ -2,6 +2,7 @@
 
 use doggy_bus::{Bus, Publisher, Subscriber, Trace, Traced};
 use doggy_contract::{Command, CommandMode, JointTargets, LowState, Target, NUM_JOINTS};
+use doggy_safety::wire;
 use doggy_sched::{Task, TaskError, TickContext};
 use doggy_stand::stand_targets;
 
@@ -73,9 +74,20 @@ impl PolicyTask {
         };
         Ok(Self {
             policy,
-            state_in: bus.subscriber().map_err(err)?,
-            target_in: bus.subscriber().map_err(err)?,
-            command_in: bus.subscriber().map_err(err)?,
+            // This task may run in its own process (`--isolate`) and its inputs come from
+            // others: implausible samples are refused and counted, never fed to the network.
+            state_in: bus
+                .subscriber()
+                .map_err(err)?
+                .checked(|s: &LowState| wire::check_low_state(s).is_ok()),
+            target_in: bus
+                .subscriber()
+                .map_err(err)?
+                .checked(|t: &Target| wire::check_target(t).is_ok()),
+            command_in: bus
+                .subscriber()
+                .map_err(err)?
+                .checked(|c: &Command| wire::check_command(c).is_ok()),
             targets_out: bus.publisher().map_err(err)?,
             state: LowState::default(),
             target: Target::default(),

@@ -2,7 +2,10 @@
 //! process or a robot bridge, a [`CameraHeader`] from a camera driver. Every function returns
 //! an error for any input, never panics (they are fuzzed: `fuzz/`).
 
-use doggy_contract::{CameraHeader, LowState, CAMERA_HEIGHT, CAMERA_PIXELS, CAMERA_WIDTH};
+use doggy_contract::{
+    CameraHeader, Command, CommandMode, LowState, Target, CAMERA_HEIGHT, CAMERA_PIXELS,
+    CAMERA_WIDTH,
+};
 
 use crate::supervisor::QUAT_NORM_TOLERANCE;
 
@@ -12,6 +15,10 @@ pub const MAX_PLAUSIBLE_Q: f32 = 4.0 * std::f32::consts::PI;
 pub const MAX_PLAUSIBLE_DQ: f32 = 1000.0;
 /// Largest plausible |τ|, N·m.
 pub const MAX_PLAUSIBLE_TAU: f32 = 1000.0;
+/// Farthest plausible target, m (the depth camera sees a few metres).
+pub const MAX_PLAUSIBLE_TARGET_M: f32 = 100.0;
+/// Largest plausible commanded speed or yaw rate, m/s or rad/s.
+pub const MAX_PLAUSIBLE_COMMAND: f32 = 10.0;
 
 /// Why bytes were refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -168,9 +175,86 @@ pub fn check_camera_header(h: &CameraHeader) -> Result<(), DecodeError> {
     Ok(())
 }
 
+/// A perception target the policy can use: a finite position within
+/// [`MAX_PLAUSIBLE_TARGET_M`], a confidence in [0, 1], a detected bit that is a bit.
+pub fn check_target(t: &Target) -> Result<(), DecodeError> {
+    if !t
+        .position
+        .iter()
+        .all(|x| x.is_finite() && x.abs() <= MAX_PLAUSIBLE_TARGET_M)
+    {
+        return Err(implausible("position", "not finite or beyond 100 m"));
+    }
+    if !(t.confidence.is_finite() && (0.0..=1.0).contains(&t.confidence)) {
+        return Err(implausible("confidence", "not in [0, 1]"));
+    }
+    if t.detected > 1 {
+        return Err(implausible("detected", "not 0 or 1"));
+    }
+    Ok(())
+}
+
+/// An operator command the policy can follow: a known mode and finite velocities within
+/// [`MAX_PLAUSIBLE_COMMAND`]. A Stop is accepted whatever its velocities say: a stop must
+/// always get through.
+pub fn check_command(c: &Command) -> Result<(), DecodeError> {
+    let Some(mode) = CommandMode::from_u8(c.mode) else {
+        return Err(implausible("mode", "not a known command mode"));
+    };
+    if mode == CommandMode::Stop {
+        return Ok(());
+    }
+    if ![c.vx, c.vy, c.yaw_rate]
+        .iter()
+        .all(|v| v.is_finite() && v.abs() <= MAX_PLAUSIBLE_COMMAND)
+    {
+        return Err(implausible(
+            "velocity",
+            "not finite or beyond 10 m/s or rad/s",
+        ));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn targets_and_commands_a_policy_cannot_use_are_refused_but_a_stop_always_passes() {
+        let mut t = Target::default();
+        t.position = [0.4, 0.0, 0.1];
+        t.confidence = 1.0;
+        t.detected = 1;
+        assert_eq!(check_target(&t), Ok(()));
+        let breaks: [fn(&mut Target); 4] = [
+            |t| t.position[0] = f32::NAN,
+            |t| t.position[1] = 1e3,
+            |t| t.confidence = 1.5,
+            |t| t.detected = 2,
+        ];
+        for b in breaks {
+            let mut bad = t;
+            b(&mut bad);
+            assert!(check_target(&bad).is_err(), "{bad:?}");
+        }
+        let mut c = Command::default();
+        (c.mode, c.vx) = (CommandMode::Walk as u8, 0.5);
+        assert_eq!(check_command(&c), Ok(()));
+        let breaks: [fn(&mut Command); 3] = [
+            |c| c.vx = f32::INFINITY,
+            |c| c.yaw_rate = -40.0,
+            |c| c.mode = 9,
+        ];
+        for b in breaks {
+            let mut bad = c;
+            b(&mut bad);
+            assert!(check_command(&bad).is_err(), "{bad:?}");
+        }
+        let mut stop = c;
+        (stop.mode, stop.vx) = (CommandMode::Stop as u8, f32::NAN);
+        assert_eq!(check_command(&stop), Ok(()), "a stop is never refused");
+    }
 
     fn header() -> CameraHeader {
         let mut h = CameraHeader::pinhole(640, 480, 58.0);
