@@ -1,7 +1,9 @@
 //! The MuJoCo robot backend: `RobotHal` over the simulated Go2, catch physics, scenarios.
 
 use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
+use std::time::Instant;
 
 use doggy_contract::{GroundTruth, JointTargets, LowState, JOINT_NAMES, NUM_FEET, NUM_JOINTS};
 use doggy_hal::{Actuation, Capabilities, Freshness, HalError, RobotHal};
@@ -115,6 +117,9 @@ pub struct MujocoBackend {
     /// Simulated time of the state `read_state` returns, ns.
     measured_ns: u64,
     paused: bool,
+    /// Wall time spent inside MuJoCo's `mj_step1`/`mj_step2`, ns (see
+    /// [`MujocoBackend::physics_wall_ns`]).
+    physics_ns: Arc<AtomicU64>,
 }
 
 impl std::fmt::Debug for MujocoBackend {
@@ -225,7 +230,41 @@ fn check_robot_names(model: &Model, cfg: &MujocoConfig, origin: &str) -> Result<
     }
 }
 
+/// Compiled models by source (the built-in model, or a file with its size and modification
+/// time) and name map. `doggy-rt eval` opens a backend per trial; compiling the same MJCF
+/// again was ~1–2 % of a trial's wall time, a copy of the compiled model is microseconds.
+/// Start-up only: never touched by a step.
+static COMPILED: std::sync::Mutex<Vec<(String, Arc<Model>, Additions)>> =
+    std::sync::Mutex::new(Vec::new());
+/// Compiled models kept at most (oldest dropped first).
+const COMPILED_MAX: usize = 4;
+
 fn load_model(cfg: &MujocoConfig) -> Result<(Model, Additions), MujocoError> {
+    let source = match &cfg.mjcf {
+        None => Some("built-in".to_string()),
+        Some(path) => std::fs::metadata(path)
+            .ok()
+            .map(|m| format!("{}|{}|{:?}", path.display(), m.len(), m.modified().ok())),
+    };
+    let key = source.map(|s| format!("{s}|{:?}", cfg.names));
+    if let Some(key) = &key {
+        let cache = COMPILED.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some((_, model, add)) = cache.iter().find(|(k, _, _)| k == key) {
+            return Ok((model.try_clone()?, add.clone()));
+        }
+    }
+    let (model, add) = compile_model(cfg)?;
+    if let Some(key) = key {
+        let mut cache = COMPILED.lock().unwrap_or_else(|p| p.into_inner());
+        if cache.len() >= COMPILED_MAX {
+            cache.remove(0);
+        }
+        cache.push((key, Arc::new(model.try_clone()?), add.clone()));
+    }
+    Ok((model, add))
+}
+
+fn compile_model(cfg: &MujocoConfig) -> Result<(Model, Additions), MujocoError> {
     match &cfg.mjcf {
         None => {
             let m = Model::from_xml_string(mjcf::GO2_DOGGYBOT_XML, None)?;
@@ -482,6 +521,7 @@ impl MujocoBackend {
             steps_per_ns: (ts * 1e9).round().max(1.0) as u64,
             writer,
             reader,
+            physics_ns: Arc::default(),
             additions,
             seed,
             clock_ns: 0,
@@ -600,6 +640,13 @@ impl MujocoBackend {
     /// A reader of the state snapshots published after every `advance`.
     pub fn snapshots(&self) -> SnapshotReader {
         self.reader.clone()
+    }
+
+    /// Wall time this backend has spent inside MuJoCo's step functions so far, ns, readable
+    /// from any thread while it runs: the physics floor of the very trajectory a run
+    /// simulated (`doggy-rt eval` reports the stack's time beyond it).
+    pub fn physics_wall_ns(&self) -> Arc<AtomicU64> {
+        self.physics_ns.clone()
     }
 
     /// Name of the RGB-D camera in the model.
@@ -851,11 +898,18 @@ impl MujocoBackend {
     fn step_once(&mut self) -> Result<(), HalError> {
         self.compute_torques();
         self.apply_ball_forces();
+        let t = Instant::now();
         self.data.step2();
+        let mut physics = t.elapsed();
         self.update_foot_force();
         self.check_step()?;
         self.anchor.advance(self.model.timestep());
+        let t = Instant::now();
         self.data.step1();
+        physics += t.elapsed();
+        // One relaxed add per step: no lock, no allocation, nothing the reader waits on.
+        self.physics_ns
+            .fetch_add(physics.as_nanos() as u64, Ordering::Relaxed);
         self.check_step()
     }
 }

@@ -317,6 +317,20 @@ impl Model {
         load(&full, Some(&vfs))
     }
 
+    /// A deep copy (`mj_copyModel`): compiling the MJCF again costs milliseconds, a copy
+    /// microseconds.
+    pub fn try_clone(&self) -> Result<Model, MujocoError> {
+        // SAFETY: self.ptr is a valid model; a NULL destination makes MuJoCo allocate the
+        // copy, which the new Model owns and frees once.
+        let ptr = unsafe { sys::mj_copyModel(std::ptr::null_mut(), self.ptr) };
+        if ptr.is_null() {
+            return Err(MujocoError::Load(
+                "mj_copyModel failed (out of memory)".into(),
+            ));
+        }
+        Ok(Model { ptr })
+    }
+
     /// The raw pointer, for other doggy-rt crates that call MuJoCo directly (rendering).
     /// The model stays valid as long as `self` lives; do not mutate it.
     pub fn as_ptr(&self) -> *const sys::mjModel {

@@ -189,16 +189,40 @@ pub fn cleanup_dead_nodes() -> DeadNodeCleanup {
     }
 }
 
-/// An iceoryx2 node scoped to one runtime instance. One per thread that talks on the bus.
+/// An iceoryx2 node scoped to one runtime instance, shared by every `Bus` of that instance
+/// on one thread: the tasks of a lockstep run (one thread) share one node, each real-time
+/// task thread has its own. Creating and removing a node is file-system work (its
+/// directory, liveness lock and details): once per thread, not once per task, is what keeps
+/// a short `doggy-rt eval` trial's set-up small.
 pub struct Bus {
-    node: Node<ipc::Service>,
+    node: std::rc::Rc<Node<ipc::Service>>,
     instance: String,
+}
+
+thread_local! {
+    /// This thread's live nodes by instance (weak: the last `Bus` of an instance removes it).
+    static NODES: std::cell::RefCell<Vec<(String, std::rc::Weak<Node<ipc::Service>>)>> =
+        const { std::cell::RefCell::new(Vec::new()) };
 }
 
 impl Bus {
     /// Create a node for `instance`. Dead nodes left by crashed processes are cleaned up first.
     pub fn open(instance: &str) -> Result<Self, BusError> {
         check_instance(instance)?;
+        let shared = NODES.with(|n| {
+            let mut nodes = n.borrow_mut();
+            nodes.retain(|(_, w)| w.strong_count() > 0);
+            nodes
+                .iter()
+                .find(|(i, _)| i == instance)
+                .and_then(|(_, w)| w.upgrade())
+        });
+        if let Some(node) = shared {
+            return Ok(Self {
+                node,
+                instance: instance.to_string(),
+            });
+        }
         // Named after the instance, so `Node::list` (and iceoryx2's tools) show which
         // runtime a node belongs to. Creating a node also removes the stale resources of
         // dead nodes (iceoryx2's `cleanup_dead_nodes_on_creation`, on by default), without
@@ -210,6 +234,11 @@ impl Bus {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| BusError::Node(format!("{e:?}")))?;
+        let node = std::rc::Rc::new(node);
+        NODES.with(|n| {
+            n.borrow_mut()
+                .push((instance.to_string(), std::rc::Rc::downgrade(&node)));
+        });
         Ok(Self {
             node,
             instance: instance.to_string(),

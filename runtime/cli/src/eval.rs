@@ -130,15 +130,28 @@ pub fn trial_config(base: &RuntimeConfig, layout: &TrialLayout) -> RuntimeConfig
     cfg
 }
 
-/// A trial's verdict and the simulated seconds it took, or why it could not run.
-type TrialOutcome = Result<(TrialResult, f64)>;
+/// What one trial cost: simulated seconds, wall seconds (set-up included) and the wall
+/// seconds of those inside MuJoCo's step functions.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct TrialCost {
+    /// Simulated time, s.
+    pub sim_s: f64,
+    /// Wall time of the whole trial, s.
+    pub wall_s: f64,
+    /// Wall time inside `mj_step1`/`mj_step2`, s.
+    pub physics_s: f64,
+}
+
+/// A trial's verdict and its cost, or why it could not run.
+type TrialOutcome = Result<(TrialResult, TrialCost)>;
 
 /// Run one trial on this thread: a lockstep `start` that the referee stops.
 pub fn run_trial(
     opts: &EvalOptions,
     layout: &TrialLayout,
     instance: &str,
-) -> Result<(TrialResult, f64)> {
+) -> Result<(TrialResult, TrialCost)> {
+    let started = Instant::now();
     let rules = opts.config.eval.rules.clone();
     let cfg = trial_config(&opts.config, layout);
     let start = StartOptions {
@@ -182,7 +195,12 @@ pub fn run_trial(
         .context(
             "the trial ended without a verdict (the run stopped before the referee decided)",
         )?;
-    Ok((result, sim_s))
+    let cost = TrialCost {
+        sim_s,
+        wall_s: started.elapsed().as_secs_f64(),
+        physics_s: outcome.physics_wall_ns.unwrap_or(0) as f64 * 1e-9,
+    };
+    Ok((result, cost))
 }
 
 /// Run every trial, write `eval.json` and `eval.html` into `opts.out`, return the report.
@@ -241,7 +259,7 @@ pub fn eval(opts: &EvalOptions) -> Result<EvalReport> {
     }
     let wall_s = started.elapsed().as_secs_f64();
     let mut records = Vec::with_capacity(layouts.len());
-    let mut sim_total = 0.0;
+    let mut total = TrialCost::default();
     for (layout, slot) in layouts.iter().zip(results) {
         let r = slot
             .into_inner()
@@ -253,7 +271,9 @@ pub fn eval(opts: &EvalOptions) -> Result<EvalReport> {
                     layout.height_m, layout.seed
                 )
             })?;
-        sim_total += r.1;
+        total.sim_s += r.1.sim_s;
+        total.wall_s += r.1.wall_s;
+        total.physics_s += r.1.physics_s;
         records.push(TrialRecord {
             layout: *layout,
             result: r.0,
@@ -278,8 +298,9 @@ pub fn eval(opts: &EvalOptions) -> Result<EvalReport> {
         jobs: opts.jobs,
         heights,
         episodes_per_s: records.len() as f64 / wall_s.max(1e-9),
-        sim_speed: sim_total / wall_s.max(1e-9),
+        sim_speed: total.sim_s / wall_s.max(1e-9),
         wall_s,
+        physics_share: total.physics_s / total.wall_s.max(1e-9),
         trials: records,
     };
     write(

@@ -98,7 +98,8 @@ impl Watcher {
                         let t0 = *first.get_or_insert(now);
                         p.set((now - t0) as f64 * 1e-9);
                     }
-                    std::thread::sleep(std::time::Duration::from_millis(100));
+                    // Unparked on drop: a run's end never waits for the next redraw.
+                    std::thread::park_timeout(std::time::Duration::from_millis(100));
                 }
                 p.finish();
             })
@@ -114,6 +115,7 @@ impl Drop for Watcher {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
         if let Some(t) = self.thread.take() {
+            t.thread().unpark();
             let _ = t.join();
         }
     }

@@ -122,6 +122,9 @@ pub struct RunOutcome {
     pub robot_series: crate::track::RobotSeries,
     /// The task whose error or panic stopped the run (the statistics above run to the stop).
     pub failure: Option<doggy_sched::TaskFailure>,
+    /// MuJoCo backend: wall time spent inside MuJoCo's step functions, ns (the physics floor
+    /// of this run's own trajectory).
+    pub physics_wall_ns: Option<u64>,
 }
 
 pub type TraceSink = Arc<Mutex<Vec<(String, Trace)>>>;
@@ -381,6 +384,7 @@ fn start_impl(
         }
     }
     let mut go2_sink = None;
+    let mut physics_clock = None;
     let mut go2_remote = None;
     let mut camera_fov = None;
     let mut chase_parts = None;
@@ -395,6 +399,7 @@ fn start_impl(
                     backend.additions().describe()
                 );
             }
+            physics_clock = Some(backend.physics_wall_ns());
             let model = backend.model();
             let fovy = model
                 .camera_id(backend.camera_name())
@@ -621,6 +626,7 @@ fn start_impl(
         schedule: full_schedule,
         restarts,
         go2: go2_sink.and_then(|s| s.lock().unwrap_or_else(|p| p.into_inner()).take()),
+        physics_wall_ns: physics_clock.map(|c| c.load(std::sync::atomic::Ordering::Relaxed)),
         latencies,
         memory,
         drift,

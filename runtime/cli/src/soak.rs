@@ -89,9 +89,10 @@ impl RssSampler {
                             .push((t0.elapsed().as_secs_f64(), kb));
                     }
                     next += interval;
-                    // Short naps so `finish` never waits a whole interval.
+                    // `finish` unparks: it never waits for a nap to end (an eval trial is
+                    // half a second; a 20 ms nap there was 2 % of its wall time).
                     while !s.load(Ordering::Relaxed) && Instant::now() < next {
-                        std::thread::sleep(Duration::from_millis(20));
+                        std::thread::park_timeout(next.saturating_duration_since(Instant::now()));
                     }
                 }
             })
@@ -110,6 +111,7 @@ impl RssSampler {
     pub fn finish(mut self) -> MemorySummary {
         self.stop.store(true, Ordering::Relaxed);
         if let Some(h) = self.handle.take() {
+            h.thread().unpark();
             let _ = h.join();
         }
         let series = std::mem::take(&mut *self.series.lock().unwrap_or_else(|p| p.into_inner()));

@@ -130,6 +130,10 @@ fn results_do_not_depend_on_jobs_and_random_policies_score_as_they_do() {
     assert_eq!(one["trials"], two["trials"], "every trial identical");
     // The placeholder GRU has random weights: whatever it scores is reported as it is.
     assert!(one["episodes_per_s"].as_f64().expect("rate") > 0.0);
+    // The physics floor is measured inside the trials: a share of their time, never all of
+    // it (the policy, perception and the referee run too), never nothing.
+    let share = one["physics_share"].as_f64().expect("physics_share");
+    assert!(share > 0.05 && share < 1.0, "physics share {share}");
     assert!(one["wall_s"].as_f64().expect("wall") > 0.0);
 }
 

@@ -117,6 +117,11 @@ pub struct EvalReport {
     pub sim_speed: f64,
     /// Wall time of the whole evaluation, s.
     pub wall_s: f64,
+    /// Share of the trials' wall time (all jobs together, set-up included) spent inside
+    /// MuJoCo's step functions: the physics of the very trajectories the trials simulated.
+    /// `1 / physics_share` is the full stack's cost over its own physics floor.
+    #[serde(default)]
+    pub physics_share: f64,
     /// Every trial.
     pub trials: Vec<TrialRecord>,
 }
@@ -130,8 +135,15 @@ impl EvalReport {
     /// The printed table.
     pub fn table(&self) -> String {
         let mut s = format!(
-            "doggy-rt eval: {} ({} perception), seed {}, {} jobs, {:.1} s wall, {:.2} trials/s\n",
-            self.policy, self.perception, self.seed, self.jobs, self.wall_s, self.episodes_per_s
+            "doggy-rt eval: {} ({} perception), seed {}, {} jobs, {:.1} s wall, {:.2} trials/s, {:.0} % of the trials' time in physics ({:.2}× the physics floor)\n",
+            self.policy,
+            self.perception,
+            self.seed,
+            self.jobs,
+            self.wall_s,
+            self.episodes_per_s,
+            self.physics_share * 100.0,
+            1.0 / self.physics_share.max(1e-9)
         );
         let _ = writeln!(
             s,
@@ -359,6 +371,7 @@ mod tests {
             episodes_per_s: 1.0,
             sim_speed: 10.0,
             wall_s: 3.0,
+            physics_share: 0.8,
             trials: Vec::new(),
         };
         let json: serde_json::Value = serde_json::to_value(&report).expect("json");

@@ -29,6 +29,21 @@ struct State {
     len: usize,
 }
 
+/// What loading a model produces before any run state: shared by every policy of the
+/// process that loads the same file with the same bindings.
+#[derive(Clone)]
+struct Compiled {
+    plan: Arc<TypedRunnableModel>,
+    io: Vec<TensorInfo>,
+    /// (model output that produces it, shape) of each recurrent state.
+    states: Vec<(usize, Vec<usize>)>,
+}
+
+/// Optimised plans by file and bindings (start-up only: never touched by a step).
+static COMPILED: std::sync::Mutex<Vec<(String, Compiled)>> = std::sync::Mutex::new(Vec::new());
+/// Plans kept at most (oldest dropped first).
+const COMPILED_MAX: usize = 8;
+
 /// A loaded, optimised model with its spawned run state.
 pub struct OnnxPolicy {
     plan: Arc<TypedRunnableModel>,
@@ -86,6 +101,11 @@ impl OnnxPolicy {
     /// Load the spec's model, bind its inputs and outputs by name, check their shapes against
     /// the spec (observation [1, obs_len], action 12 values, each state output shaped like
     /// its input), optimise it and spawn its run state.
+    ///
+    /// The optimised plan is kept for the life of the process, keyed by the file (path,
+    /// size, modification time) and the bindings: `doggy-rt eval` starts a policy per trial,
+    /// and optimising the same model again was 2 % of a trial's wall time. Each policy gets
+    /// its own run state and tensors; only the immutable plan is shared.
     pub fn load(spec: &PolicySpec, obs_len: usize) -> Result<Self, PolicyError> {
         let path = spec.model_path();
         if !path.is_file() {
@@ -94,6 +114,64 @@ impl OnnxPolicy {
                 format!("expected an ONNX file, `{}` does not exist", path.display()),
             ));
         }
+        let key = std::fs::metadata(&path).ok().map(|m| {
+            format!(
+                "{}|{}|{:?}|{obs_len}|{}|{}|{:?}",
+                path.display(),
+                m.len(),
+                m.modified().ok(),
+                spec.model.observation,
+                spec.model.action,
+                spec.model
+                    .state
+                    .iter()
+                    .map(|s| (&s.input, &s.output))
+                    .collect::<Vec<_>>()
+            )
+        });
+        let cached = key.as_ref().and_then(|k| {
+            let cache = COMPILED.lock().unwrap_or_else(|p| p.into_inner());
+            cache.iter().find(|(ck, _)| ck == k).map(|(_, c)| c.clone())
+        });
+        let compiled = match cached {
+            Some(c) => c,
+            None => {
+                let c = Self::compile(spec, obs_len, &path)?;
+                if let Some(k) = key {
+                    let mut cache = COMPILED.lock().unwrap_or_else(|p| p.into_inner());
+                    if cache.len() >= COMPILED_MAX {
+                        cache.remove(0);
+                    }
+                    cache.push((k, c.clone()));
+                }
+                c
+            }
+        };
+        let err = |w: String| model_err(&path, w);
+        let mut states = Vec::with_capacity(compiled.states.len());
+        for (output, shape) in &compiled.states {
+            states.push(State {
+                value: Arc::new(Tensor::zero::<f32>(shape).map_err(|e| err(e.to_string()))?),
+                output: *output,
+                len: shape.iter().product(),
+            });
+        }
+        let run = compiled.plan.spawn().map_err(|e| err(format!("{e:#}")))?;
+        let obs = Arc::new(Tensor::zero::<f32>(&[1, obs_len]).map_err(|e| err(e.to_string()))?);
+        Ok(Self {
+            plan: compiled.plan,
+            run,
+            obs,
+            obs_len,
+            states,
+            io: compiled.io,
+            input_reallocations: 0,
+        })
+    }
+
+    /// Read, bind, check and optimise the model (what [`OnnxPolicy::load`] caches).
+    fn compile(spec: &PolicySpec, obs_len: usize, path: &Path) -> Result<Compiled, PolicyError> {
+        let path = path.to_path_buf();
         let err = |w: String| model_err(&path, w);
         let mut model = tract_onnx::onnx()
             .model_for_path(&path)
@@ -292,26 +370,12 @@ impl OnnxPolicy {
                 role: "state out",
                 shape: out,
             });
-            states.push(State {
-                value: Arc::new(Tensor::zero::<f32>(shape).map_err(|e| err(e.to_string()))?),
-                output: i + 1,
-                len: shape.iter().product(),
-            });
+            states.push((i + 1, shape.clone()));
         }
         let plan = typed
             .into_runnable()
             .map_err(|e| err(format!("could not plan the model: {e:#}")))?;
-        let run = plan.spawn().map_err(|e| err(format!("{e:#}")))?;
-        let obs = Arc::new(Tensor::zero::<f32>(&[1, obs_len]).map_err(|e| err(e.to_string()))?);
-        Ok(Self {
-            plan,
-            run,
-            obs,
-            obs_len,
-            states,
-            io,
-            input_reallocations: 0,
-        })
+        Ok(Compiled { plan, io, states })
     }
 
     /// The bound tensors and their shapes.

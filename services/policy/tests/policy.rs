@@ -282,6 +282,44 @@ fn recurrent_state_is_carried_and_reset_on_demand() {
     assert_eq!(gru.model().input_reallocations(), 0);
 }
 
+/// Loading a model the process has loaded before reuses its optimised plan (eval starts a
+/// policy per trial); each policy still carries its own recurrent state.
+#[test]
+fn policies_loaded_from_one_file_share_the_plan_but_never_the_state() {
+    let text = spec_text(
+        "counter.onnx",
+        &contract_order(),
+        "",
+        &format!("state = [{{ input = \"s_in\", output = \"s_out\" }}]\n{COUNTING}"),
+    );
+    let mut a = policy(&text);
+    let s = LowState::default();
+    for _ in 0..3 {
+        step(&mut a, &s);
+    }
+    assert_eq!(a.model().state_value(0), Some(&[3.0][..]));
+    let mut b = policy(&text);
+    assert_eq!(b.model().state_value(0), Some(&[0.0][..]), "a fresh state");
+    step(&mut b, &s);
+    assert_eq!(b.targets().q[0], 0.0, "b counts from zero");
+    assert_eq!(
+        a.model().state_value(0),
+        Some(&[3.0][..]),
+        "a is untouched by b"
+    );
+    step(&mut a, &s);
+    assert_eq!(a.targets().q[0], 3.0);
+    assert_eq!(
+        b.model().state_value(0),
+        Some(&[1.0][..]),
+        "b is untouched by a"
+    );
+    assert_eq!(
+        a.model().input_reallocations() + b.model().input_reallocations(),
+        0
+    );
+}
+
 fn load_err(text: &str) -> String {
     match parse(text).and_then(|s| doggy_policy::Policy::new(&s).map(|_| ())) {
         Ok(()) => panic!("expected an error"),
