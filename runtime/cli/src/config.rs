@@ -147,19 +147,58 @@ pub enum ConfigError {
     },
 }
 
+/// How the embedded default names itself in errors and reports.
+const DEFAULT_SOURCE: &str = "<built-in default>";
+
+/// `over`'s keys into `base`: tables key by key (recursively), anything else replaced.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (key, value) in over {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, value) => {
+                base.insert(key, value);
+            }
+        }
+    }
+}
+
 impl RuntimeConfig {
     /// The embedded default.
     pub fn default_config() -> Self {
-        Self::parse(DEFAULT_CONFIG, "<built-in default>")
-            .expect("the embedded default config is valid")
+        Self::parse(DEFAULT_CONFIG, DEFAULT_SOURCE).expect("the embedded default config is valid")
     }
 
-    /// Parse a document; tasks it does not schedule keep their default entries.
+    /// Parse a document over the built-in default, one key at a time: every key the document
+    /// sets replaces the default's (tables merge key by key, so `[schedule.pd] phase_us = 100`
+    /// alone keeps the PD slot's rate, core and priority; arrays and values replace whole),
+    /// every key it leaves out keeps the default. Unknown keys are still refused.
     pub fn parse(text: &str, path: &str) -> Result<Self, ConfigError> {
-        let mut config: RuntimeConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+        let parse_err = |message: String| ConfigError::Parse {
             path: path.to_string(),
-            message: e.to_string(),
-        })?;
+            message,
+        };
+        let mut config: RuntimeConfig = if path == DEFAULT_SOURCE {
+            toml::from_str(text).map_err(|e| parse_err(e.to_string()))?
+        } else {
+            // Syntax errors point into the user's file; field errors name the key.
+            let user: toml::Table = toml::from_str(text).map_err(|e| parse_err(e.to_string()))?;
+            let mut merged: toml::Table =
+                toml::from_str(DEFAULT_CONFIG).expect("the embedded default config is TOML");
+            merge(&mut merged, user);
+            toml::Value::Table(merged)
+                .try_into()
+                .map_err(|e: toml::de::Error| {
+                    // The merged document has no lines. Read the user's alone for the same
+                    // mistake with its line: an unknown key or a wrong type is met where it
+                    // stands, before the "missing field" a partial table also gives.
+                    match toml::from_str::<RuntimeConfig>(text) {
+                        Err(located) if !located.message().starts_with("missing field") => {
+                            parse_err(located.to_string())
+                        }
+                        _ => parse_err(e.to_string()),
+                    }
+                })?
+        };
         if let Some(task) = config
             .schedule
             .keys()
@@ -189,12 +228,6 @@ impl RuntimeConfig {
                 path: path.to_string(),
                 source,
             })?;
-        if path != "<built-in default>" {
-            let defaults = Self::default_config();
-            for (name, task) in defaults.schedule {
-                config.schedule.entry(name).or_insert(task);
-            }
-        }
         Ok(config)
     }
 
@@ -233,6 +266,41 @@ mod tests {
         .unwrap();
         assert_eq!(c.schedule["pd"].rate_hz, 1000.0);
         assert_eq!(c.schedule["policy"].rate_hz, 50.0);
+    }
+
+    #[test]
+    fn every_key_overrides_on_its_own_and_unknown_keys_are_still_refused() {
+        let d = RuntimeConfig::default_config();
+        let c = RuntimeConfig::parse("[schedule.pd]\nphase_us = 100\n", "x.toml").unwrap();
+        let (pd, dpd) = (&c.schedule["pd"], &d.schedule["pd"]);
+        assert_eq!(pd.phase_us, 100);
+        assert_eq!(
+            (pd.rate_hz, pd.core, pd.priority),
+            (dpd.rate_hz, dpd.core, dpd.priority),
+            "the slot's other keys keep the default"
+        );
+        // One key deep in a nested table.
+        let c = RuntimeConfig::parse("[mujoco]\ntorque_cap_nm = 20\n", "x.toml").unwrap();
+        assert_eq!(c.mujoco.torque_cap_nm, 20.0);
+        assert_eq!(c.mujoco.scenario, d.mujoco.scenario);
+        assert_eq!(c.stand, d.stand);
+        for bad in [
+            "[schedule.pd]\nphase_uss = 100\n",
+            "[mujoco]\ntorque_cap = 20\n",
+        ] {
+            let err = RuntimeConfig::parse(bad, "x.toml").unwrap_err().to_string();
+            assert!(
+                err.contains("x.toml") && err.contains("unknown field"),
+                "{err}"
+            );
+        }
+        let err = RuntimeConfig::parse("[schedule.pd\n", "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("x.toml") && err.contains("line 1"),
+            "syntax error located: {err}"
+        );
     }
 
     #[test]
