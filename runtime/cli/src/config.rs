@@ -177,7 +177,7 @@ impl RuntimeConfig {
             path: path.to_string(),
             message,
         };
-        let mut config: RuntimeConfig = if path == DEFAULT_SOURCE {
+        let config: RuntimeConfig = if path == DEFAULT_SOURCE {
             toml::from_str(text).map_err(|e| parse_err(e.to_string()))?
         } else {
             // Syntax errors point into the user's file; field errors name the key.
