@@ -230,37 +230,27 @@ fn check_robot_names(model: &Model, cfg: &MujocoConfig, origin: &str) -> Result<
     }
 }
 
-/// Compiled models by source (the built-in model, or a file with its size and modification
-/// time) and name map. `doggy-rt eval` opens a backend per trial; compiling the same MJCF
-/// again was ~1–2 % of a trial's wall time, a copy of the compiled model is microseconds.
-/// Start-up only: never touched by a step.
-static COMPILED: std::sync::Mutex<Vec<(String, Arc<Model>, Additions)>> =
-    std::sync::Mutex::new(Vec::new());
-/// Compiled models kept at most (oldest dropped first).
-const COMPILED_MAX: usize = 4;
+/// The built-in model, compiled once per process (with the name map it was checked
+/// against). `doggy-rt eval` opens a backend per trial; compiling the same MJCF again was
+/// ~1–2 % of a trial's wall time, a copy of the compiled model is microseconds. A user's
+/// `mjcf` is compiled every time: its meshes and includes may change between runs of one
+/// process, and a cache keyed by the main file alone would miss that. Start-up only: never
+/// touched by a step.
+static BUILT_IN: std::sync::Mutex<Option<(String, Arc<Model>)>> = std::sync::Mutex::new(None);
 
 fn load_model(cfg: &MujocoConfig) -> Result<(Model, Additions), MujocoError> {
-    let source = match &cfg.mjcf {
-        None => Some("built-in".to_string()),
-        Some(path) => std::fs::metadata(path)
-            .ok()
-            .map(|m| format!("{}|{}|{:?}", path.display(), m.len(), m.modified().ok())),
-    };
-    let key = source.map(|s| format!("{s}|{:?}", cfg.names));
-    if let Some(key) = &key {
-        let cache = COMPILED.lock().unwrap_or_else(|p| p.into_inner());
-        if let Some((_, model, add)) = cache.iter().find(|(k, _, _)| k == key) {
-            return Ok((model.try_clone()?, add.clone()));
+    if cfg.mjcf.is_some() {
+        return compile_model(cfg);
+    }
+    let names = format!("{:?}", cfg.names);
+    let mut cached = BUILT_IN.lock().unwrap_or_else(|p| p.into_inner());
+    if let Some((n, model)) = cached.as_ref() {
+        if *n == names {
+            return Ok((model.try_clone()?, Additions::default()));
         }
     }
     let (model, add) = compile_model(cfg)?;
-    if let Some(key) = key {
-        let mut cache = COMPILED.lock().unwrap_or_else(|p| p.into_inner());
-        if cache.len() >= COMPILED_MAX {
-            cache.remove(0);
-        }
-        cache.push((key, Arc::new(model.try_clone()?), add.clone()));
-    }
+    *cached = Some((names, Arc::new(model.try_clone()?)));
     Ok((model, add))
 }
 

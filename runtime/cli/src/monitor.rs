@@ -225,8 +225,7 @@ impl MonitorTask {
             .clamp(-1.0, 1.0)
             .asin()
             .to_degrees();
-        let up_z = 1.0 - 2.0 * (x * x + y * y);
-        let tilt = up_z.clamp(-1.0, 1.0).acos().to_degrees();
+        let tilt = doggy_safety::tilt_deg(t.base_quat);
         s.base_height_min_m = Some(s.base_height_min_m.map_or(z, |m| m.min(z)));
         s.pitch_max_deg = Some(s.pitch_max_deg.map_or(pitch.abs(), |m| m.max(pitch.abs())));
         s.tilt_max_deg = Some(s.tilt_max_deg.map_or(tilt, |m| m.max(tilt)));

@@ -110,13 +110,7 @@ fn percentile(sorted: &[u64], q: f64) -> f64 {
     sorted[i] as f64 / 1e3
 }
 
-fn tilt_deg(q: [f32; 4]) -> f64 {
-    let [_, x, y, _] = q.map(|v| v as f64);
-    (1.0 - 2.0 * (x * x + y * y))
-        .clamp(-1.0, 1.0)
-        .acos()
-        .to_degrees()
-}
+use doggy_safety::tilt_deg;
 
 impl Monitor {
     fn new(instance: &str, window_s: f64) -> Result<Self> {

@@ -215,8 +215,7 @@ impl Tracker {
             _ => 0.0,
         };
         self.last_point = Some((t, yaw));
-        let up = q * DVec3::Z;
-        let tilt = up.z.clamp(-1.0, 1.0).acos().to_degrees();
+        let tilt = doggy_safety::tilt_deg([q.w, q.x, q.y, q.z].map(|v| v as f32));
         let cmd = self.command;
         if t >= self.settle_s {
             if let Some(c) = cmd {

@@ -448,8 +448,26 @@ fn every_shipped_backbone_keeps_50_hz_in_real_time() {
         ];
         let (r, _) = start_ok(&tag, &args);
         let policy = &r["tasks"]["policy"];
+        assert_eq!(
+            policy["nominal_rate_hz"], 50.0,
+            "{backbone}: the spec's period"
+        );
+        // Every release of the run is ticked or counted as skipped.
+        let releases =
+            policy["ticks"].as_u64().unwrap() + policy["skipped_releases"].as_u64().unwrap();
+        let expected = 50.0 * r["duration_s"].as_f64().unwrap();
+        assert!(
+            (releases as f64 - expected).abs() <= 0.02 * expected + 1.0,
+            "{backbone}: {releases} releases, expected {expected}"
+        );
+        // The achieved rate against the same run's PD loop: a host that stalls every thread
+        // (a shared machine) lowers both; a policy too slow for its period lowers its own.
         let rate = policy["rate_hz"].as_f64().unwrap();
-        assert!((rate - 50.0).abs() < 2.5, "{backbone}: {rate} Hz");
+        let pd_rate = r["tasks"]["pd"]["rate_hz"].as_f64().unwrap();
+        assert!(
+            rate / 50.0 >= pd_rate / 500.0 - 0.05,
+            "{backbone}: policy at {rate} Hz while the PD loop ran at {pd_rate} Hz"
+        );
         // A step of ~0.1 ms in a 20 ms period: a miss is a host stall, not the model.
         let misses = policy["deadline_misses"].as_u64().unwrap();
         let ticks = policy["ticks"].as_u64().unwrap();

@@ -127,12 +127,7 @@ pub struct TrialResult {
     pub end_s: f64,
 }
 
-/// Tilt of the base, degrees, by the safety supervisor's own formula.
-fn tilt_deg(q: [f32; 4]) -> f64 {
-    f64::from(doggy_safety::cos_tilt(q).clamp(-1.0, 1.0))
-        .acos()
-        .to_degrees()
-}
+use doggy_safety::tilt_deg;
 
 /// The rules applied to a stream of observations. Feed it in time order; once
 /// [`Judge::decided`] is true, [`Judge::result`] is final.

@@ -53,6 +53,6 @@ pub mod wire;
 
 pub use config::{SafetyConfig, SafetyError};
 pub use supervisor::{
-    check_state, check_targets, clamp_torque, cos_tilt, damping_torque, pd_law, Decision, Demand,
-    Limits, Supervisor, Trip, QUAT_NORM_TOLERANCE,
+    check_state, check_targets, clamp_torque, cos_tilt, damping_torque, pd_law, tilt_deg, Decision,
+    Demand, Limits, Supervisor, Trip, QUAT_NORM_TOLERANCE,
 };

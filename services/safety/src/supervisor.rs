@@ -163,6 +163,15 @@ pub fn cos_tilt(quat: [f32; 4]) -> f32 {
     (w * w + z * z - x * x - y * y) / n2
 }
 
+/// Tilt of the base from upright, degrees, from the IMU quaternion (w, x, y, z), normalised:
+/// the one definition the safety trip, the run monitor, eval's referee, `doggy-rt top` and
+/// the report's series all use, so they cannot disagree about a fall.
+pub fn tilt_deg(quat: [f32; 4]) -> f64 {
+    f64::from(cos_tilt(quat).clamp(-1.0, 1.0))
+        .acos()
+        .to_degrees()
+}
+
 /// The first rule the state breaks, if any.
 pub fn check_state(state: &LowState, l: &Limits) -> Option<Trip> {
     use SafetyCause::*;
