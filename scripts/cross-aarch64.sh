@@ -38,6 +38,7 @@ if ! dpkg --print-foreign-architectures | grep -qx arm64; then
 fi
 packages=(
   qemu-user                                   # runs the aarch64 test binaries here
+  libc6:arm64                                 # the target libc and loader qemu runs them with
   gcc-aarch64-linux-gnu g++-aarch64-linux-gnu  # linker and C/C++ compiler for the target
   libmujoco-dev:arm64
   libopencv-core-dev:arm64 libopencv-imgproc-dev:arm64
@@ -66,8 +67,12 @@ export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc
 export CC_aarch64_unknown_linux_gnu=aarch64-linux-gnu-gcc
 export CXX_aarch64_unknown_linux_gnu=aarch64-linux-gnu-g++
 export AR_aarch64_unknown_linux_gnu=aarch64-linux-gnu-ar
-# The arm64 libraries' dynamic loader and libc: Debian's multiarch paths (libc6:arm64).
-export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUNNER="qemu-aarch64 -L /usr/aarch64-linux-gnu -E LD_LIBRARY_PATH=/usr/lib/aarch64-linux-gnu:/lib/aarch64-linux-gnu"
+# The arm64 dynamic loader and libc under qemu: the multiarch libc6:arm64 (`-L /`, loader
+# /lib/ld-linux-aarch64.so.1), not the cross toolchain's copy in /usr/aarch64-linux-gnu:
+# under qemu-user that one hangs the first time a program starts a thread (seen with
+# qemu 7.2 and 10.0 on this machine kind; a plain C pthread_create is enough).
+qemu=(qemu-aarch64 -L /)
+export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUNNER="qemu-aarch64 -L /"
 export PKG_CONFIG_ALLOW_CROSS=1
 export PKG_CONFIG_LIBDIR=/usr/lib/aarch64-linux-gnu/pkgconfig:/usr/share/pkgconfig
 # OpenCV: the two modules doggy-perception uses, no pkg-config probing of all of them.
@@ -85,9 +90,9 @@ bin="$CARGO_TARGET_DIR/$target/release/doggy-rt"
 build_s=$(($(date +%s) - start))
 file_info=$(file -b "$bin")
 echo "cross: $bin: $file_info"
-version=$(qemu-aarch64 -L /usr/aarch64-linux-gnu "$bin" --version)
+version=$("${qemu[@]}" "$bin" --version)
 echo "cross: under qemu-aarch64: $version"
-config_ok=$(qemu-aarch64 -L /usr/aarch64-linux-gnu "$bin" default-config | grep -c '^\[schedule.pd\]' || true)
+config_ok=$("${qemu[@]}" "$bin" default-config | grep -c '^\[schedule.pd\]' || true)
 
 # 4. Unit tests under qemu-user: the crates a robot run rests on.
 summary="$out/summary.txt"

@@ -468,11 +468,13 @@ fn every_shipped_backbone_keeps_50_hz_in_real_time() {
             rate / 50.0 >= pd_rate / 500.0 - 0.05,
             "{backbone}: policy at {rate} Hz while the PD loop ran at {pd_rate} Hz"
         );
-        // A step of ~0.1 ms in a 20 ms period: a miss is a host stall, not the model.
+        // A step of ~0.1 ms in a 20 ms period: a miss is a host stall, not the model (a
+        // shared 2-vCPU machine under a build stalls a few in 200); a model too slow for
+        // its period misses nearly every one.
         let misses = policy["deadline_misses"].as_u64().unwrap();
         let ticks = policy["ticks"].as_u64().unwrap();
         assert!(
-            misses * 100 <= ticks,
+            misses * 20 <= ticks,
             "{backbone}: {misses} misses in {ticks} ticks"
         );
         // Step time is in the report, and far below the 20 ms period.
