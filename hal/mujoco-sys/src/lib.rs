@@ -10,6 +10,7 @@
 //! assert_eq!(linked, 222);
 //! ```
 #![allow(
+    missing_docs, // generated from mujoco.h: its comments document it
     non_upper_case_globals,
     non_camel_case_types,
     non_snake_case,

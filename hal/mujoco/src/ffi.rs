@@ -238,10 +238,11 @@ fn load(filename: &CStr, vfs: Option<&Vfs>) -> Result<Model, MujocoError> {
         )
     };
     if ptr.is_null() {
-        // SAFETY: MuJoCo NUL-terminates the message within the buffer; make sure anyway.
+        // MuJoCo NUL-terminates the message within the buffer; make sure anyway.
         if let Some(last) = err.last_mut() {
             *last = 0;
         }
+        // SAFETY: the buffer ends with a NUL (just written), so the C string ends inside it.
         let msg = unsafe { CStr::from_ptr(err.as_ptr()) }
             .to_string_lossy()
             .trim()

@@ -1,5 +1,5 @@
 // Shared helpers for the integration tests (included with `mod common;`).
-#![allow(dead_code)]
+#![allow(dead_code, missing_docs)]
 #![allow(clippy::needless_range_loop)] // index-parallel joint arrays read clearer
 
 use doggy_contract::{JointTargets, LowState, NUM_JOINTS};

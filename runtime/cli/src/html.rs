@@ -212,6 +212,8 @@ pub(crate) fn chart_frame<'a, 'b>(
     Ok(chart)
 }
 
+/// A wakeup series (one value per tick, `period_s` apart) as (time s, largest value) per
+/// plotted bucket, so a long run's spikes survive the downsampling.
 pub fn bucket_max(series: &[u32], period_s: f64) -> Vec<(f64, f64)> {
     let per = series.len().div_ceil(SERIES_POINTS).max(1);
     series

@@ -20,9 +20,17 @@ const STATE_TIMEOUT_NS: u64 = 2_000_000_000;
 #[derive(Debug, Clone, PartialEq)]
 pub enum ResetOutcome {
     /// The robot was not damped: no reset was sent (`mode` is `LowState::damping`).
-    NothingLatched { mode: u8 },
+    NothingLatched {
+        /// `LowState::damping` as the PD loop published it.
+        mode: u8,
+    },
     /// The latch was cleared at this PD tick; the joints stay damped until new targets.
-    Cleared { tick: u64, was: String },
+    Cleared {
+        /// PD tick of the reset.
+        tick: u64,
+        /// The trip that had latched the damping.
+        was: String,
+    },
     /// Damped, but the PD loop did not answer: damping without a latch (before the first
     /// targets), so there was nothing to clear.
     NoAnswer,

@@ -127,6 +127,7 @@ pub struct RunOutcome {
     pub physics_wall_ns: Option<u64>,
 }
 
+/// Where tasks hand their publishers' traces (topic, trace) when they finish.
 pub type TraceSink = Arc<Mutex<Vec<(String, Trace)>>>;
 
 /// Wraps a service: publishes its per-tick timing as telemetry and hands its publishers'
@@ -143,6 +144,7 @@ struct Wired<T: Task + Traced> {
     _bus: Bus,
 }
 
+/// Where tasks hand their release-schedule drift (task, summary) when they finish.
 pub type DriftSink = Arc<Mutex<Vec<(String, crate::soak::DriftSummary)>>>;
 
 impl<T: Task + Traced> Wired<T> {

@@ -352,6 +352,7 @@ unsafe impl GlobalAlloc for PoolAllocator {
             bump(|s| s.misses += 1);
         }
         bump(|s| s.system_calls += 1);
+        // SAFETY: the caller's contract for `alloc` is passed on unchanged.
         unsafe { System.alloc(layout) }
     }
 
@@ -362,6 +363,7 @@ unsafe impl GlobalAlloc for PoolAllocator {
                 let p = pool_alloc(class);
                 if !p.is_null() {
                     // Recycled blocks hold old data.
+                    // SAFETY: `p` is a block of this layout's class, at least `size` bytes.
                     unsafe { ptr::write_bytes(p, 0, layout.size()) };
                     return p;
                 }
@@ -369,6 +371,7 @@ unsafe impl GlobalAlloc for PoolAllocator {
             bump(|s| s.misses += 1);
         }
         bump(|s| s.system_calls += 1);
+        // SAFETY: the caller's contract for `alloc_zeroed` is passed on unchanged.
         unsafe { System.alloc_zeroed(layout) }
     }
 
@@ -380,12 +383,14 @@ unsafe impl GlobalAlloc for PoolAllocator {
             }
         }
         bump(|s| s.system_calls += 1);
+        // SAFETY: `p` is not in the arena, so the system allocator gave it out.
         unsafe { System.dealloc(p, layout) }
     }
 
     unsafe fn realloc(&self, p: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         if !in_arena(p) && !pooled() {
             bump(|s| s.system_calls += 1);
+            // SAFETY: `p` is not in the arena (the system allocator's); contract passed on.
             return unsafe { System.realloc(p, layout, new_size) };
         }
         if in_arena(p) {
@@ -397,8 +402,12 @@ unsafe impl GlobalAlloc for PoolAllocator {
         }
         // SAFETY: as above.
         let new_layout = unsafe { Layout::from_size_align_unchecked(new_size, layout.align()) };
+        // SAFETY: a valid layout (as above).
         let q = unsafe { self.alloc(new_layout) };
         if !q.is_null() {
+            // SAFETY: `q` is a fresh block of `new_size` bytes, `p` a live one of
+            // `layout.size()`: distinct, both valid for the copied length; `p` is then freed
+            // once, with its own layout.
             unsafe {
                 ptr::copy_nonoverlapping(p, q, layout.size().min(new_size));
                 self.dealloc(p, layout);

@@ -50,9 +50,9 @@ impl TestModel {
             )
         };
         let _ = std::fs::remove_file(&path);
-        assert!(!m.is_null(), "mj_loadXML: {:?}", unsafe {
-            std::ffi::CStr::from_ptr(err.as_ptr())
-        });
+        // SAFETY: mj_loadXML NUL-terminates its message within the 1000-byte buffer.
+        let msg = unsafe { std::ffi::CStr::from_ptr(err.as_ptr()) };
+        assert!(!m.is_null(), "mj_loadXML: {msg:?}");
         TestModel(m)
     }
 
