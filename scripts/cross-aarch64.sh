@@ -94,12 +94,23 @@ version=$("${qemu[@]}" "$bin" --version)
 echo "cross: under qemu-aarch64: $version"
 config_ok=$("${qemu[@]}" "$bin" default-config | grep -c '^\[schedule.pd\]' || true)
 
+# 3b. The whole runtime on aarch64: a 3 s lockstep run with the shipped policy, its trace hash
+# (compare with the host's: `doggy-rt start --backend mujoco --lockstep --duration 3
+# --no-camera --policy policies/doggybot_catch_mlp.toml`).
+policy=policies/doggybot_catch_mlp.toml
+[ -f policies/doggybot_catch_mlp.onnx ] || policy=policies/doggybot_mlp.toml
+"${qemu[@]}" "$bin" start --backend mujoco --lockstep --duration 3 --no-camera --policy "$policy" \
+  --instance "cross$$" --report "$out/lockstep" >"$out/lockstep.txt" 2>&1
+trace=$(python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['trace_hash'])" "$out/lockstep/report.json")
+echo "cross: 3 s lockstep under qemu-aarch64 ($policy): trace hash $trace"
+
 # 4. Unit tests under qemu-user: the crates a robot run rests on.
 summary="$out/summary.txt"
 {
   echo "doggy-rt cross build for $target, $(date -u +%FT%TZ), host $(uname -m), $(nproc) cores"
   echo "binary: $bin ($(du -h "$bin" | cut -f1)), built in ${build_s} s: $file_info"
   echo "qemu-aarch64 $bin --version: $version; default-config prints [schedule.pd]: $config_ok"
+  echo "3 s lockstep run under qemu-aarch64 ($policy): trace hash $trace"
 } >"$summary"
 if ((run_tests)); then
   crates=(doggy-contract doggy-sched doggy-safety doggy-policy doggy-go2 doggy-hal doggy-hal-conformance doggy-pd)
