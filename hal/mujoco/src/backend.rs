@@ -120,6 +120,8 @@ pub struct MujocoBackend {
     /// Wall time spent inside MuJoCo's `mj_step1`/`mj_step2`, ns (see
     /// [`MujocoBackend::physics_wall_ns`]).
     physics_ns: Arc<AtomicU64>,
+    /// Step time not yet added to `physics_ns`.
+    physics_pending: std::time::Duration,
 }
 
 impl std::fmt::Debug for MujocoBackend {
@@ -236,7 +238,7 @@ fn check_robot_names(model: &Model, cfg: &MujocoConfig, origin: &str) -> Result<
 /// `mjcf` is compiled every time: its meshes and includes may change between runs of one
 /// process, and a cache keyed by the main file alone would miss that. Start-up only: never
 /// touched by a step.
-static BUILT_IN: std::sync::Mutex<Option<(String, Arc<Model>)>> = std::sync::Mutex::new(None);
+static BUILT_IN: std::sync::Mutex<Option<(String, Model)>> = std::sync::Mutex::new(None);
 
 fn load_model(cfg: &MujocoConfig) -> Result<(Model, Additions), MujocoError> {
     if cfg.mjcf.is_some() {
@@ -250,7 +252,7 @@ fn load_model(cfg: &MujocoConfig) -> Result<(Model, Additions), MujocoError> {
         }
     }
     let (model, add) = compile_model(cfg)?;
-    *cached = Some((names, Arc::new(model.try_clone()?)));
+    *cached = Some((names, model.try_clone()?));
     Ok((model, add))
 }
 
@@ -512,6 +514,7 @@ impl MujocoBackend {
             writer,
             reader,
             physics_ns: Arc::default(),
+            physics_pending: std::time::Duration::ZERO,
             additions,
             seed,
             clock_ns: 0,
@@ -890,16 +893,13 @@ impl MujocoBackend {
         self.apply_ball_forces();
         let t = Instant::now();
         self.data.step2();
-        let mut physics = t.elapsed();
+        self.physics_pending += t.elapsed();
         self.update_foot_force();
         self.check_step()?;
         self.anchor.advance(self.model.timestep());
         let t = Instant::now();
         self.data.step1();
-        physics += t.elapsed();
-        // One relaxed add per step: no lock, no allocation, nothing the reader waits on.
-        self.physics_ns
-            .fetch_add(physics.as_nanos() as u64, Ordering::Relaxed);
+        self.physics_pending += t.elapsed();
         self.check_step()
     }
 }
@@ -997,9 +997,12 @@ impl RobotHal for MujocoBackend {
             return Ok(());
         }
         let n = dt_ns.div_ceil(self.steps_per_ns);
-        for _ in 0..n {
-            self.step_once()?;
-        }
+        let stepped = (0..n).try_for_each(|_| self.step_once());
+        // One relaxed add per advance: no lock, no allocation, nothing the reader waits on.
+        let physics = std::mem::take(&mut self.physics_pending);
+        self.physics_ns
+            .fetch_add(physics.as_nanos() as u64, Ordering::Relaxed);
+        stepped?;
         self.measured_ns = (self.data.time() * 1e9).round() as u64;
         // Steps are whole: simulated time may run a little ahead of the clock.
         self.clock_ns = self.clock_ns.max(self.measured_ns);

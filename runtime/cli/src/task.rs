@@ -29,33 +29,38 @@ pub struct ChildStats {
     pub pinned: bool,
     /// (topic, samples sent, hash) of its publishers, this incarnation only.
     pub traces: Vec<(String, u64, u64)>,
-    /// (service, owner, HdrHistogram V2 bytes) of its bus receivers' send → receive
-    /// latencies, this incarnation only: the parent's report shows the hops into the child.
+    /// Its bus receivers' send → receive latencies and refusals, this incarnation only: the
+    /// parent's report shows the hops into the child.
     #[serde(default)]
-    pub latencies: Vec<(String, String, Vec<u8>)>,
-    /// (service, owner, samples refused by the receiver's check), in `latencies`' order.
-    #[serde(default)]
-    pub refused: Vec<(String, String, u64)>,
+    pub latencies: Vec<ChildLatency>,
+}
+
+/// One receiver's [`doggy_bus::latency::Latency`], as a child writes it.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct ChildLatency {
+    /// Service name.
+    pub service: String,
+    /// Receiving task.
+    pub owner: String,
+    /// The histogram, HdrHistogram V2 bytes.
+    pub histogram: Vec<u8>,
+    /// Samples the receiver's check refused.
+    pub refused: u64,
 }
 
 impl ChildStats {
     /// The latencies as the bus collects them in-process.
     pub fn take_latencies(&mut self) -> Vec<doggy_bus::latency::Latency> {
         let mut reader = hdrhistogram::serialization::Deserializer::new();
-        let refused = std::mem::take(&mut self.refused);
         std::mem::take(&mut self.latencies)
             .into_iter()
-            .filter_map(|(service, owner, bytes)| {
-                let histogram = reader.deserialize(&mut bytes.as_slice()).ok()?;
-                let refused = refused
-                    .iter()
-                    .find(|(s, o, _)| *s == service && *o == owner)
-                    .map_or(0, |r| r.2);
+            .filter_map(|l| {
+                let histogram = reader.deserialize(&mut l.histogram.as_slice()).ok()?;
                 Some(doggy_bus::latency::Latency {
-                    service,
-                    owner,
+                    service: l.service,
+                    owner: l.owner,
                     histogram,
-                    refused,
+                    refused: l.refused,
                 })
             })
             .collect()
@@ -63,9 +68,7 @@ impl ChildStats {
 }
 
 /// Serialize `latencies` for [`ChildStats::latencies`].
-fn serialize_latencies(
-    latencies: Vec<doggy_bus::latency::Latency>,
-) -> Result<Vec<(String, String, Vec<u8>)>> {
+fn serialize_latencies(latencies: Vec<doggy_bus::latency::Latency>) -> Result<Vec<ChildLatency>> {
     use hdrhistogram::serialization::Serializer;
     let mut writer = hdrhistogram::serialization::V2Serializer::new();
     latencies
@@ -75,7 +78,12 @@ fn serialize_latencies(
             writer
                 .serialize(&l.histogram, &mut bytes)
                 .map_err(|e| anyhow::anyhow!("latency histogram of {}: {e:?}", l.service))?;
-            Ok((l.service, l.owner, bytes))
+            Ok(ChildLatency {
+                service: l.service,
+                owner: l.owner,
+                histogram: bytes,
+                refused: l.refused,
+            })
         })
         .collect()
 }
@@ -214,7 +222,6 @@ pub fn run_task(opts: &TaskOptions) -> Result<()> {
     .with_context(|| format!("isolated task `{}`", opts.name))?;
     if let Some(path) = &opts.stats {
         let task = stats.tasks.first();
-        let latencies = doggy_bus::latency::take(&opts.instance);
         let out = ChildStats {
             sched_policy: task.map(|t| t.sched_policy.clone()).unwrap_or_default(),
             pinned: task.is_some_and(|t| t.pinned),
@@ -225,12 +232,8 @@ pub fn run_task(opts: &TaskOptions) -> Result<()> {
                 .iter()
                 .map(|(topic, t)| (topic.clone(), t.sent, t.hash))
                 .collect(),
-            refused: latencies
-                .iter()
-                .map(|l| (l.service.clone(), l.owner.clone(), l.refused))
-                .collect(),
             // The task and its subscribers are dropped: their recorders are collected.
-            latencies: serialize_latencies(latencies)?,
+            latencies: serialize_latencies(doggy_bus::latency::take(&opts.instance))?,
         };
         std::fs::write(path, serde_json::to_string(&out)?)
             .with_context(|| format!("cannot write {}", path.display()))?;

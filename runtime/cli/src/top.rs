@@ -11,6 +11,7 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use doggy_bus::{Bus, Subscriber};
 use doggy_contract::{GroundTruth, LowState, SafetyStatus, Target, TaskTiming};
+use doggy_safety::tilt_deg;
 use doggy_sched::realtime::monotonic_ns;
 use doggy_sched::StopFlag;
 
@@ -109,8 +110,6 @@ fn percentile(sorted: &[u64], q: f64) -> f64 {
     let i = ((sorted.len() as f64 * q).ceil() as usize).clamp(1, sorted.len()) - 1;
     sorted[i] as f64 / 1e3
 }
-
-use doggy_safety::tilt_deg;
 
 impl Monitor {
     fn new(instance: &str, window_s: f64) -> Result<Self> {

@@ -11,6 +11,7 @@ use std::sync::{Arc, Mutex};
 
 use doggy_bus::{Bus, Subscriber, Trace, Traced};
 use doggy_contract::{GroundTruth, LowState, SafetyCause, SafetyStatus};
+use doggy_safety::tilt_deg;
 use doggy_sched::{StopFlag, Task, TaskError, TickContext};
 use serde::{Deserialize, Serialize};
 
@@ -126,8 +127,6 @@ pub struct TrialResult {
     /// Executor time the trial was decided, s.
     pub end_s: f64,
 }
-
-use doggy_safety::tilt_deg;
 
 /// The rules applied to a stream of observations. Feed it in time order; once
 /// [`Judge::decided`] is true, [`Judge::result`] is final.

@@ -163,6 +163,12 @@ pub fn cos_tilt(quat: [f32; 4]) -> f32 {
     (w * w + z * z - x * x - y * y) / n2
 }
 
+/// |q| of an IMU quaternion; a unit one is within [`QUAT_NORM_TOLERANCE`] of 1.
+#[inline]
+pub fn quat_norm(q: [f32; 4]) -> f32 {
+    (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt()
+}
+
 /// Tilt of the base from upright, degrees, from the IMU quaternion (w, x, y, z), normalised:
 /// the one definition the safety trip, the run monitor, eval's referee, `doggy-rt top` and
 /// the report's series all use, so they cannot disagree about a fall.
@@ -206,7 +212,7 @@ pub fn check_state(state: &LowState, l: &Limits) -> Option<Trip> {
         }
     }
     let q = state.imu.quat;
-    let norm = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+    let norm = quat_norm(q);
     if !((1.0 - QUAT_NORM_TOLERANCE)..=(1.0 + QUAT_NORM_TOLERANCE)).contains(&norm) {
         return Some(Trip::whole(ImuInvalid, norm, 1.0));
     }

@@ -7,7 +7,7 @@ use doggy_contract::{
     CAMERA_WIDTH,
 };
 
-use crate::supervisor::QUAT_NORM_TOLERANCE;
+use crate::supervisor::{quat_norm, QUAT_NORM_TOLERANCE};
 
 /// Largest |q| a joint can plausibly report, rad (a few turns; anything beyond is garbage).
 pub const MAX_PLAUSIBLE_Q: f32 = 4.0 * std::f32::consts::PI;
@@ -99,9 +99,7 @@ pub fn check_low_state(s: &LowState) -> Result<(), DecodeError> {
     if !within(&s.imu.quat, 2.0) {
         return Err(implausible("imu.quat", "not finite"));
     }
-    let q = s.imu.quat;
-    let norm = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-    if (norm - 1.0).abs() > QUAT_NORM_TOLERANCE {
+    if (quat_norm(s.imu.quat) - 1.0).abs() > QUAT_NORM_TOLERANCE {
         return Err(implausible("imu.quat", "not a unit quaternion"));
     }
     if s.base_lin_vel_valid > 1 {
