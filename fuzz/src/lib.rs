@@ -31,7 +31,7 @@ pub fn config(data: &[u8]) {
     let Ok(text) = std::str::from_utf8(data) else {
         return;
     };
-    let Ok(cfg) = doggy_rt::config::RuntimeConfig::parse(text, "fuzz.toml") else {
+    let Ok(cfg) = doggy_app::config::RuntimeConfig::parse(text, "fuzz.toml") else {
         return;
     };
     let _ = cfg.stand.validate();

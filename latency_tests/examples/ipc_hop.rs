@@ -13,6 +13,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 
+use doggy_bus::Wire;
 use doggy_contract::LowState;
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::*;
@@ -78,10 +79,12 @@ fn bus_round(inst: &str, n: usize, out: &mut Histogram<u64>) {
 
 type Port<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
 
-fn bare_service(node: &Node<ipc::Service>, name: &str) -> Port<LowState> {
+/// The bare baseline carries the same bytes as the bus: `Wire<LowState>` is `LowState` with
+/// iceoryx2's marker.
+fn bare_service(node: &Node<ipc::Service>, name: &str) -> Port<Wire<LowState>> {
     let o = doggy_bus::ServiceOptions::DEFAULT;
     node.service_builder(&name.try_into().unwrap())
-        .publish_subscribe::<LowState>()
+        .publish_subscribe::<Wire<LowState>>()
         .subscriber_max_buffer_size(o.subscriber_buffer)
         .history_size(o.history)
         .max_publishers(o.max_publishers)
@@ -143,12 +146,12 @@ fn bare_round(inst: &str, n: usize, out: &mut Histogram<u64>) {
         let t = Instant::now();
         publ.loan_uninit()
             .unwrap()
-            .write_payload(msg)
+            .write_payload(Wire(msg))
             .send()
             .unwrap();
         loop {
             if let Some(s) = sub.receive().unwrap() {
-                if s.payload().seq == msg.seq {
+                if s.payload().0.seq == msg.seq {
                     break;
                 }
             }

@@ -4,9 +4,9 @@
 
 use std::sync::Mutex;
 
+use doggy_app::config::RuntimeConfig;
+use doggy_app::run::{start, Backend, StartOptions};
 use doggy_latency_tests::{check_pd_jitter, cyclic_floor, JitterFigures};
-use doggy_rt::config::RuntimeConfig;
-use doggy_rt::run::{start, Backend, StartOptions};
 use doggy_sched::StopFlag;
 
 /// The real-time tests must not run at the same time as each other (or the lockstep one,
@@ -30,8 +30,9 @@ fn options(tag: &str, config: RuntimeConfig, lockstep: bool, duration_s: f64) ->
         record: None,
         record_video: None,
         policy: None,
-        perception: doggy_rt::run::PerceptionMode::Camera,
+        perception: doggy_app::run::PerceptionMode::Camera,
         command: None,
+        kinds: Default::default(),
     }
 }
 

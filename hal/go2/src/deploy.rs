@@ -295,18 +295,12 @@ impl Deploy {
         };
         match self.phase {
             Phase::ZeroTorque => JointCmd::default(),
-            Phase::StandUp => {
-                let a = if c.ramp_s > 0.0 {
-                    (self.time_in_phase_s() / c.ramp_s).clamp(0.0, 1.0)
-                } else {
-                    1.0
-                };
-                let mut q = [0.0; NUM_JOINTS];
-                for (j, v) in q.iter_mut().enumerate() {
-                    *v = (1.0 - a) * self.ramp_from[j] + a * c.stand_pose[j];
-                }
-                hold(q)
-            }
+            Phase::StandUp => hold(doggy_control::ramp(
+                &self.ramp_from,
+                &c.stand_pose,
+                self.time_in_phase_s(),
+                c.ramp_s,
+            )),
             Phase::Hold => hold(c.stand_pose),
             Phase::Policy => match policy {
                 Some(p) if p.is_finite() => *p,

@@ -20,6 +20,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use doggy_contract::{LowState as ContractState, NUM_JOINTS};
+use doggy_control::{clamp_torque, pd_torque};
 use doggy_hal::{Actuation, Capabilities, Freshness, HalError, RobotHal};
 use serde::{Deserialize, Serialize};
 
@@ -598,13 +599,10 @@ pub fn fill_motor_cmds(
         let m = &mut cmd.motor_cmd[k];
         *m = MotorCmd::stopped();
         if torque_mode {
-            let t = jc.tau[j] + jc.kp[j] * (jc.q[j] - now.q[j]) + jc.kd[j] * (jc.dq[j] - now.dq[j]);
-            let lim = now.torque_limit[j];
-            m.tau = if t.is_finite() {
-                t.clamp(-lim, lim)
-            } else {
-                0.0
-            };
+            let t = pd_torque(
+                jc.kp[j], jc.kd[j], jc.q[j], jc.dq[j], jc.tau[j], now.q[j], now.dq[j],
+            );
+            m.tau = clamp_torque(t, now.torque_limit[j]);
         } else {
             let gain = |g: f32, target: f32| {
                 if g.is_finite() && g > 0.0 && target.is_finite() {
@@ -617,12 +615,7 @@ pub fn fill_motor_cmds(
             m.kd = gain(jc.kd[j], jc.dq[j]);
             m.q = if m.kp == 0.0 { POS_STOP_F } else { jc.q[j] };
             m.dq = if m.kd == 0.0 { VEL_STOP_F } else { jc.dq[j] };
-            let lim = now.torque_limit[j];
-            m.tau = if jc.tau[j].is_finite() {
-                jc.tau[j].clamp(-lim, lim)
-            } else {
-                0.0
-            };
+            m.tau = clamp_torque(jc.tau[j], now.torque_limit[j]);
         }
     }
 }

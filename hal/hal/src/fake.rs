@@ -130,13 +130,10 @@ impl FakeRobot {
     }
 
     fn torque(&self, m: &MotorCommand, j: usize) -> f32 {
-        let t = m.tau[j] + m.kp[j] * (m.q[j] - self.q[j]) + m.kd[j] * (m.dq[j] - self.dq[j]);
-        let lim = self.caps.torque_limit[j];
-        if t.is_finite() {
-            t.clamp(-lim, lim)
-        } else {
-            0.0
-        }
+        let t = doggy_control::pd_torque(
+            m.kp[j], m.kd[j], m.q[j], m.dq[j], m.tau[j], self.q[j], self.dq[j],
+        );
+        doggy_control::clamp_torque(t, self.caps.torque_limit[j])
     }
 }
 

@@ -781,18 +781,20 @@ impl MujocoBackend {
                 ff,
             } => {
                 for i in 0..NUM_JOINTS {
-                    let e = qs[i] - q[self.lay.jnt_qpos[i]];
-                    let de = dqs[i] - dq[self.lay.jnt_dof[i]];
-                    tau[i] = ff[i] + kp[i] * e + kd[i] * de;
+                    tau[i] = doggy_control::pd_torque(
+                        kp[i],
+                        kd[i],
+                        qs[i],
+                        dqs[i],
+                        ff[i],
+                        q[self.lay.jnt_qpos[i]],
+                        dq[self.lay.jnt_dof[i]],
+                    );
                 }
             }
         }
         for (t, lim) in tau.iter_mut().zip(self.lay.torque_limit) {
-            *t = if t.is_finite() {
-                t.clamp(-lim, lim)
-            } else {
-                0.0
-            };
+            *t = doggy_control::clamp_torque(*t, lim);
         }
         self.tau_applied = tau;
         for (i, d) in self.lay.drive.iter().enumerate() {

@@ -33,7 +33,15 @@ pub fn run_torque_pd(sim: &mut MujocoBackend, targets: &JointTargets, ticks: usi
     for _ in 0..ticks {
         sim.read_state(&mut s).expect("read");
         for i in 0..NUM_JOINTS {
-            tau[i] = targets.kp[i] * (targets.q[i] - s.q[i]) - targets.kd[i] * s.dq[i];
+            tau[i] = doggy_control::pd_torque(
+                targets.kp[i],
+                targets.kd[i],
+                targets.q[i],
+                targets.dq[i],
+                targets.tau_ff[i],
+                s.q[i],
+                s.dq[i],
+            );
         }
         sim.apply(Actuation::Torque(&tau)).expect("apply");
         sim.advance(TICK_NS).expect("advance");

@@ -7,9 +7,9 @@
 //! merged into a process-wide collection keyed by (service, owner), which the runtime takes
 //! with [`take`] after the run.
 //!
-//! The clock is `CLOCK_MONOTONIC`, unless the thread has set a virtual time with
-//! [`set_virtual_now`] (the lockstep executor's wrapper does, before each tick): then both
-//! the stamp and the receive time are virtual, and latencies are in virtual time.
+//! The clock is the executor's ([`doggy_sched::clock`]): `CLOCK_MONOTONIC`, or virtual time
+//! while the lockstep executor runs a task on this thread — then both the stamp and the
+//! receive time are virtual, and latencies are in virtual time.
 //!
 //! ```
 //! use doggy_bus::latency;
@@ -22,7 +22,6 @@
 //! assert_eq!(got[0].histogram.len(), 1);
 //! ```
 
-use std::cell::Cell;
 use std::sync::Mutex;
 
 use hdrhistogram::Histogram;
@@ -41,34 +40,23 @@ pub struct Stamp {
 }
 
 thread_local! {
-    static VIRTUAL_NOW: Cell<Option<u64>> = const { Cell::new(None) };
-    static OWNER: Cell<&'static str> = const { Cell::new("") };
-}
-
-/// Use virtual time `now` for stamps and receive times on this thread (`None`: the real
-/// `CLOCK_MONOTONIC`).
-pub fn set_virtual_now(now: Option<u64>) {
-    VIRTUAL_NOW.with(|v| v.set(now));
+    static OWNER: std::cell::RefCell<String> = const { std::cell::RefCell::new(String::new()) };
 }
 
 /// Name recorders created on this thread from now on are filed under (the task that builds
 /// its ports here).
-pub fn set_owner(owner: &'static str) {
-    OWNER.with(|o| o.set(owner));
+pub fn set_owner(owner: &str) {
+    OWNER.with(|o| {
+        let mut o = o.borrow_mut();
+        o.clear();
+        o.push_str(owner);
+    });
 }
 
-/// The bus clock, ns: virtual time if set on this thread, else `CLOCK_MONOTONIC`.
+/// The bus clock, ns: the executor's ([`doggy_sched::clock::now_ns`]).
+#[inline]
 pub fn now_ns() -> u64 {
-    if let Some(v) = VIRTUAL_NOW.with(|v| v.get()) {
-        return v;
-    }
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+    doggy_sched::clock::now_ns()
 }
 
 /// A fresh histogram for nanosecond latencies: 3 significant digits, 1 ns … 10 s, allocated
@@ -96,7 +84,7 @@ static COLLECTED: Mutex<Vec<Latency>> = Mutex::new(Vec::new());
 /// Records latencies into its own histogram; hands it to the collection when dropped.
 pub struct Recorder {
     service: String,
-    owner: &'static str,
+    owner: String,
     histogram: Histogram<u64>,
     refused: u64,
 }
@@ -104,9 +92,14 @@ pub struct Recorder {
 impl Recorder {
     /// A recorder filed under `service` and this thread's current owner ([`set_owner`]).
     pub fn new(service: &str) -> Self {
+        OWNER.with(|o| Self::owned_by(service, &o.borrow()))
+    }
+
+    /// A recorder filed under `service` and task `owner`.
+    pub fn owned_by(service: &str, owner: &str) -> Self {
         Self {
             service: service.to_string(),
-            owner: OWNER.with(|o| o.get()),
+            owner: owner.to_string(),
             histogram: histogram(),
             refused: 0,
         }

@@ -19,21 +19,21 @@
 //!   send → receive latency of every sample it takes into an HDR histogram (no allocation
 //!   after start-up), collected per service and receiving task with [`latency::take`].
 //!
-//! This crate knows nothing about robots; the message types and their topics come from the
-//! contract crate through [`Topic`].
+//! Apart from the sizing of the contract's topics, this crate knows nothing about robots; the
+//! message types come from the contract crate as
+//! [`Message`]s, and this crate adds what iceoryx2 needs: the `ZeroCopySend` marker (on
+//! [`Wire`]) and the service sizing ([`ServiceOptions`]). Which topic a task's port is wired
+//! to is the runtime graph's decision, handed to the task as [`Ports`].
 //!
 //! ```
-//! use doggy_bus::{Bus, ServiceOptions, Topic};
-//! use iceoryx2::prelude::ZeroCopySend;
+//! use doggy_bus::{Bus, Message};
 //!
-//! #[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable, ZeroCopySend)]
+//! #[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
 //! #[repr(C)]
-//! #[type_name("example::Ping")]
 //! struct Ping { seq: u64 }
-//! impl Topic for Ping {
-//!     const NAME: &'static str = "ping";
-//!     const VERSION: u32 = 1;
-//!     const OPTIONS: ServiceOptions = ServiceOptions::DEFAULT;
+//! impl Message for Ping {
+//!     const TYPE_NAME: &'static str = "example::Ping";
+//!     const TOPIC: &'static str = "ping";
 //! }
 //!
 //! let bus = Bus::open(&format!("doc-{}", std::process::id())).unwrap();
@@ -46,7 +46,6 @@
 //! ```
 
 use std::fmt::Debug;
-use std::marker::PhantomData;
 
 use iceoryx2::port::publisher::Publisher as IoxPublisher;
 use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
@@ -56,7 +55,10 @@ use iceoryx2::sample_mut::SampleMut;
 use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
 
 pub mod latency;
+mod ports;
+pub use doggy_contract::Message;
 pub use latency::Stamp;
+pub use ports::{Direction, Edge, PortDecl, Ports, TaskPorts};
 
 /// How often opening a service is retried while another node is creating it (5 ms apart).
 const SERVICE_OPEN_ATTEMPTS: u32 = 400;
@@ -64,8 +66,9 @@ const SERVICE_OPEN_ATTEMPTS: u32 = 400;
 /// The attribute every service carries.
 pub const VERSION_ATTRIBUTE: &str = "doggy.contract_version";
 
-/// Sizing of a service. Every opener of a service must use the same options, which is why
-/// they belong to the payload type ([`Topic::OPTIONS`]).
+/// Sizing of a service. Every opener of a service must ask for the same or less: the
+/// built-in sizing of each contract topic is [`ServiceOptions::for_topic`], a graph may only
+/// enlarge it (tools attach with the built-in one).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ServiceOptions {
     /// Samples a subscriber can hold unread before the oldest is dropped.
@@ -94,14 +97,55 @@ impl ServiceOptions {
     };
 }
 
-/// A payload type with its one topic.
-pub trait Topic: ZeroCopySend + bytemuck::Pod + Debug + 'static {
-    /// Topic name; the service is `<instance>/<NAME>`.
-    const NAME: &'static str;
-    /// Contract version the type belongs to (a required service attribute).
-    const VERSION: u32;
-    /// Service sizing.
-    const OPTIONS: ServiceOptions;
+/// How a [`Message`] travels in iceoryx2: the same bytes (`repr(transparent)`), with the
+/// `ZeroCopySend` marker and the contract's type name, which iceoryx2 compares when a port
+/// connects.
+#[derive(Debug, Clone, Copy)]
+#[repr(transparent)]
+pub struct Wire<T>(pub T);
+
+// SAFETY: `T: Message` is `Pod` (no pointers, no padding, every bit pattern valid), so its
+// bytes mean the same in every process that maps them; `Wire<T>` has exactly `T`'s layout;
+// the type name is the contract's, the same for every build with this layout (a layout
+// change bumps `CONTRACT_VERSION`, which the service attribute checks).
+unsafe impl<T: Message> ZeroCopySend for Wire<T> {
+    unsafe fn type_name() -> &'static str {
+        T::TYPE_NAME
+    }
+}
+
+impl ServiceOptions {
+    /// The sizing of the contract's topics: what every opener of a built-in topic uses unless
+    /// the runtime's graph sets the edge's own ([`Edge`]).
+    pub fn for_topic(topic: &str) -> Self {
+        use doggy_contract::topic;
+        // Readers that drain at 25 Hz (monitor, recorder) must not lose samples from 500 Hz
+        // writers.
+        const STREAM: ServiceOptions = ServiceOptions {
+            subscriber_buffer: 64,
+            ..ServiceOptions::DEFAULT
+        };
+        match topic {
+            topic::LOW_STATE | topic::TARGET | topic::GROUND_TRUTH | topic::SAFETY_STATUS => STREAM,
+            // Frames are 1.5 MB: few subscribers, short buffers; a consumer may hold up to 4
+            // frames received but not yet ready (their modelled latency has not elapsed).
+            topic::CAMERA_FRAME => ServiceOptions {
+                subscriber_buffer: 2,
+                history: 0,
+                max_publishers: 1,
+                max_subscribers: 4,
+                max_loaned: 2,
+                max_borrowed: 4,
+            },
+            // Every task publishes its own timing.
+            topic::TELEMETRY => ServiceOptions {
+                subscriber_buffer: 256,
+                max_publishers: 16,
+                ..ServiceOptions::DEFAULT
+            },
+            _ => ServiceOptions::DEFAULT,
+        }
+    }
 }
 
 /// Why a bus operation failed. Each message names the service.
@@ -130,6 +174,19 @@ pub enum BusError {
         service: String,
         /// What went wrong.
         reason: String,
+    },
+    /// A task opened a port its [`TaskPorts`] does not declare (or with another type): the
+    /// graph would not show, or check, that edge.
+    #[error("task `{task}` opened {direction} port `{port}` of type {type_name}, which it does not declare")]
+    Undeclared {
+        /// Task.
+        task: String,
+        /// Port.
+        port: &'static str,
+        /// "input" or "output".
+        direction: &'static str,
+        /// Type it asked for.
+        type_name: &'static str,
     },
     /// Loan, send or receive failed.
     #[error("{op} on `{service}` failed: {reason}")]
@@ -255,13 +312,18 @@ impl Bus {
         format!("{}/{}", self.instance, topic)
     }
 
-    fn service<T: Topic>(
+    fn service<T: Message>(
         &self,
+        edge: &Edge,
     ) -> Result<
-        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, Stamp>,
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+            ipc::Service,
+            Wire<T>,
+            Stamp,
+        >,
         BusError,
     > {
-        let name = self.service_name(T::NAME);
+        let name = self.service_name(&edge.topic);
         let err = |reason: String| BusError::Service {
             service: name.clone(),
             reason,
@@ -276,7 +338,7 @@ impl Bus {
         let verifier = AttributeVerifier::new()
             .require(&key, &value)
             .map_err(|e| err(format!("{e:?}")))?;
-        let o = T::OPTIONS;
+        let o = edge.options;
         // Several tasks open the same services at start-up, each on its own thread: a peer
         // may be half-way through creating one. That state is transient; wait it out (start-up
         // only, never on the hot path).
@@ -285,7 +347,7 @@ impl Bus {
             let result = self
                 .node
                 .service_builder(&service_name)
-                .publish_subscribe::<T>()
+                .publish_subscribe::<Wire<T>>()
                 .user_header::<Stamp>()
                 .subscriber_max_buffer_size(o.subscriber_buffer)
                 .history_size(o.history)
@@ -333,13 +395,24 @@ impl Bus {
         }
     }
 
-    /// A publisher for `T`'s topic.
-    pub fn publisher<T: Topic>(&self) -> Result<Publisher<T>, BusError> {
-        let service = self.service::<T>()?;
-        let name = self.service_name(T::NAME);
+    /// A publisher on `T`'s own topic ([`Message::TOPIC`]) with its built-in sizing: for
+    /// tools and tests. Tasks get theirs from [`Ports`], wired by the runtime's graph.
+    pub fn publisher<T: Message>(&self) -> Result<Publisher<T>, BusError> {
+        self.publisher_on(&Edge::builtin(T::TOPIC))
+    }
+
+    /// A subscriber on `T`'s own topic with its built-in sizing (see [`Bus::publisher`]).
+    pub fn subscriber<T: Message>(&self) -> Result<Subscriber<T>, BusError> {
+        self.subscriber_on(&Edge::builtin(T::TOPIC))
+    }
+
+    /// A publisher for `T` on `edge`.
+    pub fn publisher_on<T: Message>(&self, edge: &Edge) -> Result<Publisher<T>, BusError> {
+        let service = self.service::<T>(edge)?;
+        let name = self.service_name(&edge.topic);
         let inner = service
             .publisher_builder()
-            .max_loaned_samples(T::OPTIONS.max_loaned)
+            .max_loaned_samples(edge.options.max_loaned)
             .create()
             .map_err(|e| BusError::Port {
                 port: "publisher",
@@ -349,15 +422,28 @@ impl Bus {
         Ok(Publisher {
             inner,
             service: name,
+            topic: edge.topic.clone(),
             sent: 0,
             hash: 0,
+            _node: self.node.clone(),
         })
     }
 
-    /// A subscriber for `T`'s topic.
-    pub fn subscriber<T: Topic>(&self) -> Result<Subscriber<T>, BusError> {
-        let service = self.service::<T>()?;
-        let name = self.service_name(T::NAME);
+    /// A subscriber for `T` on `edge`; its latencies are filed under this thread's owner
+    /// ([`latency::set_owner`]).
+    pub fn subscriber_on<T: Message>(&self, edge: &Edge) -> Result<Subscriber<T>, BusError> {
+        self.subscriber_for(edge, None)
+    }
+
+    /// A subscriber for `T` on `edge` whose latencies are filed under task `owner` (or this
+    /// thread's owner).
+    pub(crate) fn subscriber_for<T: Message>(
+        &self,
+        edge: &Edge,
+        owner: Option<&str>,
+    ) -> Result<Subscriber<T>, BusError> {
+        let service = self.service::<T>(edge)?;
+        let name = self.service_name(&edge.topic);
         let inner = service
             .subscriber_builder()
             .create()
@@ -366,14 +452,17 @@ impl Bus {
                 service: name.clone(),
                 reason: format!("{e:?}"),
             })?;
-        let latency = latency::Recorder::new(&name);
+        let latency = match owner {
+            Some(owner) => latency::Recorder::owned_by(&name, owner),
+            None => latency::Recorder::new(&name),
+        };
         Ok(Subscriber {
             inner,
             service: name,
             latency,
             last_sent_ns: 0,
             check: None,
-            _t: PhantomData,
+            _node: self.node.clone(),
         })
     }
 }
@@ -408,42 +497,46 @@ pub fn combine_traces(traces: &[(String, Trace)]) -> u64 {
 }
 
 /// Publishes `T` on its topic.
-pub struct Publisher<T: Topic> {
-    inner: IoxPublisher<ipc::Service, T, Stamp>,
+pub struct Publisher<T: Message> {
+    inner: IoxPublisher<ipc::Service, Wire<T>, Stamp>,
     service: String,
+    topic: String,
     sent: u64,
     hash: u64,
+    /// The node outlives its ports, whoever drops the [`Bus`] first.
+    _node: std::rc::Rc<Node<ipc::Service>>,
 }
 
 /// A loaned, zero-initialised shared-memory sample, written in place and then sent with
 /// [`Publisher::send`]. Can be held (for example to model a camera's latency).
-pub struct Loan<T: Topic> {
-    sample: SampleMut<ipc::Service, T, Stamp>,
+pub struct Loan<T: Message> {
+    sample: SampleMut<ipc::Service, Wire<T>, Stamp>,
 }
 
-impl<T: Topic> Loan<T> {
+impl<T: Message> Loan<T> {
     /// The payload, in shared memory.
     pub fn payload_mut(&mut self) -> &mut T {
-        self.sample.payload_mut()
+        &mut self.sample.payload_mut().0
     }
     /// The payload.
     pub fn payload(&self) -> &T {
-        self.sample.payload()
+        &self.sample.payload().0
     }
 }
 
-impl<T: Topic> Publisher<T> {
+impl<T: Message> Publisher<T> {
     /// Copy a (small) message into a sample and send it.
     pub fn publish(&mut self, msg: &T) -> Result<(), BusError> {
         let sample = self.inner.loan_uninit().map_err(|e| self.err("loan", e))?;
-        let sample = sample.write_payload(*msg);
+        let sample = sample.write_payload(Wire(*msg));
         self.hash_and_send(sample)
     }
 
     /// Loan a zeroed sample to fill in place (for large payloads).
     pub fn loan_zeroed(&mut self) -> Result<Loan<T>, BusError> {
         let mut sample = self.inner.loan_uninit().map_err(|e| self.err("loan", e))?;
-        // SAFETY: `T: Pod` (so `T: Zeroable`): the all-zero bit pattern is a valid `T`, and
+        // SAFETY: `T: Pod` (so `T: Zeroable`): the all-zero bit pattern is a valid `T` (and
+        // `Wire<T>`, which is `repr(transparent)`), and
         // `write_bytes` initialises the whole payload before `assume_init`.
         let sample = unsafe {
             sample.payload_mut().as_mut_ptr().write_bytes(0, 1);
@@ -459,10 +552,12 @@ impl<T: Topic> Publisher<T> {
 
     fn hash_and_send(
         &mut self,
-        mut sample: SampleMut<ipc::Service, T, Stamp>,
+        mut sample: SampleMut<ipc::Service, Wire<T>, Stamp>,
     ) -> Result<(), BusError> {
-        self.hash =
-            xxhash_rust::xxh3::xxh3_64_with_seed(bytemuck::bytes_of(sample.payload()), self.hash);
+        self.hash = xxhash_rust::xxh3::xxh3_64_with_seed(
+            bytemuck::bytes_of(&sample.payload().0),
+            self.hash,
+        );
         self.sent += 1;
         // Stamped last, right before the send: the header is not part of the trace.
         sample.user_header_mut().sent_ns = latency::now_ns();
@@ -496,8 +591,8 @@ impl<T: Topic> Publisher<T> {
 
     /// Topic (the service name without the instance prefix): what traces are keyed by, so
     /// runs under different instance names compare equal.
-    pub fn topic(&self) -> &'static str {
-        T::NAME
+    pub fn topic(&self) -> &str {
+        &self.topic
     }
 
     fn err(&self, op: &'static str, e: impl Debug) -> BusError {
@@ -510,21 +605,34 @@ impl<T: Topic> Publisher<T> {
 }
 
 /// A received sample, read in place in shared memory.
-pub type Sample<T> = IoxSample<ipc::Service, T, Stamp>;
+pub struct Sample<T: Message>(IoxSample<ipc::Service, Wire<T>, Stamp>);
+
+impl<T: Message> Sample<T> {
+    /// The payload, in shared memory.
+    pub fn payload(&self) -> &T {
+        &self.0.payload().0
+    }
+
+    /// The bus stamp it was sent with.
+    pub fn stamp(&self) -> &Stamp {
+        self.0.user_header()
+    }
+}
 
 /// Receives `T` from its topic. Records the send → receive latency of every sample it hands
 /// out (for [`Subscriber::latest_into`] and [`Subscriber::latest_sample`]: the newest, which is
 /// the one handed out).
-pub struct Subscriber<T: Topic> {
-    inner: IoxSubscriber<ipc::Service, T, Stamp>,
+pub struct Subscriber<T: Message> {
+    inner: IoxSubscriber<ipc::Service, Wire<T>, Stamp>,
     service: String,
     latency: latency::Recorder,
     last_sent_ns: u64,
     check: Option<fn(&T) -> bool>,
-    _t: PhantomData<T>,
+    /// The node outlives its ports, whoever drops the [`Bus`] first.
+    _node: std::rc::Rc<Node<ipc::Service>>,
 }
 
-impl<T: Topic> Subscriber<T> {
+impl<T: Message> Subscriber<T> {
     /// Hand out only samples for which `check` holds; the others are dropped unread and
     /// counted ([`Subscriber::refused`], and [`latency::Latency::refused`] after the run).
     /// For samples that may come from another process: the bytes are in shared memory that
@@ -546,7 +654,7 @@ impl<T: Topic> Subscriber<T> {
         let mut got = None;
         while let Some(sample) = self.take()? {
             *dst = *sample.payload();
-            got = Some(sample.user_header().sent_ns);
+            got = Some(sample.stamp().sent_ns);
         }
         // Only the sample kept counts as received: the older ones are superseded unread.
         if let Some(sent) = got {
@@ -562,7 +670,7 @@ impl<T: Topic> Subscriber<T> {
             newest = Some(sample);
         }
         if let Some(s) = &newest {
-            self.received(s.user_header().sent_ns);
+            self.received(s.stamp().sent_ns);
         }
         Ok(newest)
     }
@@ -581,7 +689,7 @@ impl<T: Topic> Subscriber<T> {
     pub fn receive(&mut self) -> Result<Option<Sample<T>>, BusError> {
         let sample = self.take()?;
         if let Some(s) = &sample {
-            self.received(s.user_header().sent_ns);
+            self.received(s.stamp().sent_ns);
         }
         Ok(sample)
     }
@@ -593,7 +701,7 @@ impl<T: Topic> Subscriber<T> {
                 service: self.service.clone(),
                 reason: format!("{e:?}"),
             })?;
-            match (sample, self.check) {
+            match (sample.map(Sample), self.check) {
                 (Some(s), Some(check)) if !check(s.payload()) => self.latency.refuse(),
                 (sample, _) => return Ok(sample),
             }
@@ -618,47 +726,51 @@ mod tests {
     use super::*;
     use iceoryx2::node::NodeView;
 
-    #[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable, ZeroCopySend)]
+    #[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
     #[repr(C)]
-    #[type_name("test::Small")]
     struct Small {
         a: u64,
         b: u64,
     }
-    impl Topic for Small {
-        const NAME: &'static str = "small";
+    impl Message for Small {
+        const TYPE_NAME: &'static str = "test::Small";
+        const TOPIC: &'static str = "small";
         const VERSION: u32 = 1;
-        const OPTIONS: ServiceOptions = ServiceOptions::DEFAULT;
     }
 
     // The same layout and type name under a newer contract version.
-    #[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable, ZeroCopySend)]
+    #[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
     #[repr(C)]
-    #[type_name("test::Small")]
     struct SmallV2 {
         a: u64,
         b: u64,
     }
-    impl Topic for SmallV2 {
-        const NAME: &'static str = "small";
+    impl Message for SmallV2 {
+        const TYPE_NAME: &'static str = "test::Small";
+        const TOPIC: &'static str = "small";
         const VERSION: u32 = 2;
-        const OPTIONS: ServiceOptions = ServiceOptions::DEFAULT;
     }
 
-    #[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable, ZeroCopySend)]
+    #[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
     #[repr(C)]
-    #[type_name("test::Big")]
     struct Big {
         seq: u64,
         pixels: [u8; 1 << 20],
     }
-    impl Topic for Big {
-        const NAME: &'static str = "big";
-        const VERSION: u32 = 1;
-        const OPTIONS: ServiceOptions = ServiceOptions {
-            max_loaned: 3,
-            ..ServiceOptions::DEFAULT
-        };
+    impl Message for Big {
+        const TYPE_NAME: &'static str = "test::Big";
+        const TOPIC: &'static str = "big";
+    }
+
+    /// Three frames held loaned at once.
+    fn big_edge() -> Edge {
+        Edge {
+            topic: "big".into(),
+            options: ServiceOptions {
+                max_loaned: 3,
+                ..ServiceOptions::DEFAULT
+            },
+        }
     }
 
     fn instance(tag: &str) -> String {
@@ -726,8 +838,8 @@ mod tests {
     #[test]
     fn large_payloads_travel_in_place_and_loans_can_be_held() {
         let bus = Bus::open(&instance("big")).unwrap();
-        let mut p = bus.publisher::<Big>().unwrap();
-        let mut s = bus.subscriber::<Big>().unwrap();
+        let mut p = bus.publisher_on::<Big>(&big_edge()).unwrap();
+        let mut s = bus.subscriber_on::<Big>(&big_edge()).unwrap();
         let mut held = Vec::new();
         for i in 0..3u64 {
             let mut loan = p.loan_zeroed().unwrap();
@@ -785,14 +897,14 @@ mod tests {
         latency::set_owner("consumer");
         let mut s = bus.subscriber::<Small>().unwrap();
         latency::set_owner("");
-        latency::set_virtual_now(Some(1_000_000));
+        doggy_sched::clock::set_virtual_now(Some(1_000_000));
         p.publish(&Small { a: 1, b: 0 }).unwrap();
-        latency::set_virtual_now(Some(1_250_000));
+        doggy_sched::clock::set_virtual_now(Some(1_250_000));
         p.publish(&Small { a: 2, b: 0 }).unwrap();
-        latency::set_virtual_now(Some(3_000_000));
+        doggy_sched::clock::set_virtual_now(Some(3_000_000));
         assert_eq!(s.drain(|_| ()).unwrap(), 2);
         assert_eq!(s.last_sent_ns(), 1_250_000);
-        latency::set_virtual_now(None);
+        doggy_sched::clock::set_virtual_now(None);
         drop(s);
         let got = latency::take(&name);
         assert_eq!(got.len(), 1);
@@ -811,13 +923,13 @@ mod tests {
         let mut p = bus.publisher::<Small>().unwrap();
         let mut s = bus.subscriber::<Small>().unwrap();
         for (t, a) in [(100, 1), (200, 2), (300, 3)] {
-            latency::set_virtual_now(Some(t));
+            doggy_sched::clock::set_virtual_now(Some(t));
             p.publish(&Small { a, b: 0 }).unwrap();
         }
-        latency::set_virtual_now(Some(1_000));
+        doggy_sched::clock::set_virtual_now(Some(1_000));
         let mut got = Small::default();
         assert!(s.latest_into(&mut got).unwrap());
-        latency::set_virtual_now(None);
+        doggy_sched::clock::set_virtual_now(None);
         drop(s);
         let h = &latency::take(&name)[0].histogram;
         assert_eq!(h.len(), 1, "superseded samples are not receptions");
@@ -867,9 +979,9 @@ mod tests {
     fn the_stamp_is_outside_the_trace() {
         let bus = Bus::open(&instance("stamp")).unwrap();
         let mut p = bus.publisher::<Small>().unwrap();
-        latency::set_virtual_now(Some(5));
+        doggy_sched::clock::set_virtual_now(Some(5));
         p.publish(&Small { a: 1, b: 0 }).unwrap();
-        latency::set_virtual_now(None);
+        doggy_sched::clock::set_virtual_now(None);
         let mut q = Bus::open(&instance("stamp2"))
             .unwrap()
             .publisher::<Small>()

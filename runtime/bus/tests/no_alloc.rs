@@ -2,21 +2,18 @@
 //! reference-counted state per loaned sample; this test is what pins the version that does not.
 
 use doggy_alloc_count::{counted, CountingAllocator};
-use iceoryx2::prelude::ZeroCopySend;
 
 #[global_allocator]
 static ALLOCATOR: CountingAllocator = CountingAllocator;
 
-#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
-#[type_name("test::Msg")]
 struct Msg {
     seq: u64,
 }
-impl doggy_bus::Topic for Msg {
-    const NAME: &'static str = "msg";
-    const VERSION: u32 = 1;
-    const OPTIONS: doggy_bus::ServiceOptions = doggy_bus::ServiceOptions::DEFAULT;
+impl doggy_bus::Message for Msg {
+    const TYPE_NAME: &'static str = "test::Msg";
+    const TOPIC: &'static str = "msg";
 }
 
 #[test]

@@ -5,9 +5,9 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use doggy_rt::config::{RuntimeConfig, DEFAULT_CONFIG};
-use doggy_rt::report::{Report, Saved};
-use doggy_rt::run::{self, Backend, StartOptions};
+use doggy_app::config::{RuntimeConfig, DEFAULT_CONFIG};
+use doggy_app::report::{Report, Saved};
+use doggy_app::run::{self, Backend, StartOptions};
 use doggy_sched::StopFlag;
 
 // Threads that opt in (the policy task, whose ONNX engine allocates per run) are served from
@@ -27,12 +27,42 @@ struct Cli {
     command: Command,
 }
 
+/// `doggy-rt graph --format`.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum GraphFormat {
+    /// One line per topic, then one per task.
+    Text,
+    /// Graphviz (`| dot -Tsvg`).
+    Dot,
+    /// Mermaid flowchart (renders in GitHub markdown).
+    Mermaid,
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Run the PD, policy, perception and camera tasks on a backend.
     Start(StartArgs),
     /// Print the built-in default configuration.
     DefaultConfig,
+    /// Print the task graph `start` would run: every task's ports and the topic each is
+    /// wired to, with the edges' sizing.
+    Graph {
+        /// TOML configuration (its `[graph]` and `[schedule]` sections shape the graph).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Output format.
+        #[arg(long, value_enum, default_value_t = GraphFormat::Text)]
+        format: GraphFormat,
+        /// Learned policy spec (the policy slot's kind).
+        #[arg(long, value_name = "SPEC")]
+        policy: Option<PathBuf>,
+        /// What fills the perception slot.
+        #[arg(long, value_enum, default_value_t = run::PerceptionMode::Camera)]
+        perception: run::PerceptionMode,
+        /// Without the camera task.
+        #[arg(long)]
+        no_camera: bool,
+    },
     /// Check a policy before a robot moves: load model and spec, run it on synthetic
     /// observations, print shapes, per-term ranges, action ranges and step time.
     Check {
@@ -93,7 +123,7 @@ enum Command {
     },
     /// Go2 emulator: the robot's side of unitree_sdk2's DDS topics (rt/lowstate out,
     /// rt/lowcmd in), backed by the MuJoCo backend.
-    Go2Sim(doggy_rt::go2_sim::Go2SimArgs),
+    Go2Sim(doggy_go2_sim::Go2SimArgs),
     /// Score a policy on the paper's catch protocol: lockstep trials per ball height, success
     /// rates with 95 % intervals against Table I → table, DIR/eval.json, DIR/eval.html.
     Eval(EvalArgs),
@@ -319,6 +349,7 @@ fn start(args: StartArgs) -> Result<()> {
         policy: args.policy,
         perception: args.perception,
         command: args.command,
+        kinds: doggy_app::wiring::TaskKinds::shipped(),
     };
     let stop = StopFlag::new();
     let flag = stop.clone();
@@ -334,7 +365,7 @@ fn start(args: StartArgs) -> Result<()> {
             .map_or(" until Ctrl-C".to_string(), |d| format!(", {d} s"))
     );
     let outcome = if args.isolate {
-        let iso = doggy_rt::supervisor::IsolateOptions {
+        let iso = doggy_app::supervisor::IsolateOptions {
             exe: std::env::current_exe().context("cannot find the doggy-rt executable")?,
             config: args.config.clone(),
             policy: opts.policy.clone(),
@@ -346,14 +377,14 @@ fn start(args: StartArgs) -> Result<()> {
     let saved = Saved::from_run(&opts, &outcome);
     print!("{}", saved.report.table());
     if let Some(r) = &outcome.record {
-        println!("{}", doggy_rt::record::summary_line(r));
+        println!("{}", doggy_app::record::summary_line(r));
     }
     if let Some(dir) = &opts.report_dir {
         let path = saved.write(dir)?;
         println!(
             "report: {} (and {} beside it)",
             path.display(),
-            doggy_rt::report::REPORT_HTML
+            doggy_app::report::REPORT_HTML
         );
     }
     // No silent task death: a task that failed mid-run fails the command.
@@ -382,9 +413,9 @@ fn eval(args: EvalArgs) -> Result<()> {
     let jobs = args
         .jobs
         .unwrap_or_else(|| run::usable_cores().len().max(1));
-    let opts = doggy_rt::eval::EvalOptions {
+    let opts = doggy_app::eval::EvalOptions {
         policy: args.policy,
-        heights: doggy_rt::eval::parse_heights(&args.heights)?,
+        heights: doggy_app::eval::parse_heights(&args.heights)?,
         trials: args.trials,
         seed: args.seed,
         perception: args.perception,
@@ -394,7 +425,7 @@ fn eval(args: EvalArgs) -> Result<()> {
         out: args.out.clone(),
         progress: std::io::stderr().is_terminal(),
     };
-    let report = doggy_rt::eval::eval(&opts)?;
+    let report = doggy_app::eval::eval(&opts)?;
     print!("{}", report.table());
     println!(
         "wrote {} and {}",
@@ -446,7 +477,7 @@ fn record(instance: &str, duration: f64, rate: f64, out: &std::path::Path) -> Re
     let flag = stop.clone();
     ctrlc::set_handler(move || flag.raise())
         .context("cannot install the Ctrl-C / SIGTERM handler")?;
-    let n = doggy_rt::record_inputs::record_inputs(instance, duration, rate, out, &stop)?;
+    let n = doggy_app::record_inputs::record_inputs(instance, duration, rate, out, &stop)?;
     println!(
         "recorded {n} periods from instance `{instance}` into {}",
         out.display()
@@ -458,9 +489,47 @@ fn reset(instance: &str, timeout_s: f64) -> Result<()> {
     if !(timeout_s.is_finite() && timeout_s > 0.0 && timeout_s <= 3600.0) {
         anyhow::bail!("--timeout must be in (0, 3600] seconds, got {timeout_s}");
     }
-    let outcome = doggy_rt::reset::reset(instance, std::time::Duration::from_secs_f64(timeout_s))
+    let outcome = doggy_app::reset::reset(instance, std::time::Duration::from_secs_f64(timeout_s))
         .with_context(|| format!("reset of instance `{instance}`"))?;
     println!("{outcome}");
+    Ok(())
+}
+
+/// `doggy-rt graph`.
+fn graph(
+    config: Option<PathBuf>,
+    format: GraphFormat,
+    policy: Option<PathBuf>,
+    perception: run::PerceptionMode,
+    no_camera: bool,
+) -> Result<()> {
+    let (config, config_source) = load_config(&config)?;
+    let opts = StartOptions {
+        backend: Backend::Mujoco,
+        config,
+        config_source,
+        duration_s: None,
+        lockstep: false,
+        seed: 0,
+        no_camera,
+        instance: "graph".into(),
+        report_dir: None,
+        record: None,
+        record_video: None,
+        policy,
+        perception,
+        command: None,
+        kinds: doggy_app::wiring::TaskKinds::shipped(),
+    };
+    let graph = run::planned_graph(&opts)?;
+    print!(
+        "{}",
+        graph.render(match format {
+            GraphFormat::Text => doggy_graph::Format::Text,
+            GraphFormat::Dot => doggy_graph::Format::Dot,
+            GraphFormat::Mermaid => doggy_graph::Format::Mermaid,
+        })
+    );
     Ok(())
 }
 
@@ -479,6 +548,13 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Start(args) => start(args),
         Command::Report { dir, other } => report(dir, other),
+        Command::Graph {
+            config,
+            format,
+            policy,
+            perception,
+            no_camera,
+        } => graph(config, format, policy, perception, no_camera),
         Command::DefaultConfig => {
             print!("{DEFAULT_CONFIG}");
             Ok(())
@@ -490,7 +566,7 @@ fn main() -> ExitCode {
             policy,
             stats,
             parent_pid,
-        } => doggy_rt::task::run_task(&doggy_rt::task::TaskOptions {
+        } => doggy_app::task::run_task(&doggy_app::task::TaskOptions {
             name,
             instance,
             config,
@@ -506,7 +582,7 @@ fn main() -> ExitCode {
             rate,
             out,
         } => record(&instance, duration, rate, &out),
-        Command::Go2Sim(args) => doggy_rt::go2_sim::main(args),
+        Command::Go2Sim(args) => doggy_app::go2_sim::main(args),
         Command::Reset { instance, timeout } => reset(&instance, timeout),
         Command::Eval(args) => eval(args),
         Command::Order {
@@ -516,28 +592,28 @@ fn main() -> ExitCode {
             vy,
             yaw,
             duration,
-        } => doggy_rt::operator::send(&instance, &mode, [vx, vy, yaw], duration),
+        } => doggy_app::operator::send(&instance, &mode, [vx, vy, yaw], duration),
         Command::Teleop {
             instance,
             gamepad,
             no_gamepad,
-        } => doggy_rt::operator::teleop(&instance, gamepad, no_gamepad),
+        } => doggy_app::operator::teleop(&instance, gamepad, no_gamepad),
         Command::Record {
             instance,
             out,
             duration,
             config,
-        } => doggy_rt::commands::record(&instance, &out, duration, config.as_deref()),
+        } => doggy_app::commands::record(&instance, &out, duration, config.as_deref()),
         Command::Replay {
             path,
             policy,
             tolerance,
-        } => doggy_rt::commands::replay(&path, &policy, tolerance),
+        } => doggy_app::commands::replay(&path, &policy, tolerance),
         Command::Top {
             instance,
             once,
             window,
-        } => doggy_rt::commands::top(&instance, once, window),
+        } => doggy_app::commands::top(&instance, once, window),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

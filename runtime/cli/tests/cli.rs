@@ -317,8 +317,8 @@ fn default_config_is_printed_and_round_trips() {
     let out = run(&["default-config"]);
     assert!(out.status.success());
     let text = String::from_utf8(out.stdout).unwrap();
-    let parsed = doggy_rt::config::RuntimeConfig::parse(&text, "printed").unwrap();
-    assert_eq!(parsed, doggy_rt::config::RuntimeConfig::default_config());
+    let parsed = doggy_app::config::RuntimeConfig::parse(&text, "printed").unwrap();
+    assert_eq!(parsed, doggy_app::config::RuntimeConfig::default_config());
 }
 
 fn policies_dir() -> std::path::PathBuf {

@@ -12,14 +12,14 @@ use std::ops::Range;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use doggy_app::monitor::{MonitorReport, MonitorTask, SafetySummary};
 use doggy_bus::{Bus, Publisher, Subscriber, Trace, Traced};
 use doggy_contract::{
     GroundTruth, JointTargets, LowState, SafetyCause, SafetyReset, SafetyStatus, Target,
     MODE_DAMPING, MODE_FOLLOWING, MODE_HOLDING, NUM_JOINTS,
 };
 use doggy_hal::{Actuation, Capabilities, Freshness, HalError, RobotHal};
-use doggy_rt::monitor::{MonitorReport, MonitorTask, SafetySummary};
-use doggy_safety::SafetyConfig;
+use doggy_safety::{cos_tilt, SafetyConfig};
 use doggy_sched::{
     lockstep, realtime, RunLimit, RunStats, Schedule, StopFlag, Task, TaskError, TaskFactory,
     TaskSpec, TickContext,
@@ -66,7 +66,7 @@ struct RecordingHal {
 
 impl RecordingHal {
     fn new(faults: Faults, log: Arc<Mutex<Vec<Rec>>>) -> Self {
-        let config = doggy_rt::config::RuntimeConfig::default_config();
+        let config = doggy_app::config::RuntimeConfig::default_config();
         let inner = doggy_mujoco::MujocoBackend::open(&config.mujoco, 1).unwrap();
         log.lock().unwrap().reserve(20_000);
         Self {
@@ -479,7 +479,7 @@ fn run(sc: Scenario) -> Outcome {
         let (i, log, faults) = (instance.clone(), log.clone(), sc.faults.clone());
         factories.push(factory("pd", move || {
             doggy_pd::PdTask::with_safety(
-                &i,
+                &doggy_bus::Ports::open(&i).unwrap(),
                 Box::new(RecordingHal::new(faults, log)),
                 &doggy_pd::PdConfig::default(),
                 &SafetyConfig::default(),
@@ -500,7 +500,7 @@ fn run(sc: Scenario) -> Outcome {
                         .join("../../policies/doggybot_gru.toml"),
                 )
                 .map_err(|e| TaskError::new(e.to_string()))?;
-                doggy_policy::PolicyTask::new(&i, &spec)
+                doggy_policy::PolicyTask::new(&doggy_bus::Ports::open(&i).unwrap(), &spec)
             }));
             let i = instance.clone();
             factories.push(factory("perception", move || {
@@ -534,7 +534,12 @@ fn run(sc: Scenario) -> Outcome {
     {
         let (i, out) = (instance.clone(), monitor_out.clone());
         factories.push(factory("monitor", move || {
-            MonitorTask::new(&i, &Default::default(), &Default::default(), out)
+            MonitorTask::new(
+                &doggy_bus::Ports::open(&i).unwrap(),
+                &Default::default(),
+                &Default::default(),
+                out,
+            )
         }));
     }
     let limit = RunLimit::duration_s(sc.duration_s);
@@ -683,12 +688,6 @@ fn a_lost_robot_state_damps_at_once_and_an_operator_reset_resumes() {
     assert_eq!(o.safety.resets, 1);
     assert_eq!(o.safety.final_mode, "following");
     assert!(!o.safety.latched_at_end);
-}
-
-/// Cosine of the base tilt from the IMU quaternion (w, x, y, z): 1 upright, 0 on its side.
-fn cos_tilt(q: [f32; 4]) -> f32 {
-    let [w, x, y, z] = q;
-    (w * w + z * z - x * x - y * y) / (w * w + x * x + y * y + z * z)
 }
 
 #[test]

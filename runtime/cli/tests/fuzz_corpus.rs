@@ -192,7 +192,7 @@ fn the_go2_seed_walks_every_powered_phase_so_mutants_start_deep() {
 fn the_seeds_are_accepted_so_mutants_start_from_valid_inputs() {
     for (path, bytes) in seeds("config") {
         let text = std::str::from_utf8(&bytes).unwrap();
-        doggy_rt::config::RuntimeConfig::parse(text, "seed")
+        doggy_app::config::RuntimeConfig::parse(text, "seed")
             .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     }
     for (path, bytes) in seeds("policy_spec") {

@@ -15,9 +15,9 @@ use doggy_go2::deploy::Phase;
 use doggy_go2::joints::contract_to_sdk;
 use doggy_go2::wire::LowCmd;
 use doggy_go2::{Go2Config, Go2Hal, StatsSink};
+use doggy_go2_sim::{run_sim_with, Go2SimArgs};
 use doggy_hal::{Actuation, RobotHal};
 use doggy_hal_conformance::{Motors, Rig, PERIOD_NS};
-use doggy_rt::go2_sim::{run_sim_with, Go2SimArgs};
 use doggy_sched::StopFlag;
 
 fn serial() -> MutexGuard<'static, ()> {
@@ -65,7 +65,7 @@ impl Go2Rig {
         };
         let (s, f) = (stop.clone(), freeze.clone());
         let sim = std::thread::spawn(move || {
-            run_sim_with(&args, &s, &f).expect("emulator");
+            run_sim_with(&args, &doggy_mujoco::MujocoConfig::default(), &s, &f).expect("emulator");
         });
         let monitor = Participant::new(&DdsConfig {
             domain: d,

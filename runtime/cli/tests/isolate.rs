@@ -422,7 +422,7 @@ fn perception_kill_run() -> &'static PerceptionKill {
             |s| s.joint_targets.iter().filter(|j| j.2 != 0).count() >= 25,
         );
         let (files, node_pids) = instance_files(&inst);
-        let lock = doggy_rt::instance_lock::lock_dir().join(format!("{inst}.lock"));
+        let lock = doggy_app::instance_lock::lock_dir().join(format!("{inst}.lock"));
         let lock_mode = std::fs::metadata(lock).unwrap().permissions().mode() & 0o777;
         let pid = rt.task_pid("perception");
         kill9(pid);
@@ -890,7 +890,7 @@ fn isolate_is_refused_with_lockstep_and_a_child_that_cannot_start_fails_the_star
 /// to the network), the report counts them per hop and receiver, and the robot stands.
 #[test]
 fn implausible_samples_from_another_process_are_refused_counted_and_change_nothing() {
-    use doggy_bus::Topic;
+    use doggy_bus::Message;
     let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let inst = instance("garbage");
     let dir = tempfile::tempdir().unwrap();
@@ -931,7 +931,7 @@ fn implausible_samples_from_another_process_are_refused_counted_and_change_nothi
     let (r, stderr) = rt.finish();
     obs.stop();
     let refused = |topic: &str| r["hops"][topic]["refused"]["policy"].as_u64().unwrap_or(0);
-    let (low, tgt) = (refused(LowState::NAME), refused(Target::NAME));
+    let (low, tgt) = (refused(LowState::TOPIC), refused(Target::TOPIC));
     eprintln!("sent {sent} of each; policy refused {low} states, {tgt} targets");
     // A latest-value reader drains its queue every tick: it sees (and refuses) every garbage
     // sample that reached its queue; a few may be lost to a full queue, none are let through.

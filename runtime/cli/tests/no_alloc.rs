@@ -5,8 +5,8 @@
 //! (`doggy_pd::timing`) into pre-sized histograms.
 
 use doggy_alloc_count::{counted, CountingAllocator};
+use doggy_app::config::RuntimeConfig;
 use doggy_contract::JointTargets;
-use doggy_rt::config::RuntimeConfig;
 use doggy_sched::{Mode, Task, TickContext};
 
 #[global_allocator]
@@ -19,7 +19,12 @@ const PD_PERIOD_NS: u64 = 2_000_000;
 fn pd_task(instance: &str, config: &RuntimeConfig, owner: &'static str) -> doggy_pd::PdTask {
     let backend = doggy_mujoco::MujocoBackend::open(&config.mujoco, 3).unwrap();
     doggy_bus::latency::set_owner(owner);
-    let pd = doggy_pd::PdTask::new(instance, Box::new(backend), &config.pd).unwrap();
+    let pd = doggy_pd::PdTask::new(
+        &doggy_bus::Ports::open(instance).unwrap(),
+        Box::new(backend),
+        &config.pd,
+    )
+    .unwrap();
     doggy_bus::latency::set_owner("");
     pd
 }
@@ -41,7 +46,9 @@ fn pd_and_policy_ticks_allocate_nothing_after_warm_up() {
     let instance = format!("noalloc-{}", std::process::id());
     let config = RuntimeConfig::default_config();
     let mut pd = pd_task(&instance, &config, "");
-    let mut policy = doggy_stand::StandTask::new(&instance, &config.stand).unwrap();
+    let mut policy =
+        doggy_stand::StandTask::new(&doggy_bus::Ports::open(&instance).unwrap(), &config.stand)
+            .unwrap();
     let tick = |k: u64, pd: &mut doggy_pd::PdTask, policy: &mut doggy_stand::StandTask| {
         let ctx = pd_ctx(k);
         pd.tick(&ctx).unwrap();
@@ -86,15 +93,15 @@ fn hop_and_end_to_end_recording_allocate_nothing() {
     targets.kd = [0.6; 12];
     let mut tick = |k: u64| {
         let now = k * period;
-        doggy_bus::latency::set_virtual_now(Some(now.saturating_sub(period / 2)));
+        doggy_sched::clock::set_virtual_now(Some(now.saturating_sub(period / 2)));
         targets.seq = k + 1;
         targets.stamp_ns = now.saturating_sub(period);
         targets.target_capture_ns = now.saturating_sub(60_000_000).max(1);
         targets.target_publish_ns = now.saturating_sub(20_000_000) + k + 1;
         targets_out.publish(&targets).unwrap();
-        doggy_bus::latency::set_virtual_now(Some(now));
+        doggy_sched::clock::set_virtual_now(Some(now));
         pd.tick(&pd_ctx(k)).unwrap();
-        doggy_bus::latency::set_virtual_now(None);
+        doggy_sched::clock::set_virtual_now(None);
     };
     for k in 0..200 {
         tick(k);

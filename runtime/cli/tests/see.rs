@@ -399,9 +399,9 @@ fn a_chase_camera_frame_shows_the_robot_near_the_centre() {
         doggy_mujoco::MujocoBackend::open(&doggy_mujoco::MujocoConfig::default(), 1).unwrap();
     sim.advance(2_000_000).unwrap(); // publishes the first snapshot
     let mut view =
-        doggy_rt::video::ChaseView::new(sim.model(), sim.snapshots(), sim.camera_name(), true)
+        doggy_app::video::ChaseView::new(sim.model(), sim.snapshots(), sim.camera_name(), true)
             .unwrap();
-    let overlay = doggy_rt::video::OverlayState::default();
+    let overlay = doggy_app::video::OverlayState::default();
     let t0 = Instant::now();
     let frames = 20;
     for _ in 0..frames {

@@ -9,8 +9,8 @@
 
 use std::sync::{Arc, Mutex};
 
-use doggy_bus::{Bus, Subscriber, Trace, Traced};
-use doggy_contract::{GroundTruth, LowState, SafetyCause, SafetyStatus};
+use doggy_bus::{PortDecl, Ports, Subscriber, TaskPorts, Trace, Traced};
+use doggy_contract::{topic, GroundTruth, LowState, SafetyCause, SafetyStatus};
 use doggy_safety::tilt_deg;
 use doggy_sched::{StopFlag, Task, TaskError, TickContext};
 use serde::{Deserialize, Serialize};
@@ -283,44 +283,48 @@ pub struct RefereeTask {
     status: SafetyStatus,
     verdict: Verdict,
     stop: StopFlag,
-    _bus: Bus,
 }
 
 impl RefereeTask {
-    /// Open the ports on `instance`.
+    /// What the task reads and writes.
+    pub const PORTS: TaskPorts = TaskPorts {
+        inputs: &[
+            PortDecl::of::<LowState>(topic::LOW_STATE),
+            PortDecl::of::<GroundTruth>(topic::GROUND_TRUTH),
+            PortDecl::of::<SafetyStatus>(topic::SAFETY_STATUS),
+        ],
+        outputs: &[],
+    };
+
+    /// Open the [`RefereeTask::PORTS`].
     pub fn new(
-        instance: &str,
+        ports: &Ports,
         rules: &TrialRules,
         verdict: Verdict,
         stop: StopFlag,
     ) -> Result<Self, TaskError> {
-        let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
-        let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
         Ok(Self {
             judge: Judge::new(rules),
-            state_in: bus.subscriber().map_err(err)?,
-            truth_in: bus.subscriber().map_err(err)?,
-            safety_in: bus.subscriber().map_err(err)?,
+            state_in: ports.subscriber(topic::LOW_STATE)?,
+            truth_in: ports.subscriber(topic::GROUND_TRUTH)?,
+            safety_in: ports.subscriber(topic::SAFETY_STATUS)?,
             truth: GroundTruth::default(),
             status: SafetyStatus::default(),
             verdict,
             stop,
-            _bus: bus,
         })
     }
 }
 
 impl Task for RefereeTask {
     fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
-        let e = |e: doggy_bus::BusError| TaskError::new(e.to_string());
         let judge = &mut self.judge;
         self.state_in
-            .drain(|s| judge.feet(s.stamp_ns, s.foot_force))
-            .map_err(e)?;
-        if self.safety_in.latest_into(&mut self.status).map_err(e)? {
+            .drain(|s| judge.feet(s.stamp_ns, s.foot_force))?;
+        if self.safety_in.latest_into(&mut self.status)? {
             self.judge.safety(ctx.now_ns, &self.status);
         }
-        if self.truth_in.latest_into(&mut self.truth).map_err(e)? {
+        if self.truth_in.latest_into(&mut self.truth)? {
             self.judge.truth(ctx.now_ns, &self.truth);
         }
         if self.judge.decided() {

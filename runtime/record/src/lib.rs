@@ -30,7 +30,7 @@
 //!     core: None,
 //!     metadata: Default::default(),
 //! };
-//! let mut task = RecordTask::new(&instance, &path, &options, None)?;
+//! let mut task = RecordTask::new(&doggy_bus::Ports::open(&instance)?, &path, &options, None)?;
 //! let bus = doggy_bus::Bus::open(&instance)?;
 //! let mut publisher = bus.publisher::<LowState>()?;
 //! for seq in 1..=3 {

@@ -5,10 +5,10 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use doggy_bus::{Bus, BusError, Subscriber, Topic, Trace, Traced};
+use doggy_bus::{BusError, Message, PortDecl, Ports, Subscriber, TaskPorts, Trace, Traced};
 use doggy_contract::{
-    CameraFrame, Command, GroundTruth, JointTargets, LowState, SafetyReset, SafetyStatus, Target,
-    TaskTiming, CAMERA_HEIGHT, CAMERA_WIDTH,
+    topic, CameraFrame, Command, GroundTruth, JointTargets, LowState, SafetyReset, SafetyStatus,
+    Target, TaskTiming, CAMERA_HEIGHT, CAMERA_WIDTH,
 };
 use doggy_sched::{Task, TaskError, TickContext};
 
@@ -92,24 +92,38 @@ pub struct RecordTask {
     writer_stopped: bool,
     summary: RecordSummary,
     out: Option<SummarySink>,
-    _bus: Bus,
 }
 
 impl RecordTask {
-    /// Subscribe to every topic of `instance` and start writing `path`. The summary is put
+    /// What the task reads and writes.
+    pub const PORTS: TaskPorts = TaskPorts {
+        inputs: &[
+            PortDecl::of::<LowState>(topic::LOW_STATE),
+            PortDecl::of::<JointTargets>(topic::JOINT_TARGETS),
+            PortDecl::of::<Target>(topic::TARGET),
+            PortDecl::of::<Command>(topic::COMMAND),
+            PortDecl::of::<TaskTiming>(topic::TELEMETRY),
+            PortDecl::of::<GroundTruth>(topic::GROUND_TRUTH),
+            PortDecl::of::<SafetyStatus>(topic::SAFETY_STATUS),
+            PortDecl::of::<SafetyReset>(topic::SAFETY_RESET),
+            PortDecl::of::<CameraFrame>(topic::CAMERA_FRAME),
+        ],
+        outputs: &[],
+    };
+
+    /// Subscribe to every topic ([`RecordTask::PORTS`]) and start writing `path`. The summary is put
     /// into `out` (if given) when the task finishes.
     pub fn new(
-        instance: &str,
+        ports: &Ports,
         path: &Path,
         options: &RecordOptions,
         out: Option<SummarySink>,
     ) -> Result<Self, RecordError> {
         options.config.validate()?;
-        let bus = Bus::open(instance)?;
         let scale = options.config.image_downscale.max(1) as usize;
         let (w, h) = (CAMERA_WIDTH / scale, CAMERA_HEIGHT / scale);
         let mut metadata = options.metadata.clone();
-        metadata.insert("instance".into(), instance.to_string());
+        metadata.insert("instance".into(), ports.instance().to_string());
         metadata.insert(
             "contract_version".into(),
             doggy_contract::CONTRACT_VERSION.to_string(),
@@ -130,15 +144,15 @@ impl RecordTask {
             u64::MAX
         };
         Ok(Self {
-            low_state: bus.subscriber()?,
-            joint_targets: bus.subscriber()?,
-            target: bus.subscriber()?,
-            command: bus.subscriber()?,
-            telemetry: bus.subscriber()?,
-            ground_truth: bus.subscriber()?,
-            safety_status: bus.subscriber()?,
-            safety_reset: bus.subscriber()?,
-            frames: bus.subscriber()?,
+            low_state: ports.subscriber(topic::LOW_STATE)?,
+            joint_targets: ports.subscriber(topic::JOINT_TARGETS)?,
+            target: ports.subscriber(topic::TARGET)?,
+            command: ports.subscriber(topic::COMMAND)?,
+            telemetry: ports.subscriber(topic::TELEMETRY)?,
+            ground_truth: ports.subscriber(topic::GROUND_TRUTH)?,
+            safety_status: ports.subscriber(topic::SAFETY_STATUS)?,
+            safety_reset: ports.subscriber(topic::SAFETY_RESET)?,
+            frames: ports.subscriber(topic::CAMERA_FRAME)?,
             sink,
             gaps: BTreeMap::new(),
             telemetry_gaps: TelemetryGaps::default(),
@@ -152,7 +166,6 @@ impl RecordTask {
                 ..RecordSummary::default()
             },
             out,
-            _bus: bus,
         })
     }
 
@@ -162,13 +175,13 @@ impl RecordTask {
         }
     }
 
-    fn drain<T: Topic + Copy>(
+    fn drain<T: Message + Copy>(
         sub: &mut Subscriber<T>,
         mut each: impl FnMut(u64, T),
     ) -> Result<usize, BusError> {
         let mut n = 0;
         while let Some(s) = sub.receive()? {
-            each(s.user_header().sent_ns, *s.payload());
+            each(s.stamp().sent_ns, *s.payload());
             n += 1;
         }
         Ok(n)
@@ -225,7 +238,7 @@ impl RecordTask {
             self.push(Item::Sample { sent_ns, payload });
         }
         while let Some(frame) = self.frames.receive()? {
-            let sent_ns = frame.user_header().sent_ns;
+            let sent_ns = frame.stamp().sent_ns;
             let f = frame.payload();
             let header = f.header;
             *self
@@ -325,7 +338,7 @@ fn downscale(f: &CameraFrame, scale: usize, out: &mut [u8]) -> (u32, u32) {
 
 impl Task for RecordTask {
     fn tick(&mut self, _ctx: &TickContext) -> Result<(), TaskError> {
-        self.drain_all().map_err(|e| TaskError::new(e.to_string()))
+        Ok(self.drain_all()?)
     }
 
     fn finish(&mut self) -> Result<(), TaskError> {

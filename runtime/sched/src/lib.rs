@@ -44,6 +44,7 @@ mod schedule;
 mod stats;
 mod task;
 
+pub mod clock;
 pub mod lockstep;
 pub mod realtime;
 

@@ -17,7 +17,7 @@ use crate::{
 fn guarded(f: impl FnOnce() -> Result<(), TaskError>) -> Result<(), (bool, String)> {
     match catch_unwind(AssertUnwindSafe(f)) {
         Ok(Ok(())) => Ok(()),
-        Ok(Err(e)) => Err((false, e.0)),
+        Ok(Err(e)) => Err((false, e.to_string())),
         Err(p) => Err((true, panic_message(p.as_ref()))),
     }
 }
@@ -93,6 +93,8 @@ pub fn run_until(
             period_ns: spec.period_ns,
             mode: Mode::Lockstep,
         };
+        // The bus and the probes stamp in virtual time while the task runs.
+        let _now = crate::clock::VirtualNow::at(release_ns);
         let started = Instant::now();
         let result = guarded(|| task.tick(&ctx));
         let exec_ns = started.elapsed().as_nanos() as u64;
@@ -138,6 +140,8 @@ pub fn run_until(
     };
     // Shut down lowest priority first: the PD loop keeps the robot safe to the end.
     for (i, (spec, task)) in tasks.iter_mut().enumerate().rev() {
+        // A last drain happens at the task's last tick, in virtual time.
+        let _now = crate::clock::VirtualNow::at(stats[i].last_release_ns);
         if let Err((panicked, message)) = guarded(|| task.finish()) {
             failure.get_or_insert(TaskFailure {
                 task: spec.name.clone(),

@@ -173,7 +173,7 @@ impl Shared {
 
     fn failed(&self, task: &str, tick: Option<u64>, phase: FailurePhase, outcome: Outcome) {
         let (panicked, message) = match outcome {
-            Outcome::Error(e) => (false, e.0),
+            Outcome::Error(e) => (false, e.to_string()),
             Outcome::Panic(m) => (true, m),
         };
         self.fail(Stop::Failed(TaskFailure {

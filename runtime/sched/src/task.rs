@@ -82,14 +82,53 @@ pub struct TickRecord {
 }
 
 /// A task failed; the executor stops the run and reports it with the task's name.
-#[derive(Debug, thiserror::Error)]
-#[error("{0}")]
-pub struct TaskError(pub String);
+///
+/// Any error type converts into it with `?` (the task's own typed error is kept, with its
+/// source chain, for the report); [`TaskError::new`] is for a failure that is only a message.
+/// Like `anyhow::Error` it does not implement `std::error::Error` itself: that is what lets
+/// every error convert into it.
+pub struct TaskError(Box<dyn std::error::Error + Send + Sync + 'static>);
 
 impl TaskError {
     /// An error with a message.
     pub fn new(msg: impl Into<String>) -> Self {
-        Self(msg.into())
+        Self(msg.into().into())
+    }
+
+    /// The underlying error.
+    pub fn inner(&self) -> &(dyn std::error::Error + Send + Sync + 'static) {
+        &*self.0
+    }
+}
+
+impl<E: std::error::Error + Send + Sync + 'static> From<E> for TaskError {
+    fn from(e: E) -> Self {
+        Self(Box::new(e))
+    }
+}
+
+impl std::fmt::Display for TaskError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        // The chain on one line: "camera: could not open …: no such file". A source whose
+        // text its parent already printed (`#[error("opencv: {0}")]` over `#[from]`) is not
+        // repeated.
+        let mut shown = self.0.to_string();
+        let mut source = self.0.source();
+        while let Some(s) = source {
+            let text = s.to_string();
+            if !shown.contains(&text) {
+                shown.push_str(": ");
+                shown.push_str(&text);
+            }
+            source = s.source();
+        }
+        f.write_str(&shown)
+    }
+}
+
+impl std::fmt::Debug for TaskError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        std::fmt::Display::fmt(self, f)
     }
 }
 

@@ -9,13 +9,18 @@
 //!
 //! ```
 //! // Built on the camera task's own thread, from the backend's camera half.
-//! fn start(camera: Box<dyn doggy_hal::CameraHal>) -> Result<doggy_camera::CameraTask, doggy_sched::TaskError> {
-//!     doggy_camera::CameraTask::new("doggy", camera)
+//! // Its ports come from the run's graph; outside one, `Ports::open` puts each on the topic
+//! // of its own name.
+//! fn start(
+//!     ports: &doggy_bus::Ports,
+//!     camera: Box<dyn doggy_hal::CameraHal>,
+//! ) -> Result<doggy_camera::CameraTask, doggy_sched::TaskError> {
+//!     doggy_camera::CameraTask::new(ports, camera)
 //! }
 //! ```
 
-use doggy_bus::{Bus, Publisher, Trace, Traced};
-use doggy_contract::CameraFrame;
+use doggy_bus::{PortDecl, Ports, Publisher, TaskPorts, Trace, Traced};
+use doggy_contract::{topic, CameraFrame};
 use doggy_hal::CameraHal;
 use doggy_sched::{Task, TaskError, TickContext};
 
@@ -24,39 +29,35 @@ pub struct CameraTask {
     camera: Box<dyn CameraHal>,
     frames_out: Publisher<CameraFrame>,
     seq: u64,
-    _bus: Bus,
 }
 
 impl CameraTask {
-    /// Open the frame publisher on `instance` and warm the camera up (see
+    /// What the task reads and writes.
+    pub const PORTS: TaskPorts = TaskPorts {
+        inputs: &[],
+        outputs: &[PortDecl::of::<CameraFrame>(topic::CAMERA_FRAME)],
+    };
+
+    /// Open the frame publisher ([`CameraTask::PORTS`]) and warm the camera up (see
     /// [`CameraHal::warm_up`]); build it on the thread that runs it.
-    pub fn new(instance: &str, mut camera: Box<dyn CameraHal>) -> Result<Self, TaskError> {
+    pub fn new(ports: &Ports, mut camera: Box<dyn CameraHal>) -> Result<Self, TaskError> {
         camera
             .warm_up()
             .map_err(|e| TaskError::new(format!("camera warm-up: {e}")))?;
-        let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
-        let frames_out = bus.publisher().map_err(|e| TaskError::new(e.to_string()))?;
+        let frames_out = ports.publisher(topic::CAMERA_FRAME)?;
         Ok(Self {
             camera,
             frames_out,
             seq: 0,
-            _bus: bus,
         })
     }
 }
 
 impl Task for CameraTask {
     fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
-        let mut loan = self
-            .frames_out
-            .loan_zeroed()
-            .map_err(|e| TaskError::new(e.to_string()))?;
+        let mut loan = self.frames_out.loan_zeroed()?;
         let frame = loan.payload_mut();
-        let capture_ns = self
-            .camera
-            .capture(frame)
-            .map_err(|e| TaskError::new(e.to_string()))?
-            .unwrap_or(ctx.now_ns);
+        let capture_ns = self.camera.capture(frame)?.unwrap_or(ctx.now_ns);
         let ready_ns = self.camera.modelled_ready_ns(capture_ns);
         self.seq += 1;
         let publish_ns = ctx.clock_ns();
@@ -65,9 +66,7 @@ impl Task for CameraTask {
         h.capture_ns = capture_ns;
         h.publish_ns = publish_ns;
         h.ready_ns = ready_ns.max(publish_ns);
-        self.frames_out
-            .send(loan)
-            .map_err(|e| TaskError::new(e.to_string()))
+        Ok(self.frames_out.send(loan)?)
     }
 }
 

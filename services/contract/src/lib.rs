@@ -1,9 +1,12 @@
-//! The message contract of doggy-rt: every payload that crosses an iceoryx2 service.
+//! The message contract of doggy-rt: every payload that crosses a service boundary.
 //!
 //! This crate is the only place a message type is defined. HAL backends, services, the
 //! runtime's report collector and external tools all use these types, so they agree byte for
-//! byte. Every payload is `#[repr(C)]`, plain old data, `ZeroCopySend`, and carries an explicit
-//! `#[type_name]` so a subscriber in another process (or another crate) matches it.
+//! byte. Every payload is `#[repr(C)]` plain old data ([`bytemuck::Pod`]) and a [`Message`]:
+//! an explicit type name, so a subscriber in another process (or another crate) matches it,
+//! and the topic it travels on by default. The contract knows nothing of the transport:
+//! `doggy-bus` adds what iceoryx2 needs (its `ZeroCopySend` marker, service sizing), and the
+//! runtime's graph decides which topic each task's port is wired to.
 //!
 //! Joint order is fixed: [`JOINT_NAMES`] (FL, FR, RL, RR; hip, thigh, calf each — the
 //! URDF/legged_gym order). Backends and policies with another order map **by name** at the
@@ -19,8 +22,6 @@
 #![forbid(unsafe_code)]
 
 use bytemuck::{Pod, Zeroable};
-use doggy_bus::{ServiceOptions, Topic};
-use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped whenever any payload's layout or meaning changes. Services are opened with this
 /// value as a required attribute, so a runtime and a tool built from different contracts
@@ -69,7 +70,7 @@ pub mod topic {
 }
 
 /// IMU reading in the base frame.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
 #[repr(C)]
 pub struct Imu {
     /// Orientation of the base in the world, quaternion (w, x, y, z).
@@ -91,9 +92,8 @@ impl Default for Imu {
 }
 
 /// The robot's proprioceptive state, published by the PD service once per PD tick.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Pod, Zeroable)]
 #[repr(C)]
-#[type_name("doggy::LowState")]
 pub struct LowState {
     /// Sequence number of this message on its service (starts at 1).
     pub seq: u64,
@@ -127,9 +127,8 @@ pub struct LowState {
 }
 
 /// What the PD loop should track, published by the policy task.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Pod, Zeroable)]
 #[repr(C)]
-#[type_name("doggy::JointTargets")]
 pub struct JointTargets {
     /// Sequence number on this service (starts at 1).
     pub seq: u64,
@@ -163,7 +162,7 @@ pub const CAMERA_HEIGHT: usize = 480;
 pub const CAMERA_PIXELS: usize = CAMERA_WIDTH * CAMERA_HEIGHT;
 
 /// Geometry and time of one RGB-D frame.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Pod, Zeroable)]
 #[repr(C)]
 pub struct CameraHeader {
     /// Sequence number on this service (starts at 1).
@@ -217,9 +216,8 @@ impl CameraHeader {
 
 /// One RGB-D frame, sent zero-copy (~1.5 MB). Rows are top-down; colour is BGR8, row-major;
 /// depth is u16 along the optical axis, aligned to colour.
-#[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
 #[repr(C)]
-#[type_name("doggy::CameraFrame")]
 pub struct CameraFrame {
     /// Geometry and timing.
     pub header: CameraHeader,
@@ -230,9 +228,8 @@ pub struct CameraFrame {
 }
 
 /// The ball as perception sees it.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Pod, Zeroable)]
 #[repr(C)]
-#[type_name("doggy::Target")]
 pub struct Target {
     /// Sequence number on this service (starts at 1).
     pub seq: u64,
@@ -280,9 +277,8 @@ impl CommandMode {
 }
 
 /// Operator velocity command.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Pod, Zeroable)]
 #[repr(C)]
-#[type_name("doggy::Command")]
 pub struct Command {
     /// Sequence number on this service (starts at 1).
     pub seq: u64,
@@ -303,9 +299,8 @@ pub struct Command {
 pub const MAX_TASK_NAME: usize = 16;
 
 /// Timing of one task tick, published by the executor after the tick.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Pod, Zeroable)]
 #[repr(C)]
-#[type_name("doggy::TaskTiming")]
 pub struct TaskTiming {
     /// Tick number of the task (starts at 0).
     pub tick: u64,
@@ -338,9 +333,8 @@ impl TaskTiming {
 }
 
 /// Simulation ground truth, for tests and reports only. A policy must never subscribe to it.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Pod, Zeroable)]
 #[repr(C)]
-#[type_name("doggy::GroundTruth")]
 pub struct GroundTruth {
     /// Sequence number on this service (starts at 1).
     pub seq: u64,
@@ -472,9 +466,8 @@ pub const SAFETY_DETAIL_LEN: usize = 64;
 
 /// The PD loop's safety state, published whenever it changes (a trip, hold entered or left,
 /// a reset). Few messages: a subscriber sees every change.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
 #[repr(C)]
-#[type_name("doggy::SafetyStatus")]
 pub struct SafetyStatus {
     /// Sequence number on this service (starts at 1).
     pub seq: u64,
@@ -550,9 +543,8 @@ impl SafetyStatus {
 /// whose `seq` it has not seen; if the fault is still there it trips again in the same tick.
 /// After a reset the joints stay damped until *new* joint targets arrive. A reset while
 /// nothing is latched is ignored.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Pod, Zeroable)]
 #[repr(C)]
-#[type_name("doggy::SafetyReset")]
 pub struct SafetyReset {
     /// Sequence number on this service (starts at 1).
     pub seq: u64,
@@ -560,53 +552,39 @@ pub struct SafetyReset {
     pub stamp_ns: u64,
 }
 
-macro_rules! topic {
-    ($ty:ty, $name:expr, $options:expr) => {
-        impl Topic for $ty {
-            const NAME: &'static str = $name;
-            const VERSION: u32 = CONTRACT_VERSION;
-            const OPTIONS: ServiceOptions = $options;
+/// A payload type of the contract.
+///
+/// [`Message::TYPE_NAME`] identifies the layout across processes and languages (a transport
+/// refuses to connect two ends that disagree); [`Message::TOPIC`] is the topic the built-in
+/// graph carries it on (a graph may wire a port to another topic, say a filter between
+/// perception and the policy, but the payload stays the same).
+pub trait Message: Pod + std::fmt::Debug + 'static {
+    /// Cross-process type name, `doggy::<Type>`.
+    const TYPE_NAME: &'static str;
+    /// Default topic (see [`topic`]).
+    const TOPIC: &'static str;
+    /// Contract version the type belongs to; a transport refuses peers of another.
+    const VERSION: u32 = CONTRACT_VERSION;
+}
+
+macro_rules! message {
+    ($ty:ident, $topic:expr) => {
+        impl Message for $ty {
+            const TYPE_NAME: &'static str = concat!("doggy::", stringify!($ty));
+            const TOPIC: &'static str = $topic;
         }
     };
 }
 
-/// Readers that drain at 25 Hz (monitor, recorder) must not lose samples from 500 Hz writers.
-const STREAM: ServiceOptions = ServiceOptions {
-    subscriber_buffer: 64,
-    ..ServiceOptions::DEFAULT
-};
-
-topic!(LowState, topic::LOW_STATE, STREAM);
-topic!(JointTargets, topic::JOINT_TARGETS, ServiceOptions::DEFAULT);
-// Frames are 1.5 MB: few subscribers, short buffers; a consumer may hold up to 4 frames
-// received but not yet ready (their modelled latency has not elapsed).
-topic!(
-    CameraFrame,
-    topic::CAMERA_FRAME,
-    ServiceOptions {
-        subscriber_buffer: 2,
-        history: 0,
-        max_publishers: 1,
-        max_subscribers: 4,
-        max_loaned: 2,
-        max_borrowed: 4,
-    }
-);
-topic!(Target, topic::TARGET, STREAM);
-topic!(Command, topic::COMMAND, ServiceOptions::DEFAULT);
-// Every task publishes its own timing.
-topic!(
-    TaskTiming,
-    topic::TELEMETRY,
-    ServiceOptions {
-        subscriber_buffer: 256,
-        max_publishers: 16,
-        ..ServiceOptions::DEFAULT
-    }
-);
-topic!(GroundTruth, topic::GROUND_TRUTH, STREAM);
-topic!(SafetyStatus, topic::SAFETY_STATUS, STREAM);
-topic!(SafetyReset, topic::SAFETY_RESET, ServiceOptions::DEFAULT);
+message!(LowState, topic::LOW_STATE);
+message!(JointTargets, topic::JOINT_TARGETS);
+message!(CameraFrame, topic::CAMERA_FRAME);
+message!(Target, topic::TARGET);
+message!(Command, topic::COMMAND);
+message!(TaskTiming, topic::TELEMETRY);
+message!(GroundTruth, topic::GROUND_TRUTH);
+message!(SafetyStatus, topic::SAFETY_STATUS);
+message!(SafetyReset, topic::SAFETY_RESET);
 
 #[cfg(test)]
 mod tests {
@@ -664,6 +642,14 @@ mod tests {
         assert_eq!(s.joint_name(), Some("FL_calf"));
         s.detail[..4].copy_from_slice(b"link");
         assert_eq!(s.detail(), "link");
+    }
+
+    #[test]
+    fn type_names_are_the_wire_names() {
+        // Changing one breaks every running tool and recording of the other build.
+        assert_eq!(LowState::TYPE_NAME, "doggy::LowState");
+        assert_eq!(SafetyReset::TYPE_NAME, "doggy::SafetyReset");
+        assert_eq!(TaskTiming::TOPIC, "telemetry");
     }
 
     #[test]

@@ -23,8 +23,8 @@
 
 use std::str::FromStr;
 
-use doggy_bus::{Bus, Publisher, Trace, Traced};
-use doggy_contract::{Command, CommandMode};
+use doggy_bus::{PortDecl, Ports, Publisher, TaskPorts, Trace, Traced};
+use doggy_contract::{topic, Command, CommandMode};
 use doggy_sched::{Task, TaskError, TickContext};
 use serde::Deserialize;
 
@@ -251,20 +251,23 @@ pub struct CommandTask {
     next: usize,
     out: Publisher<Command>,
     msg: Command,
-    _bus: Bus,
 }
 
 impl CommandTask {
-    /// Open the command publisher on `instance`.
-    pub fn new(instance: &str, schedule: CommandSchedule) -> Result<Self, TaskError> {
-        let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
-        let out = bus.publisher().map_err(|e| TaskError::new(e.to_string()))?;
+    /// What the task reads and writes.
+    pub const PORTS: TaskPorts = TaskPorts {
+        inputs: &[],
+        outputs: &[PortDecl::of::<Command>(topic::COMMAND)],
+    };
+
+    /// Open the command publisher ([`CommandTask::PORTS`]).
+    pub fn new(ports: &Ports, schedule: CommandSchedule) -> Result<Self, TaskError> {
+        let out = ports.publisher(topic::COMMAND)?;
         Ok(Self {
             schedule,
             next: 0,
             out,
             msg: Command::default(),
-            _bus: bus,
         })
     }
 }
@@ -284,9 +287,7 @@ impl Task for CommandTask {
             self.msg.seq += 1;
             self.msg.stamp_ns = ctx.now_ns;
             c.write(&mut self.msg);
-            self.out
-                .publish(&self.msg)
-                .map_err(|e| TaskError::new(e.to_string()))?;
+            self.out.publish(&self.msg)?;
         }
         Ok(())
     }

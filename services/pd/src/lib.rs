@@ -37,10 +37,10 @@
 //! assert!((tau[0] - 3.5).abs() < 1e-6);
 //! ```
 
-use doggy_bus::{Bus, Publisher, Subscriber};
+use doggy_bus::{PortDecl, Ports, Publisher, Subscriber, TaskPorts};
 use doggy_contract::{
-    GroundTruth, JointTargets, LowState, SafetyCause, SafetyReset, SafetyStatus, MODE_DAMPING,
-    NO_JOINT, NUM_JOINTS, SAFETY_DETAIL_LEN,
+    topic, GroundTruth, JointTargets, LowState, SafetyCause, SafetyReset, SafetyStatus,
+    MODE_DAMPING, NO_JOINT, NUM_JOINTS, SAFETY_DETAIL_LEN,
 };
 use doggy_hal::{Actuation, RobotHal};
 use doggy_safety::{Demand, Limits, SafetyConfig, Supervisor};
@@ -83,7 +83,7 @@ pub fn pd_torque(
     tau: &mut [f32; NUM_JOINTS],
 ) {
     for i in 0..NUM_JOINTS {
-        tau[i] = doggy_safety::clamp_torque(doggy_safety::pd_law(targets, state, i), limit[i]);
+        tau[i] = doggy_control::clamp_torque(doggy_safety::pd_law(targets, state, i), limit[i]);
     }
 }
 
@@ -149,20 +149,31 @@ pub struct PdTask {
     detail: [u8; SAFETY_DETAIL_LEN],
     e2e: timing::EndToEnd,
     stall: timing::TestStall,
-    // The bus node must outlive its ports.
-    _bus: Bus,
 }
 
 impl PdTask {
-    /// Open the PD service's ports on `instance` and take ownership of the robot, with the
+    /// What the PD service reads and writes (`ground_truth` only on a simulator).
+    pub const PORTS: TaskPorts = TaskPorts {
+        inputs: &[
+            PortDecl::of::<JointTargets>(topic::JOINT_TARGETS),
+            PortDecl::of::<SafetyReset>(topic::SAFETY_RESET),
+        ],
+        outputs: &[
+            PortDecl::of::<LowState>(topic::LOW_STATE),
+            PortDecl::of::<GroundTruth>(topic::GROUND_TRUTH),
+            PortDecl::of::<SafetyStatus>(topic::SAFETY_STATUS),
+        ],
+    };
+
+    /// Open the PD service's [`PdTask::PORTS`] and take ownership of the robot, with the
     /// default `[safety]` settings and a 50 Hz policy.
     pub fn new(
-        instance: &str,
+        ports: &Ports,
         hal: Box<dyn RobotHal>,
         config: &PdConfig,
     ) -> Result<Self, TaskError> {
         Self::with_safety(
-            instance,
+            ports,
             hal,
             config,
             &SafetyConfig::default(),
@@ -173,7 +184,7 @@ impl PdTask {
     /// Like [`PdTask::new`], with the `[safety]` settings and the policy period the target
     /// watchdog counts in.
     pub fn with_safety(
-        instance: &str,
+        ports: &Ports,
         hal: Box<dyn RobotHal>,
         config: &PdConfig,
         safety: &SafetyConfig,
@@ -183,24 +194,22 @@ impl PdTask {
             return Err(TaskError::new("PD: the policy period must be > 0"));
         }
         let caps = hal.capabilities().clone();
-        let limits = Limits::new(&caps, safety).map_err(|e| TaskError::new(e.to_string()))?;
-        let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
-        let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
+        let limits = Limits::new(&caps, safety)?;
         let mut damp_setpoints = JointTargets::default();
         damp_setpoints.kd = [safety.damping_kd; NUM_JOINTS];
         let (hold_after_ns, damp_after_ns) = safety
             .target_watchdog_ns(policy_period_ns)
             .map_err(|e| TaskError::new(format!("PD: {e}")))?;
         Ok(Self {
-            state_out: bus.publisher().map_err(err)?,
+            state_out: ports.publisher(topic::LOW_STATE)?,
             truth_out: if caps.simulated {
-                Some(bus.publisher().map_err(err)?)
+                Some(ports.publisher(topic::GROUND_TRUTH)?)
             } else {
                 None
             },
-            status_out: bus.publisher().map_err(err)?,
-            targets_in: bus.subscriber().map_err(err)?,
-            reset_in: bus.subscriber().map_err(err)?,
+            status_out: ports.publisher(topic::SAFETY_STATUS)?,
+            targets_in: ports.subscriber(topic::JOINT_TARGETS)?,
+            reset_in: ports.subscriber(topic::SAFETY_RESET)?,
             targets: JointTargets::default(),
             have_targets: false,
             targets_rx_ns: 0,
@@ -231,10 +240,9 @@ impl PdTask {
             },
             status_dirty: true,
             detail: [0; SAFETY_DETAIL_LEN],
-            e2e: timing::EndToEnd::new(instance),
+            e2e: timing::EndToEnd::new(ports.instance()),
             stall: config.test_stall,
             hal,
-            _bus: bus,
         })
     }
 
@@ -265,9 +273,7 @@ impl PdTask {
             // Unchanged, so nothing is sent: let a reader that attached since (`top`) have
             // the status in force, ten times a second.
             if ctx.tick.is_multiple_of(STATUS_CONNECT_EVERY) {
-                self.status_out
-                    .update_connections()
-                    .map_err(|e| TaskError::new(e.to_string()))?;
+                self.status_out.update_connections()?;
             }
             return Ok(());
         }
@@ -305,9 +311,7 @@ impl PdTask {
                 }
             }
         }
-        self.status_out
-            .publish(&self.status)
-            .map_err(|e| TaskError::new(e.to_string()))
+        Ok(self.status_out.publish(&self.status)?)
     }
 
     /// A tick without a fresh robot state: damp through the drivers if they take set-points
@@ -340,21 +344,17 @@ impl PdTask {
             };
             let _ = std::fmt::Write::write_fmt(&mut w, format_args!("{error}"));
         }
-        let hal_err = |e: doggy_hal::HalError| TaskError::new(e.to_string());
         self.torque = [0.0; NUM_JOINTS];
         self.hal
             .safety_latched(self.supervisor.latched().map(|t| t.cause));
         if self.accepts_setpoints {
             self.hal
-                .apply(Actuation::PdSetpoints(&self.damp_setpoints))
-                .map_err(hal_err)?;
+                .apply(Actuation::PdSetpoints(&self.damp_setpoints))?;
         } else {
-            self.hal
-                .apply(Actuation::Torque(&self.torque))
-                .map_err(hal_err)?;
+            self.hal.apply(Actuation::Torque(&self.torque))?;
         }
         self.publish_status(ctx, MODE_DAMPING)?;
-        self.hal.advance(ctx.period_ns).map_err(hal_err)
+        Ok(self.hal.advance(ctx.period_ns)?)
     }
 }
 
@@ -373,14 +373,10 @@ impl doggy_bus::Traced for PdTask {
 
 impl Task for PdTask {
     fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
-        let e = |e: doggy_bus::BusError| TaskError::new(e.to_string());
-        let hal_err = |e: doggy_hal::HalError| TaskError::new(e.to_string());
         let now = ctx.now_ns;
         // Operator reset: clear the latch, wait for new targets. Without a latch it is
         // ignored (a late-joining PD loop also receives the last reset ever sent).
-        if self.reset_in.latest_into(&mut self.reset_msg).map_err(e)?
-            && self.supervisor.latched().is_some()
-        {
+        if self.reset_in.latest_into(&mut self.reset_msg)? && self.supervisor.latched().is_some() {
             self.supervisor.reset();
             self.have_targets = false;
             self.resume_pending = true;
@@ -405,7 +401,7 @@ impl Task for PdTask {
         self.state.seq += 1;
         self.state.tick = ctx.tick;
         self.state.stamp_ns = now;
-        let fresh = self.targets_in.latest_into(&mut self.targets).map_err(e)?;
+        let fresh = self.targets_in.latest_into(&mut self.targets)?;
         if fresh {
             self.have_targets = true;
             self.targets_rx_ns = now;
@@ -417,11 +413,13 @@ impl Task for PdTask {
         // where it is to the policy's, instead of one step that throws it.
         let ramping = match self.resume {
             Some((t0, from)) if now.saturating_sub(t0) < self.resume_ramp_ns => {
-                let a = now.saturating_sub(t0) as f32 / self.resume_ramp_ns as f32;
                 self.ramped = self.targets;
-                for (j, q) in self.ramped.q.iter_mut().enumerate() {
-                    *q = from[j] + a * (self.targets.q[j] - from[j]);
-                }
+                self.ramped.q = doggy_control::ramp(
+                    &from,
+                    &self.targets.q,
+                    now.saturating_sub(t0) as f32,
+                    self.resume_ramp_ns as f32,
+                );
                 true
             }
             _ => {
@@ -453,9 +451,7 @@ impl Task for PdTask {
             .step(&self.state, demand, ctx.tick, &mut self.torque);
         self.hal
             .safety_latched(self.supervisor.latched().map(|t| t.cause));
-        self.hal
-            .apply(Actuation::Torque(&self.torque))
-            .map_err(hal_err)?;
+        self.hal.apply(Actuation::Torque(&self.torque))?;
         if fresh && decision.mode == doggy_contract::MODE_FOLLOWING {
             // End to end ends here: these targets now drive the motors.
             let sent = self.targets_in.last_sent_ns();
@@ -463,17 +459,17 @@ impl Task for PdTask {
                 .record(&self.targets, sent, ctx.now_ns, ctx.clock_ns());
         }
         self.state.damping = decision.mode;
-        self.state_out.publish(&self.state).map_err(e)?;
+        self.state_out.publish(&self.state)?;
         if let Some(out) = &mut self.truth_out {
             if self.hal.ground_truth(&mut self.truth) {
                 self.truth.seq += 1;
                 self.truth.stamp_ns = now;
-                out.publish(&self.truth).map_err(e)?;
+                out.publish(&self.truth)?;
             }
         }
         self.publish_status(ctx, decision.mode)?;
         self.stall.apply(ctx.tick);
-        self.hal.advance(ctx.period_ns).map_err(hal_err)
+        Ok(self.hal.advance(ctx.period_ns)?)
     }
 
     fn run_failing(&mut self) {

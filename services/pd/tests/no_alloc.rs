@@ -62,7 +62,12 @@ fn every_pd_path_allocates_nothing() {
         fail_reads: fail.clone(),
         nan_state: false,
     };
-    let mut pd = doggy_pd::PdTask::new(&instance, Box::new(hal), &Default::default()).unwrap();
+    let mut pd = doggy_pd::PdTask::new(
+        &doggy_bus::Ports::open(&instance).unwrap(),
+        Box::new(hal),
+        &Default::default(),
+    )
+    .unwrap();
     let bus = Bus::open(&instance).unwrap();
     let mut targets_out = bus.publisher::<JointTargets>().unwrap();
     let mut reset_out = bus.publisher::<SafetyReset>().unwrap();

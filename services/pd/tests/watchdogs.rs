@@ -63,7 +63,12 @@ impl Rig {
             frozen: Arc::clone(&frozen),
             motors: Arc::clone(&motors),
         };
-        let pd = doggy_pd::PdTask::new(&instance, Box::new(hal), &Default::default()).unwrap();
+        let pd = doggy_pd::PdTask::new(
+            &doggy_bus::Ports::open(&instance).unwrap(),
+            Box::new(hal),
+            &Default::default(),
+        )
+        .unwrap();
         let bus = Bus::open(&instance).unwrap();
         let mut targets = JointTargets::default();
         targets.kp = [35.0; NUM_JOINTS];

@@ -9,16 +9,17 @@
 //! gripper frame with the configured camera→gripper transform ([`config`]).
 //!
 //! ```no_run
-//! let task = doggy_perception::PerceptionTask::new("doggy").unwrap();
+//! let ports = doggy_bus::Ports::open("doggy").unwrap();
+//! let task = doggy_perception::PerceptionTask::new(&ports).unwrap();
 //! let cfg: doggy_perception::PerceptionConfig = toml::from_str("search_window_px = 200").unwrap();
-//! let tuned = doggy_perception::PerceptionTask::with_config("doggy", &cfg).unwrap();
+//! let tuned = doggy_perception::PerceptionTask::with_config(&ports, &cfg).unwrap();
 //! # let _ = (task, tuned);
 //! ```
 
 use std::collections::VecDeque;
 
-use doggy_bus::{Bus, Publisher, Sample, Subscriber, Trace, Traced};
-use doggy_contract::{CameraFrame, Target};
+use doggy_bus::{PortDecl, Ports, Publisher, Sample, Subscriber, TaskPorts, Trace, Traced};
+use doggy_contract::{topic, CameraFrame, Target};
 use doggy_sched::{Task, TaskError, TickContext};
 
 pub mod config;
@@ -45,38 +46,42 @@ pub struct PerceptionTask {
     pipeline: Pipeline,
     frames_used: u64,
     frames_dropped: u64,
-    _bus: Bus,
 }
 
 impl PerceptionTask {
-    /// Open the ports on `instance`, with the default [`PerceptionConfig`].
-    pub fn new(instance: &str) -> Result<Self, TaskError> {
-        Self::with_config(instance, &PerceptionConfig::default())
+    /// What the task reads and writes.
+    pub const PORTS: TaskPorts = TaskPorts {
+        inputs: &[PortDecl::of::<CameraFrame>(topic::CAMERA_FRAME)],
+        outputs: &[PortDecl::of::<Target>(topic::TARGET)],
+    };
+
+    /// Open the [`PerceptionTask::PORTS`], with the default [`PerceptionConfig`].
+    pub fn new(ports: &Ports) -> Result<Self, TaskError> {
+        Self::with_config(ports, &PerceptionConfig::default())
     }
 
-    /// Open the ports on `instance`; the detector and filter as `config` says (validated
+    /// Open the [`PerceptionTask::PORTS`]; the detector and filter as `config` says (validated
     /// here; its working images are allocated here, not per frame).
-    pub fn with_config(instance: &str, config: &PerceptionConfig) -> Result<Self, TaskError> {
-        let pipeline = Pipeline::new(config).map_err(|e| TaskError::new(e.to_string()))?;
+    pub fn with_config(ports: &Ports, config: &PerceptionConfig) -> Result<Self, TaskError> {
+        let pipeline = Pipeline::new(config)?;
         if config.opencv_threads > 0 {
             opencv::core::set_num_threads(config.opencv_threads)
                 .map_err(|e| TaskError::new(format!("opencv: {e}")))?;
         }
-        let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
-        let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
         Ok(Self {
             // Frames may come from a camera driver in another process: geometry outside the
             // fixed buffers would make the detector read past them.
-            frames_in: bus.subscriber().map_err(err)?.checked(|f: &CameraFrame| {
-                doggy_safety::wire::check_camera_header(&f.header).is_ok()
-            }),
-            target_out: bus.publisher().map_err(err)?,
+            frames_in: ports
+                .subscriber(topic::CAMERA_FRAME)?
+                .checked(|f: &CameraFrame| {
+                    doggy_safety::wire::check_camera_header(&f.header).is_ok()
+                }),
+            target_out: ports.publisher(topic::TARGET)?,
             pending: VecDeque::with_capacity(MAX_PENDING),
             target: Target::default(),
             pipeline,
             frames_used: 0,
             frames_dropped: 0,
-            _bus: bus,
         })
     }
 
@@ -94,8 +99,7 @@ impl PerceptionTask {
 
 impl Task for PerceptionTask {
     fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
-        let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
-        while let Some(frame) = self.frames_in.receive().map_err(err)? {
+        while let Some(frame) = self.frames_in.receive()? {
             if self.pending.len() == MAX_PENDING {
                 self.pending.pop_front();
                 self.frames_dropped += 1;
@@ -122,7 +126,7 @@ impl Task for PerceptionTask {
             .fill_target(frame.payload(), ctx.now_ns, &mut self.target);
         drop(frame);
         self.target.publish_ns = ctx.clock_ns();
-        self.target_out.publish(&self.target).map_err(err)
+        Ok(self.target_out.publish(&self.target)?)
     }
 }
 

@@ -25,7 +25,11 @@ fn frames_in_targets_out() {
     let bus = Bus::open(&instance).unwrap();
     let mut frames = bus.publisher::<CameraFrame>().unwrap();
     let mut targets = bus.subscriber::<Target>().unwrap();
-    let mut task = PerceptionTask::with_config(&instance, &PerceptionConfig::default()).unwrap();
+    let mut task = PerceptionTask::with_config(
+        &doggy_bus::Ports::open(&instance).unwrap(),
+        &PerceptionConfig::default(),
+    )
+    .unwrap();
 
     let send = |frames: &mut doggy_bus::Publisher<CameraFrame>,
                 seq: u64,
@@ -82,8 +86,11 @@ fn frames_in_targets_out() {
 fn bad_config_is_rejected_at_construction() {
     let mut cfg = PerceptionConfig::default();
     cfg.hsv_ranges.clear();
-    let err = PerceptionTask::with_config(&format!("perception-bad-{}", std::process::id()), &cfg)
-        .err()
-        .expect("rejected");
+    let err = PerceptionTask::with_config(
+        &doggy_bus::Ports::open(&format!("perception-bad-{}", std::process::id())).unwrap(),
+        &cfg,
+    )
+    .err()
+    .expect("rejected");
     assert!(err.to_string().contains("hsv_ranges"), "{err}");
 }

@@ -17,7 +17,8 @@
 //! println!("{report}");
 //! // What `doggy-rt start --policy SPEC` schedules (at `spec.period_ns()`):
 //! let spec = doggy_policy::PolicySpec::load("policies/doggybot_gru.toml").unwrap();
-//! let task = doggy_policy::PolicyTask::new("my-instance", &spec).unwrap();
+//! let ports = doggy_bus::Ports::open("my-instance").unwrap();
+//! let task = doggy_policy::PolicyTask::new(&ports, &spec).unwrap();
 //! ```
 
 mod check;
@@ -28,11 +29,12 @@ mod spec;
 mod task;
 
 pub use check::{check, check_recorded, check_spec, CheckReport, TermRange};
+/// The observation geometry, defined once in [`doggy_control`] (re-exported here for the
+/// policy's users: the training env, the spec checks).
+pub use doggy_control::{projected_gravity, quat_rotate, quat_rotate_inverse};
 pub use inputs::{read_input_log, InputLogError, InputLogWriter, InputRecord, INPUT_LOG_MAGIC};
 pub use model::{OnnxPolicy, TensorInfo};
-pub use obs::{
-    projected_gravity, quat_rotate, quat_rotate_inverse, Inputs, ObservationBuilder, TargetUse,
-};
+pub use obs::{Inputs, ObservationBuilder, TargetUse};
 pub use spec::{
     go2_joint_range, FaultSpec, HistoryOrder, JointLimits, ModelSpec, PerJoint, PolicySpec,
     Resolved, Scale, StandSpec, StateSpec, Term, TermKind, TermSpec,

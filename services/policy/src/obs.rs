@@ -1,6 +1,7 @@
 //! Building the observation vector from the newest messages.
 
 use doggy_contract::{Command, CommandMode, LowState, Target, NUM_JOINTS};
+use doggy_control::{projected_gravity, quat_rotate};
 
 use crate::spec::{HistoryOrder, Resolved, Term, TermKind};
 
@@ -15,46 +16,6 @@ pub struct Inputs<'a> {
     pub command: &'a Command,
     /// Tick time, executor clock, ns.
     pub now_ns: u64,
-}
-
-/// Rotate `v` by the unit quaternion `q` = (w, x, y, z) (body → world).
-pub fn quat_rotate(q: [f32; 4], v: [f32; 3]) -> [f32; 3] {
-    let [w, x, y, z] = q;
-    let u = [x, y, z];
-    rotate(w, u, v, 1.0)
-}
-
-/// Rotate `v` by the inverse of `q` (world → body).
-pub fn quat_rotate_inverse(q: [f32; 4], v: [f32; 3]) -> [f32; 3] {
-    let [w, x, y, z] = q;
-    rotate(w, [x, y, z], v, -1.0)
-}
-
-fn rotate(w: f32, u: [f32; 3], v: [f32; 3], sign: f32) -> [f32; 3] {
-    // v' = v (2w² − 1) + 2 w (u × v) sign + 2 u (u · v)
-    let cross = [
-        u[1] * v[2] - u[2] * v[1],
-        u[2] * v[0] - u[0] * v[2],
-        u[0] * v[1] - u[1] * v[0],
-    ];
-    let dot = u[0] * v[0] + u[1] * v[1] + u[2] * v[2];
-    let a = 2.0 * w * w - 1.0;
-    let mut out = [0.0; 3];
-    for i in 0..3 {
-        out[i] = v[i] * a + 2.0 * w * cross[i] * sign + 2.0 * u[i] * dot;
-    }
-    out
-}
-
-/// Gravity direction (0, 0, −1) in the body frame of a base with orientation `q` (w, x, y, z).
-pub fn projected_gravity(q: [f32; 4]) -> [f32; 3] {
-    let n = (q.iter().map(|x| x * x).sum::<f32>()).sqrt();
-    let q = if n > 1e-6 {
-        [q[0] / n, q[1] / n, q[2] / n, q[3] / n]
-    } else {
-        [1.0, 0.0, 0.0, 0.0]
-    };
-    quat_rotate_inverse(q, [0.0, 0.0, -1.0])
 }
 
 struct TermState {

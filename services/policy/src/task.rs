@@ -1,7 +1,7 @@
 //! The policy task on the bus.
 
-use doggy_bus::{Bus, Publisher, Subscriber, Trace, Traced};
-use doggy_contract::{Command, CommandMode, JointTargets, LowState, Target, NUM_JOINTS};
+use doggy_bus::{PortDecl, Ports, Publisher, Subscriber, TaskPorts, Trace, Traced};
+use doggy_contract::{topic, Command, CommandMode, JointTargets, LowState, Target, NUM_JOINTS};
 use doggy_safety::wire;
 use doggy_sched::{Task, TaskError, TickContext};
 use doggy_stand::stand_targets;
@@ -42,26 +42,33 @@ pub struct PolicyTask {
     stand_targets: JointTargets,
     seq: u64,
     stopped: bool,
-    _bus: Bus,
     /// The policy thread's allocations come from recycled pools (tract allocates per run).
     _pool: doggy_pool_alloc::PoolGuard,
 }
 
 impl PolicyTask {
+    /// What the task reads and writes.
+    pub const PORTS: TaskPorts = TaskPorts {
+        inputs: &[
+            PortDecl::of::<LowState>(topic::LOW_STATE),
+            PortDecl::of::<Target>(topic::TARGET),
+            PortDecl::of::<Command>(topic::COMMAND),
+        ],
+        outputs: &[PortDecl::of::<JointTargets>(topic::JOINT_TARGETS)],
+    };
+
     /// Load the spec's model (shapes checked) and open the ports on `instance`.
-    pub fn new(instance: &str, spec: &PolicySpec) -> Result<Self, TaskError> {
-        let policy = Policy::new(spec).map_err(|e| TaskError::new(e.to_string()))?;
-        Self::with_policy(instance, policy)
+    pub fn new(ports: &Ports, spec: &PolicySpec) -> Result<Self, TaskError> {
+        let policy = Policy::new(spec)?;
+        Self::with_policy(ports, policy)
     }
 
-    /// Open the ports on `instance` for an already loaded policy.
-    pub fn with_policy(instance: &str, mut policy: Policy) -> Result<Self, TaskError> {
+    /// Open the [`PolicyTask::PORTS`] for an already loaded policy.
+    pub fn with_policy(ports: &Ports, mut policy: Policy) -> Result<Self, TaskError> {
         // From here on this thread's allocations are pooled; the warm-up grows the pools to
         // the engine's per-step working set, so real ticks only recycle blocks.
         let pool = doggy_pool_alloc::pool_this_thread();
         policy.warm_up(WARM_UP_STEPS);
-        let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
-        let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
         let mut stand_targets = JointTargets::default();
         if let Some(stand) = &policy.spec().stand {
             stand_targets.kp = [stand.config.kp; NUM_JOINTS];
@@ -76,19 +83,16 @@ impl PolicyTask {
             policy,
             // This task may run in its own process (`--isolate`) and its inputs come from
             // others: implausible samples are refused and counted, never fed to the network.
-            state_in: bus
-                .subscriber()
-                .map_err(err)?
+            state_in: ports
+                .subscriber(topic::LOW_STATE)?
                 .checked(|s: &LowState| wire::check_low_state(s).is_ok()),
-            target_in: bus
-                .subscriber()
-                .map_err(err)?
+            target_in: ports
+                .subscriber(topic::TARGET)?
                 .checked(|t: &Target| wire::check_target(t).is_ok()),
-            command_in: bus
-                .subscriber()
-                .map_err(err)?
+            command_in: ports
+                .subscriber(topic::COMMAND)?
                 .checked(|c: &Command| wire::check_command(c).is_ok()),
-            targets_out: bus.publisher().map_err(err)?,
+            targets_out: ports.publisher(topic::JOINT_TARGETS)?,
             state: LowState::default(),
             target: Target::default(),
             have_target: false,
@@ -100,7 +104,6 @@ impl PolicyTask {
             stand_targets,
             seq: 0,
             stopped: false,
-            _bus: bus,
             _pool: pool,
         })
     }
@@ -123,7 +126,6 @@ impl PolicyTask {
 
 impl Task for PolicyTask {
     fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
-        let e = |e: doggy_bus::BusError| TaskError::new(e.to_string());
         if ctx.tick == 0 {
             // Histories, decays and gains are tuned for one rate: refuse another.
             let want = self.policy.spec().period_ns();
@@ -136,15 +138,15 @@ impl Task for PolicyTask {
                 )));
             }
         }
-        if self.state_in.latest_into(&mut self.state).map_err(e)? && !self.have_state {
+        if self.state_in.latest_into(&mut self.state)? && !self.have_state {
             self.have_state = true;
             self.start_pose = self.state.q;
             self.start_ns = ctx.now_ns;
         }
-        if self.target_in.latest_into(&mut self.target).map_err(e)? {
+        if self.target_in.latest_into(&mut self.target)? {
             self.have_target = true;
         }
-        self.command_in.latest_into(&mut self.command).map_err(e)?;
+        self.command_in.latest_into(&mut self.command)?;
         if !self.have_state {
             return Ok(()); // no robot yet: the PD loop damps until targets arrive
         }
@@ -159,7 +161,7 @@ impl Task for PolicyTask {
             t.stamp_ns = ctx.now_ns;
             t.state_seq = self.state.seq;
             t.state_stamp_ns = self.state.stamp_ns;
-            return self.targets_out.publish(&t).map_err(e);
+            return Ok(self.targets_out.publish(&t)?);
         }
         if self.stopped {
             self.stopped = false;
@@ -175,7 +177,7 @@ impl Task for PolicyTask {
                 t.stamp_ns = ctx.now_ns;
                 t.state_seq = self.state.seq;
                 t.state_stamp_ns = self.state.stamp_ns;
-                return self.targets_out.publish(t).map_err(e);
+                return Ok(self.targets_out.publish(t)?);
             }
             self.phase = Phase::Learned;
             self.policy.reset();
@@ -190,7 +192,7 @@ impl Task for PolicyTask {
         let mut targets = *self.policy.targets();
         targets.seq = self.seq;
         targets.stamp_ns = ctx.now_ns;
-        self.targets_out.publish(&targets).map_err(e)
+        Ok(self.targets_out.publish(&targets)?)
     }
 }
 

@@ -59,7 +59,7 @@ fn policy_ticks(name: &str, warm: u64, measured: u64) -> (f64, u64, u64) {
     let mut state_out = bus.publisher::<LowState>().unwrap();
     let mut target_out = bus.publisher::<Target>().unwrap();
     let mut targets_in = bus.subscriber::<JointTargets>().unwrap();
-    let mut task = PolicyTask::new(&instance, &spec).unwrap();
+    let mut task = PolicyTask::new(&doggy_bus::Ports::open(&instance).unwrap(), &spec).unwrap();
     let period = 20_000_000u64;
     let mut s = LowState::default();
     s.imu.quat = [1.0, 0.0, 0.0, 0.0];

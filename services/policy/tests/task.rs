@@ -17,7 +17,7 @@ fn ramps_holds_hands_over_and_stamps_targets_with_their_inputs() {
         .replace("hold_s = 1.0", "hold_s = 0.1");
     let mut spec = PolicySpec::parse(&text).unwrap();
     spec.base_dir = shipped("");
-    let mut task = PolicyTask::new(&instance, &spec).unwrap();
+    let mut task = PolicyTask::new(&doggy_bus::Ports::open(&instance).unwrap(), &spec).unwrap();
     let bus = Bus::open(&instance).unwrap();
     let mut state_out = bus.publisher::<LowState>().unwrap();
     let mut target_out = bus.publisher::<Target>().unwrap();
@@ -100,7 +100,7 @@ fn refuses_a_schedule_other_than_the_spec_period() {
     let instance = format!("policytest-period-{}", std::process::id());
     let spec = PolicySpec::load(shipped("doggybot_mlp.toml")).unwrap();
     assert_eq!(spec.period_ns(), 20_000_000);
-    let mut task = PolicyTask::new(&instance, &spec).unwrap();
+    let mut task = PolicyTask::new(&doggy_bus::Ports::open(&instance).unwrap(), &spec).unwrap();
     let ctx = TickContext {
         tick: 0,
         release_ns: 0,

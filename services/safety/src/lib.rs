@@ -52,7 +52,10 @@ mod supervisor;
 pub mod wire;
 
 pub use config::{SafetyConfig, SafetyError};
+/// The torque clamp and the tilt, defined once in [`doggy_control`] (re-exported here for the
+/// supervisor's users: the PD service, the monitor, eval's referee, `doggy-rt top`).
+pub use doggy_control::{clamp_torque, cos_tilt, quat_norm, tilt_deg};
 pub use supervisor::{
-    check_state, check_targets, clamp_torque, cos_tilt, damping_torque, pd_law, tilt_deg, Decision,
-    Demand, Limits, Supervisor, Trip, QUAT_NORM_TOLERANCE,
+    check_state, check_targets, damping_torque, pd_law, Decision, Demand, Limits, Supervisor, Trip,
+    QUAT_NORM_TOLERANCE,
 };

@@ -8,6 +8,7 @@ use doggy_contract::{
     JointTargets, LowState, SafetyCause, MODE_DAMPING, MODE_FOLLOWING, MODE_HOLDING, NO_JOINT,
     NUM_JOINTS,
 };
+use doggy_control::{clamp_torque, cos_tilt, quat_norm};
 use doggy_hal::Capabilities;
 
 use crate::config::{SafetyConfig, SafetyError};
@@ -146,36 +147,18 @@ pub enum Demand<'a> {
     },
 }
 
-/// `τ = kp(q* − q) + kd(q̇* − q̇) + τ_ff` per joint, unclamped.
+/// `τ = kp(q* − q) + kd(q̇* − q̇) + τ_ff` of joint `i`, unclamped: [`doggy_control::pd_torque`].
 #[inline]
 pub fn pd_law(targets: &JointTargets, state: &LowState, i: usize) -> f32 {
-    targets.kp[i] * (targets.q[i] - state.q[i])
-        + targets.kd[i] * (targets.dq[i] - state.dq[i])
-        + targets.tau_ff[i]
-}
-
-/// cos of the base tilt from the IMU quaternion (w, x, y, z): the world z component of the
-/// body's z axis, i.e. minus the z of the projected gravity. Normalises the quaternion.
-#[inline]
-pub fn cos_tilt(quat: [f32; 4]) -> f32 {
-    let [w, x, y, z] = quat;
-    let n2 = w * w + x * x + y * y + z * z;
-    (w * w + z * z - x * x - y * y) / n2
-}
-
-/// |q| of an IMU quaternion; a unit one is within [`QUAT_NORM_TOLERANCE`] of 1.
-#[inline]
-pub fn quat_norm(q: [f32; 4]) -> f32 {
-    (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt()
-}
-
-/// Tilt of the base from upright, degrees, from the IMU quaternion (w, x, y, z), normalised:
-/// the one definition the safety trip, the run monitor, eval's referee, `doggy-rt top` and
-/// the report's series all use, so they cannot disagree about a fall.
-pub fn tilt_deg(quat: [f32; 4]) -> f64 {
-    f64::from(cos_tilt(quat).clamp(-1.0, 1.0))
-        .acos()
-        .to_degrees()
+    doggy_control::pd_torque(
+        targets.kp[i],
+        targets.kd[i],
+        targets.q[i],
+        targets.dq[i],
+        targets.tau_ff[i],
+        state.q[i],
+        state.dq[i],
+    )
 }
 
 /// The first rule the state breaks, if any.
@@ -255,16 +238,6 @@ pub fn check_targets(t: &JointTargets, l: &Limits) -> Option<Trip> {
         }
     }
     Option::None
-}
-
-/// Clamp to ±`limit`; anything not finite becomes 0 N·m.
-#[inline]
-pub fn clamp_torque(t: f32, limit: f32) -> f32 {
-    if t.is_finite() {
-        t.clamp(-limit, limit)
-    } else {
-        0.0
-    }
 }
 
 /// The outcome of one tick.

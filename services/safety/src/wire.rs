@@ -7,7 +7,8 @@ use doggy_contract::{
     CAMERA_WIDTH,
 };
 
-use crate::supervisor::{quat_norm, QUAT_NORM_TOLERANCE};
+use crate::supervisor::QUAT_NORM_TOLERANCE;
+use doggy_control::quat_norm;
 
 /// Largest |q| a joint can plausibly report, rad (a few turns; anything beyond is garbage).
 pub const MAX_PLAUSIBLE_Q: f32 = 4.0 * std::f32::consts::PI;

@@ -14,8 +14,8 @@
 //! assert_eq!(stand_targets(&config, &start, 5.0), config.default_pose());
 //! ```
 
-use doggy_bus::{Bus, Publisher, Subscriber, Trace, Traced};
-use doggy_contract::{JointTargets, LowState, Target, JOINT_NAMES, NUM_JOINTS};
+use doggy_bus::{PortDecl, Ports, Publisher, Subscriber, TaskPorts, Trace, Traced};
+use doggy_contract::{topic, JointTargets, LowState, Target, JOINT_NAMES, NUM_JOINTS};
 use doggy_sched::{Task, TaskError, TickContext};
 use serde::Deserialize;
 use std::collections::BTreeMap;
@@ -112,17 +112,7 @@ pub fn stand_targets(
     start: &[f32; NUM_JOINTS],
     elapsed_s: f32,
 ) -> [f32; NUM_JOINTS] {
-    let alpha = if config.ramp_s <= 0.0 {
-        1.0
-    } else {
-        (elapsed_s / config.ramp_s).clamp(0.0, 1.0)
-    };
-    let goal = config.default_pose();
-    let mut q = [0.0; NUM_JOINTS];
-    for i in 0..NUM_JOINTS {
-        q[i] = (1.0 - alpha) * start[i] + alpha * goal[i];
-    }
-    q
+    doggy_control::ramp(start, &config.default_pose(), elapsed_s, config.ramp_s)
 }
 
 /// The stand policy task.
@@ -137,40 +127,42 @@ pub struct StandTask {
     start_pose: [f32; NUM_JOINTS],
     start_ns: u64,
     targets: JointTargets,
-    _bus: Bus,
 }
 
 impl StandTask {
-    /// Open the ports on `instance`.
-    pub fn new(instance: &str, config: &StandConfig) -> Result<Self, TaskError> {
-        config
-            .validate()
-            .map_err(|e| TaskError::new(e.to_string()))?;
-        let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
-        let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
+    /// What the task reads and writes.
+    pub const PORTS: TaskPorts = TaskPorts {
+        inputs: &[
+            PortDecl::of::<LowState>(topic::LOW_STATE),
+            PortDecl::of::<Target>(topic::TARGET),
+        ],
+        outputs: &[PortDecl::of::<JointTargets>(topic::JOINT_TARGETS)],
+    };
+
+    /// Open the [`StandTask::PORTS`].
+    pub fn new(ports: &Ports, config: &StandConfig) -> Result<Self, TaskError> {
+        config.validate()?;
         let mut targets = JointTargets::default();
         targets.kp = [config.kp; NUM_JOINTS];
         targets.kd = [config.kd; NUM_JOINTS];
         Ok(Self {
             config: config.clone(),
-            state_in: bus.subscriber().map_err(err)?,
-            target_in: bus.subscriber().map_err(err)?,
-            targets_out: bus.publisher().map_err(err)?,
+            state_in: ports.subscriber(topic::LOW_STATE)?,
+            target_in: ports.subscriber(topic::TARGET)?,
+            targets_out: ports.publisher(topic::JOINT_TARGETS)?,
             state: LowState::default(),
             target: Target::default(),
             have_state: false,
             start_pose: [0.0; NUM_JOINTS],
             start_ns: 0,
             targets,
-            _bus: bus,
         })
     }
 }
 
 impl Task for StandTask {
     fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
-        let e = |e: doggy_bus::BusError| TaskError::new(e.to_string());
-        if self.state_in.latest_into(&mut self.state).map_err(e)? && !self.have_state {
+        if self.state_in.latest_into(&mut self.state)? && !self.have_state {
             self.have_state = true;
             self.start_pose = self.state.q;
             self.start_ns = ctx.now_ns;
@@ -178,7 +170,7 @@ impl Task for StandTask {
         // The stand pose ignores the ball, but the newest target is still this tick's input:
         // its stamps ride on the joint targets, so end-to-end latency (capture → torque) is
         // measured with the stand policy in the slot too.
-        self.target_in.latest_into(&mut self.target).map_err(e)?;
+        self.target_in.latest_into(&mut self.target)?;
         if !self.have_state {
             return Ok(()); // no robot yet: the PD loop damps until targets arrive
         }
@@ -190,7 +182,7 @@ impl Task for StandTask {
         self.targets.state_stamp_ns = self.state.stamp_ns;
         self.targets.target_capture_ns = self.target.capture_ns;
         self.targets.target_publish_ns = self.target.publish_ns;
-        self.targets_out.publish(&self.targets).map_err(e)
+        Ok(self.targets_out.publish(&self.targets)?)
     }
 }
 

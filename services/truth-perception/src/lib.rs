@@ -8,15 +8,16 @@
 //!
 //! ```no_run
 //! use doggy_sensor_model::{CameraFov, TruthPerceptionConfig};
+//! let ports = doggy_bus::Ports::open("doggy")?;
 //! let task = doggy_truth_perception::TruthPerceptionTask::new(
-//!     "doggy", &TruthPerceptionConfig::default(), CameraFov::from_fovy(58.0, 640, 480), 7)?;
+//!     &ports, &TruthPerceptionConfig::default(), CameraFov::from_fovy(58.0, 640, 480), 7)?;
 //! # Ok::<(), doggy_sched::TaskError>(())
 //! ```
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
-use doggy_bus::{Bus, Publisher, Subscriber, Trace, Traced};
-use doggy_contract::{GroundTruth, Target};
+use doggy_bus::{PortDecl, Ports, Publisher, Subscriber, TaskPorts, Trace, Traced};
+use doggy_contract::{topic, GroundTruth, Target};
 use doggy_sched::{Task, TaskError, TickContext};
 use doggy_sensor_model::{CameraFov, TruthCounters, TruthPerception, TruthPerceptionConfig};
 
@@ -28,29 +29,31 @@ pub struct TruthPerceptionTask {
     truth: GroundTruth,
     have_truth: bool,
     target: Target,
-    _bus: Bus,
 }
 
 impl TruthPerceptionTask {
-    /// Open the ports on `instance`; `fov` is the simulated camera's, `seed` the run's.
+    /// What the task reads and writes.
+    pub const PORTS: TaskPorts = TaskPorts {
+        inputs: &[PortDecl::of::<GroundTruth>(topic::GROUND_TRUTH)],
+        outputs: &[PortDecl::of::<Target>(topic::TARGET)],
+    };
+
+    /// Open the [`TruthPerceptionTask::PORTS`]; `fov` is the simulated camera's, `seed` the run's.
     pub fn new(
-        instance: &str,
+        ports: &Ports,
         cfg: &TruthPerceptionConfig,
         fov: CameraFov,
         seed: u64,
     ) -> Result<Self, TaskError> {
         let model = TruthPerception::new(cfg, fov, seed)
             .map_err(|e| TaskError::new(format!("[perception.truth]: {e}")))?;
-        let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
-        let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
         Ok(Self {
             model,
-            truth_in: bus.subscriber().map_err(err)?,
-            target_out: bus.publisher().map_err(err)?,
+            truth_in: ports.subscriber(topic::GROUND_TRUTH)?,
+            target_out: ports.publisher(topic::TARGET)?,
             truth: GroundTruth::default(),
             have_truth: false,
             target: Target::default(),
-            _bus: bus,
         })
     }
 
@@ -62,15 +65,14 @@ impl TruthPerceptionTask {
 
 impl Task for TruthPerceptionTask {
     fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
-        let e = |e: doggy_bus::BusError| TaskError::new(e.to_string());
-        if self.truth_in.latest_into(&mut self.truth).map_err(e)? {
+        if self.truth_in.latest_into(&mut self.truth)? {
             self.have_truth = true;
         }
         if !self.have_truth {
             return Ok(()); // no simulator state yet
         }
         if self.model.tick(ctx.now_ns, &self.truth, &mut self.target) {
-            self.target_out.publish(&self.target).map_err(e)?;
+            self.target_out.publish(&self.target)?;
         }
         Ok(())
     }

@@ -5,8 +5,8 @@
 
 use std::path::{Path, PathBuf};
 
-use doggy_bus::{Bus, Subscriber, Trace, Traced};
-use doggy_contract::{CameraFrame, Command, GroundTruth};
+use doggy_bus::{PortDecl, Ports, Subscriber, TaskPorts, Trace, Traced};
+use doggy_contract::{topic, CameraFrame, Command, GroundTruth};
 use doggy_mujoco_render::{VideoOptions, VideoRecorder};
 use doggy_sched::{Task, TaskError, TickContext};
 
@@ -34,20 +34,27 @@ pub struct RecorderTask {
     overlay: OverlayState,
     video: Option<VideoRecorder>,
     path: PathBuf,
-    _bus: Bus,
 }
 
 impl RecorderTask {
+    /// What the task reads and writes.
+    pub const PORTS: TaskPorts = TaskPorts {
+        inputs: &[
+            PortDecl::of::<CameraFrame>(topic::CAMERA_FRAME),
+            PortDecl::of::<Command>(topic::COMMAND),
+            PortDecl::of::<GroundTruth>(topic::GROUND_TRUTH),
+        ],
+        outputs: &[],
+    };
+
     /// Subscribe on `instance` and start the encoder for `path`. `chase` is needed for the
     /// chase and picture-in-picture views.
     pub fn new(
-        instance: &str,
+        ports: &Ports,
         path: &Path,
         config: &crate::video::VideoConfig,
         chase: Option<ChaseParts>,
     ) -> Result<Self, TaskError> {
-        let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
-        let bus = Bus::open(instance).map_err(err)?;
         let chase = match (config.view, chase) {
             (View::Robot, _) => None,
             (_, Some(p)) => Some(
@@ -65,28 +72,26 @@ impl RecorderTask {
         Ok(Self {
             view: config.view,
             frames_in: if config.needs_camera() {
-                Some(bus.subscriber().map_err(err)?)
+                Some(ports.subscriber(topic::CAMERA_FRAME)?)
             } else {
                 None
             },
-            commands_in: bus.subscriber().map_err(err)?,
-            truth_in: bus.subscriber().map_err(err)?,
+            commands_in: ports.subscriber(topic::COMMAND)?,
+            truth_in: ports.subscriber(topic::GROUND_TRUTH)?,
             chase,
             inset: (config.view == View::Pip).then(doggy_mujoco_render::new_boxed_frame),
             overlay: OverlayState::default(),
             video: Some(video),
             path: path.to_path_buf(),
-            _bus: bus,
         })
     }
 
     fn update_overlay(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
-        let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
         let mut c = Command::default();
-        if self.commands_in.latest_into(&mut c).map_err(err)? {
+        if self.commands_in.latest_into(&mut c)? {
             self.overlay.command = Some(c);
         }
-        while let Some(s) = self.truth_in.receive().map_err(err)? {
+        while let Some(s) = self.truth_in.receive()? {
             let g = s.payload();
             let held = g.caught != 0;
             if held && !self.overlay.holding {
@@ -107,24 +112,21 @@ impl Task for RecorderTask {
             return Ok(());
         }
         self.update_overlay(ctx)?;
-        let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
         match self.view {
             View::Robot => {
                 let Some(frames) = self.frames_in.as_mut() else {
                     return Ok(());
                 };
-                while let Some(frame) = frames.receive().map_err(err)? {
+                while let Some(frame) = frames.receive()? {
                     if let Some(video) = self.video.as_mut() {
-                        video
-                            .write_frame(frame.payload())
-                            .map_err(|e| TaskError::new(e.to_string()))?;
+                        video.write_frame(frame.payload())?;
                     }
                 }
             }
             View::Chase | View::Pip => {
                 if let (Some(frames), Some(inset)) = (self.frames_in.as_mut(), self.inset.as_mut())
                 {
-                    if let Some(f) = frames.latest_sample().map_err(err)? {
+                    if let Some(f) = frames.latest_sample()? {
                         inset.header = f.payload().header;
                         inset.bgr.copy_from_slice(&f.payload().bgr);
                     }
@@ -145,9 +147,7 @@ impl Task for RecorderTask {
                     }
                 }
                 if let Some(video) = self.video.as_mut() {
-                    video
-                        .write_frame(chase.frame_mut())
-                        .map_err(|e| TaskError::new(e.to_string()))?;
+                    video.write_frame(chase.frame_mut())?;
                 }
             }
         }
@@ -156,7 +156,7 @@ impl Task for RecorderTask {
 
     fn finish(&mut self) -> Result<(), TaskError> {
         if let Some(video) = self.video.take() {
-            let frames = video.finish().map_err(|e| TaskError::new(e.to_string()))?;
+            let frames = video.finish()?;
             eprintln!(
                 "doggy-rt: recorded {frames} frames to {}",
                 self.path.display()

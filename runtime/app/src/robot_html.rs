@@ -84,7 +84,7 @@ fn draw(
         (y0, y1) = (cy - span / 2.0, cy + span / 2.0);
     }
     let root = SVGBackend::with_string(out, (W, H)).into_drawing_area();
-    let mut chart = crate::html::chart_frame(&root, title, x_desc, y_desc, x0..x1, y0..y1)?;
+    let mut chart = crate::chart::chart_frame(&root, title, x_desc, y_desc, x0..x1, y0..y1)?;
     for t in marks {
         chart.draw_series(LineSeries::new(
             vec![(*t, y0), (*t, y1)],

@@ -15,7 +15,7 @@ use doggy_sched::{RunLimit, Schedule, StopFlag, TaskFactory};
 use serde::{Deserialize, Serialize};
 
 use crate::config::RuntimeConfig;
-use crate::run::{wired, TraceSink};
+use crate::wiring::wired;
 
 /// Tasks that can run in a process of their own.
 pub const ISOLATABLE: [&str; 2] = ["policy", "perception"];
@@ -137,7 +137,12 @@ pub fn child_schedule(
     name: &str,
     config: Option<&Path>,
     policy: Option<&Path>,
-) -> Result<(RuntimeConfig, Schedule, Option<doggy_policy::PolicySpec>)> {
+) -> Result<(
+    RuntimeConfig,
+    Schedule,
+    Option<doggy_policy::PolicySpec>,
+    doggy_graph::Graph,
+)> {
     if !ISOLATABLE.contains(&name) {
         bail!(
             "task `{name}` cannot run in its own process (isolatable: {})",
@@ -168,7 +173,9 @@ pub fn child_schedule(
         bail!("task `{name}` is not enabled in the schedule of {source}");
     };
     let schedule = Schedule::new(vec![slot.clone()])?;
-    Ok((cfg, schedule, spec))
+    let graph = crate::wiring::resolve_task_graph(&cfg, &schedule, spec.is_some())
+        .with_context(|| format!("graph in {source}"))?;
+    Ok((cfg, schedule, spec, graph))
 }
 
 /// Run one isolated task until SIGTERM/SIGINT.
@@ -176,36 +183,38 @@ pub fn run_task(opts: &TaskOptions) -> Result<()> {
     if let Some(parent) = opts.parent_pid {
         die_with(parent)?;
     }
-    let (cfg, schedule, spec) =
+    let (cfg, schedule, spec, graph) =
         child_schedule(&opts.name, opts.config.as_deref(), opts.policy.as_deref())?;
     // Before any start-up work (model load and optimisation, page locking): onto the slot's
     // core, off the PD loop's.
     if let Some(slot) = schedule.tasks().first() {
-        crate::supervisor::confine_to(&[slot.core]);
+        confine_to(&[slot.core]);
     }
     let stop = StopFlag::new();
     let flag = stop.clone();
     ctrlc::set_handler(move || flag.raise()).context("cannot install the SIGTERM handler")?;
-    // Drift windows of a minute, as a soak run of the runtime uses (see `soak`).
-    let sinks: (TraceSink, crate::run::DriftSink, u64) = (
-        Arc::new(Mutex::new(Vec::new())),
-        Arc::default(),
-        60_000_000_000,
-    );
+    // The whole run's graph (this child's ports are wired as the parent's are); drift
+    // windows of a minute, as a soak run of the runtime uses (see `soak`).
+    let wiring = crate::wiring::RunWiring {
+        graph: Arc::new(graph),
+        traces: Arc::new(Mutex::new(Vec::new())),
+        drift: Arc::default(),
+        drift_window_ns: 60_000_000_000,
+    };
     let instance = opts.instance.clone();
     let factory: (String, TaskFactory) = match (opts.name.as_str(), spec) {
-        ("policy", Some(spec)) => wired("policy", instance, &sinks, move |i| {
+        ("policy", Some(spec)) => wired("policy", instance, &wiring, move |i| {
             doggy_policy::PolicyTask::new(i, &spec)
         }),
         ("policy", None) => {
             let stand = cfg.stand.clone();
-            wired("policy", instance, &sinks, move |i| {
+            wired("policy", instance, &wiring, move |i| {
                 doggy_stand::StandTask::new(i, &stand)
             })
         }
         _ => {
             let perception = cfg.perception.clone();
-            wired("perception", instance, &sinks, move |i| {
+            wired("perception", instance, &wiring, move |i| {
                 doggy_perception::PerceptionTask::with_config(i, &perception)
             })
         }
@@ -225,8 +234,8 @@ pub fn run_task(opts: &TaskOptions) -> Result<()> {
         let out = ChildStats {
             sched_policy: task.map(|t| t.sched_policy.clone()).unwrap_or_default(),
             pinned: task.is_some_and(|t| t.pinned),
-            traces: sinks
-                .0
+            traces: wiring
+                .traces
                 .lock()
                 .unwrap_or_else(|p| p.into_inner())
                 .iter()
@@ -239,4 +248,24 @@ pub fn run_task(opts: &TaskOptions) -> Result<()> {
             .with_context(|| format!("cannot write {}", path.display()))?;
     }
     Ok(())
+}
+
+/// Keep the calling thread (and what it spawns) off every core but `cores`: the
+/// supervisor's own work, the spawn and the child's start-up then never run on the PD loop's
+/// core. Returns false if the OS refused.
+pub fn confine_to(cores: &[usize]) -> bool {
+    if cores.is_empty() {
+        return false;
+    }
+    // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET writes within it for ids below
+    // CPU_SETSIZE; sched_setaffinity(0, ..) affects the calling thread only.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for &c in cores {
+            if c < libc::CPU_SETSIZE as usize {
+                libc::CPU_SET(c, &mut set);
+            }
+        }
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+    }
 }

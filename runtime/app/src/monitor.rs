@@ -3,8 +3,8 @@
 
 use std::sync::{Arc, Mutex};
 
-use doggy_bus::{Bus, Subscriber, Trace, Traced};
-use doggy_contract::{CameraFrame, Command, GroundTruth, SafetyCause, SafetyStatus, Target};
+use doggy_bus::{PortDecl, Ports, Subscriber, TaskPorts, Trace, Traced};
+use doggy_contract::{topic, CameraFrame, Command, GroundTruth, SafetyCause, SafetyStatus, Target};
 use doggy_perception::evaluate::{PerceptionSummary, Scorer};
 use doggy_sched::{Task, TaskError, TickContext};
 use serde::Serialize;
@@ -109,30 +109,39 @@ pub struct MonitorTask {
     out: Arc<Mutex<MonitorReport>>,
     first_ns: Option<u64>,
     last_caught_ns: Option<u64>,
-    _bus: Bus,
 }
 
 impl MonitorTask {
+    /// What the task reads and writes.
+    pub const PORTS: TaskPorts = TaskPorts {
+        inputs: &[
+            PortDecl::of::<GroundTruth>(topic::GROUND_TRUTH),
+            PortDecl::of::<Target>(topic::TARGET),
+            PortDecl::of::<CameraFrame>(topic::CAMERA_FRAME),
+            PortDecl::of::<SafetyStatus>(topic::SAFETY_STATUS),
+            PortDecl::of::<Command>(topic::COMMAND),
+        ],
+        outputs: &[],
+    };
+
     /// Subscribe on `instance`; the summaries are written to `out` when the task finishes.
     pub fn new(
-        instance: &str,
+        ports: &Ports,
         watch: &RobotWatch,
         perception: &doggy_perception::PerceptionConfig,
         out: Arc<Mutex<MonitorReport>>,
     ) -> Result<Self, TaskError> {
-        let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
-        let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
         Ok(Self {
-            truth_in: bus.subscriber().map_err(err)?,
-            targets_in: bus.subscriber().map_err(err)?,
-            frames_in: bus.subscriber().map_err(err)?,
-            safety_in: bus.subscriber().map_err(err)?,
-            command_in: bus.subscriber().map_err(err)?,
+            truth_in: ports.subscriber(topic::GROUND_TRUTH)?,
+            targets_in: ports.subscriber(topic::TARGET)?,
+            frames_in: ports.subscriber(topic::CAMERA_FRAME)?,
+            safety_in: ports.subscriber(topic::SAFETY_STATUS)?,
+            command_in: ports.subscriber(topic::COMMAND)?,
             tracker: Tracker::new(watch.settle_s),
             safety: SafetySummary::default(),
             last_status: None,
             first_status_ns: None,
-            instance: instance.to_string(),
+            instance: ports.instance().to_string(),
             scorer: Scorer::new(perception)
                 .map_err(|e| TaskError::new(format!("[perception] {e}")))?,
             watch: watch.clone(),
@@ -140,7 +149,6 @@ impl MonitorTask {
             out,
             first_ns: None,
             last_caught_ns: None,
-            _bus: bus,
         })
     }
 
@@ -237,25 +245,24 @@ impl MonitorTask {
 
 impl Task for MonitorTask {
     fn tick(&mut self, _ctx: &TickContext) -> Result<(), TaskError> {
-        let err = |e: doggy_bus::BusError| TaskError::new(e.to_string());
         // Only the header is read: the frame stays in shared memory.
-        if let Some(frame) = self.frames_in.latest_sample().map_err(err)? {
+        if let Some(frame) = self.frames_in.latest_sample()? {
             self.scorer.set_camera(&frame.payload().header);
         }
-        while let Some(sample) = self.command_in.receive().map_err(err)? {
+        while let Some(sample) = self.command_in.receive()? {
             self.tracker.command(sample.payload());
         }
-        while let Some(sample) = self.safety_in.receive().map_err(err)? {
+        while let Some(sample) = self.safety_in.receive()? {
             let status = *sample.payload();
             self.observe_safety(&status);
         }
-        while let Some(sample) = self.truth_in.receive().map_err(err)? {
+        while let Some(sample) = self.truth_in.receive()? {
             let truth = *sample.payload();
             self.observe_truth(&truth);
             self.tracker.truth(&truth);
             self.scorer.add_truth(&truth);
         }
-        while let Some(sample) = self.targets_in.receive().map_err(err)? {
+        while let Some(sample) = self.targets_in.receive()? {
             self.scorer.add_target(sample.payload());
             self.tracker.detection(sample.payload().detected != 0);
         }
@@ -298,7 +305,7 @@ mod tests {
 
     fn monitor(tag: &str) -> MonitorTask {
         MonitorTask::new(
-            &format!("montest-{tag}-{}", std::process::id()),
+            &doggy_bus::Ports::open(&format!("montest-{tag}-{}", std::process::id())).unwrap(),
             &RobotWatch::default(),
             &Default::default(),
             Arc::default(),

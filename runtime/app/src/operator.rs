@@ -28,7 +28,6 @@ struct Operator {
     state_in: doggy_bus::Subscriber<LowState>,
     state: LowState,
     msg: Command,
-    _bus: Bus,
 }
 
 impl Operator {
@@ -58,7 +57,6 @@ impl Operator {
             state_in,
             state,
             msg,
-            _bus: bus,
         })
     }
 

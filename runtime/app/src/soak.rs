@@ -10,7 +10,7 @@
 //!   later-window latency shift.
 //!
 //! ```
-//! let mut probe = doggy_rt::soak::DriftProbe::new("pd", 1_000_000_000);
+//! let mut probe = doggy_app::soak::DriftProbe::new("pd", 1_000_000_000);
 //! for k in 0..3000u64 {
 //!     let release_ns = 5_000_000 + k * 2_000_000;
 //!     probe.observe(&doggy_sched::TickRecord {

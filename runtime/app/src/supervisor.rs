@@ -34,9 +34,9 @@ use anyhow::{bail, Context, Result};
 use doggy_bus::{Bus, Trace};
 use doggy_contract::TaskTiming;
 use doggy_sched::{StopFlag, TaskSpec, TaskStats};
-use serde::Deserialize;
 
-use crate::task::ChildStats;
+use crate::config::IsolateConfig;
+use crate::task::{confine_to, ChildStats};
 
 /// A child that ran at least this long before exiting resets the backoff.
 pub const STABLE_AFTER: Duration = Duration::from_secs(5);
@@ -46,43 +46,6 @@ pub const STOP_TIMEOUT: Duration = Duration::from_secs(2);
 pub const READY_TIMEOUT: Duration = Duration::from_secs(30);
 /// How often the supervisor looks at its children and drains telemetry.
 const POLL: Duration = Duration::from_millis(5);
-
-/// `[isolate]`: restart policy of `--isolate`.
-#[derive(Debug, Clone, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
-pub struct IsolateConfig {
-    /// Delay before restarting a child that exited, ms.
-    pub restart_backoff_ms: u64,
-    /// Largest delay after repeated quick exits, ms.
-    pub restart_backoff_max_ms: u64,
-}
-
-impl IsolateConfig {
-    /// `0 < restart_backoff_ms ≤ restart_backoff_max_ms ≤ 600000` (ten minutes: the doubling
-    /// of the backoff then never overflows).
-    pub fn validate(&self) -> Result<()> {
-        if self.restart_backoff_ms == 0
-            || self.restart_backoff_max_ms < self.restart_backoff_ms
-            || self.restart_backoff_max_ms > 600_000
-        {
-            bail!(
-                "[isolate] restart_backoff_ms must be > 0 and ≤ restart_backoff_max_ms ≤ 600000 (got {} and {})",
-                self.restart_backoff_ms,
-                self.restart_backoff_max_ms
-            );
-        }
-        Ok(())
-    }
-}
-
-impl Default for IsolateConfig {
-    fn default() -> Self {
-        Self {
-            restart_backoff_ms: 100,
-            restart_backoff_max_ms: 2000,
-        }
-    }
-}
 
 /// What `--isolate` needs besides the run's options.
 #[derive(Debug, Clone)]
@@ -249,26 +212,6 @@ impl Launcher {
         cmd.arg("--parent-pid").arg(parent.to_string());
         cmd.stdin(Stdio::null()).process_group(0);
         cmd.spawn()
-    }
-}
-
-/// Keep the calling thread (and what it spawns) off every core but `cores`: the
-/// supervisor's own work, the spawn and the child's start-up then never run on the PD loop's
-/// core. Returns false if the OS refused.
-pub fn confine_to(cores: &[usize]) -> bool {
-    if cores.is_empty() {
-        return false;
-    }
-    // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET writes within it for ids below
-    // CPU_SETSIZE; sched_setaffinity(0, ..) affects the calling thread only.
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        for &c in cores {
-            if c < libc::CPU_SETSIZE as usize {
-                libc::CPU_SET(c, &mut set);
-            }
-        }
-        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
     }
 }
 

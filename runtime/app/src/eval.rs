@@ -174,13 +174,17 @@ pub fn run_trial(
             vy: 0.0,
             yaw_rate: 0.0,
         }),
+        kinds: crate::wiring::TaskKinds::shipped(),
     };
     let verdict: Verdict = Arc::new(Mutex::new(None));
     let stop = StopFlag::new();
     let (v, s, r) = (verdict.clone(), stop.clone(), rules.clone());
-    let referee = run::wired_factory("referee", instance.to_string(), move |i| {
-        doggy_eval::RefereeTask::new(i, &r, v, s)
-    });
+    let referee = crate::wiring::wired_factory(
+        "referee",
+        ("referee", doggy_eval::RefereeTask::PORTS),
+        instance.to_string(),
+        move |i| doggy_eval::RefereeTask::new(i, &r, v, s),
+    );
     let outcome = run::start_with(&start, &stop, vec![referee])?;
     let sim_s = outcome
         .stats

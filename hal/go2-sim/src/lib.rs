@@ -1,5 +1,7 @@
-//! The Go2 pieces of the command line: `doggy-rt go2-sim` (the robot's side of the SDK's
-//! DDS topics, backed by the MuJoCo backend) and the connection of `start --backend go2`.
+//! A Go2 emulator: the robot's side of unitree_sdk2's DDS topics, backed by the MuJoCo
+//! backend (`doggy-rt go2-sim`), beside the Go2 HAL (`doggy-go2`) it mirrors, so the HAL,
+//! its deployment state machine and the whole runtime can be tested over real DDS without a
+//! robot.
 //!
 //! The emulator does what Unitree's MuJoCo bridge does: it applies the newest valid
 //! `rt/lowcmd` as the motor drivers would (`tau + kp (q* − q) + kd (dq* − dq)`, PosStopF /
@@ -17,14 +19,30 @@
 //! controller would fight them. `--freeze-after S` stops `rt/lowstate` at simulated time S
 //! (the robot keeps applying its last command); `--wireless-until S` publishes the remote on
 //! `rt/wirelesscontroller` too, until S (afterwards only `LowState.wireless_remote` carries it).
+//!
+//! A LowCmd becomes the set-points the MuJoCo backend applies at each step, motor by motor in
+//! the SDK's order; a motor in mode 0 is limp whatever its gains say:
+//!
+//! ```
+//! use doggy_go2::{joints::contract_to_sdk, wire::LowCmd};
+//! let to_sdk = contract_to_sdk();
+//! let mut cmd = LowCmd::new();
+//! let fr_calf = to_sdk[doggy_contract::joint_index("FR_calf").unwrap()];
+//! cmd.motor_cmd[fr_calf].mode = 1;
+//! cmd.motor_cmd[fr_calf].q = -1.5;
+//! cmd.motor_cmd[fr_calf].kp = 40.0;
+//! let mut targets = doggy_contract::JointTargets::default();
+//! doggy_go2_sim::cmd_to_setpoints(&cmd, &to_sdk, &mut targets);
+//! let j = doggy_contract::joint_index("FR_calf").unwrap();
+//! assert_eq!((targets.q[j], targets.kp[j]), (-1.5, 40.0));
+//! assert_eq!(targets.kp[0], 0.0, "FL_hip was left in mode 0");
+//! ```
 
 use std::path::PathBuf;
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use doggy_bus::{Bus, Publisher, Traced};
-use doggy_contract::{Command, JointTargets, LowState as ContractState, NUM_JOINTS};
+use doggy_contract::{JointTargets, LowState as ContractState, NUM_JOINTS};
 use doggy_go2::dds::{DdsConfig, Participant};
 use doggy_go2::hal::{TOPIC_LOWCMD, TOPIC_LOWSTATE, TOPIC_WIRELESS};
 use doggy_go2::joints::{contract_feet_to_sdk, contract_to_sdk};
@@ -32,10 +50,10 @@ use doggy_go2::motion_switcher::{ReleaseBehaviour, Switcher, SwitcherStats};
 use doggy_go2::remote::{Key, Remote};
 use doggy_go2::wire::{LowCmd, LowState, WirelessController, MODE_OFF, POS_STOP_F, VEL_STOP_F};
 use doggy_hal::{Actuation, RobotHal};
-use doggy_sched::{StopFlag, Task, TaskError, TickContext};
+use doggy_sched::StopFlag;
 use serde::Serialize;
 
-use crate::config::RuntimeConfig;
+use doggy_mujoco::MujocoConfig;
 
 /// `doggy-rt go2-sim` arguments.
 #[derive(Debug, Clone, clap::Args)]
@@ -46,7 +64,8 @@ pub struct Go2SimArgs {
     /// DDS domain (simulator convention: 1).
     #[arg(long, default_value_t = 1)]
     pub domain: u32,
-    /// TOML configuration (its `[mujoco]` section sets up the model).
+    /// TOML configuration of doggy-rt (its `[mujoco]` section sets up the model; read by the
+    /// caller, see [`serve`]).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Seconds of simulated time to run; without it, run until Ctrl-C or SIGTERM.
@@ -225,13 +244,18 @@ pub fn state_to_sdk(
 }
 
 /// Run the emulator until the duration ends or `stop` is raised.
-pub fn run_sim(args: &Go2SimArgs, stop: &StopFlag) -> Result<SimReport> {
-    run_sim_with(args, stop, &StopFlag::new())
+pub fn run_sim(args: &Go2SimArgs, mujoco: &MujocoConfig, stop: &StopFlag) -> Result<SimReport> {
+    run_sim_with(args, mujoco, stop, &StopFlag::new())
 }
 
 /// [`run_sim`], also stopping `rt/lowstate` while `freeze` is raised (for tests that freeze
 /// the robot's state stream at a moment of their choosing).
-pub fn run_sim_with(args: &Go2SimArgs, stop: &StopFlag, freeze: &StopFlag) -> Result<SimReport> {
+pub fn run_sim_with(
+    args: &Go2SimArgs,
+    mujoco: &MujocoConfig,
+    stop: &StopFlag,
+    freeze: &StopFlag,
+) -> Result<SimReport> {
     let presses = parse_presses(&args.press)?;
     let sticks: [f32; 4] = match args.sticks.as_slice() {
         [] => [0.0; 4],
@@ -257,12 +281,7 @@ pub fn run_sim_with(args: &Go2SimArgs, stop: &StopFlag, freeze: &StopFlag) -> Re
     if args.sport_mode_refuse && !args.sport_mode {
         bail!("--sport-mode-refuse is an option of --sport-mode");
     }
-    let config = match &args.config {
-        Some(p) => RuntimeConfig::load(p)?,
-        None => RuntimeConfig::default_config(),
-    };
-    let mut sim =
-        doggy_mujoco::MujocoBackend::open(&config.mujoco, args.seed).context("MuJoCo backend")?;
+    let mut sim = doggy_mujoco::MujocoBackend::open(mujoco, args.seed).context("MuJoCo backend")?;
     let dt_s = sim.model().timestep();
     let dt_ns = (dt_s * 1e9).round() as u64;
     let participant = Participant::new(&DdsConfig {
@@ -430,13 +449,10 @@ pub fn run_sim_with(args: &Go2SimArgs, stop: &StopFlag, freeze: &StopFlag) -> Re
     Ok(rep)
 }
 
-/// `doggy-rt go2-sim`.
-pub fn main(args: Go2SimArgs) -> Result<()> {
-    let stop = StopFlag::new();
-    let flag = stop.clone();
-    ctrlc::set_handler(move || flag.raise())
-        .context("cannot install the Ctrl-C / SIGTERM handler")?;
-    let rep = run_sim(&args, &stop)?;
+/// `doggy-rt go2-sim`: serve until `stop` (or `--duration`), print what happened, write
+/// `--report DIR/go2_sim.json`.
+pub fn serve(args: &Go2SimArgs, mujoco: &MujocoConfig, stop: &StopFlag) -> Result<()> {
+    let rep = run_sim(args, mujoco, stop)?;
     if rep.sport_mode.initial.is_some() {
         println!(
             "go2-sim: sport mode {}: {} CheckMode, {} ReleaseMode, {} LowCmd ignored while it was on",
@@ -470,129 +486,6 @@ pub fn main(args: Go2SimArgs) -> Result<()> {
         println!("report: {}", path.display());
     }
     Ok(())
-}
-
-/// What `start --backend go2` gets from [`connect`].
-pub struct Go2Parts {
-    /// The HAL, for the PD task.
-    pub hal: Box<dyn RobotHal>,
-    /// Where the HAL leaves its statistics when dropped.
-    pub stats: doggy_go2::StatsSink,
-    /// The remote's operator command, for [`RemoteCommandTask`].
-    pub remote: Arc<doggy_go2::RemoteCommand>,
-}
-
-/// The schedule entry of [`RemoteCommandTask`] (`remote`), added for the go2 backend
-/// unless the config has one: 50 Hz on core 0 at +2 ms, priority 20.
-pub fn remote_task_config() -> doggy_sched::TaskConfig {
-    doggy_sched::TaskConfig {
-        rate_hz: 50.0,
-        phase_us: 2000,
-        core: 0,
-        priority: 20,
-        deadline_us: None,
-        enabled: true,
-    }
-}
-
-/// Publishes the remote's sticks as `doggy_contract::Command` (vx = ly, vy = −lx,
-/// yaw = −rx, dead band and scale from `[go2]`) once a remote has been seen.
-pub struct RemoteCommandTask {
-    share: Arc<doggy_go2::RemoteCommand>,
-    out: Publisher<Command>,
-    cmd: Command,
-    last: u64,
-    _bus: Bus,
-}
-
-impl RemoteCommandTask {
-    /// Open the Command publisher on `instance`.
-    pub fn new(instance: &str, share: Arc<doggy_go2::RemoteCommand>) -> Result<Self, TaskError> {
-        let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
-        Ok(Self {
-            out: bus.publisher().map_err(|e| TaskError::new(e.to_string()))?,
-            share,
-            cmd: Command::default(),
-            last: 0,
-            _bus: bus,
-        })
-    }
-}
-
-impl Task for RemoteCommandTask {
-    fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
-        let (seq, v, mode) = self.share.load();
-        if seq != self.last {
-            self.last = seq;
-            self.cmd.seq += 1;
-            self.cmd.stamp_ns = ctx.now_ns;
-            self.cmd.vx = v[0];
-            self.cmd.vy = v[1];
-            self.cmd.yaw_rate = v[2];
-            self.cmd.mode = mode;
-            self.out
-                .publish(&self.cmd)
-                .map_err(|e| TaskError::new(e.to_string()))?;
-        }
-        Ok(())
-    }
-}
-
-impl Traced for RemoteCommandTask {
-    fn traces(&self) -> Vec<(String, doggy_bus::Trace)> {
-        vec![(self.out.topic().to_string(), self.out.trace())]
-    }
-}
-
-/// Bring up the Go2 HAL for `start --backend go2`: says which mode (live or dry run) is
-/// active, waits for the robot, returns the HAL, where its statistics will land and its
-/// remote command.
-pub fn connect(config: &RuntimeConfig) -> Result<Go2Parts> {
-    let g = &config.go2;
-    if g.live {
-        eprintln!(
-            "doggy-rt: go2 LIVE: LowCmd goes to {TOPIC_LOWCMD} on `{}`, domain {} — the robot will move",
-            g.network_interface, g.domain
-        );
-    } else {
-        eprintln!(
-            "doggy-rt: go2 DRY RUN: nothing is published on {TOPIC_LOWCMD}; LowCmd goes to {} on `{}`, domain {} (add --live to drive the robot)",
-            doggy_go2::hal::TOPIC_LOWCMD_DRY_RUN,
-            g.network_interface,
-            g.domain
-        );
-    }
-    eprintln!(
-        "doggy-rt: go2 {}: Start = stand up, A = policy, B = hold, Select = damping",
-        if g.auto {
-            "auto (stand up now, policy after the hold)"
-        } else {
-            "waiting for the remote"
-        }
-    );
-    let sink = doggy_go2::StatsSink::default();
-    let hal = doggy_go2::Go2Hal::connect(g, g.live, sink.clone()).context("go2 backend")?;
-    let sm = hal.stats().sport_mode;
-    let found = sm.found.as_deref().unwrap_or("");
-    eprintln!(
-        "doggy-rt: go2 sport mode: {}",
-        match sm.outcome.as_str() {
-            "released" => format!(
-                "`{found}` was active, released ({} ReleaseMode, {:.1} s)",
-                sm.release_requests, sm.time_s
-            ),
-            "checked" =>
-                format!("`{found}` is active; a --live run releases it before its first LowCmd"),
-            "no_answer" =>
-                "the motion switcher did not answer; a --live run would refuse to start".into(),
-            _ => "none active".into(),
-        }
-    );
-    Ok(Go2Parts {
-        remote: hal.remote_command(),
-        hal: Box::new(hal),
-        stats: sink,
-    })
 }
 
 #[cfg(test)]

@@ -17,7 +17,7 @@
 //! ```
 //! let mut h = doggy_bus::latency::histogram();
 //! for v in [20_000u64, 25_000, 30_000, 900_000] { h.record(v).unwrap(); }
-//! let svg = doggy_rt::html::histogram_svg("pd wakeup", &h);
+//! let svg = doggy_app::html::histogram_svg("pd wakeup", &h);
 //! assert!(svg.starts_with("<svg") && svg.contains("p99.9"));
 //! ```
 
@@ -25,6 +25,8 @@ use std::fmt::Write as _;
 
 use hdrhistogram::Histogram;
 use plotters::prelude::*;
+
+use anyhow::Context as _;
 
 use crate::report::Saved;
 
@@ -168,48 +170,14 @@ fn draw_series(
     let y_hi = points.iter().map(|p| p.1).fold(0.0, f64::max).max(1e-3) * 1.1;
     let y_lo = points.iter().map(|p| p.1).fold(f64::MAX, f64::min).min(0.0);
     let root = SVGBackend::with_string(out, (W, H)).into_drawing_area();
-    let mut chart = chart_frame(&root, title, x_desc, y_desc, x_lo..x_hi, y_lo..y_hi)?;
+    let mut chart =
+        crate::chart::chart_frame(&root, title, x_desc, y_desc, x_lo..x_hi, y_lo..y_hi)?;
     chart.draw_series(LineSeries::new(
         points.iter().copied(),
         RGBColor(200, 60, 40),
     ))?;
     root.present()?;
     Ok(())
-}
-
-/// Reduce a wakeup series (ns per tick) to at most [`SERIES_POINTS`] points of (seconds since
-/// the first release, maximum µs in the bucket).
-/// The frame every line chart of the reports shares: white background, caption, labelled
-/// mesh over `x` × `y`.
-pub(crate) fn chart_frame<'a, 'b>(
-    root: &'a DrawingArea<SVGBackend<'b>, plotters::coord::Shift>,
-    title: &str,
-    x_desc: &str,
-    y_desc: &str,
-    x: std::ops::Range<f64>,
-    y: std::ops::Range<f64>,
-) -> Result<
-    ChartContext<
-        'a,
-        SVGBackend<'b>,
-        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
-    >,
-    Box<dyn std::error::Error>,
-> {
-    root.fill(&WHITE)?;
-    let mut chart = ChartBuilder::on(root)
-        .caption(title, ("sans-serif", 13))
-        .margin(8)
-        .x_label_area_size(32)
-        .y_label_area_size(56)
-        .build_cartesian_2d(x, y)?;
-    chart
-        .configure_mesh()
-        .x_desc(x_desc)
-        .y_desc(y_desc)
-        .label_style(("sans-serif", 11))
-        .draw()?;
-    Ok(chart)
 }
 
 /// A wakeup series (one value per tick, `period_s` apart) as (time s, largest value) per
@@ -389,6 +357,31 @@ pub fn render(saved: &Saved) -> String {
     page.push_str(SCRIPT);
     page.push_str("\n</body></html>\n");
     page
+}
+
+/// A report's files: the data is `report`'s, the page is this module's.
+impl Saved {
+    /// Write report.json, latency.hlog, wakeup_series.json and report.html into `dir`.
+    pub fn write(&self, dir: &std::path::Path) -> anyhow::Result<std::path::PathBuf> {
+        let path = self.report.write(dir)?;
+        crate::report::write_hdr_log(&dir.join(crate::report::HDR_LOG), &self.histograms)?;
+        let series = dir.join(crate::report::WAKEUP_SERIES);
+        std::fs::write(&series, serde_json::to_string(&self.series)?)
+            .with_context(|| format!("cannot write {}", series.display()))?;
+        let robot = dir.join(crate::report::ROBOT_SERIES);
+        std::fs::write(&robot, serde_json::to_string(&self.robot_series)?)
+            .with_context(|| format!("cannot write {}", robot.display()))?;
+        self.write_html(dir)?;
+        Ok(path)
+    }
+
+    /// (Re-)render `dir/report.html`.
+    pub fn write_html(&self, dir: &std::path::Path) -> anyhow::Result<std::path::PathBuf> {
+        let html = dir.join(crate::report::REPORT_HTML);
+        std::fs::write(&html, render(self))
+            .with_context(|| format!("cannot write {}", html.display()))?;
+        Ok(html)
+    }
 }
 
 #[cfg(test)]

@@ -7,7 +7,7 @@
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::{Context, Result};
 use doggy_sched::TaskStats;
@@ -779,28 +779,6 @@ impl Saved {
             series: series(run),
             robot_series: run.robot_series.clone(),
         }
-    }
-
-    /// Write report.json, latency.hlog, wakeup_series.json and report.html into `dir`.
-    pub fn write(&self, dir: &Path) -> Result<PathBuf> {
-        let path = self.report.write(dir)?;
-        write_hdr_log(&dir.join(HDR_LOG), &self.histograms)?;
-        let series = dir.join(WAKEUP_SERIES);
-        std::fs::write(&series, serde_json::to_string(&self.series)?)
-            .with_context(|| format!("cannot write {}", series.display()))?;
-        let robot = dir.join(ROBOT_SERIES);
-        std::fs::write(&robot, serde_json::to_string(&self.robot_series)?)
-            .with_context(|| format!("cannot write {}", robot.display()))?;
-        self.write_html(dir)?;
-        Ok(path)
-    }
-
-    /// (Re-)render `dir/report.html`.
-    pub fn write_html(&self, dir: &Path) -> Result<PathBuf> {
-        let html = dir.join(REPORT_HTML);
-        std::fs::write(&html, crate::html::render(self))
-            .with_context(|| format!("cannot write {}", html.display()))?;
-        Ok(html)
     }
 
     /// Read a report directory.

@@ -17,7 +17,7 @@ pub fn parse(spec: &str) -> Option<(&str, u64)> {
 
 /// The task, made to panic at the tick [`ENV`] names for it (debug builds).
 #[cfg(debug_assertions)]
-pub fn wrap(name: &'static str, task: Box<dyn Task>) -> Box<dyn Task> {
+pub fn wrap(name: &str, task: Box<dyn Task>) -> Box<dyn Task> {
     let spec = std::env::var(ENV).unwrap_or_default();
     match parse(&spec) {
         Some((t, at)) if t == name => Box::new(Panicking { inner: task, at }),
@@ -27,7 +27,7 @@ pub fn wrap(name: &'static str, task: Box<dyn Task>) -> Box<dyn Task> {
 
 /// The task untouched (release builds have no fault injection).
 #[cfg(not(debug_assertions))]
-pub fn wrap(_name: &'static str, task: Box<dyn Task>) -> Box<dyn Task> {
+pub fn wrap(_name: &str, task: Box<dyn Task>) -> Box<dyn Task> {
     task
 }
 

@@ -1,9 +1,11 @@
-//! The doggy-rt runtime as a library: configuration, wiring and reports behind the
-//! `doggy-rt` command. This is the composition root, the one crate that names concrete
-//! backends and services; everything below it knows only traits and messages.
+//! The doggy-rt application: configuration, the run's graph and its wiring (`wiring`, `run`),
+//! the isolation supervisor, `eval`, reports and the tools that look at runs. This is the
+//! composition root, the one crate that names concrete backends and services; everything
+//! below it knows only traits and messages. The `doggy-rt` binary (`runtime/cli`) is argument
+//! parsing over it.
 //!
 //! ```no_run
-//! use doggy_rt::{config::RuntimeConfig, run::{start, Backend, StartOptions}};
+//! use doggy_app::{config::RuntimeConfig, run::{start, Backend, StartOptions}};
 //! let opts = StartOptions {
 //!     backend: Backend::Mujoco,
 //!     config: RuntimeConfig::default_config(),
@@ -17,13 +19,15 @@
 //!     record: None,
 //!     record_video: None,
 //!     policy: None,
-//!     perception: doggy_rt::run::PerceptionMode::Camera,
+//!     perception: doggy_app::run::PerceptionMode::Camera,
 //!     command: None,
+//!     kinds: doggy_app::wiring::TaskKinds::shipped(),
 //! };
 //! let outcome = start(&opts, &doggy_sched::StopFlag::new()).unwrap();
 //! println!("trace_hash {:016x}", outcome.trace_hash);
 //! ```
 
+pub mod chart;
 pub mod commands;
 pub mod config;
 pub mod eval;
@@ -48,3 +52,4 @@ pub mod task;
 pub mod top;
 pub mod track;
 pub mod video;
+pub mod wiring;

@@ -14,23 +14,25 @@ use doggy_sched::realtime::{monotonic_ns, sleep_until_ns};
 use doggy_sched::{StopFlag, TaskError, TaskFactory};
 
 use crate::config::RuntimeConfig;
-use crate::run::{wired, Backend, DriftSink, StartOptions, TraceSink};
+use crate::wiring::{wired, RunWiring, MCAP_TASK as TASK};
 
-/// Name of the recording task in the schedule.
-pub const TASK: &str = "mcap";
-
-/// The recording task of `start --record`.
+/// The recording task of `start --record`: `backend` names the run's backend in the file's
+/// metadata, `truth` says whether frame transforms come from the simulator's ground truth,
+/// `lockstep` makes the recording lossless (the writer is waited for).
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn factory(
     path: PathBuf,
-    opts: &StartOptions,
+    instance: String,
+    backend: &str,
+    truth: bool,
+    lockstep: bool,
     cfg: &RuntimeConfig,
     core: Option<usize>,
-    sinks: &(TraceSink, DriftSink, u64),
+    wiring: &RunWiring,
     out: SummarySink,
 ) -> (String, TaskFactory) {
-    let (backend, lockstep) = (opts.backend, opts.lockstep);
     let mut metadata = BTreeMap::new();
-    metadata.insert("backend".into(), backend.as_str().to_string());
+    metadata.insert("backend".into(), backend.to_string());
     metadata.insert(
         "clock".into(),
         if lockstep {
@@ -42,16 +44,17 @@ pub(crate) fn factory(
     );
     let options = RecordOptions {
         config: cfg.record.clone(),
-        tf_source: match backend {
-            Backend::Mujoco => doggy_record::TransformSource::GroundTruth,
-            Backend::Go2 => doggy_record::TransformSource::LowState,
+        tf_source: if truth {
+            doggy_record::TransformSource::GroundTruth
+        } else {
+            doggy_record::TransformSource::LowState
         },
         mount: CameraMount::builtin(),
         lossless: lockstep,
         core,
         metadata,
     };
-    wired(TASK, opts.instance.clone(), sinks, move |i| {
+    wired(TASK, instance, wiring, move |i| {
         RecordTask::new(i, &path, &options, Some(out))
             .map_err(|e| TaskError::new(format!("--record {}: {e}", path.display())))
     })
@@ -139,7 +142,7 @@ pub fn record(
         core: None,
         metadata,
     };
-    let mut task = RecordTask::new(instance, out, &options, None)
+    let mut task = RecordTask::new(&doggy_bus::Ports::open(instance)?, out, &options, None)
         .with_context(|| format!("recording to {}", out.display()))?;
     let mut quiet = bus.subscriber::<LowState>()?;
     let period = (1e9 / rate_hz) as u64;

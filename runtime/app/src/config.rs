@@ -71,7 +71,7 @@ pub struct RuntimeConfig {
     pub perception: doggy_perception::PerceptionConfig,
     /// Restart policy of `--isolate`.
     #[serde(default)]
-    pub isolate: crate::supervisor::IsolateConfig,
+    pub isolate: IsolateConfig,
     /// Go2 backend (DDS domain and interface, actuation, deployment state machine).
     #[serde(default)]
     pub go2: doggy_go2::Go2Config,
@@ -95,6 +95,10 @@ pub struct RuntimeConfig {
     /// The video of `--record-video`: which view, overlay.
     #[serde(default)]
     pub video: crate::video::VideoConfig,
+    /// The task graph: a task's ports rewired to other topics, tasks of the user's own
+    /// kinds, edge sizing (`doggy-rt graph` prints the result; docs/architecture.md).
+    #[serde(default)]
+    pub graph: doggy_graph::GraphConfig,
 }
 
 /// `[eval]`: `[eval.rules]` and `[eval.layout]`.
@@ -128,7 +132,7 @@ pub enum ConfigError {
         message: String,
     },
     /// A schedule entry for a task the runtime does not have.
-    #[error("config file {path}: [schedule.{task}] is not a task of doggy-rt (tasks: {known})")]
+    #[error("config file {path}: [schedule.{task}] is not a task of doggy-rt (tasks: {known}); a task of your own needs [graph.tasks.{task}] kind = \"...\"")]
     UnknownTask {
         /// File.
         path: String,
@@ -199,11 +203,15 @@ impl RuntimeConfig {
                     }
                 })?
         };
-        if let Some(task) = config
-            .schedule
-            .keys()
-            .find(|k| !KNOWN_TASKS.contains(&k.as_str()))
-        {
+        if let Some(task) = config.schedule.keys().find(|k| {
+            // A slot of the user's own is a task of a kind the `[graph]` names.
+            !KNOWN_TASKS.contains(&k.as_str())
+                && config
+                    .graph
+                    .tasks
+                    .get(k.as_str())
+                    .is_none_or(|w| w.kind.is_none())
+        }) {
             return Err(ConfigError::UnknownTask {
                 path: path.to_string(),
                 task: task.clone(),
@@ -239,6 +247,43 @@ impl RuntimeConfig {
             source,
         })?;
         Self::parse(&text, &shown)
+    }
+}
+
+/// `[isolate]`: restart policy of `--isolate`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct IsolateConfig {
+    /// Delay before restarting a child that exited, ms.
+    pub restart_backoff_ms: u64,
+    /// Largest delay after repeated quick exits, ms.
+    pub restart_backoff_max_ms: u64,
+}
+
+impl IsolateConfig {
+    /// `0 < restart_backoff_ms ≤ restart_backoff_max_ms ≤ 600000` (ten minutes: the doubling
+    /// of the backoff then never overflows).
+    pub fn validate(&self) -> anyhow::Result<()> {
+        if self.restart_backoff_ms == 0
+            || self.restart_backoff_max_ms < self.restart_backoff_ms
+            || self.restart_backoff_max_ms > 600_000
+        {
+            anyhow::bail!(
+                "[isolate] restart_backoff_ms must be > 0 and ≤ restart_backoff_max_ms ≤ 600000 (got {} and {})",
+                self.restart_backoff_ms,
+                self.restart_backoff_max_ms
+            );
+        }
+        Ok(())
+    }
+}
+
+impl Default for IsolateConfig {
+    fn default() -> Self {
+        Self {
+            restart_backoff_ms: 100,
+            restart_backoff_max_ms: 2000,
+        }
     }
 }
 

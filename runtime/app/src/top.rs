@@ -100,7 +100,6 @@ struct Monitor {
     last_truth: Option<GroundTruth>,
     last_state: Option<LowState>,
     target_times: VecDeque<(u64, bool)>,
-    _bus: Bus,
 }
 
 fn percentile(sorted: &[u64], q: f64) -> f64 {
@@ -128,7 +127,6 @@ impl Monitor {
             last_truth: None,
             last_state: None,
             target_times: VecDeque::new(),
-            _bus: bus,
         })
     }
 

@@ -4,15 +4,13 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
 use anyhow::{bail, Context, Result};
-use doggy_bus::{Bus, Publisher, Trace, Traced};
-use doggy_contract::{TaskTiming, MAX_TASK_NAME};
-use doggy_sched::{
-    Mode, RunLimit, RunStats, Schedule, StopFlag, Task, TaskError, TaskFactory, TickContext,
-    TickRecord,
-};
+use doggy_bus::Trace;
+use doggy_graph::Graph;
+use doggy_sched::{Mode, RunLimit, RunStats, Schedule, StopFlag, TaskError, TaskFactory};
 
 use crate::config::RuntimeConfig;
 use crate::monitor::{MonitorReport, MonitorTask, RobotSummary};
+use crate::wiring::{resolve_graph, wired, Boxed, ExtraTask, RunWiring, TaskKinds, MCAP_TASK};
 
 /// Robot backends.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -65,6 +63,8 @@ pub struct StartOptions {
     /// `--command`: one operator command held for the run (replaces the config's
     /// `[[command]]` schedule).
     pub command: Option<doggy_operator::OperatorCommand>,
+    /// Task kinds beyond the built-in ones, for `[graph.tasks.X] kind = "..."`.
+    pub kinds: TaskKinds,
 }
 
 /// What produces the `Target` topic.
@@ -127,139 +127,6 @@ pub struct RunOutcome {
     pub physics_wall_ns: Option<u64>,
 }
 
-/// Where tasks hand their publishers' traces (topic, trace) when they finish.
-pub type TraceSink = Arc<Mutex<Vec<(String, Trace)>>>;
-
-/// Wraps a service: publishes its per-tick timing as telemetry and hands its publishers'
-/// traces to the run when it finishes.
-struct Wired<T: Task + Traced> {
-    inner: T,
-    telemetry: Publisher<TaskTiming>,
-    timing: TaskTiming,
-    sink: TraceSink,
-    drift: crate::soak::DriftProbe,
-    drift_sink: DriftSink,
-    /// Virtual time of the last lockstep tick (for what `finish` receives).
-    virtual_now: Option<u64>,
-    _bus: Bus,
-}
-
-/// Where tasks hand their release-schedule drift (task, summary) when they finish.
-pub type DriftSink = Arc<Mutex<Vec<(String, crate::soak::DriftSummary)>>>;
-
-impl<T: Task + Traced> Wired<T> {
-    fn new(
-        name: &str,
-        instance: &str,
-        inner: T,
-        sink: TraceSink,
-        drift_sink: DriftSink,
-        drift_window_ns: u64,
-    ) -> Result<Self, TaskError> {
-        let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
-        let telemetry = bus.publisher().map_err(|e| TaskError::new(e.to_string()))?;
-        let mut timing = TaskTiming::default();
-        let n = name.len().min(MAX_TASK_NAME);
-        timing.name[..n].copy_from_slice(&name.as_bytes()[..n]);
-        Ok(Self {
-            inner,
-            telemetry,
-            timing,
-            sink,
-            drift: crate::soak::DriftProbe::new(name, drift_window_ns),
-            drift_sink,
-            virtual_now: None,
-            _bus: bus,
-        })
-    }
-}
-
-impl<T: Task + Traced> Task for Wired<T> {
-    fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
-        // Under lockstep the bus stamps and measures in virtual time.
-        let lockstep = ctx.mode == Mode::Lockstep;
-        if lockstep {
-            self.virtual_now = Some(ctx.now_ns);
-            doggy_bus::latency::set_virtual_now(self.virtual_now);
-        }
-        let result = self.inner.tick(ctx);
-        if lockstep {
-            doggy_bus::latency::set_virtual_now(None);
-        }
-        result
-    }
-
-    fn run_failing(&mut self) {
-        self.inner.run_failing();
-    }
-
-    fn observe(&mut self, r: &TickRecord) {
-        self.inner.observe(r);
-        let t = &mut self.timing;
-        t.tick = r.tick;
-        t.release_ns = r.release_ns;
-        t.start_ns = r.start_ns;
-        t.end_ns = r.end_ns;
-        t.exec_ns = r.exec_ns;
-        t.deadline_misses = r.deadline_misses;
-        t.skipped_releases = r.skipped_releases;
-        self.drift.observe(r);
-        crate::progress::observe(&self.timing.name, r.release_ns);
-        // Telemetry is best effort: a full buffer never stops a control task.
-        let _ = self.telemetry.publish(&self.timing);
-    }
-
-    fn finish(&mut self) -> Result<(), TaskError> {
-        doggy_bus::latency::set_virtual_now(self.virtual_now);
-        let result = self.inner.finish();
-        doggy_bus::latency::set_virtual_now(None);
-        result?;
-        self.sink
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .extend(self.inner.traces());
-        self.drift_sink
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .push(self.drift.summary());
-        Ok(())
-    }
-}
-
-pub(crate) fn wired<T: Task + Traced + 'static>(
-    name: &'static str,
-    instance: String,
-    sinks: &(TraceSink, DriftSink, u64),
-    build: impl FnOnce(&str) -> Result<T, TaskError> + Send + 'static,
-) -> (String, TaskFactory) {
-    let (sink, drift_sink, window_ns) = sinks.clone();
-    let factory: TaskFactory = Box::new(move || {
-        // The bus files this task's receive latencies under its name.
-        doggy_bus::latency::set_owner(name);
-        let inner = build(&instance);
-        doggy_bus::latency::set_owner("");
-        let task = Box::new(Wired::new(
-            name, &instance, inner?, sink, drift_sink, window_ns,
-        )?) as Box<dyn Task>;
-        Ok(crate::fault_inject::wrap(name, task))
-    });
-    (name.to_string(), factory)
-}
-
-/// A task of the caller's for [`start_with`], wired like the runtime's own (telemetry,
-/// traces, virtual-time bus stamps) once the run's sinks exist. Build it with
-/// [`wired_factory`].
-pub type ExtraTask = Box<dyn FnOnce(&(TraceSink, DriftSink, u64)) -> (String, TaskFactory) + Send>;
-
-/// An [`ExtraTask`] named `name` (its schedule slot), built on the run's thread by `build`.
-pub fn wired_factory<T: Task + Traced + 'static>(
-    name: &'static str,
-    instance: String,
-    build: impl FnOnce(&str) -> Result<T, TaskError> + Send + 'static,
-) -> ExtraTask {
-    Box::new(move |sinks| wired(name, instance, sinks, build))
-}
-
 /// Cores this process may run on.
 pub fn usable_cores() -> Vec<usize> {
     let mut ids: Vec<usize> = core_affinity::get_core_ids()
@@ -296,6 +163,120 @@ pub fn start_isolated(
     start_impl(opts, stop, Some(iso), Vec::new())
 }
 
+/// What a run of `opts` will be, before anything is opened: the configuration as the
+/// options amend it, the learned policy's spec, the schedule, the operator commands.
+struct Plan {
+    config: RuntimeConfig,
+    policy_spec: Option<doggy_policy::PolicySpec>,
+    schedule: Schedule,
+    commands: doggy_operator::CommandSchedule,
+    truth_perception: bool,
+    /// The run's task graph, checked before any backend opens.
+    graph: Graph,
+}
+
+/// `extra`: the kinds of the caller's own tasks ([`ExtraTask`]) by slot.
+fn plan(
+    opts: &StartOptions,
+    isolated: bool,
+    extra: &[(&'static str, (&'static str, doggy_bus::TaskPorts))],
+) -> Result<Plan> {
+    let mut config = opts.config.clone();
+    // A learned policy runs at the period it was trained at: the spec decides the slot's rate.
+    let policy_spec = match &opts.policy {
+        Some(path) => {
+            let spec = doggy_policy::PolicySpec::load(path)
+                .with_context(|| format!("--policy {}", path.display()))?;
+            if let Some(slot) = config.schedule.get_mut("policy") {
+                slot.rate_hz = 1e9 / spec.period_ns() as f64;
+            }
+            Some(spec)
+        }
+        None => None,
+    };
+    if opts.record_video.is_some() {
+        if opts.no_camera && config.video.needs_camera() {
+            bail!("--record-video with [video] view = robot or pip needs the camera; drop --no-camera");
+        }
+        if let Some(recorder) = config.schedule.get_mut("recorder") {
+            recorder.enabled = true;
+        }
+    }
+    if opts.record.is_some() {
+        if let Some(slot) = config.schedule.get_mut(MCAP_TASK) {
+            slot.enabled = true;
+        }
+    }
+    if opts.backend == Backend::Go2 {
+        config
+            .schedule
+            .entry("remote".into())
+            .or_insert_with(crate::go2_sim::remote_task_config);
+    }
+    config.stand.validate()?;
+    let mut schedule = Schedule::from_configs(config.schedule.iter().map(|(k, v)| (k.as_str(), v)))
+        .with_context(|| format!("schedule in {}", opts.config_source))?;
+    schedule
+        .check_cores(&usable_cores())
+        .with_context(|| format!("schedule in {}", opts.config_source))?;
+    if let Some(d) = opts.duration_s {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("--duration must be a positive number of seconds, got {d}");
+        }
+    }
+
+    let commands = match opts.command {
+        Some(c) => doggy_operator::CommandSchedule::hold(c),
+        None => doggy_operator::CommandSchedule::from_entries(&config.command)
+            .with_context(|| format!("[[command]] in {}", opts.config_source))?,
+    };
+    if commands.is_empty() && schedule.task("command").is_some() {
+        schedule = schedule.without("command")?;
+    }
+    let truth_perception = opts.perception == PerceptionMode::Truth;
+    if truth_perception {
+        if opts.backend != Backend::Mujoco {
+            bail!("--perception truth needs the simulator's ground truth (--backend mujoco); on a robot the camera is the only perception");
+        }
+        config
+            .truth_perception
+            .validate()
+            .with_context(|| format!("[truth_perception] in {}", opts.config_source))?;
+        if isolated {
+            bail!("--perception truth runs in the runtime's process; it cannot be combined with --isolate");
+        }
+    }
+    // The camera renders only on the simulator, and only for the detector.
+    if (opts.no_camera || truth_perception || opts.backend == Backend::Go2)
+        && schedule.task("camera").is_some()
+    {
+        schedule = schedule.without("camera")?;
+    }
+    let graph = resolve_graph(
+        &config,
+        &schedule,
+        &opts.kinds,
+        extra,
+        policy_spec.is_some(),
+        truth_perception,
+    )
+    .with_context(|| format!("graph in {}", opts.config_source))?;
+    Ok(Plan {
+        config,
+        policy_spec,
+        schedule,
+        commands,
+        truth_perception,
+        graph,
+    })
+}
+
+/// The task graph `doggy-rt start` would run with `opts` (on the MuJoCo backend with its
+/// camera unless `--no-camera` or truth perception): what `doggy-rt graph` prints.
+pub fn planned_graph(opts: &StartOptions) -> Result<Graph> {
+    Ok(plan(opts, false, &[])?.graph)
+}
+
 fn start_impl(
     opts: &StartOptions,
     stop: &StopFlag,
@@ -320,71 +301,19 @@ fn start_impl(
             }
         );
     }
-    let mut config = opts.config.clone();
-    // A learned policy runs at the period it was trained at: the spec decides the slot's rate.
-    let policy_spec = match &opts.policy {
-        Some(path) => {
-            let spec = doggy_policy::PolicySpec::load(path)
-                .with_context(|| format!("--policy {}", path.display()))?;
-            if let Some(slot) = config.schedule.get_mut("policy") {
-                slot.rate_hz = 1e9 / spec.period_ns() as f64;
-            }
-            Some(spec)
-        }
-        None => None,
-    };
-    if opts.record_video.is_some() {
-        if opts.no_camera && config.video.needs_camera() {
-            bail!("--record-video with [video] view = robot or pip needs the camera; drop --no-camera");
-        }
-        if let Some(recorder) = config.schedule.get_mut("recorder") {
-            recorder.enabled = true;
-        }
-    }
-    if opts.record.is_some() {
-        if let Some(slot) = config.schedule.get_mut(crate::record::TASK) {
-            slot.enabled = true;
-        }
-    }
-    if opts.backend == Backend::Go2 {
-        config
-            .schedule
-            .entry("remote".into())
-            .or_insert_with(crate::go2_sim::remote_task_config);
-    }
+    let Plan {
+        config,
+        policy_spec,
+        mut schedule,
+        commands,
+        truth_perception,
+        graph,
+    } = plan(
+        opts,
+        iso.is_some(),
+        &extra.iter().map(|e| (e.name, e.kind)).collect::<Vec<_>>(),
+    )?;
     let cfg = &config;
-    cfg.stand.validate()?;
-    let mut schedule = Schedule::from_configs(cfg.schedule.iter().map(|(k, v)| (k.as_str(), v)))
-        .with_context(|| format!("schedule in {}", opts.config_source))?;
-    schedule
-        .check_cores(&usable_cores())
-        .with_context(|| format!("schedule in {}", opts.config_source))?;
-    if let Some(d) = opts.duration_s {
-        if !(d.is_finite() && d > 0.0) {
-            bail!("--duration must be a positive number of seconds, got {d}");
-        }
-    }
-
-    let commands = match opts.command {
-        Some(c) => doggy_operator::CommandSchedule::hold(c),
-        None => doggy_operator::CommandSchedule::from_entries(&cfg.command)
-            .with_context(|| format!("[[command]] in {}", opts.config_source))?,
-    };
-    if commands.is_empty() && schedule.task("command").is_some() {
-        schedule = schedule.without("command")?;
-    }
-    let truth_perception = opts.perception == PerceptionMode::Truth;
-    if truth_perception {
-        if opts.backend != Backend::Mujoco {
-            bail!("--perception truth needs the simulator's ground truth (--backend mujoco); on a robot the camera is the only perception");
-        }
-        cfg.truth_perception
-            .validate()
-            .with_context(|| format!("[truth_perception] in {}", opts.config_source))?;
-        if iso.is_some() {
-            bail!("--perception truth runs in the runtime's process; it cannot be combined with --isolate");
-        }
-    }
     let mut go2_sink = None;
     let mut physics_clock = None;
     let mut go2_remote = None;
@@ -416,18 +345,17 @@ fn start_impl(
                 snapshots: backend.snapshots(),
                 camera: backend.camera_name().to_string(),
             });
-            let camera_parts =
-                if opts.no_camera || truth_perception || schedule.task("camera").is_none() {
-                    None
-                } else {
-                    cfg.camera.validate().context("[camera] config")?;
-                    let name = cfg
-                        .camera
-                        .camera
-                        .clone()
-                        .unwrap_or_else(|| backend.camera_name().to_string());
-                    Some((backend.model(), backend.snapshots(), name))
-                };
+            let camera_parts = if schedule.task("camera").is_none() {
+                None
+            } else {
+                cfg.camera.validate().context("[camera] config")?;
+                let name = cfg
+                    .camera
+                    .camera
+                    .clone()
+                    .unwrap_or_else(|| backend.camera_name().to_string());
+                Some((backend.model(), backend.snapshots(), name))
+            };
             (Box::new(backend), camera_parts)
         }
         Backend::Go2 => {
@@ -440,15 +368,17 @@ fn start_impl(
             (parts.hal, None)
         }
     };
-    if camera_parts.is_none() && schedule.task("camera").is_some() {
-        schedule = schedule.without("camera")?;
-    }
 
     // Drift windows: a minute, or a quarter of a shorter run.
     let window_ns = opts
         .duration_s
         .map_or(60e9, |d| (d * 0.25e9).clamp(1e9, 60e9)) as u64;
-    let sink: (TraceSink, DriftSink, u64) = (Arc::default(), Arc::default(), window_ns);
+    let wiring = RunWiring {
+        graph: Arc::new(graph),
+        traces: Arc::default(),
+        drift: Arc::default(),
+        drift_window_ns: window_ns,
+    };
     let monitor_report: Arc<Mutex<MonitorReport>> = Arc::default();
     let instance = opts.instance.clone();
     let mut factories: Vec<(String, TaskFactory)> = Vec::new();
@@ -457,15 +387,15 @@ fn start_impl(
     let policy_period_ns = schedule
         .task("policy")
         .map_or(doggy_pd::DEFAULT_POLICY_PERIOD_NS, |t| t.period_ns);
-    factories.push(wired("pd", instance.clone(), &sink, move |i| {
+    factories.push(wired("pd", instance.clone(), &wiring, move |i| {
         doggy_pd::PdTask::with_safety(i, hal, &pd_config, &safety, policy_period_ns)
     }));
     let stand = cfg.stand.clone();
     match policy_spec {
-        Some(spec) => factories.push(wired("policy", instance.clone(), &sink, move |i| {
+        Some(spec) => factories.push(wired("policy", instance.clone(), &wiring, move |i| {
             doggy_policy::PolicyTask::new(i, &spec)
         })),
-        None => factories.push(wired("policy", instance.clone(), &sink, move |i| {
+        None => factories.push(wired("policy", instance.clone(), &wiring, move |i| {
             doggy_stand::StandTask::new(i, &stand)
         })),
     }
@@ -473,26 +403,26 @@ fn start_impl(
         (true, Some(fov)) => {
             let truth = cfg.truth_perception.clone();
             let seed = opts.seed;
-            factories.push(wired("perception", instance.clone(), &sink, move |i| {
+            factories.push(wired("perception", instance.clone(), &wiring, move |i| {
                 doggy_truth_perception::TruthPerceptionTask::new(i, &truth, fov, seed)
             }));
         }
         _ => {
             let perception = cfg.perception.clone();
-            factories.push(wired("perception", instance.clone(), &sink, move |i| {
+            factories.push(wired("perception", instance.clone(), &wiring, move |i| {
                 doggy_perception::PerceptionTask::with_config(i, &perception)
             }));
         }
     }
     if !commands.is_empty() {
-        factories.push(wired("command", instance.clone(), &sink, move |i| {
+        factories.push(wired("command", instance.clone(), &wiring, move |i| {
             doggy_operator::CommandTask::new(i, commands)
         }));
     }
     if let Some((model, snapshots, name)) = camera_parts {
         let camera_cfg = cfg.camera.clone();
         let seed = opts.seed;
-        factories.push(wired("camera", instance.clone(), &sink, move |i| {
+        factories.push(wired("camera", instance.clone(), &wiring, move |i| {
             let camera =
                 doggy_mujoco_render::SimCamera::new(model, snapshots, &name, &camera_cfg, seed)
                     .map_err(|e| TaskError::new(format!("camera: {e}")))?;
@@ -501,39 +431,61 @@ fn start_impl(
     }
     if let Some(path) = opts.record_video.clone() {
         let video = cfg.video.clone();
-        factories.push(wired("recorder", instance.clone(), &sink, move |i| {
+        factories.push(wired("recorder", instance.clone(), &wiring, move |i| {
             crate::recorder::RecorderTask::new(i, &path, &video, chase_parts)
         }));
     }
     if let Some(share) = go2_remote {
-        factories.push(wired("remote", instance.clone(), &sink, move |i| {
+        factories.push(wired("remote", instance.clone(), &wiring, move |i| {
             crate::go2_sim::RemoteCommandTask::new(i, share)
         }));
     }
     let record_summary: doggy_record::SummarySink = Arc::default();
     if let Some(path) = opts.record.clone() {
-        let core = schedule.task(crate::record::TASK).map(|t| t.core);
+        let core = schedule.task(MCAP_TASK).map(|t| t.core);
         factories.push(crate::record::factory(
             path,
-            opts,
+            instance.clone(),
+            opts.backend.as_str(),
+            opts.backend == Backend::Mujoco,
+            opts.lockstep,
             cfg,
             core,
-            &sink,
+            &wiring,
             record_summary.clone(),
         ));
     }
     let watch = cfg.robot.clone();
     let perception = cfg.perception.clone();
     let out = monitor_report.clone();
-    factories.push(wired("monitor", instance.clone(), &sink, move |i| {
+    factories.push(wired("monitor", instance.clone(), &wiring, move |i| {
         MonitorTask::new(i, &watch, &perception, out)
     }));
-    for build in extra {
-        let (name, factory) = build(&sink);
+    for task in extra {
+        let (name, factory) = (task.build)(&wiring);
         if schedule.task(&name).is_none() {
             bail!("task `{name}` has no enabled [schedule.{name}] slot");
         }
         factories.push((name, factory));
+    }
+    // Tasks of the user's own kinds, as the graph names them.
+    for task in &wiring.graph.tasks {
+        let Some(kind) = opts.kinds.get(&task.kind) else {
+            continue;
+        };
+        if factories.iter().any(|(n, _)| *n == task.name) {
+            continue;
+        }
+        let build = kind.build.clone();
+        let params = cfg
+            .graph
+            .tasks
+            .get(&task.name)
+            .map(|w| w.params.clone())
+            .unwrap_or_default();
+        factories.push(wired(&task.name, instance.clone(), &wiring, move |p| {
+            build(p, &params).map(Boxed)
+        }));
     }
     let full_schedule = schedule.clone();
     // --isolate: the isolated slots leave this process's schedule for child processes.
@@ -584,8 +536,8 @@ fn start_impl(
     };
     drop(progress);
     let memory = rss.finish();
-    let mut traces = std::mem::take(&mut *sink.0.lock().unwrap_or_else(|p| p.into_inner()));
-    let mut drift = std::mem::take(&mut *sink.1.lock().unwrap_or_else(|p| p.into_inner()));
+    let mut traces = std::mem::take(&mut *wiring.traces.lock().unwrap_or_else(|p| p.into_inner()));
+    let mut drift = std::mem::take(&mut *wiring.drift.lock().unwrap_or_else(|p| p.into_inner()));
     drift.sort_by(|a, b| a.0.cmp(&b.0));
     let mut restarts = std::collections::BTreeMap::new();
     let mut child_latencies = Vec::new();

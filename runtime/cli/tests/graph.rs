@@ -1,0 +1,166 @@
+//! The task graph as data: `doggy-rt graph` prints what runs, and a task is added to a run by
+//! configuration alone (the example `target_filter` kind between perception and the policy),
+//! with the wiring checked before anything starts.
+
+use std::process::Command;
+
+use doggy_app::config::RuntimeConfig;
+use doggy_app::run::{self, Backend, PerceptionMode, StartOptions};
+use doggy_app::wiring::TaskKinds;
+
+fn example() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/examples/target-filter.toml")
+}
+
+fn graph(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_doggy-rt"))
+        .arg("graph")
+        .args(args)
+        .output()
+        .expect("doggy-rt runs")
+}
+
+#[test]
+fn the_default_graph_is_printed_with_every_task_and_topic() {
+    let out = graph(&[]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    for line in [
+        "pd.low_state -> low_state -> policy.low_state",
+        "policy.joint_targets -> joint_targets -> pd.joint_targets",
+        "camera.camera_frame -> camera_frame -> perception.camera_frame",
+        "perception.target -> target -> policy.target, monitor.target",
+        "(outside the run) -> safety_reset -> pd.safety_reset",
+        "task policy (kind stand)",
+    ] {
+        assert!(text.contains(line), "missing `{line}` in:\n{text}");
+    }
+    // The slot's kind follows the options, as `start` chooses it.
+    let gru =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../policies/doggybot_gru.toml");
+    let truth = graph(&["--perception", "truth", "--policy", gru.to_str().unwrap()]);
+    let truth_text = String::from_utf8_lossy(&truth.stdout);
+    assert!(
+        truth_text.contains("task perception (kind truth_perception)"),
+        "{truth_text}"
+    );
+    assert!(!truth_text.contains("task camera"), "{truth_text}");
+    let dot = graph(&["--format", "dot"]);
+    let dot = String::from_utf8_lossy(&dot.stdout);
+    assert!(
+        dot.starts_with("digraph") && dot.contains("\"pd\" -> \"topic:low_state\""),
+        "{dot}"
+    );
+    let mermaid = graph(&["--format", "mermaid"]);
+    let mermaid = String::from_utf8_lossy(&mermaid.stdout);
+    assert!(
+        mermaid.starts_with("flowchart LR") && mermaid.contains("topic_target --> policy"),
+        "{mermaid}"
+    );
+}
+
+#[test]
+fn a_filter_task_added_by_config_sits_between_perception_and_the_policy() {
+    let config = RuntimeConfig::load(&example()).unwrap();
+    let printed = graph(&["--config", example().to_str().unwrap()]);
+    let printed = String::from_utf8_lossy(&printed.stdout);
+    assert!(
+        printed.contains("perception.target -> target_raw -> target_filter.raw")
+            && printed.contains("target_filter.target -> target -> policy.target"),
+        "{printed}"
+    );
+    let instance = format!("graphtest-filter-{}", std::process::id());
+    let opts = StartOptions {
+        backend: Backend::Mujoco,
+        config,
+        config_source: example().display().to_string(),
+        duration_s: Some(3.0),
+        lockstep: true,
+        seed: 1,
+        no_camera: false,
+        instance: instance.clone(),
+        report_dir: None,
+        record: None,
+        record_video: None,
+        policy: None,
+        perception: PerceptionMode::Camera,
+        command: None,
+        kinds: TaskKinds::shipped(),
+    };
+    let outcome = run::start(&opts, &doggy_sched::StopFlag::new()).unwrap();
+    let trace = |topic: &str| {
+        outcome
+            .traces
+            .iter()
+            .find(|(t, _)| t == topic)
+            .map(|(_, t)| *t)
+            .unwrap_or_else(|| panic!("no trace of `{topic}`: {:?}", outcome.traces))
+    };
+    let (raw, filtered) = (trace("target_raw"), trace("target"));
+    assert!(
+        raw.sent >= 80,
+        "perception published {} targets in 3 s",
+        raw.sent
+    );
+    assert_eq!(filtered.sent, raw.sent, "every raw target is republished");
+    assert_ne!(filtered.hash, raw.hash, "the filter changed the positions");
+    // The policy and the monitor read the filter's output; the filter reads perception's.
+    let received = |topic: &str, owner: &str| {
+        outcome
+            .latencies
+            .iter()
+            .find(|l| l.service == format!("{instance}/{topic}") && l.owner == owner)
+            .map_or(0, |l| l.histogram.len())
+    };
+    assert!(received("target_raw", "target_filter") >= raw.sent - 1);
+    assert!(received("target", "policy") > 0);
+    assert!(received("target", "monitor") > 0);
+    assert_eq!(received("target_raw", "policy"), 0);
+    // The filter's slot ran at its rate like any task.
+    let ticks = outcome
+        .stats
+        .task("target_filter")
+        .expect("scheduled")
+        .ticks;
+    assert_eq!(ticks, 90, "30 Hz for 3 s");
+}
+
+#[test]
+fn bad_wiring_is_refused_before_anything_starts_with_the_port_named() {
+    let cases: [(&str, &[&str]); 5] = [
+        (
+            "[graph.tasks.policy.inputs]\ntarget = \"target_filtered\"\n",
+            &["policy.target reads topic `target_filtered`, which no task writes"],
+        ),
+        (
+            "[graph.tasks.perception.outputs]\ntarget = \"low_state\"\n",
+            &["topic `low_state` would carry two types", "doggy::Target"],
+        ),
+        (
+            "[graph.tasks.policy.inputs]\ntraget = \"target\"\n",
+            &["kind `stand` has no input port `traget`", "low_state, target"],
+        ),
+        (
+            "[schedule.smoother]\nrate_hz = 30\ncore = 0\npriority = 1\n[graph.tasks.smoother]\nkind = \"kalman\"\n",
+            &["kind = \"kalman\" is not a task kind", "target_filter"],
+        ),
+        (
+            "[schedule.extra]\nrate_hz = 30\ncore = 0\npriority = 1\n[graph.tasks.extra]\nkind = \"target_filter\"\ninputs = { raw = \"target\" }\n",
+            &["topic `target` has 2 writers", "perception.target, extra.target"],
+        ),
+    ];
+    for (text, expected) in cases {
+        let file = tempfile::NamedTempFile::new().unwrap();
+        std::fs::write(file.path(), text).unwrap();
+        let out = graph(&["--config", file.path().to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "accepted:\n{text}");
+        for e in expected {
+            assert!(err.contains(e), "for\n{text}\nexpected `{e}` in: {err}");
+        }
+    }
+}
