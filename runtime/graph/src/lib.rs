@@ -216,6 +216,21 @@ pub enum GraphError {
         /// Its `max_publishers`.
         max: usize,
     },
+    /// More in-graph readers than the edge admits subscribers; iceoryx2 would refuse the
+    /// last one at start-up, after the backend had opened.
+    #[error(
+        "topic `{topic}` has {readers} readers in the graph ({names}) but admits {max} subscribers: raise [graph.edges.{topic}] max_subscribers"
+    )]
+    TooManyReaders {
+        /// Topic.
+        topic: String,
+        /// Reader count.
+        readers: usize,
+        /// task.port of each.
+        names: String,
+        /// Its `max_subscribers`.
+        max: usize,
+    },
     /// A topic name iceoryx2 cannot carry.
     #[error("topic `{0}`: use letters, digits, '_' and '-'")]
     BadTopic(String),
@@ -301,6 +316,7 @@ impl Graph {
         }
         let graph = Self::wire(config, tasks)?;
         graph.check_writers()?;
+        graph.check_readers()?;
         for topic in config.edges.keys() {
             if graph.edge(topic).is_none() && !BUILTIN_TOPICS.contains(&topic.as_str()) {
                 return Err(GraphError::UnknownEdge(topic.clone()));
@@ -438,13 +454,23 @@ impl Graph {
                 return Err(GraphError::TooManyWriters {
                     topic: edge.topic.clone(),
                     writers: edge.writers.len(),
-                    names: edge
-                        .writers
-                        .iter()
-                        .map(|(t, p)| format!("{t}.{p}"))
-                        .collect::<Vec<_>>()
-                        .join(", "),
+                    names: end_list(&edge.writers),
                     max: if single { 1 } else { max },
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn check_readers(&self) -> Result<(), GraphError> {
+        for edge in &self.edges {
+            let max = edge.options.max_subscribers;
+            if edge.readers.len() > max {
+                return Err(GraphError::TooManyReaders {
+                    topic: edge.topic.clone(),
+                    readers: edge.readers.len(),
+                    names: end_list(&edge.readers),
+                    max,
                 });
             }
         }
@@ -506,14 +532,11 @@ impl Graph {
         match format {
             Format::Text => {
                 for e in &self.edges {
-                    let ends = |v: &[(String, &str)]| {
+                    let ends = |v: &[(String, &'static str)]| {
                         if v.is_empty() {
                             "(outside the run)".to_string()
                         } else {
-                            v.iter()
-                                .map(|(t, p)| format!("{t}.{p}"))
-                                .collect::<Vec<_>>()
-                                .join(", ")
+                            end_list(v)
                         }
                     };
                     let _ = writeln!(
@@ -641,6 +664,14 @@ fn port_list(ports: &[(PortDecl, String)]) -> String {
         .join(", ")
 }
 
+/// `task.port, task.port`: the ends of an edge.
+fn end_list(ends: &[(String, &'static str)]) -> String {
+    ends.iter()
+        .map(|(t, p)| format!("{t}.{p}"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 fn mermaid_id(name: &str) -> String {
     name.replace('-', "_")
 }
@@ -760,6 +791,30 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.to_string().contains("below the built-in 64"), "{e}");
+    }
+
+    #[test]
+    fn more_readers_than_subscribers_is_refused_until_the_edge_is_enlarged() {
+        const READER: TaskPorts = TaskPorts {
+            inputs: &[PortDecl::of::<Target>(topic::TARGET)],
+            outputs: &[],
+        };
+        let max = ServiceOptions::for_topic(topic::TARGET).max_subscribers;
+        let mut n = nodes();
+        for i in 0..max {
+            n.push(TaskNode::new(&format!("reader{i}"), "reader", READER));
+        }
+        // policy + `max` readers: one more than the edge admits.
+        let e = Graph::resolve(&GraphConfig::default(), &n).unwrap_err();
+        assert!(
+            matches!(&e, GraphError::TooManyReaders { topic, readers, max: m, .. }
+                if topic == "target" && *readers == max + 1 && *m == max),
+            "{e}"
+        );
+        assert!(e.to_string().contains("max_subscribers"), "{e}");
+        let bigger = config(&format!("[edges.target]\nmax_subscribers = {}\n", max + 1));
+        let g = Graph::resolve(&bigger, &n).unwrap();
+        assert_eq!(g.edge("target").unwrap().readers.len(), max + 1);
     }
 
     #[test]
