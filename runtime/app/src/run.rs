@@ -509,8 +509,14 @@ fn start_impl(
                     iso.policy.as_deref(),
                 )?;
             }
-            let sup =
-                crate::supervisor::Supervisor::start(isolated, &instance, iso, &cfg.isolate, stop)?;
+            let sup = crate::supervisor::Supervisor::start(
+                isolated,
+                &instance,
+                wiring.graph.bus_edge(doggy_contract::topic::TELEMETRY),
+                iso,
+                &cfg.isolate,
+                stop,
+            )?;
             sup.wait_ready(crate::supervisor::READY_TIMEOUT)?;
             Some(sup)
         }

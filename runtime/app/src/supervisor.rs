@@ -31,7 +31,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use doggy_bus::{Bus, Trace};
+use doggy_bus::{Bus, Edge, Trace};
 use doggy_contract::TaskTiming;
 use doggy_sched::{StopFlag, TaskSpec, TaskStats};
 
@@ -242,11 +242,13 @@ fn stop_child(name: &str, child: &mut Child) {
 
 impl Supervisor {
     /// Spawn one child per task in `tasks` (schedule specs of the isolated slots).
+    /// `telemetry` is the run's telemetry edge (its graph sizing: the children open it so).
     /// `operator_stop` is the run's Ctrl-C/SIGTERM flag: when it is raised the children are
     /// stopped first and then [`Supervisor::exec_stop`] is raised for the in-process tasks.
     pub fn start(
         tasks: Vec<TaskSpec>,
         instance: &str,
+        telemetry: Edge,
         iso: &IsolateOptions,
         restart: &IsolateConfig,
         operator_stop: &StopFlag,
@@ -288,6 +290,7 @@ impl Supervisor {
                     supervise(
                         tasks,
                         &instance,
+                        &telemetry,
                         launcher,
                         backoff,
                         backoff_max,
@@ -372,6 +375,7 @@ impl Drop for Supervisor {
 fn supervise(
     tasks: Vec<TaskSpec>,
     instance: &str,
+    telemetry_edge: &Edge,
     launcher: Launcher,
     backoff: Duration,
     backoff_max: Duration,
@@ -401,7 +405,7 @@ fn supervise(
             return IsolationReport::default();
         }
     };
-    let mut telemetry = match bus.subscriber::<TaskTiming>() {
+    let mut telemetry = match bus.subscriber_on::<TaskTiming>(telemetry_edge) {
         Ok(s) => s,
         Err(e) => {
             fail(format!("supervisor: {e}"));

@@ -804,6 +804,38 @@ fn after_kill_9_of_the_whole_runtime_the_next_start_works_and_a_second_live_one_
 }
 
 #[test]
+fn an_enlarged_telemetry_edge_reaches_the_supervisor_from_every_child() {
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("telemetry.toml");
+    // The supervisor opens telemetry before any child starts: with the built-in sizing it
+    // would create the service too small for the children, and the first child is refused.
+    std::fs::write(
+        &config,
+        "[graph.edges.telemetry]\nsubscriber_buffer = 512\n",
+    )
+    .unwrap();
+    let inst = instance("telemetry");
+    let rt = Runtime::spawn(
+        &inst,
+        &[
+            "--isolate",
+            "--duration",
+            "2",
+            "--no-camera",
+            "--config",
+            config.to_str().unwrap(),
+        ],
+    );
+    let (r, _) = rt.finish();
+    assert_pd_on_schedule(&r);
+    // The policy child's ticks came to the report through the supervisor's telemetry.
+    let policy = r["tasks"]["policy"]["ticks"].as_u64().unwrap();
+    assert!(policy >= 80, "policy ticks {policy} in 2 s: {}", r["tasks"]);
+    assert_eq!(r["restarts"]["policy"], 0, "{}", r["restarts"]);
+}
+
+#[test]
 fn sigterm_stops_the_children_first_lowest_priority_first_and_the_pd_last() {
     let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let inst = instance("term");
