@@ -7,8 +7,9 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use doggy_bus::Bus;
+use doggy_bus::{Bus, Edge};
 use doggy_contract::{GroundTruth, LowState};
+use doggy_graph::Graph;
 use doggy_record::{foxglove::CameraMount, RecordOptions, RecordSummary, RecordTask, SummarySink};
 use doggy_sched::realtime::{monotonic_ns, sleep_until_ns};
 use doggy_sched::{StopFlag, TaskError, TaskFactory};
@@ -53,11 +54,27 @@ pub(crate) fn factory(
         lossless: lockstep,
         core,
         metadata,
+        extra: extra_topics(&wiring.graph),
     };
     wired(TASK, instance, wiring, move |i| {
         RecordTask::new(i, &path, &options, Some(out))
             .map_err(|e| TaskError::new(format!("--record {}: {e}", path.display())))
     })
+}
+
+/// Edges of `graph` that the recorder's own ports do not read — a user filter's output, a
+/// rewired state — of a type it can record: each becomes a channel of its own.
+fn extra_topics(graph: &Graph) -> Vec<(Edge, &'static str)> {
+    let own: Vec<&str> = match graph.task(TASK) {
+        Some(t) => t.inputs.iter().map(|(_, topic)| topic.as_str()).collect(),
+        None => RecordTask::PORTS.inputs.iter().map(|p| p.name).collect(),
+    };
+    graph
+        .edges
+        .iter()
+        .filter(|e| !own.contains(&e.topic.as_str()) && doggy_record::recordable(e.type_name))
+        .map(|e| (graph.bus_edge(&e.topic), e.type_name))
+        .collect()
 }
 
 /// One line for the terminal after a run.
@@ -141,6 +158,8 @@ pub fn record(
         lossless: false,
         core: None,
         metadata,
+        // Outside a run there is no graph to ask: the contract topics.
+        extra: Vec::new(),
     };
     let mut task = RecordTask::new(&doggy_bus::Ports::open(instance)?, out, &options, None)
         .with_context(|| format!("recording to {}", out.display()))?;

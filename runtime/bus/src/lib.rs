@@ -633,6 +633,13 @@ pub struct Subscriber<T: Message> {
 }
 
 impl<T: Message> Subscriber<T> {
+    /// Topic: the service name without the instance prefix (instance names hold no `/`).
+    pub fn topic(&self) -> &str {
+        self.service
+            .split_once('/')
+            .map_or(&self.service, |(_, t)| t)
+    }
+
     /// Hand out only samples for which `check` holds; the others are dropped unread and
     /// counted ([`Subscriber::refused`], and [`latency::Latency::refused`] after the run).
     /// For samples that may come from another process: the bytes are in shared memory that

@@ -144,6 +144,14 @@ impl Ports {
         self.bus.subscriber_for(&edge, owner)
     }
 
+    /// A subscriber on `edge`, which need not be one of this task's ports: for a task that
+    /// observes the whole graph (the MCAP recorder records every edge it is told of), never
+    /// for one that computes from its inputs — those declare them, so the graph shows them.
+    pub fn tap<T: Message>(&self, edge: &Edge) -> Result<Subscriber<T>, BusError> {
+        let owner = (!self.task.is_empty()).then_some(self.task.as_str());
+        self.bus.subscriber_for(edge, owner)
+    }
+
     fn edge<T: Message>(&self, port: &'static str, output: bool) -> Result<Edge, BusError> {
         if let Some(decl) = &self.declared {
             let ports = if output { decl.outputs } else { decl.inputs };

@@ -74,6 +74,8 @@ fn a_filter_task_added_by_config_sits_between_perception_and_the_policy() {
         "{printed}"
     );
     let instance = format!("graphtest-filter-{}", std::process::id());
+    let dir = tempfile::tempdir().unwrap();
+    let mcap = dir.path().join("filter.mcap");
     let opts = StartOptions {
         backend: Backend::Mujoco,
         config,
@@ -84,7 +86,7 @@ fn a_filter_task_added_by_config_sits_between_perception_and_the_policy() {
         no_camera: false,
         instance: instance.clone(),
         report_dir: None,
-        record: None,
+        record: Some(mcap.clone()),
         record_video: None,
         policy: None,
         perception: PerceptionMode::Camera,
@@ -127,6 +129,14 @@ fn a_filter_task_added_by_config_sits_between_perception_and_the_policy() {
         .expect("scheduled")
         .ticks;
     assert_eq!(ticks, 90, "30 Hz for 3 s");
+    // The recording has both: the filter's output where the contract topic's channel is, and
+    // the topic the config made up on a channel of its own, every sample of each.
+    let rec = outcome.record.expect("--record summary");
+    assert_eq!(rec.messages["/target"], filtered.sent, "{:?}", rec.messages);
+    assert_eq!(rec.messages["/target_raw"], raw.sent, "{:?}", rec.messages);
+    let recording = doggy_record::read::Recording::open(&mcap).unwrap();
+    let recorded: Vec<doggy_contract::Target> = recording.messages("/target_raw").unwrap();
+    assert_eq!(recorded.len() as u64, raw.sent);
 }
 
 #[test]

@@ -17,7 +17,7 @@
 //!
 //! ```
 //! use doggy_record::{read, RecordConfig, RecordOptions, RecordTask, TransformSource};
-//! use doggy_contract::LowState;
+//! use doggy_contract::{LowState, Message};
 //!
 //! let instance = format!("record-doc-{}", std::process::id());
 //! let dir = tempfile::tempdir()?;
@@ -29,18 +29,23 @@
 //!     lossless: true,
 //!     core: None,
 //!     metadata: Default::default(),
+//!     // A topic of the graph beyond the task's own ports: a channel of its own.
+//!     extra: vec![(doggy_bus::Edge::of::<LowState>("state_raw"), LowState::TYPE_NAME)],
 //! };
 //! let mut task = RecordTask::new(&doggy_bus::Ports::open(&instance)?, &path, &options, None)?;
 //! let bus = doggy_bus::Bus::open(&instance)?;
 //! let mut publisher = bus.publisher::<LowState>()?;
+//! let mut raw = bus.publisher_on::<LowState>(&doggy_bus::Edge::of::<LowState>("state_raw"))?;
 //! for seq in 1..=3 {
 //!     let mut s = LowState::default();
 //!     s.seq = seq;
 //!     publisher.publish(&s)?;
+//!     raw.publish(&s)?;
 //! }
 //! let summary = task.finish_recording()?;
 //! assert_eq!(summary.messages["/low_state"], 3);
-//! assert_eq!(summary.messages["/tf"], 3); // one per robot state
+//! assert_eq!(summary.messages["/state_raw"], 3);
+//! assert_eq!(summary.messages["/tf"], 3); // from the task's own state port only
 //! let states: Vec<LowState> = read::Recording::open(&path)?.messages("/low_state")?;
 //! assert_eq!(states[2].seq, 3);
 //! # Ok::<(), Box<dyn std::error::Error>>(())
@@ -60,7 +65,7 @@ use std::sync::{Arc, Mutex};
 
 use serde::{Deserialize, Serialize};
 
-pub use task::{RecordOptions, RecordTask};
+pub use task::{recordable, RecordOptions, RecordTask};
 pub use writer::{channel_topic, TransformSource, CALIBRATION_TOPIC, IMAGE_TOPIC, TF_TOPIC};
 
 /// `[record]` in the runtime configuration: what a recording samples.
@@ -191,4 +196,12 @@ pub enum RecordError {
     /// A message could not be encoded or decoded.
     #[error("encoding: {0}")]
     Encode(String),
+    /// An extra topic of a type the recorder has no channel schema for.
+    #[error("topic `{topic}` carries {type_name}, which the recorder cannot record")]
+    Unrecordable {
+        /// The topic.
+        topic: String,
+        /// Its type.
+        type_name: String,
+    },
 }

@@ -4,8 +4,9 @@
 
 use std::collections::BTreeMap;
 use std::path::Path;
+use std::sync::Arc;
 
-use doggy_bus::{BusError, Message, PortDecl, Ports, Subscriber, TaskPorts, Trace, Traced};
+use doggy_bus::{BusError, Edge, Message, PortDecl, Ports, Subscriber, TaskPorts, Trace, Traced};
 use doggy_contract::{
     topic, CameraFrame, Command, GroundTruth, JointTargets, LowState, SafetyReset, SafetyStatus,
     Target, TaskTiming, CAMERA_HEIGHT, CAMERA_WIDTH,
@@ -35,6 +36,15 @@ impl Gaps {
         }
         self.last = Some(seq);
     }
+}
+
+/// One drained sample on its way to the writer.
+struct Sampled {
+    sent_ns: u64,
+    seq: u64,
+    payload: Payload,
+    topic: Arc<str>,
+    tapped: bool,
 }
 
 /// Telemetry gaps per task: a missing tick that was not a skipped release was lost.
@@ -69,6 +79,57 @@ pub struct RecordOptions {
     pub core: Option<usize>,
     /// Key/values for the file's `doggy-rt` metadata record (instance, clock, config…).
     pub metadata: BTreeMap<String, String>,
+    /// Edges of the run's graph beyond the task's own ports (a user's filter output, a
+    /// rewired state), each recorded on a channel of its own: `(edge, Message::TYPE_NAME)`,
+    /// of a type [`recordable`] says yes to.
+    pub extra: Vec<(Edge, &'static str)>,
+}
+
+/// Whether an extra topic of type `type_name` can be recorded: every contract message but
+/// camera frames (their pixels are recorded from the camera port only) and telemetry (one
+/// topic for all tasks).
+pub fn recordable(type_name: &str) -> bool {
+    [
+        LowState::TYPE_NAME,
+        JointTargets::TYPE_NAME,
+        Target::TYPE_NAME,
+        Command::TYPE_NAME,
+        GroundTruth::TYPE_NAME,
+        SafetyStatus::TYPE_NAME,
+        SafetyReset::TYPE_NAME,
+    ]
+    .contains(&type_name)
+}
+
+/// A subscriber to an extra topic, by its type.
+enum Tap {
+    LowState(Subscriber<LowState>),
+    JointTargets(Subscriber<JointTargets>),
+    Target(Subscriber<Target>),
+    Command(Subscriber<Command>),
+    GroundTruth(Subscriber<GroundTruth>),
+    SafetyStatus(Subscriber<SafetyStatus>),
+    SafetyReset(Subscriber<SafetyReset>),
+}
+
+impl Tap {
+    fn open(ports: &Ports, edge: &Edge, type_name: &str) -> Result<Self, RecordError> {
+        Ok(match type_name {
+            LowState::TYPE_NAME => Tap::LowState(ports.tap(edge)?),
+            JointTargets::TYPE_NAME => Tap::JointTargets(ports.tap(edge)?),
+            Target::TYPE_NAME => Tap::Target(ports.tap(edge)?),
+            Command::TYPE_NAME => Tap::Command(ports.tap(edge)?),
+            GroundTruth::TYPE_NAME => Tap::GroundTruth(ports.tap(edge)?),
+            SafetyStatus::TYPE_NAME => Tap::SafetyStatus(ports.tap(edge)?),
+            SafetyReset::TYPE_NAME => Tap::SafetyReset(ports.tap(edge)?),
+            other => {
+                return Err(RecordError::Unrecordable {
+                    topic: edge.topic.clone(),
+                    type_name: other.to_string(),
+                })
+            }
+        })
+    }
 }
 
 /// Records every topic of an instance to an MCAP file.
@@ -82,8 +143,9 @@ pub struct RecordTask {
     safety_status: Subscriber<SafetyStatus>,
     safety_reset: Subscriber<SafetyReset>,
     frames: Subscriber<CameraFrame>,
+    taps: Vec<Tap>,
     sink: Sink,
-    gaps: BTreeMap<&'static str, Gaps>,
+    gaps: BTreeMap<Arc<str>, Gaps>,
     telemetry_gaps: TelemetryGaps,
     image_period_ns: u64,
     next_image_ns: u64,
@@ -138,6 +200,11 @@ impl RecordTask {
             metadata,
             image_bytes: w * h * 3,
         })?;
+        let taps = options
+            .extra
+            .iter()
+            .map(|(edge, type_name)| Tap::open(ports, edge, type_name))
+            .collect::<Result<Vec<_>, _>>()?;
         let image_period_ns = if options.config.image_hz > 0.0 {
             (1e9 / options.config.image_hz) as u64
         } else {
@@ -153,6 +220,7 @@ impl RecordTask {
             safety_status: ports.subscriber(topic::SAFETY_STATUS)?,
             safety_reset: ports.subscriber(topic::SAFETY_RESET)?,
             frames: ports.subscriber(topic::CAMERA_FRAME)?,
+            taps,
             sink,
             gaps: BTreeMap::new(),
             telemetry_gaps: TelemetryGaps::default(),
@@ -188,55 +256,72 @@ impl RecordTask {
     }
 
     /// Drain every topic once. Ground truth before the robot state, so a transform is never
-    /// behind the state of its tick.
+    /// behind the state of its tick. Each sample goes on the channel of the topic it came
+    /// from (the graph may have wired a port elsewhere).
     pub fn drain_all(&mut self) -> Result<(), RecordError> {
-        let mut items: Vec<(u64, Payload, &'static str, u64)> = Vec::new();
+        let mut items: Vec<Sampled> = Vec::new();
         macro_rules! take {
-            ($sub:ident, $variant:ident, $topic:expr, $seq:expr) => {
-                Self::drain(&mut self.$sub, |sent, m| {
-                    let seq = $seq(&m);
-                    items.push((sent, Payload::$variant(m), $topic, seq));
+            ($sub:expr, $variant:ident, $tapped:expr) => {{
+                let sub = $sub;
+                let topic: Arc<str> = sub.topic().into();
+                Self::drain(sub, |sent_ns, m| {
+                    items.push(Sampled {
+                        sent_ns,
+                        seq: m.seq,
+                        payload: Payload::$variant(m),
+                        topic: topic.clone(),
+                        tapped: $tapped,
+                    });
                 })?;
-            };
+            }};
         }
-        use doggy_contract::topic as t;
-        take!(
-            ground_truth,
-            GroundTruth,
-            t::GROUND_TRUTH,
-            |m: &GroundTruth| m.seq
-        );
-        take!(low_state, LowState, t::LOW_STATE, |m: &LowState| m.seq);
-        take!(
-            joint_targets,
-            JointTargets,
-            t::JOINT_TARGETS,
-            |m: &JointTargets| m.seq
-        );
-        take!(target, Target, t::TARGET, |m: &Target| m.seq);
-        take!(command, Command, t::COMMAND, |m: &Command| m.seq);
-        take!(
-            safety_status,
-            SafetyStatus,
-            t::SAFETY_STATUS,
-            |m: &SafetyStatus| m.seq
-        );
-        take!(
-            safety_reset,
-            SafetyReset,
-            t::SAFETY_RESET,
-            |m: &SafetyReset| m.seq
-        );
-        take!(telemetry, TaskTiming, t::TELEMETRY, |_m: &TaskTiming| 0);
-        for (sent_ns, payload, topic, seq) in items {
-            *self.summary.received.entry(topic.to_string()).or_default() += 1;
-            if let Payload::TaskTiming(tt) = &payload {
+        take!(&mut self.ground_truth, GroundTruth, false);
+        take!(&mut self.low_state, LowState, false);
+        take!(&mut self.joint_targets, JointTargets, false);
+        take!(&mut self.target, Target, false);
+        take!(&mut self.command, Command, false);
+        take!(&mut self.safety_status, SafetyStatus, false);
+        take!(&mut self.safety_reset, SafetyReset, false);
+        for tap in &mut self.taps {
+            match tap {
+                Tap::LowState(s) => take!(s, LowState, true),
+                Tap::JointTargets(s) => take!(s, JointTargets, true),
+                Tap::Target(s) => take!(s, Target, true),
+                Tap::Command(s) => take!(s, Command, true),
+                Tap::GroundTruth(s) => take!(s, GroundTruth, true),
+                Tap::SafetyStatus(s) => take!(s, SafetyStatus, true),
+                Tap::SafetyReset(s) => take!(s, SafetyReset, true),
+            }
+        }
+        let telemetry: Arc<str> = self.telemetry.topic().into();
+        Self::drain(&mut self.telemetry, |sent_ns, m: TaskTiming| {
+            items.push(Sampled {
+                sent_ns,
+                seq: 0,
+                payload: Payload::TaskTiming(m),
+                topic: telemetry.clone(),
+                tapped: false,
+            });
+        })?;
+        for it in items {
+            *self
+                .summary
+                .received
+                .entry(it.topic.to_string())
+                .or_default() += 1;
+            if let Payload::TaskTiming(tt) = &it.payload {
                 self.telemetry_gaps.see(tt);
             } else {
-                self.gaps.entry(topic).or_default().see(seq);
+                self.gaps.entry(it.topic.clone()).or_default().see(it.seq);
             }
-            self.push(Item::Sample { sent_ns, payload });
+            self.push(Item::Sample {
+                sent_ns: it.sent_ns,
+                payload: it.payload,
+                topic: it.topic,
+                tapped: it.tapped,
+            });
         }
+        let frames_topic: Arc<str> = self.frames.topic().into();
         while let Some(frame) = self.frames.receive()? {
             let sent_ns = frame.stamp().sent_ns;
             let f = frame.payload();
@@ -244,15 +329,17 @@ impl RecordTask {
             *self
                 .summary
                 .received
-                .entry(doggy_contract::topic::CAMERA_FRAME.to_string())
+                .entry(frames_topic.to_string())
                 .or_default() += 1;
             self.gaps
-                .entry(doggy_contract::topic::CAMERA_FRAME)
+                .entry(frames_topic.clone())
                 .or_default()
                 .see(header.seq);
             self.push(Item::Sample {
                 sent_ns,
                 payload: Payload::CameraHeader(header),
+                topic: frames_topic.clone(),
+                tapped: false,
             });
             // Images on a grid of the image period (a frame up to 1 ms early counts), so
             // 5 Hz out of 30 Hz frames is every 6th frame, not every 7th.

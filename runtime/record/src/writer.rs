@@ -8,11 +8,12 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
+use std::sync::Arc;
 
 use base64::Engine as _;
 use doggy_contract::{
-    topic, CameraHeader, Command, GroundTruth, JointTargets, LowState, SafetyReset, SafetyStatus,
-    Target, TaskTiming,
+    CameraHeader, Command, GroundTruth, JointTargets, LowState, SafetyReset, SafetyStatus, Target,
+    TaskTiming,
 };
 use mcap::records::MessageHeader;
 use serde_json::Value;
@@ -36,10 +37,17 @@ pub(crate) enum Payload {
 }
 
 /// What the task hands the writer.
+// Samples are most items, and boxing them would add an allocation per sample; an image
+// item wastes the difference instead.
+#[allow(clippy::large_enum_variant)]
 pub(crate) enum Item {
+    /// A message, recorded on channel `/<topic>`; frame transforms come only from the
+    /// recorder's own state port, never from a tapped extra topic (`tapped`).
     Sample {
         sent_ns: u64,
         payload: Payload,
+        topic: Arc<str>,
+        tapped: bool,
     },
     /// A downscaled BGR image (a pooled buffer, returned after encoding).
     Image {
@@ -167,30 +175,35 @@ impl Encoder {
 
     fn item(&mut self, item: &Item) -> Result<(), RecordError> {
         match item {
-            Item::Sample { sent_ns, payload } => {
-                let t = *sent_ns;
+            Item::Sample {
+                sent_ns,
+                payload,
+                topic,
+                tapped,
+            } => {
+                let (t, transforms) = (*sent_ns, self.tf_source);
                 match payload {
                     Payload::LowState(m) => {
-                        self.record(topic::LOW_STATE, t, m)?;
-                        if self.tf_source == TransformSource::LowState {
+                        self.record(topic, t, m)?;
+                        if !tapped && transforms == TransformSource::LowState {
                             let doc = foxglove::transforms_from_state(m.stamp_ns, m, &self.mount);
                             self.transforms(t, m.stamp_ns, doc)?;
                         }
                     }
                     Payload::GroundTruth(m) => {
-                        self.record(topic::GROUND_TRUTH, t, m)?;
-                        if self.tf_source == TransformSource::GroundTruth {
+                        self.record(topic, t, m)?;
+                        if !tapped && transforms == TransformSource::GroundTruth {
                             let doc = foxglove::transforms_from_truth(m.stamp_ns, m, &self.mount);
                             self.transforms(t, m.stamp_ns, doc)?;
                         }
                     }
-                    Payload::JointTargets(m) => self.record(topic::JOINT_TARGETS, t, m)?,
-                    Payload::Target(m) => self.record(topic::TARGET, t, m)?,
-                    Payload::Command(m) => self.record(topic::COMMAND, t, m)?,
-                    Payload::TaskTiming(m) => self.record(topic::TELEMETRY, t, m)?,
-                    Payload::SafetyStatus(m) => self.record(topic::SAFETY_STATUS, t, m)?,
-                    Payload::SafetyReset(m) => self.record(topic::SAFETY_RESET, t, m)?,
-                    Payload::CameraHeader(m) => self.record(topic::CAMERA_FRAME, t, m)?,
+                    Payload::JointTargets(m) => self.record(topic, t, m)?,
+                    Payload::Target(m) => self.record(topic, t, m)?,
+                    Payload::Command(m) => self.record(topic, t, m)?,
+                    Payload::TaskTiming(m) => self.record(topic, t, m)?,
+                    Payload::SafetyStatus(m) => self.record(topic, t, m)?,
+                    Payload::SafetyReset(m) => self.record(topic, t, m)?,
+                    Payload::CameraHeader(m) => self.record(topic, t, m)?,
                 }
             }
             Item::Image {
