@@ -236,6 +236,7 @@ pub fn eval(opts: &EvalOptions) -> Result<EvalReport> {
         b
     });
     let successes = AtomicUsize::new(0);
+    let cpu_before = process_cpu_s();
     let started = Instant::now();
     let tag = format!("eval{}", std::process::id());
     std::thread::scope(|scope| {
@@ -262,6 +263,7 @@ pub fn eval(opts: &EvalOptions) -> Result<EvalReport> {
         b.finish_and_clear();
     }
     let wall_s = started.elapsed().as_secs_f64();
+    let cpu_s = process_cpu_s() - cpu_before;
     let mut records = Vec::with_capacity(layouts.len());
     let mut total = TrialCost::default();
     for (layout, slot) in layouts.iter().zip(results) {
@@ -305,6 +307,7 @@ pub fn eval(opts: &EvalOptions) -> Result<EvalReport> {
         sim_speed: total.sim_s / wall_s.max(1e-9),
         wall_s,
         physics_share: total.physics_s / total.wall_s.max(1e-9),
+        cpu_s,
         trials: records,
     };
     write(
@@ -313,6 +316,18 @@ pub fn eval(opts: &EvalOptions) -> Result<EvalReport> {
     )?;
     write(&opts.out.join("eval.html"), &report.html())?;
     Ok(report)
+}
+
+/// User + system CPU time of this process so far, s (0 if the kernel will not say).
+fn process_cpu_s() -> f64 {
+    // SAFETY: getrusage writes one `rusage` into the zeroed struct it is given.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: `usage` is a valid, writable rusage.
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } != 0 {
+        return 0.0;
+    }
+    let secs = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    secs(usage.ru_utime) + secs(usage.ru_stime)
 }
 
 fn write(path: &Path, text: &str) -> Result<()> {

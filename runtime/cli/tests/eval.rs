@@ -134,7 +134,15 @@ fn results_do_not_depend_on_jobs_and_random_policies_score_as_they_do() {
     // it (the policy, perception and the referee run too), never nothing.
     let share = one["physics_share"].as_f64().expect("physics_share");
     assert!(share > 0.05 && share < 1.0, "physics share {share}");
-    assert!(one["wall_s"].as_f64().expect("wall") > 0.0);
+    let wall = one["wall_s"].as_f64().expect("wall");
+    assert!(wall > 0.0);
+    // CPU seconds of the trials: one job's worth of work can take at most its wall time
+    // (plus start-up threads).
+    let cpu = one["cpu_s"].as_f64().expect("cpu_s");
+    assert!(
+        cpu > 0.0 && cpu <= wall * 1.1 + 0.05,
+        "cpu {cpu} s in {wall} s"
+    );
 }
 
 #[test]

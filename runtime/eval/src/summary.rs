@@ -122,6 +122,10 @@ pub struct EvalReport {
     /// `1 / physics_share` is the full stack's cost over its own physics floor.
     #[serde(default)]
     pub physics_share: f64,
+    /// CPU time of the process during the trials (user + system, all jobs), s. For the same
+    /// trials it stays the same whatever `--jobs` is when parallel jobs add no work: what a
+    /// shared machine's noise does not blur as much as `episodes_per_s`.
+    pub cpu_s: f64,
     /// Every trial.
     pub trials: Vec<TrialRecord>,
 }
@@ -372,6 +376,7 @@ mod tests {
             sim_speed: 10.0,
             wall_s: 3.0,
             physics_share: 0.8,
+            cpu_s: 5.5,
             trials: Vec::new(),
         };
         let json: serde_json::Value = serde_json::to_value(&report).expect("json");
