@@ -156,22 +156,20 @@ struct TestPolicy {
     targets: JointTargets,
     misbehave: Misbehave,
     from_tick: u64,
-    _bus: Bus,
 }
 
 impl TestPolicy {
     fn new(instance: &str, misbehave: Misbehave, from_tick: u64) -> Result<Self, TaskError> {
-        let bus = Bus::open(instance).map_err(|e| TaskError::new(e.to_string()))?;
+        let bus = Bus::open(instance)?;
         let mut targets = JointTargets::default();
         targets.q = doggy_stand::StandConfig::default().default_pose();
         targets.kp = [35.0; NUM_JOINTS];
         targets.kd = [0.6; NUM_JOINTS];
         Ok(Self {
-            out: bus.publisher().map_err(|e| TaskError::new(e.to_string()))?,
+            out: bus.publisher()?,
             targets,
             misbehave,
             from_tick,
-            _bus: bus,
         })
     }
 }
@@ -196,9 +194,7 @@ impl Task for TestPolicy {
         }
         t.seq = ctx.tick + 1;
         t.stamp_ns = ctx.now_ns;
-        self.out
-            .publish(&t)
-            .map_err(|e| TaskError::new(e.to_string()))
+        Ok(self.out.publish(&t)?)
     }
 }
 
@@ -208,7 +204,6 @@ struct FakePerception {
     out: Publisher<Target>,
     stop_ns: u64,
     seq: u64,
-    _bus: Bus,
 }
 
 impl Task for FakePerception {
@@ -225,9 +220,7 @@ impl Task for FakePerception {
         t.position = [0.5, 0.0, 0.2];
         t.confidence = 1.0;
         t.detected = 1;
-        self.out
-            .publish(&t)
-            .map_err(|e| TaskError::new(e.to_string()))
+        Ok(self.out.publish(&t)?)
     }
 }
 
@@ -248,20 +241,18 @@ struct Observer {
     reset_out: Publisher<SafetyReset>,
     reset_ns: Option<u64>,
     seen: Arc<Mutex<Seen>>,
-    _bus: Bus,
 }
 
 impl Task for Observer {
     fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
-        let e = |e: doggy_bus::BusError| TaskError::new(e.to_string());
         let mut seen = self.seen.lock().unwrap();
-        while let Some(s) = self.states.receive().map_err(e)? {
+        while let Some(s) = self.states.receive()? {
             seen.modes.push((s.payload().tick, s.payload().damping));
         }
-        while let Some(s) = self.statuses.receive().map_err(e)? {
+        while let Some(s) = self.statuses.receive()? {
             seen.statuses.push(*s.payload());
         }
-        while let Some(s) = self.targets.receive().map_err(e)? {
+        while let Some(s) = self.targets.receive()? {
             seen.targets.push(*s.payload());
         }
         if self.reset_ns.is_some_and(|t| ctx.now_ns >= t) {
@@ -269,7 +260,7 @@ impl Task for Observer {
             let mut r = SafetyReset::default();
             r.seq = 1;
             r.stamp_ns = ctx.now_ns;
-            self.reset_out.publish(&r).map_err(e)?;
+            self.reset_out.publish(&r)?;
         }
         Ok(())
     }
@@ -498,18 +489,16 @@ fn run(sc: Scenario) -> Outcome {
                 let spec = doggy_policy::PolicySpec::load(
                     std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
                         .join("../../policies/doggybot_gru.toml"),
-                )
-                .map_err(|e| TaskError::new(e.to_string()))?;
+                )?;
                 doggy_policy::PolicyTask::new(&doggy_bus::Ports::open(&i).unwrap(), &spec)
             }));
             let i = instance.clone();
             factories.push(factory("perception", move || {
-                let bus = Bus::open(&i).map_err(|e| TaskError::new(e.to_string()))?;
+                let bus = Bus::open(&i)?;
                 Ok(FakePerception {
-                    out: bus.publisher().map_err(|e| TaskError::new(e.to_string()))?,
+                    out: bus.publisher()?,
                     stop_ns: (until_s * 1e9) as u64,
                     seq: 0,
-                    _bus: bus,
                 })
             }));
         }
@@ -518,16 +507,14 @@ fn run(sc: Scenario) -> Outcome {
         let (i, seen) = (instance.clone(), seen.clone());
         let reset_ns = sc.reset_at_s.map(|s| (s * 1e9) as u64);
         factories.push(factory("observer", move || {
-            let bus = Bus::open(&i).map_err(|e| TaskError::new(e.to_string()))?;
-            let e = |e: doggy_bus::BusError| TaskError::new(e.to_string());
+            let bus = Bus::open(&i)?;
             Ok(Observer {
-                states: bus.subscriber().map_err(e)?,
-                statuses: bus.subscriber().map_err(e)?,
-                targets: bus.subscriber().map_err(e)?,
-                reset_out: bus.publisher().map_err(e)?,
+                states: bus.subscriber()?,
+                statuses: bus.subscriber()?,
+                targets: bus.subscriber()?,
+                reset_out: bus.publisher()?,
                 reset_ns,
                 seen,
-                _bus: bus,
             })
         }));
     }

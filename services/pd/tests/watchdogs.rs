@@ -51,7 +51,6 @@ struct Rig {
     status_in: doggy_bus::Subscriber<SafetyStatus>,
     targets: JointTargets,
     k: u64,
-    _bus: Bus,
 }
 
 impl Rig {
@@ -81,7 +80,6 @@ impl Rig {
             status_in: bus.subscriber().unwrap(),
             targets,
             k: 0,
-            _bus: bus,
         }
     }
 
