@@ -4,7 +4,8 @@
 //! tasks (name and kind) plus the `[graph]` section of the configuration, which may wire any
 //! port to another topic and size any edge. [`Graph::resolve`] checks it — every port on a
 //! topic of its own type, every input of a topic the config made up with a writer, one
-//! writer per topic (`command` and `telemetry` take several) — and the result is what the runtime connects
+//! writer per topic (`command` and `telemetry` take several), no more readers than the edge
+//! admits subscribers — and the result is what the runtime connects
 //! ([`Graph::ports`]), what `doggy-rt graph` prints ([`Graph::render`]) and what
 //! `docs/architecture.md` shows. Unwired, a port is on the topic of its own name: the
 //! built-in graph is an empty `[graph]` section. An edge is sized as its payload type's own
