@@ -77,6 +77,17 @@ fn extra_topics(graph: &Graph) -> Vec<(Edge, &'static str)> {
         .collect()
 }
 
+/// Topics of a running `instance` beyond the recorder's own ports (a user task's output),
+/// of a type it can record.
+fn found_topics(instance: &str) -> Result<Vec<(Edge, &'static str)>> {
+    let own: Vec<&str> = RecordTask::PORTS.inputs.iter().map(|p| p.name).collect();
+    Ok(doggy_bus::topics(instance)?
+        .into_iter()
+        .filter(|(topic, _)| !own.contains(&topic.as_str()))
+        .filter_map(|(topic, type_name)| doggy_record::tap_edge(&topic, &type_name))
+        .collect())
+}
+
 /// One line for the terminal after a run.
 pub fn summary_line(s: &RecordSummary) -> String {
     let messages: u64 = s.messages.values().sum();
@@ -158,8 +169,8 @@ pub fn record(
         lossless: false,
         core: None,
         metadata,
-        // Outside a run there is no graph to ask: the contract topics.
-        extra: Vec::new(),
+        // Outside a run there is no graph to ask: what the instance has on the bus.
+        extra: found_topics(instance)?,
     };
     let mut task = RecordTask::new(&doggy_bus::Ports::open(instance)?, out, &options, None)
         .with_context(|| format!("recording to {}", out.display()))?;

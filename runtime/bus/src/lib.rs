@@ -246,6 +246,31 @@ pub fn cleanup_dead_nodes() -> DeadNodeCleanup {
     }
 }
 
+/// The publish-subscribe topics of `instance` that exist now (whichever process made them),
+/// each with the [`Message::TYPE_NAME`] it carries, sorted by topic: what a tool attaching
+/// from outside a run (`doggy-rt record`) can find without the run's graph.
+pub fn topics(instance: &str) -> Result<Vec<(String, String)>, BusError> {
+    check_instance(instance)?;
+    let prefix = format!("{instance}/");
+    let mut found = Vec::new();
+    ipc::Service::list(Config::global_config(), |service| {
+        let details = &service.static_details;
+        use iceoryx2::service::static_config::messaging_pattern::MessagingPattern as Pattern;
+        if let (Some(topic), Pattern::PublishSubscribe(ps)) = (
+            details.name().as_str().strip_prefix(&prefix),
+            details.messaging_pattern(),
+        ) {
+            let type_name = ps.message_type_details().payload.type_name().to_string();
+            found.push((topic.to_string(), type_name));
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| BusError::Node(format!("cannot list the services of `{instance}`: {e:?}")))?;
+    found.sort();
+    found.dedup();
+    Ok(found)
+}
+
 /// An iceoryx2 node scoped to one runtime instance, shared by every `Bus` of that instance
 /// on one thread: the tasks of a lockstep run (one thread) share one node, each real-time
 /// task thread has its own. Creating and removing a node is file-system work (its
@@ -782,6 +807,26 @@ mod tests {
 
     fn instance(tag: &str) -> String {
         format!("bustest-{tag}-{}", std::process::id())
+    }
+
+    #[test]
+    fn topics_lists_an_instances_services_with_their_types_and_no_one_elses() {
+        let (inst, other) = (instance("topics"), instance("topics-other"));
+        let bus = Bus::open(&inst).unwrap();
+        let _small = bus.publisher::<Small>().unwrap();
+        let _renamed = bus
+            .subscriber_on::<Big>(&Edge::of::<Big>("big_raw"))
+            .unwrap();
+        let elsewhere = Bus::open(&other).unwrap();
+        let _not_ours = elsewhere.publisher::<Small>().unwrap();
+        assert_eq!(
+            topics(&inst).unwrap(),
+            [
+                ("big_raw".to_string(), "test::Big".to_string()),
+                ("small".to_string(), "test::Small".to_string())
+            ]
+        );
+        assert!(matches!(topics("no/such"), Err(BusError::BadInstance(_))));
     }
 
     #[test]

@@ -349,14 +349,29 @@ fn top_shows_every_task_at_its_rate_and_record_attaches_beside_a_running_instanc
     assert!(text.contains("safety: following"), "{text}");
     assert!(text.contains("robot: height 0."), "{text}");
     assert!(text.contains("MiB RSS"), "{text}");
-    // An external recorder beside the running instance.
+    // An external recorder beside the running instance, which also has a topic of a user's
+    // own (published from here): the recorder finds it on the bus and records it too.
+    let bus = doggy_bus::Bus::open(&inst).unwrap();
+    let smooth = doggy_bus::Edge::of::<doggy_contract::Target>("target_smooth");
+    let mut user_topic = bus.publisher_on::<doggy_contract::Target>(&smooth).unwrap();
     let mcap = dir.path().join("beside.mcap");
-    let out = bin()
+    let recorder = bin()
         .args(["record", "--instance", &inst, "--duration", "2", "--out"])
         .arg(&mcap)
-        .output()
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
         .unwrap();
-    let said = ok(out, "record");
+    let mut sent = 0u64;
+    let until = Instant::now() + Duration::from_millis(1500);
+    while Instant::now() < until {
+        let mut t = doggy_contract::Target::default();
+        sent += 1;
+        t.seq = sent;
+        user_topic.publish(&t).unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let said = ok(recorder.wait_with_output().unwrap(), "record");
     assert!(said.contains("recorded "), "{said}");
     let seen = read_with_python(&mcap);
     let low_state = seen["channels"]["/low_state"]["count"].as_u64().unwrap();
@@ -366,6 +381,12 @@ fn top_shows_every_task_at_its_rate_and_record_attaches_beside_a_running_instanc
         seen["channels"]["/tf"]["schema"],
         "foxglove.FrameTransforms"
     );
+    // Those published after it subscribed, on a channel of their own (the recorder starts
+    // in well under the 1.5 s of publishing).
+    let user = seen["channels"]["/target_smooth"]["count"]
+        .as_u64()
+        .unwrap_or(0);
+    assert!(user >= sent / 4 && user <= sent, "{user} of {sent}: {seen}");
     let status = child.wait().unwrap();
     assert!(status.success());
     let _ = child.stdout.take();

@@ -65,7 +65,7 @@ use std::sync::{Arc, Mutex};
 
 use serde::{Deserialize, Serialize};
 
-pub use task::{recordable, RecordOptions, RecordTask};
+pub use task::{recordable, tap_edge, RecordOptions, RecordTask};
 pub use writer::{channel_topic, TransformSource, CALIBRATION_TOPIC, IMAGE_TOPIC, TF_TOPIC};
 
 /// `[record]` in the runtime configuration: what a recording samples.

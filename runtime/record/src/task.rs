@@ -89,16 +89,26 @@ pub struct RecordOptions {
 /// camera frames (their pixels are recorded from the camera port only) and telemetry (one
 /// topic for all tasks).
 pub fn recordable(type_name: &str) -> bool {
-    [
-        LowState::TYPE_NAME,
-        JointTargets::TYPE_NAME,
-        Target::TYPE_NAME,
-        Command::TYPE_NAME,
-        GroundTruth::TYPE_NAME,
-        SafetyStatus::TYPE_NAME,
-        SafetyReset::TYPE_NAME,
-    ]
-    .contains(&type_name)
+    tap_edge("", type_name).is_some()
+}
+
+/// How to tap a topic found on a running instance (`doggy_bus::topics`): its edge, sized as
+/// its type's own topic (as the runtime sizes an edge the config made up), and the type's
+/// name; `None` for a type the recorder cannot record.
+pub fn tap_edge(topic: &str, type_name: &str) -> Option<(Edge, &'static str)> {
+    fn of<T: Message>(topic: &str) -> (Edge, &'static str) {
+        (Edge::of::<T>(topic), T::TYPE_NAME)
+    }
+    Some(match type_name {
+        LowState::TYPE_NAME => of::<LowState>(topic),
+        JointTargets::TYPE_NAME => of::<JointTargets>(topic),
+        Target::TYPE_NAME => of::<Target>(topic),
+        Command::TYPE_NAME => of::<Command>(topic),
+        GroundTruth::TYPE_NAME => of::<GroundTruth>(topic),
+        SafetyStatus::TYPE_NAME => of::<SafetyStatus>(topic),
+        SafetyReset::TYPE_NAME => of::<SafetyReset>(topic),
+        _ => return None,
+    })
 }
 
 /// A subscriber to an extra topic, by its type.
