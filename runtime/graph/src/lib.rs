@@ -334,11 +334,10 @@ impl Graph {
     }
 
     fn wire(config: &GraphConfig, tasks: &[TaskNode]) -> Result<Graph, GraphError> {
-        for (topic, sizing) in &config.edges {
-            check_sizing(topic, sizing)?;
-        }
         let mut resolved = Vec::new();
         let mut edges: BTreeMap<String, GraphEdge> = BTreeMap::new();
+        // Each edge's payload type's own topic: an edge is sized as that topic is.
+        let mut type_topics: BTreeMap<String, &'static str> = BTreeMap::new();
         for node in tasks {
             let wiring = config.tasks.get(&node.name);
             let mut side = |decls: &'static [PortDecl],
@@ -381,6 +380,7 @@ impl Graph {
                         return Err(GraphError::BadTopic(topic));
                     }
                     let here = format!("{}.{}", node.name, d.name);
+                    type_topics.entry(topic.clone()).or_insert(d.type_topic);
                     let edge = edges.entry(topic.clone()).or_insert_with(|| GraphEdge {
                         topic: topic.clone(),
                         type_name: d.type_name,
@@ -428,6 +428,10 @@ impl Graph {
                 inputs,
                 outputs,
             });
+        }
+        for (topic, sizing) in &config.edges {
+            let sized_as = type_topics.get(topic).copied().unwrap_or(topic);
+            check_sizing(topic, sizing, ServiceOptions::for_topic(sized_as))?;
         }
         Ok(Graph {
             tasks: resolved,
@@ -615,9 +619,9 @@ impl Graph {
     }
 }
 
-/// `[graph.edges.X]` may only enlarge the built-in sizing.
-fn check_sizing(topic: &str, sizing: &EdgeSizing) -> Result<(), GraphError> {
-    let b = ServiceOptions::for_topic(topic);
+/// `[graph.edges.X]` may only enlarge the built-in sizing `b` of the edge (its payload
+/// type's, for a topic the config made up).
+fn check_sizing(topic: &str, sizing: &EdgeSizing, b: ServiceOptions) -> Result<(), GraphError> {
     for (field, value, builtin) in [
         (
             "subscriber_buffer",
@@ -680,7 +684,7 @@ fn mermaid_id(name: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use doggy_contract::{topic, JointTargets, LowState, Target};
+    use doggy_contract::{topic, CameraFrame, JointTargets, LowState, Target};
 
     const PD: TaskPorts = TaskPorts {
         inputs: &[PortDecl::of::<JointTargets>(topic::JOINT_TARGETS)],
@@ -816,6 +820,52 @@ mod tests {
         let bigger = config(&format!("[edges.target]\nmax_subscribers = {}\n", max + 1));
         let g = Graph::resolve(&bigger, &n).unwrap();
         assert_eq!(g.edge("target").unwrap().readers.len(), max + 1);
+    }
+
+    #[test]
+    fn an_edge_the_config_makes_up_may_be_enlarged_from_its_types_sizing_never_shrunk() {
+        const CAMERA: TaskPorts = TaskPorts {
+            inputs: &[],
+            outputs: &[PortDecl::of::<CameraFrame>(topic::CAMERA_FRAME)],
+        };
+        const DETECTOR: TaskPorts = TaskPorts {
+            inputs: &[PortDecl::of::<CameraFrame>(topic::CAMERA_FRAME)],
+            outputs: &[],
+        };
+        let nodes = [
+            TaskNode::new("camera", "camera", CAMERA),
+            TaskNode::new("detector", "detector", DETECTOR),
+        ];
+        let wiring = "[tasks.camera.outputs]\ncamera_frame = \"frames_raw\"\n[tasks.detector.inputs]\ncamera_frame = \"frames_raw\"\n";
+        let frame = ServiceOptions::for_topic(topic::CAMERA_FRAME);
+        // Above a frame's 4 subscribers, below the default's 8: an enlargement.
+        let g = Graph::resolve(
+            &config(&format!(
+                "{wiring}[edges.frames_raw]\nmax_subscribers = 6\n"
+            )),
+            &nodes,
+        )
+        .unwrap();
+        assert_eq!(g.edge("frames_raw").unwrap().options.max_subscribers, 6);
+        assert_eq!(
+            g.edge("frames_raw").unwrap().options.max_borrowed,
+            frame.max_borrowed
+        );
+        // Below a frame's 4 borrowed samples (perception holds that many): refused.
+        let e = Graph::resolve(
+            &config(&format!("{wiring}[edges.frames_raw]\nmax_borrowed = 2\n")),
+            &nodes,
+        )
+        .unwrap_err();
+        assert_eq!(
+            e,
+            GraphError::EdgeTooSmall {
+                topic: "frames_raw".into(),
+                field: "max_borrowed",
+                value: 2,
+                builtin: frame.max_borrowed,
+            }
+        );
     }
 
     #[test]

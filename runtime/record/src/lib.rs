@@ -196,6 +196,11 @@ pub enum RecordError {
     /// A message could not be encoded or decoded.
     #[error("encoding: {0}")]
     Encode(String),
+    /// A topic whose channel would be one the recorder writes itself.
+    #[error(
+        "topic `{0}` would share the recording's /{0} channel (frame transforms): rename the topic"
+    )]
+    ReservedChannel(String),
     /// An extra topic of a type the recorder has no channel schema for.
     #[error("topic `{topic}` carries {type_name}, which the recorder cannot record")]
     Unrecordable {

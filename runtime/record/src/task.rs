@@ -124,6 +124,17 @@ enum Tap {
 
 impl Tap {
     fn open(ports: &Ports, edge: &Edge, type_name: &str) -> Result<Self, RecordError> {
+        // `/<topic>` must not land on a channel the recorder writes itself (`/tf`).
+        let channel = crate::channel_topic(&edge.topic);
+        if [
+            crate::TF_TOPIC,
+            crate::IMAGE_TOPIC,
+            crate::CALIBRATION_TOPIC,
+        ]
+        .contains(&channel.as_str())
+        {
+            return Err(RecordError::ReservedChannel(edge.topic.clone()));
+        }
         Ok(match type_name {
             LowState::TYPE_NAME => Tap::LowState(ports.tap(edge)?),
             JointTargets::TYPE_NAME => Tap::JointTargets(ports.tap(edge)?),
@@ -458,6 +469,30 @@ impl Traced for RecordTask {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_extra_topic_on_the_transforms_channel_is_refused_by_name() {
+        let instance = format!("record-tf-{}", std::process::id());
+        let dir = tempfile::tempdir().unwrap();
+        let options = RecordOptions {
+            config: RecordConfig::default(),
+            tf_source: TransformSource::LowState,
+            mount: CameraMount::builtin(),
+            lossless: true,
+            core: None,
+            metadata: BTreeMap::new(),
+            extra: vec![(Edge::of::<LowState>("tf"), LowState::TYPE_NAME)],
+        };
+        let ports = Ports::open(&instance).unwrap();
+        let e = RecordTask::new(&ports, &dir.path().join("r.mcap"), &options, None)
+            .err()
+            .expect("refused");
+        assert!(
+            matches!(&e, RecordError::ReservedChannel(t) if t == "tf"),
+            "{e}"
+        );
+        assert!(e.to_string().contains("rename the topic"), "{e}");
+    }
 
     #[test]
     fn sequence_gaps_count_lost_samples() {
