@@ -77,6 +77,22 @@ fn extra_topics(graph: &Graph) -> Vec<(Edge, &'static str)> {
         .collect()
 }
 
+/// The recorder taps every extra edge ([`extra_topics`]): one subscriber beyond the graph's
+/// readers. Refuse, before anything starts, an edge with no room left for it.
+pub(crate) fn check_taps(graph: &Graph) -> Result<()> {
+    for (edge, _) in extra_topics(graph) {
+        let readers = graph.edge(&edge.topic).map_or(0, |e| e.readers.len());
+        if readers >= edge.options.max_subscribers {
+            bail!(
+                "--record: topic `{}` has {readers} readers, all its max_subscribers, and the recorder needs one more: raise [graph.edges.{}] max_subscribers",
+                edge.topic,
+                edge.topic
+            );
+        }
+    }
+    Ok(())
+}
+
 /// Topics of a running `instance` beyond the recorder's own ports (a user task's output),
 /// of a type it can record.
 fn found_topics(instance: &str) -> Result<Vec<(Edge, &'static str)>> {
@@ -197,4 +213,59 @@ pub fn record(
     }
     progress.finish();
     Ok(task.finish_recording()?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use doggy_bus::{PortDecl, TaskPorts};
+    use doggy_contract::{topic, Target};
+    use doggy_graph::{GraphConfig, TaskNode};
+
+    const WRITER: TaskPorts = TaskPorts {
+        inputs: &[],
+        outputs: &[PortDecl::of::<Target>(topic::TARGET)],
+    };
+    const READER: TaskPorts = TaskPorts {
+        inputs: &[PortDecl::of::<Target>(topic::TARGET)],
+        outputs: &[],
+    };
+
+    /// A writer of `target_raw` and `readers` tasks reading it, beside the recorder.
+    fn graph(readers: usize, edge: &str) -> Graph {
+        let mut nodes = vec![
+            TaskNode::new(TASK, "mcap", RecordTask::PORTS),
+            TaskNode::new("filter", "filter", WRITER),
+        ];
+        let mut text = String::from("[tasks.filter.outputs]\ntarget = \"target_raw\"\n");
+        for i in 0..readers {
+            let name = format!("reader{i}");
+            text += &format!("[tasks.{name}.inputs]\ntarget = \"target_raw\"\n");
+            nodes.push(TaskNode::new(&name, "reader", READER));
+        }
+        text += edge;
+        let config: GraphConfig = toml::from_str(&text).expect("graph config");
+        Graph::resolve(&config, &nodes).expect("graph")
+    }
+
+    #[test]
+    fn an_extra_edge_is_tapped_only_with_room_for_one_more_subscriber() {
+        let max = doggy_bus::ServiceOptions::for_topic(topic::TARGET).max_subscribers;
+        let g = graph(max - 1, "");
+        assert_eq!(
+            extra_topics(&g)
+                .iter()
+                .map(|(e, t)| (e.topic.as_str(), *t))
+                .collect::<Vec<_>>(),
+            [("target_raw", "doggy::Target")]
+        );
+        check_taps(&g).expect("room for the tap");
+        let e = check_taps(&graph(max, "")).unwrap_err().to_string();
+        assert!(
+            e.contains("`target_raw`") && e.contains("max_subscribers"),
+            "{e}"
+        );
+        let enlarged = format!("[edges.target_raw]\nmax_subscribers = {}\n", max + 1);
+        check_taps(&graph(max, &enlarged)).expect("enlarged");
+    }
 }

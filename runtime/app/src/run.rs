@@ -261,6 +261,10 @@ fn plan(
         truth_perception,
     )
     .with_context(|| format!("graph in {}", opts.config_source))?;
+    if opts.record.is_some() {
+        crate::record::check_taps(&graph)
+            .with_context(|| format!("graph in {}", opts.config_source))?;
+    }
     Ok(Plan {
         config,
         policy_spec,
