@@ -10,7 +10,7 @@ use doggy_sched::{Mode, RunLimit, RunStats, Schedule, StopFlag, TaskError, TaskF
 
 use crate::config::RuntimeConfig;
 use crate::monitor::{MonitorReport, MonitorTask, RobotSummary};
-use crate::wiring::{resolve_graph, wired, Boxed, ExtraTask, RunWiring, TaskKinds, MCAP_TASK};
+use crate::wiring::{resolve_graph, wired, ExtraTask, RunWiring, TaskKinds, MCAP_TASK};
 
 /// Robot backends.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -488,7 +488,7 @@ fn start_impl(
             .map(|w| w.params.clone())
             .unwrap_or_default();
         factories.push(wired(&task.name, instance.clone(), &wiring, move |p| {
-            build(p, &params).map(Boxed)
+            build(p, &params)
         }));
     }
     let full_schedule = schedule.clone();

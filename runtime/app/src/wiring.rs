@@ -90,30 +90,6 @@ impl TaskKinds {
     }
 }
 
-/// A user task behind the [`Wired`] wrapper.
-pub(crate) struct Boxed(pub(crate) Box<dyn UserTask>);
-
-impl Task for Boxed {
-    fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
-        self.0.tick(ctx)
-    }
-    fn observe(&mut self, r: &TickRecord) {
-        self.0.observe(r);
-    }
-    fn run_failing(&mut self) {
-        self.0.run_failing();
-    }
-    fn finish(&mut self) -> Result<(), TaskError> {
-        self.0.finish()
-    }
-}
-
-impl Traced for Boxed {
-    fn traces(&self) -> Vec<(String, Trace)> {
-        self.0.traces()
-    }
-}
-
 /// Where tasks hand their publishers' traces (topic, trace) when they finish.
 pub type TraceSink = Arc<Mutex<Vec<(String, Trace)>>>;
 

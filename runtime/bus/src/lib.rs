@@ -507,6 +507,12 @@ pub trait Traced {
     fn traces(&self) -> Vec<(String, Trace)>;
 }
 
+impl<T: Traced + ?Sized> Traced for Box<T> {
+    fn traces(&self) -> Vec<(String, Trace)> {
+        (**self).traces()
+    }
+}
+
 /// One hash over many publishers' traces, independent of the order they are given in
 /// (sorted by topic first). Equal iff every service saw the same bytes in the same order.
 pub fn combine_traces(traces: &[(String, Trace)]) -> u64 {

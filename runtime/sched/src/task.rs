@@ -153,6 +153,22 @@ pub trait Task {
     }
 }
 
+/// A boxed task (a user's kind, built behind a trait object) is a task.
+impl<T: Task + ?Sized> Task for Box<T> {
+    fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
+        (**self).tick(ctx)
+    }
+    fn observe(&mut self, record: &TickRecord) {
+        (**self).observe(record);
+    }
+    fn run_failing(&mut self) {
+        (**self).run_failing();
+    }
+    fn finish(&mut self) -> Result<(), TaskError> {
+        (**self).finish()
+    }
+}
+
 /// Builds a task on the thread that will run it, so thread-bound resources (shared-memory
 /// ports, GL contexts) are created where they are used, and start-up allocation happens
 /// before the first release.
