@@ -9,7 +9,7 @@ use doggy_contract::{GroundTruth, JointTargets, LowState, JOINT_NAMES, NUM_FEET,
 use doggy_hal::{Actuation, Capabilities, Freshness, HalError, RobotHal};
 use mujoco_sys as sys;
 
-use crate::config::{MujocoConfig, ScenarioConfig, TorqueVia};
+use crate::config::{MujocoConfig, PhysicsProfile, ScenarioConfig, TorqueVia};
 use crate::ffi::{Data, Model};
 use crate::mjcf::{self, AddNames, Additions};
 use crate::scenario::Anchor;
@@ -465,6 +465,12 @@ impl MujocoBackend {
         cfg.validate()?;
         let scenario = cfg.scenario(&cfg.scenario)?;
         let (mut model, additions) = load_model(cfg)?;
+        if cfg.physics == PhysicsProfile::Fast {
+            model.use_fast_contacts();
+        }
+        if let Some(ts) = cfg.timestep_s {
+            model.set_timestep(ts);
+        }
         let lay = resolve(&mut model, cfg)?;
         let ts = model.timestep();
         if !(ts.is_finite() && ts > 0.0) {

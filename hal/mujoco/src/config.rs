@@ -63,6 +63,50 @@ pub struct MujocoConfig {
     /// Seeded perturbation of the initial joint angles, rad (uniform in ±this per joint), the
     /// reset randomisation legged_gym-style training uses; 0 starts every run identically.
     pub initial_joint_noise_rad: f64,
+    /// Contact and solver settings: `fast` (legged RL's: pyramidal cone, impratio 1, condim
+    /// ≤ 3) or `accurate` (the model file's own; the built-in model's are MuJoCo Menagerie's:
+    /// elliptic cone, impratio 100, condim-6 feet). See docs/physics.md for what each costs
+    /// and which the shipped policies are scored in.
+    pub physics: PhysicsProfile,
+    /// Physics timestep, s; `None`: the model file's (the built-in model's is 2 ms). The
+    /// runtime refuses a step longer than its PD period; the trainer runs its PD law at
+    /// this rate.
+    pub timestep_s: Option<f64>,
+}
+
+/// Contact and solver settings of the MuJoCo model (`[mujoco] physics`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PhysicsProfile {
+    /// Pyramidal friction cone, impratio 1, no contact above condim 3: what legged RL
+    /// trains with (MuJoCo Playground, legged_gym's PhysX), ~2.8× cheaper per step here.
+    Fast,
+    /// The model file's own settings.
+    #[default]
+    Accurate,
+}
+
+impl PhysicsProfile {
+    /// The name used in configuration files and reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            PhysicsProfile::Fast => "fast",
+            PhysicsProfile::Accurate => "accurate",
+        }
+    }
+}
+
+impl std::str::FromStr for PhysicsProfile {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "fast" => Ok(PhysicsProfile::Fast),
+            "accurate" => Ok(PhysicsProfile::Accurate),
+            _ => Err(format!(
+                "unknown physics profile '{s}' (expected fast or accurate)"
+            )),
+        }
+    }
 }
 
 impl Default for MujocoConfig {
@@ -79,6 +123,8 @@ impl Default for MujocoConfig {
             initial_base_height_m: 0.34,
             initial_base_yaw_rad: 0.0,
             initial_joint_noise_rad: 0.02,
+            physics: PhysicsProfile::default(),
+            timestep_s: None,
         }
     }
 }
@@ -136,6 +182,11 @@ impl MujocoConfig {
             && self.initial_base_yaw_rad.abs() <= 2.0 * std::f64::consts::PI)
         {
             return bad("initial_base_yaw_rad must be finite, within ±2π");
+        }
+        if let Some(ts) = self.timestep_s {
+            if !(ts.is_finite() && (1e-4..=0.01).contains(&ts)) {
+                return bad("timestep_s must be in 0.0001..=0.01 s");
+            }
         }
         let c = &self.catch;
         for (v, n) in [

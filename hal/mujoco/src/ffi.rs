@@ -462,6 +462,44 @@ impl Model {
         self.raw().opt.gravity
     }
 
+    /// Set the physics timestep, s (before any `Data` is made from this model).
+    pub fn set_timestep(&mut self, seconds: f64) {
+        // SAFETY: ptr is valid and exclusively borrowed through `&mut self`.
+        unsafe { (*self.ptr).opt.timestep = seconds }
+    }
+
+    /// Is the friction cone elliptic (else pyramidal)?
+    pub fn cone_is_elliptic(&self) -> bool {
+        self.raw().opt.cone == sys::mjtCone_::mjCONE_ELLIPTIC as i32
+    }
+
+    /// The ratio of frictional to normal constraint impedance.
+    pub fn impratio(&self) -> f64 {
+        self.raw().opt.impratio
+    }
+
+    /// Contact dimensionality of each geom (1, 3, 4 or 6).
+    pub fn geom_condim(&self) -> &[i32] {
+        slice(self.raw().geom_condim, self.ngeom())
+    }
+
+    /// Legged-RL contacts: a pyramidal friction cone, impratio 1 and no geom above condim 3
+    /// (sliding friction only; torsional and rolling friction dropped). With the built-in
+    /// model these cut the constraint solver's cost per step about 2.8× (docs/physics.md).
+    pub fn use_fast_contacts(&mut self) {
+        let n = self.ngeom();
+        // SAFETY: ptr is valid and exclusively borrowed through `&mut self`.
+        unsafe {
+            (*self.ptr).opt.cone = sys::mjtCone_::mjCONE_PYRAMIDAL as i32;
+            (*self.ptr).opt.impratio = 1.0;
+        }
+        for c in slice_mut(self.raw().geom_condim, n) {
+            if *c > 3 {
+                *c = 3;
+            }
+        }
+    }
+
     /// Make actuator `id` produce no force (zero gain and bias). Used when a user model has
     /// position actuators on joints the backend drives by torque through `qfrc_applied`.
     pub fn neutralise_actuator(&mut self, id: usize) {

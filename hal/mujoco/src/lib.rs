@@ -38,8 +38,8 @@ pub mod snapshot;
 
 pub use backend::{MotorDrive, MujocoBackend};
 pub use config::{
-    scenario_names, CatchConfig, MujocoConfig, NameMap, ScenarioConfig, ScenarioKind, TorqueVia,
-    DEFAULT_STAND_POSE,
+    scenario_names, CatchConfig, MujocoConfig, NameMap, PhysicsProfile, ScenarioConfig,
+    ScenarioKind, TorqueVia, DEFAULT_STAND_POSE,
 };
 pub use ffi::{init, Data, Model, ObjType, REQUIRED_MUJOCO_VERSION};
 pub use mjcf::GO2_DOGGYBOT_XML;

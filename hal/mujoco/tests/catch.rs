@@ -228,3 +228,36 @@ fn fast_ball_flying_into_the_mouth_is_caught_and_kept() {
     let d = dist(sim.ball_state().0, sim.mouth_pos());
     assert!(d < 0.01, "held ball settles at the mouth centre ({d:.3} m)");
 }
+
+#[test]
+fn the_fast_physics_profile_is_legged_rls_contacts_and_accurate_is_the_file() {
+    use doggy_mujoco::PhysicsProfile;
+    let accurate = MujocoBackend::open(&MujocoConfig::default(), 1).expect("accurate");
+    let m = accurate.model();
+    assert!(m.cone_is_elliptic() && m.impratio() == 100.0);
+    assert_eq!(
+        m.geom_condim().iter().max(),
+        Some(&6),
+        "condim-6 feet as written"
+    );
+    assert_eq!(m.timestep(), 0.002);
+    let cfg: MujocoConfig = toml::from_str("physics = \"fast\"\ntimestep_s = 0.004").expect("toml");
+    assert_eq!(cfg.physics, PhysicsProfile::Fast);
+    let fast = MujocoBackend::open(&cfg, 1).expect("fast");
+    let f = fast.model();
+    assert!(!f.cone_is_elliptic());
+    assert_eq!(f.impratio(), 1.0);
+    assert!(f.geom_condim().iter().all(|&c| c <= 3));
+    assert_eq!(f.timestep(), 0.004);
+    // The built-in model kept per process is not changed by a fast backend.
+    let again = MujocoBackend::open(&MujocoConfig::default(), 1).expect("accurate again");
+    assert!(again.model().cone_is_elliptic());
+    let bad: Result<MujocoConfig, _> = toml::from_str("physics = \"quick\"");
+    assert!(bad.unwrap_err().to_string().contains("quick"));
+    let too_long = MujocoConfig {
+        timestep_s: Some(0.05),
+        ..MujocoConfig::default()
+    };
+    let err = MujocoBackend::open(&too_long, 1).expect_err("50 ms step");
+    assert!(err.to_string().contains("timestep_s"), "{err}");
+}

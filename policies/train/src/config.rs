@@ -32,6 +32,8 @@ pub struct TrainConfig {
     pub curriculum: CurriculumConfig,
     /// How long to train and how often to save.
     pub budget: BudgetConfig,
+    /// Deterministic evaluation during training.
+    pub eval: EvalConfig,
     /// Where the directory of this file lives (set by [`TrainConfig::load`]).
     #[serde(skip)]
     pub base_dir: PathBuf,
@@ -50,6 +52,7 @@ impl Default for TrainConfig {
             rewards: RewardConfig::default(),
             curriculum: CurriculumConfig::default(),
             budget: BudgetConfig::default(),
+            eval: EvalConfig::default(),
             base_dir: PathBuf::from("."),
         }
     }
@@ -61,10 +64,28 @@ impl Default for TrainConfig {
 pub struct EnvConfig {
     /// Parallel environments (one MuJoCo model each).
     pub num_envs: usize,
-    /// Episode length, s.
+    /// Length of a Walk episode, s.
     pub episode_s: f64,
+    /// Length of a Catch episode, s. Catches come ~1 s in (eval median 1.1 s): a long Catch
+    /// episode spends most of its samples holding the ball, and the curriculum moves once
+    /// per episode.
+    pub catch_episode_s: f64,
     /// An episode ends (as a time-out, value bootstrapped) this long after the first catch, s.
     pub end_after_catch_s: f64,
+    /// Contact settings of the training model (`fast`: legged RL's; `accurate`: the
+    /// runtime's model file as written).
+    pub physics: doggy_mujoco::PhysicsProfile,
+    /// Physics timestep, s; the PD law runs once per step (at 1/this Hz). Must divide the
+    /// spec's policy period. The runtime itself always runs 2 ms steps under its 500 Hz PD.
+    pub physics_dt_s: f64,
+    /// Per-episode motor strength: every joint's torque is scaled by a factor drawn in this
+    /// range (the robot's motors, and what the coarser training step hides).
+    pub motor_strength: [f64; 2],
+    /// Per-episode PD gain factor drawn in this range (kp and kd, each joint).
+    pub pd_gain_scale: [f64; 2],
+    /// New joint targets reach the PD law 0..=this many PD ticks after the policy released
+    /// them (drawn per episode): the runtime's PD-to-policy phase and the bus's latency.
+    pub action_delay_ticks_max: u32,
     /// Fraction of episodes in Walk mode (velocity command, ball ignored); the rest are Catch.
     pub walk_fraction: f64,
     /// Walk: commanded forward speed range, m/s.
@@ -100,8 +121,14 @@ impl Default for EnvConfig {
     fn default() -> Self {
         Self {
             num_envs: 256,
-            episode_s: 8.0,
-            end_after_catch_s: 1.5,
+            episode_s: 10.0,
+            catch_episode_s: 4.0,
+            end_after_catch_s: 1.0,
+            physics: doggy_mujoco::PhysicsProfile::Fast,
+            physics_dt_s: 0.005,
+            motor_strength: [0.9, 1.1],
+            pd_gain_scale: [0.9, 1.1],
+            action_delay_ticks_max: 1,
             walk_fraction: 0.35,
             vx_range: [-0.5, 1.0],
             vy_range: [-0.4, 0.4],
@@ -194,6 +221,11 @@ pub struct PpoConfig {
     pub value_coef: f64,
     /// Global gradient-norm clip.
     pub max_grad_norm: f64,
+    /// The adaptive learning rate never goes below this. At 1e-5 (the old floor) a run sat
+    /// on the floor for hundreds of iterations and stopped learning.
+    pub min_learning_rate: f64,
+    /// … nor above this.
+    pub max_learning_rate: f64,
 }
 
 impl Default for PpoConfig {
@@ -211,6 +243,8 @@ impl Default for PpoConfig {
             entropy_coef: 0.0,
             value_coef: 1.0,
             max_grad_norm: 1.0,
+            min_learning_rate: 1e-4,
+            max_learning_rate: 1e-2,
         }
     }
 }
@@ -315,8 +349,9 @@ pub struct CurriculumConfig {
     pub max_level: u32,
     /// Highest starting level (drawn uniformly in 0..=this).
     pub start_max_level: u32,
-    /// Probability that an episode's level is redrawn uniformly up to the highest level
-    /// reached so far (keeps the easy heights in the mix).
+    /// Probability that a Catch episode is a replay: its height is drawn uniformly from the
+    /// levels up to the highest any environment reached, and its outcome leaves the
+    /// environment's own level where it is (keeps the heights already learned in the mix).
     pub replay_prob: f64,
     /// Random extra height within a level, ± m.
     pub height_jitter_m: f64,
@@ -331,6 +366,33 @@ impl Default for CurriculumConfig {
             start_max_level: 2,
             replay_prob: 0.25,
             height_jitter_m: 0.025,
+        }
+    }
+}
+
+/// `[eval]`: every `every` iterations the deterministic policy (mean action, no noise) is
+/// scored on fixed tasks in environments of its own — the numbers to steer by, since the
+/// stochastic training episodes flatter it.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalConfig {
+    /// Iterations between evaluations (0: never).
+    pub every: u64,
+    /// Ball heights of the Catch trials, m.
+    pub heights_m: Vec<f64>,
+    /// Trials per height (and Walk trials).
+    pub trials: usize,
+    /// Forward speed of the Walk trials, m/s.
+    pub walk_vx: f64,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self {
+            every: 10,
+            heights_m: vec![0.4, 0.5, 0.7],
+            trials: 8,
+            walk_vx: 0.5,
         }
     }
 }
@@ -405,6 +467,29 @@ impl TrainConfig {
                 e.episode_s
             ));
         }
+        if !(e.catch_episode_s.is_finite() && (0.1..=600.0).contains(&e.catch_episode_s)) {
+            return Err(format!(
+                "env.catch_episode_s {} must be in 0.1..=600",
+                e.catch_episode_s
+            ));
+        }
+        if !(e.physics_dt_s.is_finite() && (0.0005..=0.01).contains(&e.physics_dt_s)) {
+            return Err(format!(
+                "env.physics_dt_s {} must be in 0.0005..=0.01",
+                e.physics_dt_s
+            ));
+        }
+        for (r, n) in [
+            (e.motor_strength, "env.motor_strength"),
+            (e.pd_gain_scale, "env.pd_gain_scale"),
+        ] {
+            if !(range_ok(r) && r[0] > 0.0 && r[1] <= 2.0) {
+                return Err(format!("{n} must be [low, high] with 0 < low <= high <= 2"));
+            }
+        }
+        if e.action_delay_ticks_max > 10 {
+            return Err("env.action_delay_ticks_max must be <= 10".into());
+        }
         if !(e.walk_ball_near_prob.is_finite() && (0.0..=1.0).contains(&e.walk_ball_near_prob)) {
             return Err("env.walk_ball_near_prob must be in [0, 1]".into());
         }
@@ -446,6 +531,15 @@ impl TrainConfig {
                 return Err(format!("{n} must be a positive number"));
             }
         }
+        if !(p.min_learning_rate.is_finite()
+            && p.min_learning_rate > 0.0
+            && p.min_learning_rate <= p.learning_rate
+            && p.learning_rate <= p.max_learning_rate)
+        {
+            return Err(
+                "ppo: need 0 < min_learning_rate <= learning_rate <= max_learning_rate".into(),
+            );
+        }
         let n = &self.network;
         if n.actor_hidden.is_empty() || n.critic_hidden.is_empty() {
             return Err("network.actor_hidden and critic_hidden need at least one layer".into());
@@ -467,6 +561,21 @@ impl TrainConfig {
         let c = &self.curriculum;
         if c.start_max_level > c.max_level {
             return Err("curriculum.start_max_level must be <= max_level".into());
+        }
+        if !(c.replay_prob.is_finite() && (0.0..=1.0).contains(&c.replay_prob)) {
+            return Err("curriculum.replay_prob must be in [0, 1]".into());
+        }
+        let v = &self.eval;
+        if v.every > 0
+            && (v.trials == 0
+                || v.heights_m
+                    .iter()
+                    .any(|h| !(h.is_finite() && (0.05..=1.5).contains(h)))
+                || !v.walk_vx.is_finite())
+        {
+            return Err(
+                "eval: need trials >= 1, heights_m in 0.05..=1.5 m, a finite walk_vx".into(),
+            );
         }
         if self.budget.save_every == 0 {
             return Err("budget.save_every must be >= 1".into());

@@ -3,14 +3,18 @@
 //! timeline without the bus — so that what the policy is trained on is, bit for bit, what
 //! `doggy-rt start --lockstep` and `doggy-rt eval --perception truth` feed it.
 //!
-//! Timeline of one policy period (the lockstep executor's release order, 500 Hz PD at phase
-//! 0, perception at +1 ms every 1/30 s, policy at +0.5 ms every 20 ms):
+//! Timeline of one policy period (the lockstep executor's release order, PD at phase 0,
+//! perception at +1 ms every 1/30 s, policy at +0.5 ms every 20 ms). The PD law runs once per
+//! physics step, `env.physics_dt_s` (5 ms by default, the paper's: the runtime's own 2 ms step with its
+//! accurate contacts costs ~5× more per policy step, and legged RL trains this way; the
+//! coarser step is covered by randomising motor strength, PD gains and the action delay):
 //! - PD tick at t: read the state, let the supervisor turn the current joint targets into
-//!   torques (or trip), apply them, take the ground truth, advance physics 2 ms;
-//! - a perception release in (t, t + 2 ms) captures that ground truth through
+//!   torques (or trip), apply them, take the ground truth, advance one physics step;
+//! - a perception release in (t, t + step) captures that ground truth through
 //!   [`TruthPerception`] and may deliver a target;
-//! - the policy release at t + 0.5 ms after every tenth PD tick sees the state of that tick,
-//!   and its joint targets take effect from the next PD tick.
+//! - the policy release at t + 0.5 ms after the last PD tick of a period sees the state of
+//!   that tick, and its joint targets take effect from the next PD tick (or up to
+//!   `action_delay_ticks_max` ticks later).
 
 use std::f64::consts::PI;
 
@@ -26,8 +30,6 @@ use doggy_sensor_model::{CameraFov, SplitMix64, TruthPerception};
 use crate::config::{CurriculumConfig, EnvConfig, RewardConfig};
 use crate::TrainError;
 
-/// PD period, ns (the runtime's 500 Hz).
-pub const PD_PERIOD_NS: u64 = 2_000_000;
 /// Policy release phase after the PD tick whose state it sees, ns.
 const POLICY_PHASE_NS: u64 = 500_000;
 /// Perception period and phase (the default schedule's 30 Hz at +1 ms), ns.
@@ -65,8 +67,11 @@ pub enum EndCause {
 pub struct EpisodeInfo {
     /// Its skill.
     pub mode: EpisodeMode,
-    /// Curriculum level (Catch).
+    /// Curriculum level the episode's height was drawn at (Catch).
     pub level: u32,
+    /// A replay episode (its height drawn below the highest level reached): its outcome
+    /// does not move the environment's level.
+    pub replayed: bool,
     /// Ball height, m (Catch).
     pub ball_height_m: f64,
     /// The ball was held by the grasp at some point.
@@ -122,10 +127,14 @@ pub struct EnvShared {
     pub rewards: RewardConfig,
     /// `[curriculum]`.
     pub curriculum: CurriculumConfig,
-    /// Policy steps per episode.
+    /// Policy steps per Walk episode.
     pub max_steps: u32,
-    /// PD ticks per policy step.
+    /// Policy steps per Catch episode.
+    pub max_catch_steps: u32,
+    /// PD ticks (= physics steps) per policy step.
     pub decimation: u32,
+    /// PD (= physics) period, ns.
+    pub pd_period_ns: u64,
 }
 
 impl EnvShared {
@@ -140,14 +149,17 @@ impl EnvShared {
             .resolve()
             .map_err(|e| TrainError::Spec(e.to_string()))?;
         let period = spec.period_ns();
-        if period == 0 || !period.is_multiple_of(PD_PERIOD_NS) {
+        let pd_period_ns = (cfg.physics_dt_s * 1e9).round() as u64;
+        if period == 0 || pd_period_ns == 0 || !period.is_multiple_of(pd_period_ns) {
             return Err(TrainError::Spec(format!(
-                "period_s {} is not a whole number of 2 ms PD ticks",
-                spec.period_s
+                "period_s {} is not a whole number of {} s physics steps (env.physics_dt_s)",
+                spec.period_s, cfg.physics_dt_s
             )));
         }
-        let decimation = (period / PD_PERIOD_NS) as u32;
-        let max_steps = (cfg.episode_s * 1e9 / period as f64).round().max(1.0) as u32;
+        let decimation = (period / pd_period_ns) as u32;
+        let steps = |s: f64| (s * 1e9 / period as f64).round().max(1.0) as u32;
+        let max_steps = steps(cfg.episode_s);
+        let max_catch_steps = steps(cfg.catch_episode_s);
         Ok(Self {
             spec,
             resolved,
@@ -155,8 +167,23 @@ impl EnvShared {
             rewards,
             curriculum,
             max_steps,
+            max_catch_steps,
             decimation,
+            pd_period_ns,
         })
+    }
+
+    /// The shared pieces of a training configuration: its spec (loaded), `[env]`,
+    /// `[rewards]` and `[curriculum]`.
+    pub fn from_config(cfg: &crate::config::TrainConfig) -> Result<Self, TrainError> {
+        let spec =
+            PolicySpec::load(cfg.spec_path()).map_err(|e| TrainError::Spec(e.to_string()))?;
+        Self::new(
+            spec,
+            cfg.env.clone(),
+            cfg.rewards.clone(),
+            cfg.curriculum.clone(),
+        )
     }
 
     /// Length of the actor observation.
@@ -186,6 +213,19 @@ enum Contact {
     Other,
 }
 
+/// The runtime's MuJoCo backend configuration as the trainer runs it: the built-in model
+/// with `[env]`'s contact profile and timestep, start pose and its noise.
+pub fn training_mujoco_config(cfg: &EnvConfig) -> MujocoConfig {
+    MujocoConfig {
+        initial_base_height_m: cfg.base_height_m,
+        initial_joint_noise_rad: cfg.joint_noise_rad,
+        initial_joint_pos: doggy_mujoco::DEFAULT_STAND_POSE,
+        physics: cfg.physics,
+        timestep_s: Some(cfg.physics_dt_s),
+        ..MujocoConfig::default()
+    }
+}
+
 /// One environment.
 pub struct CatchEnv {
     sim: MujocoBackend,
@@ -194,9 +234,20 @@ pub struct CatchEnv {
     perception: TruthPerception,
     rng: SplitMix64,
     geom_kind: Vec<Contact>,
+    pd_period_ns: u64,
     // Episode.
     mode: EpisodeMode,
+    /// The environment's curriculum level (moved by its own non-replay episodes).
     level: u32,
+    /// The level this episode's height was drawn at (= `level` unless a replay).
+    episode_level: u32,
+    replay: bool,
+    max_steps: u32,
+    motor_strength: [f32; NUM_JOINTS],
+    gain_scale: [f32; NUM_JOINTS],
+    action_delay_ticks: u32,
+    pending_targets: JointTargets,
+    fixed_command: bool,
     ball_height: f64,
     command: Command,
     tick: u64,
@@ -242,12 +293,7 @@ impl CatchEnv {
         index: usize,
         level: u32,
     ) -> Result<Self, TrainError> {
-        let mcfg = MujocoConfig {
-            initial_base_height_m: shared.cfg.base_height_m,
-            initial_joint_noise_rad: shared.cfg.joint_noise_rad,
-            initial_joint_pos: doggy_mujoco::DEFAULT_STAND_POSE,
-            ..MujocoConfig::default()
-        };
+        let mcfg = training_mujoco_config(&shared.cfg);
         let env_seed = seed
             .wrapping_mul(0x9E37_79B9_7F4A_7C15)
             .wrapping_add(index as u64 + 1);
@@ -307,8 +353,17 @@ impl CatchEnv {
             perception,
             rng: SplitMix64::new(env_seed ^ 0xC0FF_EE00),
             geom_kind,
+            pd_period_ns: shared.pd_period_ns,
             mode: EpisodeMode::Catch,
             level,
+            episode_level: level,
+            replay: false,
+            max_steps: shared.max_steps,
+            motor_strength: [1.0; NUM_JOINTS],
+            gain_scale: [1.0; NUM_JOINTS],
+            action_delay_ticks: 0,
+            pending_targets: default_targets,
+            fixed_command: false,
             ball_height: 0.0,
             command: Command::default(),
             tick: 0,
@@ -336,7 +391,7 @@ impl CatchEnv {
             joint_range: caps.joint_range,
             dq_soft: std::array::from_fn(|j| 0.8 * limits_dq[j]),
         };
-        env.reset_episode(shared, level)?;
+        env.reset_episode(shared, level, level)?;
         Ok(env)
     }
 
@@ -353,6 +408,22 @@ impl CatchEnv {
     /// The curriculum level this environment is at.
     pub fn level(&self) -> u32 {
         self.level
+    }
+
+    /// The level the current episode's ball height was drawn at (a replay's is below the
+    /// highest level reached, whatever the environment's own level).
+    pub fn episode_level(&self) -> u32 {
+        self.episode_level
+    }
+
+    /// Is the current episode a replay?
+    pub fn is_replay(&self) -> bool {
+        self.replay
+    }
+
+    /// The ball height of the current episode, m.
+    pub fn ball_height(&self) -> f64 {
+        self.ball_height
     }
 
     /// Draw an episode's skill (`walk_fraction` of them Walk).
@@ -381,10 +452,34 @@ impl CatchEnv {
         self.command.yaw_rate = yaw as f32;
     }
 
-    /// Start a new episode at curriculum `level` (its skill drawn as configured).
-    pub fn reset_episode(&mut self, shared: &EnvShared, level: u32) -> Result<(), TrainError> {
+    /// Start a new episode at curriculum `level` (its skill drawn as configured; a Catch
+    /// episode is a replay with probability `curriculum.replay_prob`, its height then drawn
+    /// uniformly from the levels `0..=replay_ceiling`).
+    pub fn reset_episode(
+        &mut self,
+        shared: &EnvShared,
+        level: u32,
+        replay_ceiling: u32,
+    ) -> Result<(), TrainError> {
+        let cur = &shared.curriculum;
         let mode = self.draw_mode(shared);
-        self.reset_with(shared, mode, level)
+        self.level = level.min(cur.max_level);
+        let replay = mode == EpisodeMode::Catch && self.rng.next_f64() < cur.replay_prob;
+        self.episode_level = if replay {
+            self.rng.up_to(u64::from(replay_ceiling.min(cur.max_level))) as u32
+        } else {
+            self.level
+        };
+        let height = self.draw_height(shared, self.episode_level);
+        self.reset_layout(shared, mode, height, None)?;
+        self.replay = replay;
+        Ok(())
+    }
+
+    fn draw_height(&mut self, shared: &EnvShared, level: u32) -> f64 {
+        let cur = &shared.curriculum;
+        let jitter = self.rng.range(-cur.height_jitter_m, cur.height_jitter_m);
+        (shared.level_height(level) + jitter).max(0.05)
     }
 
     /// Start a new episode of `mode` at `level`.
@@ -394,26 +489,39 @@ impl CatchEnv {
         mode: EpisodeMode,
         level: u32,
     ) -> Result<(), TrainError> {
+        self.level = level.min(shared.curriculum.max_level);
+        self.episode_level = self.level;
+        let height = self.draw_height(shared, self.level);
+        self.reset_layout(shared, mode, height, None)
+    }
+
+    /// Start a new episode of `mode` with the ball at `height_m` (Catch; Walk puts it near
+    /// at that height or far away) and, for Walk, the command `walk_command` (vx, vy, yaw
+    /// rate) held for the whole episode instead of drawn. The curriculum level is left as
+    /// it is.
+    pub fn reset_layout(
+        &mut self,
+        shared: &EnvShared,
+        mode: EpisodeMode,
+        height_m: f64,
+        walk_command: Option<[f32; 3]>,
+    ) -> Result<(), TrainError> {
         let c = &shared.cfg;
-        let cur = &shared.curriculum;
         self.mode = mode;
-        self.level = level.min(cur.max_level);
+        self.replay = false;
         let yaw = self.rng.range(-PI, PI);
         let (dist, bearing, height) = match mode {
-            EpisodeMode::Catch => {
-                let jitter = self.rng.range(-cur.height_jitter_m, cur.height_jitter_m);
-                (
-                    self.rng.range(c.ball_distance_m[0], c.ball_distance_m[1]),
-                    self.rng.range(c.ball_bearing_rad[0], c.ball_bearing_rad[1]),
-                    (shared.level_height(self.level) + jitter).max(0.05),
-                )
-            }
+            EpisodeMode::Catch => (
+                self.rng.range(c.ball_distance_m[0], c.ball_distance_m[1]),
+                self.rng.range(c.ball_bearing_rad[0], c.ball_bearing_rad[1]),
+                height_m,
+            ),
             // Near and in view (the policy must learn to ignore it outside Catch mode), or
             // out of the way.
             EpisodeMode::Walk if self.rng.next_f64() < c.walk_ball_near_prob => (
                 self.rng.range(c.ball_distance_m[0], c.ball_distance_m[1]),
                 self.rng.range(c.ball_bearing_rad[0], c.ball_bearing_rad[1]),
-                shared.level_height(self.level).max(0.05),
+                height_m,
             ),
             EpisodeMode::Walk => (8.0, self.rng.range(-PI, PI), 0.3),
         };
@@ -430,13 +538,31 @@ impl CatchEnv {
         self.sim
             .reset_episode(&scenario, yaw, seed)
             .map_err(|e| TrainError::Sim(e.to_string()))?;
-        match mode {
-            EpisodeMode::Walk => self.draw_command(shared),
-            EpisodeMode::Catch => {
+        match (mode, walk_command) {
+            (EpisodeMode::Walk, None) => self.draw_command(shared),
+            (EpisodeMode::Walk, Some([vx, vy, yaw_rate])) => {
+                self.command = Command::default();
+                self.command.mode = CommandMode::Walk as u8;
+                self.command.vx = vx;
+                self.command.vy = vy;
+                self.command.yaw_rate = yaw_rate;
+            }
+            (EpisodeMode::Catch, _) => {
                 self.command = Command::default();
                 self.command.mode = CommandMode::Catch as u8;
             }
         }
+        self.fixed_command = walk_command.is_some();
+        self.max_steps = match mode {
+            EpisodeMode::Walk => shared.max_steps,
+            EpisodeMode::Catch => shared.max_catch_steps,
+        };
+        for j in 0..NUM_JOINTS {
+            self.motor_strength[j] =
+                self.rng.range(c.motor_strength[0], c.motor_strength[1]) as f32;
+            self.gain_scale[j] = self.rng.range(c.pd_gain_scale[0], c.pd_gain_scale[1]) as f32;
+        }
+        self.action_delay_ticks = self.rng.up_to(u64::from(c.action_delay_ticks_max)) as u32;
         self.supervisor.reset();
         self.builder.reset();
         self.perception.reset();
@@ -444,7 +570,8 @@ impl CatchEnv {
         self.now_ns = 0;
         self.next_perception_ns = PERCEPTION_PHASE_NS;
         self.steps = 0;
-        self.targets = self.default_targets;
+        self.targets = self.scaled(&self.default_targets);
+        self.pending_targets = self.targets;
         self.action = [0.0; NUM_JOINTS];
         self.last_action = [0.0; NUM_JOINTS];
         self.have_target = false;
@@ -482,14 +609,18 @@ impl CatchEnv {
         if self.sim.apply(Actuation::Torque(&tau)).is_err() {
             return Err(EndCause::SimError);
         }
-        let need_truth = self.next_perception_ns < self.now_ns + PD_PERIOD_NS;
+        for (t, s) in tau.iter_mut().zip(self.motor_strength) {
+            *t *= s;
+        }
+        let dt = self.pd_period_ns;
+        let need_truth = self.next_perception_ns < self.now_ns + dt;
         if need_truth {
             self.sim.ground_truth(&mut self.truth);
         }
-        if self.sim.advance(PD_PERIOD_NS).is_err() {
+        if self.sim.advance(dt).is_err() {
             return Err(EndCause::SimError);
         }
-        while self.next_perception_ns < self.now_ns + PD_PERIOD_NS {
+        while self.next_perception_ns < self.now_ns + dt {
             if self
                 .perception
                 .tick(self.next_perception_ns, &self.truth, &mut self.target)
@@ -499,7 +630,7 @@ impl CatchEnv {
             self.next_perception_ns += PERCEPTION_PERIOD_NS;
         }
         self.tick += 1;
-        self.now_ns += PD_PERIOD_NS;
+        self.now_ns += dt;
         if self.caught_at.is_none() && self.sim.caught() {
             self.caught_at = Some(self.now_ns);
         }
@@ -510,19 +641,29 @@ impl CatchEnv {
         }
     }
 
+    /// `t` with this episode's PD gain factors applied.
+    fn scaled(&self, t: &JointTargets) -> JointTargets {
+        let mut out = *t;
+        for j in 0..NUM_JOINTS {
+            out.kp[j] *= self.gain_scale[j];
+            out.kd[j] *= self.gain_scale[j];
+        }
+        out
+    }
+
     /// Write the actor observation of the current state into `obs`.
     pub fn observe(&mut self, obs: &mut [f32]) {
         let inputs = Inputs {
             state: &self.state,
             target: self.have_target.then_some(&self.target),
             command: &self.command,
-            now_ns: self.now_ns - PD_PERIOD_NS + POLICY_PHASE_NS,
+            now_ns: self.now_ns - self.pd_period_ns + POLICY_PHASE_NS,
         };
         self.builder.build(&inputs, obs);
     }
 
     /// Write the privileged state into `out` ([`PRIVILEGED_LEN`] values).
-    pub fn privileged(&self, shared: &EnvShared, out: &mut [f32]) {
+    pub fn privileged(&self, out: &mut [f32]) {
         let (bp, bq) = self.sim.base_pose();
         let (ball, _) = self.sim.ball_state();
         let mouth = self.sim.mouth_pos();
@@ -547,7 +688,7 @@ impl CatchEnv {
             contacts[2],
             contacts[3],
             catch,
-            self.steps as f32 / shared.max_steps as f32,
+            self.steps as f32 / self.max_steps as f32,
             self.ball_height as f32 * catch,
             self.perception.latency_ns() as f32 * 1e-8,
         ];
@@ -590,17 +731,23 @@ impl CatchEnv {
         obs: &mut [f32],
         critic: &mut [f32],
         terminal_critic: &mut [f32],
+        replay_ceiling: u32,
         next_level: impl FnOnce(&EpisodeInfo, u32) -> u32,
     ) -> StepOutcome {
         let spec = &shared.spec;
         self.last_action = self.action;
+        let mut commanded = JointTargets::default();
         shared
             .resolved
-            .apply_action(raw, spec.action_clip, &mut self.action, &mut self.targets);
+            .apply_action(raw, spec.action_clip, &mut self.action, &mut commanded);
+        self.pending_targets = self.scaled(&commanded);
         self.builder.set_previous_action(&self.action);
         self.torque_sq = 0.0;
         let mut end = None;
-        for _ in 0..shared.decimation {
+        for k in 0..shared.decimation {
+            if k == self.action_delay_ticks {
+                self.targets = self.pending_targets;
+            }
             if let Err(cause) = self.pd_tick() {
                 end = Some(cause);
                 break;
@@ -624,6 +771,7 @@ impl CatchEnv {
         }
         self.ret += reward;
         if self.mode == EpisodeMode::Walk
+            && !self.fixed_command
             && self.steps as f64 * spec.period_s >= shared.cfg.command_resample_s
             && (self.steps as f64 * spec.period_s % shared.cfg.command_resample_s) < spec.period_s
         {
@@ -632,20 +780,21 @@ impl CatchEnv {
         let after_catch = self
             .caught_at
             .is_some_and(|t| (self.now_ns - t) as f64 * 1e-9 >= shared.cfg.end_after_catch_s);
-        let timeout = self.steps >= shared.max_steps || after_catch;
+        let timeout = self.steps >= self.max_steps || after_catch;
         let done = !alive || timeout;
         let end = end.unwrap_or(EndCause::TimeOut);
         let mut info = None;
         if done {
             if alive {
                 self.observe(obs);
-                self.privileged(shared, &mut terminal_critic[shared.obs_len()..]);
+                self.privileged(&mut terminal_critic[shared.obs_len()..]);
                 terminal_critic[..shared.obs_len()].copy_from_slice(obs);
             }
             let n = self.steps.max(1) as f64;
             let e = EpisodeInfo {
                 mode: self.mode,
-                level: self.level,
+                level: self.episode_level,
+                replayed: self.replay,
                 ball_height_m: self.ball_height,
                 caught: self.caught_at.is_some(),
                 fell: self.fell,
@@ -658,13 +807,17 @@ impl CatchEnv {
                 end,
             };
             info = Some(e);
-            let level = next_level(&e, self.level);
+            let level = if self.replay {
+                self.level
+            } else {
+                next_level(&e, self.level)
+            };
             // A reset that fails leaves the old episode; the next step ends it again.
-            let _ = self.reset_episode(shared, level);
+            let _ = self.reset_episode(shared, level, replay_ceiling);
         }
         self.observe(obs);
         critic[..shared.obs_len()].copy_from_slice(obs);
-        self.privileged(shared, &mut critic[shared.obs_len()..]);
+        self.privileged(&mut critic[shared.obs_len()..]);
         StepOutcome {
             reward: reward as f32,
             done,

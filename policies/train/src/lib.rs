@@ -9,6 +9,7 @@
 //! latency, noise, dropouts), ticked on the lockstep executor's timeline. No bus, no threads
 //! per task: environments are stepped in parallel over the cores.
 //!
+//! - [`bench`]: the physics floor and the trainer's rate, measured in one run;
 //! - [`config`]: the TOML configuration (defaults for everything, unknown keys refused);
 //! - [`env`]: one environment, its episodes (Walk: follow a velocity command; Catch: go for a
 //!   hanging ball), rewards (the paper's goal-oriented terms and legged_gym's regularisers),
@@ -27,6 +28,7 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod bench;
 pub mod config;
 pub mod env;
 pub mod export;

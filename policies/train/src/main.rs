@@ -3,6 +3,7 @@
 //! ```text
 //! doggy-train train --config policies/train/configs/catch_mlp.toml --out runs/catch_mlp [--resume]
 //! doggy-train export --config policies/train/configs/catch_mlp.toml --run runs/catch_mlp --to policies
+//! doggy-train bench --config policies/train/configs/catch_mlp_fast.toml --json
 //! ```
 
 use std::io::IsTerminal;
@@ -47,6 +48,22 @@ enum Cmd {
         /// Worker threads (default: the config's `threads`, 0 = one per core).
         #[arg(long)]
         threads: Option<usize>,
+    },
+    /// Measure, in one run, the training model's bare physics floor on every core and the
+    /// trainer's own rate with its split (physics / forward / update / other).
+    Bench {
+        /// The training configuration to measure.
+        #[arg(long)]
+        config: PathBuf,
+        /// Trainer iterations to time (after one warm-up iteration).
+        #[arg(long, default_value_t = 3)]
+        iterations: u64,
+        /// Seconds of bare physics per measurement.
+        #[arg(long, default_value_t = 5.0)]
+        physics_s: f64,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
     },
     /// Export a run's checkpoint as `<name>.onnx` + `<name>.toml` and check it with tract.
     Export {
@@ -208,6 +225,22 @@ fn train(
                 }
             }
         }
+        if cfg.eval.every > 0 && s.iteration % cfg.eval.every == 0 {
+            let e = t.evaluate()?;
+            run.append_eval(&t, &e)?;
+            eprintln!(
+                "eval it {} (deterministic): catch {} | walk {:.2} m/s (cmd {:.2}), falls {:.2}",
+                s.iteration,
+                e.success_by_height
+                    .iter()
+                    .map(|(h, ok)| format!("{h:.2} m {ok:.2}"))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                e.walk_vx,
+                cfg.eval.walk_vx,
+                e.walk_fall_rate
+            );
+        }
         if s.iteration % cfg.budget.save_every == 0 {
             run.save(&t)?;
             export_now(config, &mut t, &export_dir)?;
@@ -255,5 +288,20 @@ fn main() -> Result<()> {
             threads,
         } => train(&config, &out, resume, iterations, threads),
         Cmd::Export { config, run, to } => export_cmd(&config, &run, &to),
+        Cmd::Bench {
+            config,
+            iterations,
+            physics_s,
+            json,
+        } => {
+            let cfg = TrainConfig::load(&config)?;
+            let r = doggy_train::bench::run(&cfg, iterations, physics_s)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                println!("{r}");
+            }
+            Ok(())
+        }
     }
 }

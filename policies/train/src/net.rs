@@ -12,6 +12,7 @@ use std::collections::HashMap;
 
 use candle_core::{DType, Device, Tensor, Var, D};
 use doggy_sensor_model::SplitMix64;
+use rayon::prelude::*;
 
 use crate::config::{Backbone, NetworkConfig};
 
@@ -489,18 +490,19 @@ impl Adam {
         })
     }
 
-    /// One step from `grads`, after scaling them to a global norm of at most `max_norm`.
+    /// One step from `grads` (stores of disjoint parameter sets, e.g. actor and critic),
+    /// after scaling them to a global norm of at most `max_norm`.
     /// Returns the norm before clipping.
     pub fn step(
         &mut self,
-        grads: &candle_core::backprop::GradStore,
+        grads: &[&candle_core::backprop::GradStore],
         max_norm: f64,
     ) -> CResult<f64> {
         let mut sq = 0.0f64;
         let gs: Vec<Option<Tensor>> = self
             .vars
             .iter()
-            .map(|(_, v)| grads.get(v.as_tensor()).cloned())
+            .map(|(_, v)| grads.iter().find_map(|g| g.get(v.as_tensor())).cloned())
             .collect();
         for g in gs.iter().flatten() {
             sq += f64::from(g.sqr()?.sum_all()?.to_scalar::<f32>()?);
@@ -515,17 +517,23 @@ impl Adam {
         let t = self.t as i32;
         let c1 = 1.0 - Self::B1.powi(t);
         let c2 = 1.0 - Self::B2.powi(t);
-        for (i, g) in gs.into_iter().enumerate() {
-            let Some(g) = g else { continue };
-            let g = (g * scale)?;
-            self.m[i] = ((&self.m[i] * Self::B1)? + (&g * (1.0 - Self::B1))?)?;
-            self.v[i] = ((&self.v[i] * Self::B2)? + (g.sqr()? * (1.0 - Self::B2))?)?;
-            let mhat = (&self.m[i] / c1)?;
-            let vhat = (&self.v[i] / c2)?;
-            let upd = (mhat / (vhat.sqrt()? + Self::EPS)?)?;
-            let var = &self.vars[i].1;
-            var.set(&(var.as_tensor() - (upd * self.lr)?)?)?;
-        }
+        let lr = self.lr;
+        // Each parameter's update is independent: spread them over the cores.
+        self.m
+            .par_iter_mut()
+            .zip(self.v.par_iter_mut())
+            .zip(self.vars.par_iter())
+            .zip(gs.into_par_iter())
+            .try_for_each(|(((m, v), (_, var)), g)| -> CResult<()> {
+                let Some(g) = g else { return Ok(()) };
+                let g = (g * scale)?;
+                *m = ((&*m * Self::B1)? + (&g * (1.0 - Self::B1))?)?;
+                *v = ((&*v * Self::B2)? + (g.sqr()? * (1.0 - Self::B2))?)?;
+                let mhat = (&*m / c1)?;
+                let vhat = (&*v / c2)?;
+                let upd = (mhat / (vhat.sqrt()? + Self::EPS)?)?;
+                var.set(&(var.as_tensor() - (upd * lr)?)?)
+            })?;
         Ok(norm)
     }
 

@@ -15,6 +15,82 @@ use crate::TrainError;
 
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
 
+/// Log-density of a diagonal Gaussian for standardised deviations `z = (a − μ)/σ` (`[B, A]`)
+/// and `log σ` (`[A]`): `−½Σz² − Σ log σ − ½A ln 2π`, per row. The `Σ log σ` term stays in
+/// the graph: it is the only part of the surrogate that pulls σ down (cut off, every update
+/// pushed σ up and the policy came to rely on its noise).
+fn log_prob(z: &Tensor, log_std: &Tensor) -> CResult<Tensor> {
+    let actions = log_std.dims1()?;
+    let norm = (log_std.sum_all()? + 0.5 * actions as f64 * LN_2PI)?;
+    (z.sqr()?.sum(D::Minus1)? * -0.5)?.broadcast_sub(&norm)
+}
+
+/// The actor's part of the PPO loss for a minibatch whose action means are `mu`: the
+/// clipped surrogate, the entropy and the KL(old ‖ new) to the rollout's policy.
+fn actor_losses(
+    ac: &ActorCritic,
+    p: &crate::config::PpoConfig,
+    mu: &Tensor,
+    mb: &Minibatch,
+    sigma_old: &Tensor,
+) -> CResult<(Tensor, Tensor, Tensor)> {
+    let std = ac.std()?;
+    let log_std = std.log()?;
+    let z = mb.actions.broadcast_sub(mu)?.broadcast_div(&std)?;
+    let logp = log_prob(&z, &log_std)?;
+    let ratio = (logp - &mb.logp)?.exp()?;
+    let s1 = (&ratio * &mb.adv)?;
+    let s2 = (ratio.clamp(1.0 - p.clip, 1.0 + p.clip)? * &mb.adv)?;
+    let policy_loss = (s1.minimum(&s2)?.mean_all()? * -1.0)?;
+    let entropy = (log_std.sum_all()? + 0.5 * NUM_JOINTS as f64 * (1.0 + LN_2PI))?;
+    // KL(old ‖ new) per sample, summed over actions; a measurement, outside the graph.
+    let kl = {
+        let (mu, std) = (mu.detach(), std.detach());
+        let so = sigma_old;
+        let log_ratio = std.log()?.broadcast_sub(&so.log()?)?;
+        let spread = (&mb.mu - mu)?
+            .sqr()?
+            .broadcast_add(&so.sqr()?)?
+            .broadcast_div(&(std.sqr()? * 2.0)?)?;
+        let term = spread.broadcast_add(&log_ratio)?;
+        (term - 0.5)?.sum(D::Minus1)?.mean_all()?
+    };
+    Ok((policy_loss, entropy, kl))
+}
+
+/// The critic's clipped value loss for a minibatch.
+fn value_loss(ac: &ActorCritic, p: &crate::config::PpoConfig, mb: &Minibatch) -> CResult<Tensor> {
+    let v = ac.value(&ac.norm_critic(&mb.critic)?)?;
+    let v_clip = (&mb.values + (&v - &mb.values)?.clamp(-p.value_clip, p.value_clip)?)?;
+    let l1 = (&v - &mb.returns)?.sqr()?;
+    let l2 = (v_clip - &mb.returns)?.sqr()?;
+    l1.maximum(&l2)?.mean_all()
+}
+
+/// Action means of a GRU minibatch: its sequences replayed from their stored hidden states,
+/// the memory cleared where an episode ended.
+fn gru_means(ac: &ActorCritic, mb: &Minibatch) -> CResult<Tensor> {
+    let seq = mb
+        .seq
+        .as_ref()
+        .ok_or_else(|| candle_core::Error::Msg("GRU minibatch without sequences".into()))?;
+    let t_len = seq.obs.dims()[0];
+    let mut h = seq.h0.clone();
+    let mut mus = Vec::with_capacity(t_len);
+    for t in 0..t_len {
+        if t > 0 {
+            // The environment reset after step t − 1: its memory starts empty.
+            let keep = (1.0 - seq.dones.get(t - 1)?)?.unsqueeze(1)?;
+            h = h.broadcast_mul(&keep)?;
+        }
+        let x = ac.norm_obs(&seq.obs.get(t)?)?;
+        let (mu, h2) = ac.actor_step(&x, Some(&h))?;
+        h = h2.ok_or_else(|| candle_core::Error::Msg("GRU returned no state".into()))?;
+        mus.push(mu);
+    }
+    Tensor::cat(&mus, 0)
+}
+
 /// What one iteration measured.
 #[derive(Debug, Clone, Default)]
 pub struct IterStats {
@@ -28,6 +104,14 @@ pub struct IterStats {
     pub steps_per_s: f64,
     /// Share of the iteration spent collecting the rollout.
     pub rollout_share: f64,
+    /// Wall time of the iteration, s.
+    pub iter_s: f64,
+    /// Time inside MuJoCo's step functions, summed over the worker threads, s.
+    pub physics_cpu_s: f64,
+    /// Wall time of the rollout's network forward passes (actor and critic), s.
+    pub forward_s: f64,
+    /// Wall time of the PPO update, s.
+    pub update_s: f64,
     /// Episodes that ended in this iteration.
     pub episodes: u32,
     /// … of which by a fall or a safety trip.
@@ -68,6 +152,17 @@ pub struct IterStats {
     pub end_causes: Vec<(String, u32)>,
 }
 
+/// What the deterministic policy did on `[eval]`'s fixed tasks ([`Trainer::evaluate`]).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DeterministicEval {
+    /// (ball height m, success rate) per configured height.
+    pub success_by_height: Vec<(f64, f64)>,
+    /// Mean forward speed of the Walk trials (body frame, whole episode), m/s.
+    pub walk_vx: f64,
+    /// Share of Walk trials that fell or tripped the safety supervisor.
+    pub walk_fall_rate: f64,
+}
+
 /// The trainer: environments, networks, optimizer, counters.
 pub struct Trainer {
     /// The configuration.
@@ -91,6 +186,7 @@ pub struct Trainer {
     hidden: Vec<f32>,
     /// Highest curriculum level any environment reached.
     pub max_level_reached: u32,
+    forward_s: f64,
 }
 
 struct Batch {
@@ -122,14 +218,7 @@ fn next_level(cfg: &crate::config::CurriculumConfig, e: &EpisodeInfo, level: u32
 impl Trainer {
     /// Build the environments and fresh networks.
     pub fn new(cfg: TrainConfig) -> Result<Self, TrainError> {
-        let spec = doggy_policy::PolicySpec::load(cfg.spec_path())
-            .map_err(|e| TrainError::Spec(e.to_string()))?;
-        let shared = EnvShared::new(
-            spec,
-            cfg.env.clone(),
-            cfg.rewards.clone(),
-            cfg.curriculum.clone(),
-        )?;
+        let shared = EnvShared::from_config(&cfg)?;
         let mut rng = SplitMix64::new(cfg.seed ^ 0x7EA1_0000);
         let levels: Vec<u32> = (0..cfg.env.num_envs)
             .map(|_| rng.up_to(u64::from(cfg.curriculum.start_max_level)) as u32)
@@ -161,6 +250,7 @@ impl Trainer {
             iteration: 0,
             env_steps: 0,
             wall_before_s: 0.0,
+            forward_s: 0.0,
             cfg,
         };
         t.observe_all();
@@ -169,7 +259,6 @@ impl Trainer {
 
     fn observe_all(&mut self) {
         let (ol, cl) = (self.shared.obs_len(), self.shared.critic_len());
-        let shared = &self.shared;
         self.envs
             .par_iter_mut()
             .zip(self.obs.par_chunks_mut(ol))
@@ -177,7 +266,7 @@ impl Trainer {
             .for_each(|((e, o), c)| {
                 e.observe(o);
                 c[..ol].copy_from_slice(o);
-                e.privileged(shared, &mut c[ol..]);
+                e.privileged(&mut c[ol..]);
             });
     }
 
@@ -190,10 +279,11 @@ impl Trainer {
     /// saved level.
     pub fn set_levels(&mut self, levels: &[u32]) -> Result<(), TrainError> {
         let shared = &self.shared;
+        let ceiling = self.max_level_reached;
         self.envs
             .par_iter_mut()
             .zip(levels.par_iter())
-            .try_for_each(|(e, &l)| e.reset_episode(shared, l))?;
+            .try_for_each(|(e, &l)| e.reset_episode(shared, l, ceiling))?;
         self.hidden.fill(0.0);
         self.observe_all();
         Ok(())
@@ -228,9 +318,13 @@ impl Trainer {
     /// One PPO iteration: collect a rollout, update, return what it measured.
     pub fn iterate(&mut self) -> Result<IterStats, TrainError> {
         let started = std::time::Instant::now();
+        let physics_before = self.physics_ns();
+        self.forward_s = 0.0;
         let (batch, infos) = self.rollout()?;
         let rollout_s = started.elapsed().as_secs_f64();
+        let physics_cpu_s = (self.physics_ns() - physics_before) as f64 * 1e-9;
         let (policy_loss, value_loss, kl) = self.update(&batch)?;
+        let update_s = started.elapsed().as_secs_f64() - rollout_s;
         // Statistics move after the update, so rollout and update saw the same ones.
         self.ac.obs_norm.update(&batch.obs);
         self.ac.critic_norm.update(&batch.critic);
@@ -239,7 +333,7 @@ impl Trainer {
         self.env_steps += steps;
         let iter_s = started.elapsed().as_secs_f64();
         self.wall_before_s += iter_s;
-        Ok(self.stats(
+        let mut s = self.stats(
             &infos,
             steps,
             iter_s,
@@ -247,7 +341,23 @@ impl Trainer {
             policy_loss,
             value_loss,
             kl,
-        ))
+        );
+        s.physics_cpu_s = physics_cpu_s;
+        s.forward_s = self.forward_s;
+        s.update_s = update_s;
+        Ok(s)
+    }
+
+    /// Wall time all environments have spent inside MuJoCo's step functions, ns.
+    fn physics_ns(&self) -> u64 {
+        self.envs
+            .iter()
+            .map(|e| {
+                e.sim()
+                    .physics_wall_ns()
+                    .load(std::sync::atomic::Ordering::Relaxed)
+            })
+            .sum()
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -289,6 +399,10 @@ impl Trainer {
             wall_s: self.wall_before_s,
             steps_per_s: steps as f64 / iter_s.max(1e-9),
             rollout_share: rollout_s / iter_s.max(1e-9),
+            iter_s,
+            physics_cpu_s: 0.0,
+            forward_s: 0.0,
+            update_s: 0.0,
             episodes: infos.len() as u32,
             falls: infos.iter().filter(|e| e.fell).count() as u32,
             mean_return: infos.iter().map(|e| e.ret).sum::<f64>() / n,
@@ -354,6 +468,7 @@ impl Trainer {
         for t in 0..t_len {
             b.obs.extend_from_slice(&self.obs);
             b.critic.extend_from_slice(&self.critic_obs);
+            let forward = std::time::Instant::now();
             let mut hidden = std::mem::take(&mut self.hidden);
             let mu = self.act_mean(&self.obs, &mut hidden)?;
             self.hidden = hidden;
@@ -361,6 +476,7 @@ impl Trainer {
                 .ac
                 .value(&self.ac.norm_critic(&self.t2(&self.critic_obs, cl)?)?)?
                 .to_vec1::<f32>()?;
+            self.forward_s += forward.elapsed().as_secs_f64();
             b.values.extend_from_slice(&values);
             let mut actions = vec![0.0f32; n * NUM_JOINTS];
             for i in 0..n {
@@ -377,6 +493,7 @@ impl Trainer {
             b.actions.extend_from_slice(&actions);
             let shared = &self.shared;
             let cur = &self.cfg.curriculum;
+            let ceiling = self.max_level_reached;
             self.envs
                 .par_iter_mut()
                 .zip(actions.par_chunks(NUM_JOINTS))
@@ -387,8 +504,9 @@ impl Trainer {
                 .for_each(|(((((e, a), o), c), term), out)| {
                     let mut raw = [0.0f32; NUM_JOINTS];
                     raw.copy_from_slice(a);
-                    *out =
-                        Some(e.step(shared, &raw, o, c, term, |info, l| next_level(cur, info, l)));
+                    *out = Some(e.step(shared, &raw, o, c, term, ceiling, |info, l| {
+                        next_level(cur, info, l)
+                    }));
                 });
             let mut truncated = Vec::new();
             for (i, out) in outcomes.iter_mut().enumerate() {
@@ -463,43 +581,6 @@ impl Trainer {
         (adv, ret)
     }
 
-    /// Mean-action log-probabilities, KL to the rollout's policy and entropy for a minibatch.
-    fn losses(
-        &self,
-        mu: &Tensor,
-        mb: &Minibatch,
-        sigma_old: &Tensor,
-    ) -> CResult<(Tensor, Tensor, Tensor, Tensor)> {
-        let p = &self.cfg.ppo;
-        let std = self.ac.std()?;
-        let log_std = std.log()?;
-        let z = mb.actions.broadcast_sub(mu)?.broadcast_div(&std)?;
-        let logp = ((z.sqr()?.sum(D::Minus1)? * -0.5)?
-            - (log_std.sum_all()? + 0.5 * NUM_JOINTS as f64 * LN_2PI)?.to_scalar::<f32>()? as f64)?;
-        let ratio = (logp - &mb.logp)?.exp()?;
-        let s1 = (&ratio * &mb.adv)?;
-        let s2 = (ratio.clamp(1.0 - p.clip, 1.0 + p.clip)? * &mb.adv)?;
-        let policy_loss = (s1.minimum(&s2)?.mean_all()? * -1.0)?;
-        let v = self.ac.value(&self.ac.norm_critic(&mb.critic)?)?;
-        let v_clip = (&mb.values + (&v - &mb.values)?.clamp(-p.value_clip, p.value_clip)?)?;
-        let l1 = (&v - &mb.returns)?.sqr()?;
-        let l2 = (v_clip - &mb.returns)?.sqr()?;
-        let value_loss = l1.maximum(&l2)?.mean_all()?;
-        let entropy = (log_std.sum_all()? + 0.5 * NUM_JOINTS as f64 * (1.0 + LN_2PI))?;
-        // KL(old ‖ new) per sample, summed over actions.
-        let kl = {
-            let so = sigma_old;
-            let log_ratio = std.log()?.broadcast_sub(&so.log()?)?;
-            let spread = (&mb.mu - mu)?
-                .sqr()?
-                .broadcast_add(&so.sqr()?)?
-                .broadcast_div(&(std.sqr()? * 2.0)?)?;
-            let term = spread.broadcast_add(&log_ratio)?;
-            (term - 0.5)?.sum(D::Minus1)?.mean_all()?
-        };
-        Ok((policy_loss, value_loss, entropy, kl))
-    }
-
     fn update(&mut self, b: &Batch) -> Result<(f64, f64, f64), TrainError> {
         let (adv, ret) = self.advantages(b);
         let n = self.cfg.env.num_envs;
@@ -526,11 +607,27 @@ impl Trainer {
             let mut kl_epoch = 0.0;
             let mut kl_n = 0;
             for mb in self.minibatches(&full, b, hs)? {
-                let mu = match hs {
-                    None => self.ac.actor_step(&self.ac.norm_obs(&mb.obs)?, None)?.0,
-                    Some(_) => self.gru_means(&mb)?,
-                };
-                let (pl, vl, ent, kl) = self.losses(&mu, &mb, &sigma_old)?;
+                // Actor and critic share no parameter: their losses and gradients are
+                // computed at once on the two cores (the gradients are those of the summed
+                // loss), then one optimiser step takes both.
+                let ac = &self.ac;
+                let (actor, critic) = rayon::join(
+                    || -> CResult<_> {
+                        let mu = match hs {
+                            None => ac.actor_step(&ac.norm_obs(&mb.obs)?, None)?.0,
+                            Some(_) => gru_means(ac, &mb)?,
+                        };
+                        let (pl, ent, kl) = actor_losses(ac, &p, &mu, &mb, &sigma_old)?;
+                        let grads = (&pl - (&ent * p.entropy_coef)?)?.backward()?;
+                        Ok((pl, kl, grads))
+                    },
+                    || -> CResult<_> {
+                        let vl = value_loss(ac, &p, &mb)?;
+                        let grads = (&vl * p.value_coef)?.backward()?;
+                        Ok((vl, grads))
+                    },
+                );
+                let ((pl, kl, actor_grads), (vl, critic_grads)) = (actor?, critic?);
                 let kl_v = f64::from(kl.to_scalar::<f32>()?);
                 if std::env::var_os("DOGGY_TRAIN_DEBUG").is_some() {
                     eprintln!(
@@ -542,14 +639,13 @@ impl Trainer {
                 }
                 if p.desired_kl > 0.0 {
                     if kl_v > 2.0 * p.desired_kl {
-                        self.opt.lr = (self.opt.lr / 1.5).max(1e-5);
+                        self.opt.lr = (self.opt.lr / 1.5).max(p.min_learning_rate);
                     } else if kl_v < 0.5 * p.desired_kl && kl_v > 0.0 {
-                        self.opt.lr = (self.opt.lr * 1.5).min(1e-2);
+                        self.opt.lr = (self.opt.lr * 1.5).min(p.max_learning_rate);
                     }
                 }
-                let loss = ((&pl + (&vl * p.value_coef)?)? - (&ent * p.entropy_coef)?)?;
-                let grads = loss.backward()?;
-                self.opt.step(&grads, p.max_grad_norm)?;
+                self.opt
+                    .step(&[&actor_grads, &critic_grads], p.max_grad_norm)?;
                 self.ac.clamp_log_std()?;
                 pl_sum += f64::from(pl.to_scalar::<f32>()?);
                 vl_sum += f64::from(vl.to_scalar::<f32>()?);
@@ -666,28 +762,6 @@ impl Trainer {
         Ok(out)
     }
 
-    fn gru_means(&self, mb: &Minibatch) -> CResult<Tensor> {
-        let seq = mb
-            .seq
-            .as_ref()
-            .ok_or_else(|| candle_core::Error::Msg("GRU minibatch without sequences".into()))?;
-        let t_len = seq.obs.dims()[0];
-        let mut h = seq.h0.clone();
-        let mut mus = Vec::with_capacity(t_len);
-        for t in 0..t_len {
-            if t > 0 {
-                // The environment reset after step t − 1: its memory starts empty.
-                let keep = (1.0 - seq.dones.get(t - 1)?)?.unsqueeze(1)?;
-                h = h.broadcast_mul(&keep)?;
-            }
-            let x = self.ac.norm_obs(&seq.obs.get(t)?)?;
-            let (mu, h2) = self.ac.actor_step(&x, Some(&h))?;
-            h = h2.ok_or_else(|| candle_core::Error::Msg("GRU returned no state".into()))?;
-            mus.push(mu);
-        }
-        Tensor::cat(&mus, 0)
-    }
-
     fn permutation(&mut self, n: usize) -> Vec<u32> {
         let mut p: Vec<u32> = (0..n as u32).collect();
         for i in (1..n).rev() {
@@ -702,20 +776,23 @@ impl Trainer {
     pub fn sample_observations(&mut self, steps: usize, envs: usize) -> CResult<Vec<Vec<f32>>> {
         let ol = self.shared.obs_len();
         let cl = self.shared.critic_len();
-        let envs = envs.min(self.envs.len());
         let mut out = vec![Vec::new(); envs];
         let mut hidden = vec![0.0f32; envs * self.ac.hidden().unwrap_or(0)];
         let mut obs = vec![0.0f32; envs * ol];
         let mut critic = vec![0.0f32; cl];
         let mut term = vec![0.0f32; cl];
-        for (i, e) in self.envs.iter_mut().take(envs).enumerate() {
-            e.reset_episode(&self.shared, 0)
-                .map_err(|x| candle_core::Error::Msg(x.to_string()))?;
+        // Environments of their own: the training environments (their episodes, levels and
+        // random streams) are left exactly as the rollout left them.
+        let mut probes = (0..envs)
+            .map(|i| CatchEnv::new(&self.shared, self.cfg.seed ^ 0xE4_9047, i, 0))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|x| candle_core::Error::Msg(x.to_string()))?;
+        for (i, e) in probes.iter_mut().enumerate() {
             e.observe(&mut obs[i * ol..(i + 1) * ol]);
         }
         for _ in 0..steps {
             let mu = self.act_mean(&obs, &mut hidden)?;
-            for (i, e) in self.envs.iter_mut().take(envs).enumerate() {
+            for (i, e) in probes.iter_mut().enumerate() {
                 out[i].extend_from_slice(&obs[i * ol..(i + 1) * ol]);
                 let mut raw = [0.0f32; NUM_JOINTS];
                 raw.copy_from_slice(&mu[i * NUM_JOINTS..(i + 1) * NUM_JOINTS]);
@@ -725,11 +802,87 @@ impl Trainer {
                     &mut obs[i * ol..(i + 1) * ol],
                     &mut critic,
                     &mut term,
+                    0,
                     |_, l| l,
                 );
             }
         }
         Ok(out)
+    }
+
+    /// Score the deterministic policy (mean action) on `[eval]`'s fixed tasks, in
+    /// environments of its own (seeded the same every time, so evaluations compare): for
+    /// each height `trials` Catch episodes, and `trials` Walk episodes commanded straight
+    /// ahead at `walk_vx`. Each runs until its first episode ends.
+    pub fn evaluate(&self) -> Result<DeterministicEval, TrainError> {
+        let ev = &self.cfg.eval;
+        let shared = &self.shared;
+        let (ol, cl) = (shared.obs_len(), shared.critic_len());
+        let walk_cmd = [ev.walk_vx as f32, 0.0, 0.0];
+        let tasks: Vec<Option<f64>> = ev
+            .heights_m
+            .iter()
+            .flat_map(|&h| std::iter::repeat_n(Some(h), ev.trials))
+            .chain(std::iter::repeat_n(None, ev.trials))
+            .collect();
+        let seed = self.cfg.seed ^ 0xE7A1_0000;
+        let mut envs = tasks
+            .par_iter()
+            .enumerate()
+            .map(|(i, task)| {
+                let mut e = CatchEnv::new(shared, seed, i, 0)?;
+                match task {
+                    Some(h) => e.reset_layout(shared, EpisodeMode::Catch, *h, None)?,
+                    None => e.reset_layout(shared, EpisodeMode::Walk, 0.3, Some(walk_cmd))?,
+                }
+                Ok(e)
+            })
+            .collect::<Result<Vec<_>, TrainError>>()?;
+        let n = envs.len();
+        let hs = self.ac.hidden().unwrap_or(0);
+        let mut obs = vec![0.0f32; n * ol];
+        let mut hidden = vec![0.0f32; n * hs];
+        for (e, o) in envs.iter_mut().zip(obs.chunks_mut(ol)) {
+            e.observe(o);
+        }
+        let mut ended: Vec<Option<EpisodeInfo>> = vec![None; n];
+        // The critic's rows each step writes (unused here), one pair per environment.
+        let mut scratch = vec![(vec![0.0f32; cl], vec![0.0f32; cl]); n];
+        let longest = shared.max_steps.max(shared.max_catch_steps);
+        for _ in 0..longest {
+            if ended.iter().all(Option::is_some) {
+                break;
+            }
+            let mu = self.act_mean(&obs, &mut hidden)?;
+            envs.par_iter_mut()
+                .zip(obs.par_chunks_mut(ol))
+                .zip(mu.par_chunks(NUM_JOINTS))
+                .zip(ended.par_iter_mut())
+                .zip(scratch.par_iter_mut())
+                .for_each(|((((e, o), a), end), (c, t))| {
+                    if end.is_some() {
+                        return;
+                    }
+                    let mut raw = [0.0f32; NUM_JOINTS];
+                    raw.copy_from_slice(a);
+                    let out = e.step(shared, &raw, o, c, t, 0, |_, l| l);
+                    *end = out.info;
+                });
+        }
+        let mut r = DeterministicEval::default();
+        for (k, &h) in ev.heights_m.iter().enumerate() {
+            let trials = &ended[k * ev.trials..(k + 1) * ev.trials];
+            let ok = trials.iter().flatten().filter(|e| e.success()).count();
+            r.success_by_height.push((h, ok as f64 / ev.trials as f64));
+        }
+        let walks: Vec<&EpisodeInfo> = ended[ev.heights_m.len() * ev.trials..]
+            .iter()
+            .flatten()
+            .collect();
+        let w = walks.len().max(1) as f64;
+        r.walk_vx = walks.iter().map(|e| e.mean_vx).sum::<f64>() / w;
+        r.walk_fall_rate = walks.iter().filter(|e| e.fell).count() as f64 / w;
+        Ok(r)
     }
 
     /// The network backbone.
@@ -766,4 +919,52 @@ struct Minibatch {
     adv: Tensor,
     returns: Tensor,
     seq: Option<Sequences>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Var;
+
+    #[test]
+    fn the_log_density_pulls_sigma_down_through_its_normaliser() {
+        // At a = μ the only σ-dependence of log p is −Σ log σ: ∂(mean log p)/∂ log σ_j = −1.
+        // With the term turned into a constant (the old code) this gradient was 0, the
+        // surrogate pushed σ only upwards and σ drifted up every update.
+        let log_std = Var::from_vec(vec![0.5f32.ln(); NUM_JOINTS], NUM_JOINTS, &DEV).unwrap();
+        let mu = Tensor::zeros((4, NUM_JOINTS), candle_core::DType::F32, &DEV).unwrap();
+        let a = mu.clone();
+        let std = log_std.as_tensor().exp().unwrap();
+        let z = a.broadcast_sub(&mu).unwrap().broadcast_div(&std).unwrap();
+        let logp = log_prob(&z, log_std.as_tensor()).unwrap();
+        let expected = -(NUM_JOINTS as f64) * (0.5f64.ln() + 0.5 * LN_2PI);
+        for v in logp.to_vec1::<f32>().unwrap() {
+            assert!((f64::from(v) - expected).abs() < 1e-4, "{v} vs {expected}");
+        }
+        let g = logp.mean_all().unwrap().backward().unwrap();
+        let d = g.get(log_std.as_tensor()).expect("σ has a gradient");
+        for v in d.to_vec1::<f32>().unwrap() {
+            assert!(
+                (v + 1.0).abs() < 1e-5,
+                "∂ log p / ∂ log σ = {v}, expected −1"
+            );
+        }
+        // One unit out: z = 1 on every action adds +z² = +1 (the σ-widening pull), net 0.
+        let a1 = (&mu + 0.5).unwrap();
+        let z1 = a1.broadcast_sub(&mu).unwrap().broadcast_div(&std).unwrap();
+        let g1 = log_prob(&z1, log_std.as_tensor())
+            .unwrap()
+            .mean_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        for v in g1
+            .get(log_std.as_tensor())
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap()
+        {
+            assert!(v.abs() < 1e-5, "{v}");
+        }
+    }
 }

@@ -12,7 +12,7 @@ use candle_core::Tensor;
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::ppo::{IterStats, Trainer};
+use crate::ppo::{DeterministicEval, IterStats, Trainer};
 use crate::TrainError;
 
 /// Counters saved beside the tensors.
@@ -180,6 +180,11 @@ impl RunDir {
         t.env_steps = meta.env_steps;
         t.wall_before_s = meta.wall_s;
         t.max_level_reached = meta.max_level_reached;
+        // A config may raise the floor (or lower the ceiling) of the adaptive rate.
+        t.opt.lr = t
+            .opt
+            .lr
+            .clamp(t.cfg.ppo.min_learning_rate, t.cfg.ppo.max_learning_rate);
         t.set_levels(&meta.levels)?;
         t.reseed(meta.iteration + 1);
         Ok(meta)
@@ -189,47 +194,85 @@ impl RunDir {
     /// the checkpoint's iteration (from an interrupted session) are dropped first by
     /// [`RunDir::truncate_metrics`].
     pub fn append_metrics(&self, s: &IterStats) -> Result<(), TrainError> {
-        let p = self.metrics_path();
-        let new = !p.exists();
-        let mut f = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&p)
-            .map_err(io(&p))?;
-        if new {
-            writeln!(f, "{CSV_HEADER}").map_err(io(&p))?;
-        }
-        writeln!(f, "{}", csv_row(s)).map_err(io(&p))?;
-        Ok(())
+        append_row(&self.metrics_path(), CSV_HEADER, &csv_row(s))
     }
 
-    /// Keep only the metrics rows up to `iteration` (a resumed run repeats what came after).
+    /// `eval.csv`: the deterministic policy's scores ([`Trainer::evaluate`]).
+    pub fn eval_path(&self) -> PathBuf {
+        self.dir.join("eval.csv")
+    }
+
+    /// Append one evaluation row to `eval.csv` (header first on a new file): iteration,
+    /// cumulative env steps and wall hours, success per height, Walk speed and falls.
+    pub fn append_eval(&self, t: &Trainer, e: &DeterministicEval) -> Result<(), TrainError> {
+        let mut head = String::from("iteration,env_steps,wall_h");
+        for (h, _) in &e.success_by_height {
+            let _ = write!(head, ",success_{h:.2}m");
+        }
+        let _ = write!(head, ",walk_vx_{:.2},walk_fall_rate", t.cfg.eval.walk_vx);
+        let mut row = format!(
+            "{},{},{:.3}",
+            t.iteration,
+            t.env_steps,
+            t.wall_before_s / 3600.0
+        );
+        for (_, ok) in &e.success_by_height {
+            let _ = write!(row, ",{ok:.3}");
+        }
+        let _ = write!(row, ",{:.3},{:.3}", e.walk_vx, e.walk_fall_rate);
+        append_row(&self.eval_path(), &head, &row)
+    }
+
+    /// Keep only the metrics (and evaluation) rows up to `iteration` (a resumed run repeats
+    /// what came after).
     pub fn truncate_metrics(&self, iteration: u64) -> Result<(), TrainError> {
-        let p = self.metrics_path();
-        let Ok(text) = std::fs::read_to_string(&p) else {
-            return Ok(());
-        };
-        let mut out = String::new();
-        for (i, line) in text.lines().enumerate() {
-            let keep = i == 0
-                || line
-                    .split(',')
-                    .next()
-                    .and_then(|v| v.parse::<u64>().ok())
-                    .is_some_and(|it| it <= iteration);
-            if keep {
-                out.push_str(line);
-                out.push('\n');
-            }
-        }
-        std::fs::write(&p, out).map_err(io(&p))
+        truncate_rows(&self.eval_path(), iteration)?;
+        truncate_rows(&self.metrics_path(), iteration)
     }
+}
 
+/// Append `row` to the CSV file `p`, writing `header` first when the file is new.
+fn append_row(p: &Path, header: &str, row: &str) -> Result<(), TrainError> {
+    let new = !p.exists();
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(p)
+        .map_err(io(p))?;
+    if new {
+        writeln!(f, "{header}").map_err(io(p))?;
+    }
+    writeln!(f, "{row}").map_err(io(p))
+}
+
+/// Keep the header and the rows of `p` whose first field is an iteration ≤ `iteration`.
+fn truncate_rows(p: &Path, iteration: u64) -> Result<(), TrainError> {
+    let Ok(text) = std::fs::read_to_string(p) else {
+        return Ok(());
+    };
+    let mut out = String::new();
+    for (i, line) in text.lines().enumerate() {
+        let keep = i == 0
+            || line
+                .split(',')
+                .next()
+                .and_then(|v| v.parse::<u64>().ok())
+                .is_some_and(|it| it <= iteration);
+        if keep {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    std::fs::write(p, out).map_err(io(p))
+}
+
+impl RunDir {
     /// Render `learning_curve.html` from `metrics.csv`.
     pub fn render_curves(&self, title: &str) -> Result<PathBuf, TrainError> {
         let p = self.metrics_path();
         let text = std::fs::read_to_string(&p).map_err(io(&p))?;
-        let html = learning_curve_html(title, &text);
+        let eval = std::fs::read_to_string(self.eval_path()).ok();
+        let html = learning_curve_html(title, &text, eval.as_deref());
         let out = self.dir.join("learning_curve.html");
         std::fs::write(&out, html).map_err(io(&out))?;
         Ok(out)
@@ -342,8 +385,9 @@ pub fn smooth(v: &[f64], w: usize) -> Vec<f64> {
         .collect()
 }
 
-/// A self-contained learning-curve page from a metrics CSV.
-pub fn learning_curve_html(title: &str, csv: &str) -> String {
+/// A self-contained learning-curve page from a metrics CSV (and, when given, the
+/// deterministic evaluations of `eval.csv`: the numbers to steer by, drawn first).
+pub fn learning_curve_html(title: &str, csv: &str, eval_csv: Option<&str>) -> String {
     let c = parse_metrics(csv);
     let empty = Vec::new();
     let col = |k: &str| c.get(k).unwrap_or(&empty);
@@ -424,7 +468,36 @@ pub fn learning_curve_html(title: &str, csv: &str) -> String {
             "",
         ),
     ];
-    for p in plots {
+    let mut eval_plots = Vec::new();
+    if let Some(e) = eval_csv {
+        let ec = parse_metrics(e);
+        let ex = ec.get("env_steps").unwrap_or(&empty);
+        let mut names: Vec<&String> = ec.keys().collect();
+        names.sort();
+        let success: Vec<(&str, &[f64])> = names
+            .iter()
+            .filter(|k| k.starts_with("success_"))
+            .map(|k| (k.trim_start_matches("success_"), ec[*k].as_slice()))
+            .collect();
+        eval_plots.push(chart(
+            "deterministic policy: catch success by ball height (eval.csv)",
+            ex,
+            &success,
+            "share",
+        ));
+        let walk: Vec<(&str, &[f64])> = names
+            .iter()
+            .filter(|k| k.starts_with("walk_"))
+            .map(|k| (k.as_str(), ec[*k].as_slice()))
+            .collect();
+        eval_plots.push(chart(
+            "deterministic policy: Walk (mean speed m/s under its command, fall share)",
+            ex,
+            &walk,
+            "",
+        ));
+    }
+    for p in eval_plots.into_iter().chain(plots) {
         page.push_str("<div class=\"plot\">");
         page.push_str(&p);
         page.push_str("</div>");

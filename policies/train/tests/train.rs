@@ -5,13 +5,15 @@
 use std::path::PathBuf;
 
 use doggy_train::config::{Backbone, TrainConfig};
+use doggy_train::env::{CatchEnv, EnvShared, EpisodeMode};
 use doggy_train::export::export;
 use doggy_train::ppo::Trainer;
 use doggy_train::run::RunDir;
 
+/// A training spec (`policies/train/specs/`): the deploy interfaces of the next exports.
 fn spec(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../")
+        .join("specs")
         .join(format!("{name}.toml"))
 }
 
@@ -24,6 +26,7 @@ fn tiny(backbone: Backbone) -> TrainConfig {
     });
     c.env.num_envs = 8;
     c.env.episode_s = 1.0;
+    c.env.catch_episode_s = 1.0;
     c.network.backbone = backbone;
     c.network.gru_hidden = 32;
     c.network.actor_hidden = vec![32, 32];
@@ -142,4 +145,153 @@ fn a_short_run_learns_to_keep_the_robot_up() {
         late < 0.7 * early,
         "falls became rarer: {early:.2} → {late:.2} ({rate:?})"
     );
+}
+
+fn shared_of(c: &TrainConfig) -> EnvShared {
+    let spec = doggy_policy::PolicySpec::load(c.spec_path()).expect("spec");
+    EnvShared::new(spec, c.env.clone(), c.rewards.clone(), c.curriculum.clone()).expect("shared")
+}
+
+#[test]
+fn replay_draws_heights_up_to_the_highest_level_and_leaves_the_envs_own_level() {
+    let mut c = tiny(Backbone::Mlp);
+    c.env.walk_fraction = 0.0;
+    c.curriculum.max_level = 10;
+    c.curriculum.replay_prob = 1.0;
+    let shared = shared_of(&c);
+    let mut env = CatchEnv::new(&shared, 3, 0, 2).expect("env");
+    let mut seen = [0u32; 11];
+    for _ in 0..200 {
+        env.reset_episode(&shared, 2, 6).expect("reset");
+        assert!(env.is_replay());
+        assert_eq!(env.level(), 2, "a replay does not move the env's own level");
+        seen[env.episode_level() as usize] += 1;
+        let h = env.ball_height();
+        let nominal = shared.level_height(env.episode_level());
+        assert!((h - nominal).abs() <= c.curriculum.height_jitter_m + 1e-9);
+    }
+    assert!(
+        seen[..=6].iter().all(|&n| n > 10),
+        "every level 0..=6 is replayed: {seen:?}"
+    );
+    assert_eq!(
+        seen[7..].iter().sum::<u32>(),
+        0,
+        "none above the ceiling: {seen:?}"
+    );
+
+    // The outcome of a replayed episode leaves the level alone, even where the rule would
+    // move it (a miss moves a level down).
+    let mut steps = 0;
+    let (ol, cl) = (shared.obs_len(), shared.critic_len());
+    let (mut o, mut cr, mut term) = (vec![0.0; ol], vec![0.0; cl], vec![0.0; cl]);
+    env.reset_episode(&shared, 2, 6).expect("reset");
+    let info = loop {
+        let out = env.step(
+            &shared,
+            &[0.0; 12],
+            &mut o,
+            &mut cr,
+            &mut term,
+            6,
+            |_, l| l.saturating_sub(1),
+        );
+        steps += 1;
+        if let Some(info) = out.info {
+            break info;
+        }
+        assert!(steps < 10_000, "the episode ends");
+    };
+    assert!(info.replayed);
+    assert_eq!(env.level(), 2);
+
+    // Without replay the episode's height is the env's level.
+    c.curriculum.replay_prob = 0.0;
+    let shared = shared_of(&c);
+    let mut env = CatchEnv::new(&shared, 3, 0, 4).expect("env");
+    for _ in 0..50 {
+        env.reset_episode(&shared, 4, 9).expect("reset");
+        assert!(!env.is_replay());
+        assert_eq!(env.episode_level(), 4);
+    }
+}
+
+#[test]
+fn catch_episodes_are_short_and_walk_episodes_long() {
+    let mut c = tiny(Backbone::Mlp);
+    c.env.episode_s = 3.0;
+    c.env.catch_episode_s = 0.5;
+    let shared = shared_of(&c);
+    assert_eq!((shared.max_steps, shared.max_catch_steps), (150, 25));
+    let mut env = CatchEnv::new(&shared, 1, 0, 0).expect("env");
+    let (ol, cl) = (shared.obs_len(), shared.critic_len());
+    let (mut o, mut cr, mut term) = (vec![0.0; ol], vec![0.0; cl], vec![0.0; cl]);
+    for (mode, limit) in [(EpisodeMode::Catch, 25), (EpisodeMode::Walk, 150)] {
+        env.reset_with(&shared, mode, 0).expect("reset");
+        let mut n = 0;
+        let info = loop {
+            n += 1;
+            let out = env.step(&shared, &[0.0; 12], &mut o, &mut cr, &mut term, 0, |_, l| l);
+            if let Some(i) = out.info {
+                break i;
+            }
+        };
+        // Standing still with zero actions: only the time limit ends it.
+        assert_eq!((info.mode, info.steps, n), (mode, limit, limit), "{info:?}");
+        assert!(!info.fell, "{info:?}");
+    }
+}
+
+#[test]
+fn the_export_check_leaves_the_training_rollout_untouched() {
+    // The export samples observations from environments of its own: the run goes on as if
+    // it had not exported (it used to reset and step envs 0–3 outside the rollout).
+    let mut a = Trainer::new(tiny(Backbone::Mlp)).expect("trainer");
+    let mut b = Trainer::new(tiny(Backbone::Mlp)).expect("trainer");
+    a.iterate().expect("iterate");
+    b.iterate().expect("iterate");
+    a.sample_observations(30, 4).expect("observations");
+    let (sa, sb) = (a.iterate().expect("iterate"), b.iterate().expect("iterate"));
+    assert_eq!(a.levels(), b.levels());
+    assert_eq!(sa.episodes, sb.episodes);
+    assert_eq!(sa.mean_return, sb.mean_return);
+    assert_eq!(sa.policy_loss, sb.policy_loss);
+}
+
+#[test]
+fn the_adaptive_learning_rate_stops_at_its_floor() {
+    let mut c = tiny(Backbone::Mlp);
+    c.ppo.learning_rate = 1e-3;
+    c.ppo.min_learning_rate = 3e-4;
+    c.ppo.desired_kl = 1e-9; // every minibatch overshoots: the rate only falls
+    let mut t = Trainer::new(c).expect("trainer");
+    let s = t.iterate().expect("iterate");
+    assert_eq!(s.learning_rate, 3e-4, "stops at the configured floor");
+    let mut bad = tiny(Backbone::Mlp);
+    bad.ppo.min_learning_rate = 1e-2;
+    assert!(bad.validate().unwrap_err().contains("min_learning_rate"));
+}
+
+#[test]
+fn the_deterministic_evaluation_scores_fixed_tasks_the_same_way_every_time() {
+    let mut c = tiny(Backbone::Mlp);
+    c.eval.heights_m = vec![0.35, 0.6];
+    c.eval.trials = 2;
+    let mut t = Trainer::new(c).expect("trainer");
+    let a = t.evaluate().expect("eval");
+    // Training moves nothing the evaluation depends on but the network.
+    let b = t.evaluate().expect("eval");
+    assert_eq!(a, b, "same network, same tasks, same scores");
+    assert_eq!(
+        a.success_by_height.iter().map(|x| x.0).collect::<Vec<_>>(),
+        [0.35, 0.6]
+    );
+    // An untrained policy commanded to walk at 0.5 m/s does not.
+    assert!(a.walk_vx.abs() < 0.25, "{a:?}");
+    t.iterate().expect("iterate");
+    let c2 = t.evaluate().expect("eval");
+    assert!(c2
+        .success_by_height
+        .iter()
+        .all(|x| (0.0..=1.0).contains(&x.1)));
 }

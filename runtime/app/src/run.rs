@@ -327,6 +327,19 @@ fn start_impl(
         Backend::Mujoco => {
             let backend = doggy_mujoco::MujocoBackend::open(&cfg.mujoco, opts.seed)
                 .context("MuJoCo backend")?;
+            // A physics step longer than a PD tick would hold one torque over several ticks
+            // and make simulated time run ahead of the schedule.
+            if let Some(pd) = cfg.schedule.get("pd") {
+                let step_s = backend.model().timestep();
+                if step_s > 1.0 / pd.rate_hz + 1e-9 {
+                    anyhow::bail!(
+                        "[mujoco] timestep_s {step_s} s is longer than the PD period ({} s at {} Hz): \
+                         the runtime needs at least one physics step per PD tick",
+                        1.0 / pd.rate_hz,
+                        pd.rate_hz
+                    );
+                }
+            }
             if let (Some(path), false) = (&cfg.mujoco.mjcf, backend.additions().is_empty()) {
                 eprintln!(
                     "note: {} lacks what doggy-rt needs; added {}",

@@ -242,6 +242,10 @@ struct StartArgs {
     /// Robot MJCF to use instead of the built-in model (MuJoCo backend).
     #[arg(long, value_name = "PATH")]
     mjcf: Option<PathBuf>,
+    /// MuJoCo contact settings: fast (legged RL's) or accurate (the model file's); overrides
+    /// `[mujoco] physics`.
+    #[arg(long, value_name = "PROFILE")]
+    physics: Option<doggy_mujoco::PhysicsProfile>,
     /// Scenario (MuJoCo backend): hanging, swing, or one defined in the config.
     #[arg(long)]
     scenario: Option<String>,
@@ -307,6 +311,10 @@ struct EvalArgs {
     /// Robot MJCF instead of the built-in model.
     #[arg(long, value_name = "PATH")]
     mjcf: Option<PathBuf>,
+    /// MuJoCo contact settings: fast (legged RL's) or accurate (the model file's); overrides
+    /// `[mujoco] physics` (the sim2sim row of a policy is its score in the other profile).
+    #[arg(long, value_name = "PROFILE")]
+    physics: Option<doggy_mujoco::PhysicsProfile>,
     /// Runtime configuration (TOML; [eval.rules], [eval.layout], [truth_perception] …).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -319,6 +327,9 @@ fn start(args: StartArgs) -> Result<()> {
     let (mut config, config_source) = load_config(&args.config)?;
     if let Some(mjcf) = args.mjcf {
         config.mujoco.mjcf = Some(mjcf);
+    }
+    if let Some(physics) = args.physics {
+        config.mujoco.physics = physics;
     }
     if let Some(scenario) = args.scenario {
         config.mujoco.scenario = scenario;
@@ -409,6 +420,9 @@ fn eval(args: EvalArgs) -> Result<()> {
     let (mut config, config_source) = load_config(&args.config)?;
     if let Some(mjcf) = args.mjcf {
         config.mujoco.mjcf = Some(mjcf);
+    }
+    if let Some(physics) = args.physics {
+        config.mujoco.physics = physics;
     }
     let jobs = args
         .jobs

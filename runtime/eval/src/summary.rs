@@ -105,6 +105,8 @@ pub struct EvalReport {
     pub policy: String,
     /// `camera` or `truth`.
     pub perception: String,
+    /// MuJoCo contact profile the trials ran in (`fast` or `accurate`) and its step.
+    pub physics: String,
     /// Run seed.
     pub seed: u64,
     /// Parallel jobs.
@@ -139,9 +141,10 @@ impl EvalReport {
     /// The printed table.
     pub fn table(&self) -> String {
         let mut s = format!(
-            "doggy-rt eval: {} ({} perception), seed {}, {} jobs, {:.1} s wall, {:.2} trials/s, {:.0} % of the trials' time in physics ({:.2}× the physics floor)\n",
+            "doggy-rt eval: {} ({} perception, {} physics), seed {}, {} jobs, {:.1} s wall, {:.2} trials/s, {:.0} % of the trials' time in physics ({:.2}× the physics floor)\n",
             self.policy,
             self.perception,
+            self.physics,
             self.seed,
             self.jobs,
             self.wall_s,
@@ -190,11 +193,12 @@ impl EvalReport {
         let mut page = format!(
             "<!doctype html><html><head><meta charset=\"utf-8\"><title>doggy-rt eval: {p}</title>\
              <style>body{{font-family:sans-serif;max-width:1100px}} td,th{{padding:2px 8px;text-align:right}}</style>\
-             </head><body><h1>Catch success: {p}</h1><p>{perc} perception, seed {seed}, {n} trials, \
+             </head><body><h1>Catch success: {p}</h1><p>{perc} perception, {phys} physics, seed {seed}, {n} trials, \
              {wall:.1} s wall ({eps:.2} trials/s). Bars: success rate with its 95&nbsp;% Wilson interval; \
              grey bars: the paper's Table&nbsp;I (simulation).</p>",
             p = esc(&self.policy),
             perc = esc(&self.perception),
+            phys = esc(&self.physics),
             seed = self.seed,
             n = self.trials.len(),
             wall = self.wall_s,
@@ -369,6 +373,7 @@ mod tests {
         let report = EvalReport {
             policy: "p".into(),
             perception: "truth".into(),
+            physics: "accurate, 2 ms".into(),
             seed: 1,
             jobs: 2,
             heights: BTreeMap::from([(height_key(0.5), s)]),
