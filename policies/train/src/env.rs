@@ -724,6 +724,7 @@ impl CatchEnv {
     /// write the next observation (of a fresh episode when this one ended) into `obs`. When
     /// the episode was truncated, `terminal_critic` receives the critic observation of its
     /// last state (for bootstrapping) before the reset.
+    #[allow(clippy::too_many_arguments)] // the rollout's buffers, passed by slice: no copies
     pub fn step(
         &mut self,
         shared: &EnvShared,
