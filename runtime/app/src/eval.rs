@@ -300,17 +300,14 @@ pub fn eval(opts: &EvalOptions) -> Result<EvalReport> {
             .as_ref()
             .map_or("stand (built-in)".into(), |p| p.display().to_string()),
         perception: opts.perception.as_str().into(),
-        physics: format!(
-            "{}, {}",
-            opts.config.mujoco.physics.name(),
-            opts.config
-                .mujoco
-                .timestep_s
-                .map_or("the model's step".to_string(), |s| format!(
-                    "{} ms",
-                    s * 1e3
-                ))
-        ),
+        physics: match opts.config.mujoco.timestep_s {
+            Some(step) => format!(
+                "{} ({} ms step)",
+                opts.config.mujoco.physics.name(),
+                step * 1e3
+            ),
+            None => opts.config.mujoco.physics.name().to_string(),
+        },
         seed: opts.seed,
         jobs: opts.jobs,
         heights,

@@ -105,7 +105,8 @@ pub struct EvalReport {
     pub policy: String,
     /// `camera` or `truth`.
     pub perception: String,
-    /// MuJoCo contact profile the trials ran in (`fast` or `accurate`) and its step.
+    /// MuJoCo contact profile the trials ran in (`fast` or `accurate`), with the step when
+    /// the configuration sets one.
     pub physics: String,
     /// Run seed.
     pub seed: u64,
@@ -373,7 +374,7 @@ mod tests {
         let report = EvalReport {
             policy: "p".into(),
             perception: "truth".into(),
-            physics: "accurate, 2 ms".into(),
+            physics: "accurate".into(),
             seed: 1,
             jobs: 2,
             heights: BTreeMap::from([(height_key(0.5), s)]),
