@@ -289,6 +289,18 @@ fn bad_input_gets_one_clear_error() {
         &["task `pd`", "core 64 does not exist"],
     );
 
+    // A physics step longer than a PD tick would hold one torque over several ticks.
+    let f = config_file("[mujoco]\nphysics = \"fast\"\ntimestep_s = 0.004\n");
+    let p = f.path().to_str().unwrap();
+    run_with(
+        &["--backend", "mujoco", "--config", p],
+        &["timestep_s 0.004", "longer than the PD period"],
+    );
+    run_with(
+        &["--backend", "mujoco", "--physics", "quick"],
+        &["quick", "fast or accurate"],
+    );
+
     run_with(
         &["--backend", "mujoco", "--config", "/nonexistent/doggy.toml"],
         &["/nonexistent/doggy.toml"],
