@@ -236,7 +236,46 @@ impl RuntimeConfig {
                 path: path.to_string(),
                 source,
             })?;
+        config
+            .within_safety_limits()
+            .map_err(|message| ConfigError::Parse {
+                path: path.to_string(),
+                message,
+            })?;
         Ok(config)
+    }
+
+    /// Gains and poses that reach the motors without the supervisor's per-tick check (the
+    /// Go2's own stand-up and damping phases) or that it would only trip on at run time (the
+    /// stand policy's) stay within `[safety]`'s maxima and the Go2's joint ranges: a config
+    /// cannot send `stand_kp = 5000` or a NaN pose to the drivers.
+    fn within_safety_limits(&self) -> Result<(), String> {
+        self.go2.validate().map_err(|e| e.to_string())?;
+        let s = &self.safety;
+        let d = &self.go2.deploy;
+        for (key, v, max_key, max) in [
+            ("[go2.deploy] stand_kp", d.stand_kp, "max_kp", s.max_kp),
+            ("[go2.deploy] stand_kd", d.stand_kd, "max_kd", s.max_kd),
+            ("[go2.deploy] damping_kd", d.damping_kd, "max_kd", s.max_kd),
+            ("[stand] kp", self.stand.kp, "max_kp", s.max_kp),
+            ("[stand] kd", self.stand.kd, "max_kd", s.max_kd),
+        ] {
+            if !(v.is_finite() && (0.0..=max).contains(&v)) {
+                return Err(format!(
+                    "{key} = {v} must be in [0, {max}] ([safety] {max_key})"
+                ));
+            }
+        }
+        let range = doggy_go2::hal::capabilities(self.go2.actuation).joint_range;
+        for (j, (&q, (lo, hi))) in d.stand_pose.iter().zip(range).enumerate() {
+            if !(q.is_finite() && (lo..=hi).contains(&q)) {
+                return Err(format!(
+                    "[go2.deploy] stand_pose[{j}] ({}) = {q} must be a finite angle in the Go2's range [{lo:.3}, {hi:.3}] rad",
+                    doggy_contract::JOINT_NAMES[j]
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// Read and parse a file.
@@ -290,6 +329,55 @@ impl Default for IsolateConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn values_that_would_bypass_the_safety_limits_are_one_line_errors() {
+        let nan_pose = format!(
+            "[go2.deploy]\nstand_pose = [{}]\n",
+            ["nan"; NUM_JOINTS_FOR_TEST].join(", ")
+        );
+        for (text, expected) in [
+            (
+                "[go2.deploy]\nstand_kp = 5000\n",
+                &["stand_kp = 5000", "[0, 200]", "max_kp"][..],
+            ),
+            (
+                "[go2.deploy]\ndamping_kd = 1e6\n",
+                &["damping_kd = 1000000", "max_kd"],
+            ),
+            (
+                nan_pose.as_str(),
+                &["stand_pose[0] (FL_hip) = NaN", "range"],
+            ),
+            ("[stand]\nkp = 900\n", &["[stand] kp = 900", "max_kp"]),
+            (
+                "[safety]\noverrun_misses = 1000000000\n",
+                &["overrun_misses", "500]"],
+            ),
+            (
+                "[safety]\nmax_tilt_deg = 180\n",
+                &["max_tilt_deg", "(0, 120]"],
+            ),
+            ("[safety]\nmax_kp = 1e9\n", &["max_kp", "500]"]),
+        ] {
+            let e = RuntimeConfig::parse(text, "my.toml")
+                .expect_err(text)
+                .to_string();
+            assert!(!e.contains('\n'), "one line: {e}");
+            assert!(e.contains("my.toml"), "names the file: {e}");
+            for x in expected {
+                assert!(e.contains(x), "{text}: `{x}` not in: {e}");
+            }
+        }
+        // The maxima are [safety]'s: raising max_kp lets a stiffer stand through.
+        RuntimeConfig::parse(
+            "[safety]\nmax_kp = 300\n[go2.deploy]\nstand_kp = 250\n",
+            "ok.toml",
+        )
+        .unwrap();
+    }
+
+    const NUM_JOINTS_FOR_TEST: usize = doggy_contract::NUM_JOINTS;
 
     #[test]
     fn default_schedules_the_papers_rates() {

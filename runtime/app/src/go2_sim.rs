@@ -51,12 +51,16 @@ pub fn remote_task_config() -> doggy_sched::TaskConfig {
 }
 
 /// Publishes the remote's sticks as `doggy_contract::Command` (vx = ly, vy = −lx,
-/// yaw = −rx, dead band and scale from `[go2]`) once a remote has been seen.
+/// yaw = −rx, dead band and scale from `[go2]`) once a remote has been seen, and then only
+/// when the command changes: a remote held still says nothing, so an operator's command from
+/// another process (`doggy-rt command`, teleop) is not drowned by 50 Hz repeats. (An operator
+/// Stop could not be overridden anyway: the PD loop latches it.)
 pub struct RemoteCommandTask {
     share: Arc<doggy_go2::RemoteCommand>,
     out: Publisher<Command>,
     cmd: Command,
     last: u64,
+    published: Option<([u32; 3], u8)>,
 }
 
 impl RemoteCommandTask {
@@ -73,6 +77,7 @@ impl RemoteCommandTask {
             share,
             cmd: Command::default(),
             last: 0,
+            published: None,
         })
     }
 }
@@ -80,8 +85,11 @@ impl RemoteCommandTask {
 impl Task for RemoteCommandTask {
     fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
         let (seq, v, mode) = self.share.load();
-        if seq != self.last {
+        // Compared bit for bit: a NaN from a broken remote is a change, never "the same".
+        let now = (v.map(f32::to_bits), mode);
+        if seq != self.last && self.published != Some(now) {
             self.last = seq;
+            self.published = Some(now);
             self.cmd.seq += 1;
             self.cmd.stamp_ns = ctx.now_ns;
             self.cmd.vx = v[0];

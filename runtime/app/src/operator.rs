@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use doggy_bus::{Bus, Publisher};
-use doggy_contract::{Command, LowState};
+use doggy_contract::{Command, LowState, SafetyCause, SafetyStatus, MODE_DAMPING};
 use doggy_operator::teleop::{Effect, Key, Teleop, HELP};
 use doggy_operator::OperatorCommand;
 
@@ -24,6 +24,7 @@ const RESEND: Duration = Duration::from_millis(100);
 
 /// A command publisher attached to a running instance.
 struct Operator {
+    bus: Bus,
     out: Publisher<Command>,
     state_in: doggy_bus::Subscriber<LowState>,
     state: LowState,
@@ -53,6 +54,7 @@ impl Operator {
         let mut msg = Command::default();
         msg.seq = seq;
         Ok(Self {
+            bus,
             out,
             state_in,
             state,
@@ -109,6 +111,9 @@ pub fn send(
         }
     }
     let mut op = Operator::attach(instance)?;
+    if cmd.is_stop() {
+        return stop(&mut op, instance);
+    }
     op.send(&cmd)?;
     match duration {
         None => {
@@ -127,6 +132,53 @@ pub fn send(
         }
     }
     Ok(())
+}
+
+/// How long `doggy-rt command stop` waits for the PD loop to report damping.
+const STOP_CONFIRM: Duration = Duration::from_secs(1);
+
+/// `doggy-rt command stop`: send Stop, then return only once the PD loop reports that it
+/// damps with a latch (its `SafetyStatus`), or fail saying plainly that it did not.
+fn stop(op: &mut Operator, instance: &str) -> Result<()> {
+    let mut status_in = op.bus.subscriber::<SafetyStatus>()?;
+    op.send(&OperatorCommand::stop())?;
+    let t0 = Instant::now();
+    let mut resent = Instant::now();
+    while t0.elapsed() < STOP_CONFIRM {
+        let mut latched = None;
+        status_in.drain(|s| {
+            if s.latched != 0 && s.mode == MODE_DAMPING {
+                latched = Some(*s);
+            }
+        })?;
+        if let Some(s) = latched {
+            // Stay a little, so that the policy (which reads commands at 50 Hz) has it too.
+            op.hand_over()?;
+            let cause = s.cause();
+            if cause == SafetyCause::OperatorStop {
+                println!(
+                    "stopped: instance `{instance}` damps (operator_stop latched at PD tick {}); `doggy-rt reset --instance {instance}` to resume",
+                    s.trip_tick
+                );
+            } else {
+                println!(
+                    "stopped: instance `{instance}` was already damping ({} latched at PD tick {}); `doggy-rt reset --instance {instance}` to resume",
+                    cause.as_str(),
+                    s.trip_tick
+                );
+            }
+            return Ok(());
+        }
+        if resent.elapsed() >= RESEND {
+            op.send(&OperatorCommand::stop())?;
+            resent = Instant::now();
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    bail!(
+        "sent stop to instance `{instance}`, but its PD loop did not report damping within {} s: the robot may still be moving — use the remote's damping key or power it off",
+        STOP_CONFIRM.as_secs_f64()
+    )
 }
 
 fn find_gamepad() -> Option<PathBuf> {

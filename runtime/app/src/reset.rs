@@ -118,7 +118,10 @@ pub fn reset(instance: &str, answer_timeout: Duration) -> Result<ResetOutcome> {
     while monotonic_ns() < deadline {
         let mut answer = None;
         status_in.drain(|s| match before {
-            _ if s.latched == 0 => answer = Some(*s),
+            // Only a change published after the state seen before the reset answers it: an
+            // older sample (the history of a status that was unlatched then) is not a clear.
+            _ if s.latched == 0 && s.tick > state.tick => answer = Some(*s),
+            _ if s.latched == 0 => {}
             Some(b) if s.trips > b.trips => answer = Some(*s),
             None => before = Some(*s),
             Some(_) => {}

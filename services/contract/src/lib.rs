@@ -410,6 +410,9 @@ pub enum SafetyCause {
     /// Another task of the run failed (returned an error or panicked) and the run is
     /// stopping: the PD loop damps from its next tick until it is stopped last.
     TaskFailed = 14,
+    /// An operator sent a Stop (`doggy-rt command stop`, teleop, the robot's remote): damping
+    /// until an explicit `doggy-rt reset`, whatever commands follow.
+    OperatorStop = 15,
 }
 
 impl SafetyCause {
@@ -432,6 +435,7 @@ impl SafetyCause {
             12 => StateStale,
             13 => Overrun,
             14 => TaskFailed,
+            15 => OperatorStop,
             _ => return Option::None,
         })
     }
@@ -455,6 +459,7 @@ impl SafetyCause {
             StateStale => "state_stale",
             Overrun => "overrun",
             TaskFailed => "task_failed",
+            OperatorStop => "operator_stop",
         }
     }
 }
@@ -630,12 +635,12 @@ mod tests {
 
     #[test]
     fn safety_causes_round_trip_and_unknown_bytes_are_rejected() {
-        for v in 0..=14u8 {
+        for v in 0..=15u8 {
             let c = SafetyCause::from_u8(v).unwrap();
             assert_eq!(c as u8, v);
             assert!(!c.as_str().is_empty());
         }
-        assert_eq!(SafetyCause::from_u8(15), None);
+        assert_eq!(SafetyCause::from_u8(16), None);
         let mut s = SafetyStatus::default();
         assert_eq!(s.joint_name(), None);
         s.joint = 2;

@@ -127,6 +127,19 @@ impl OperatorCommand {
         }
     }
 
+    /// Stop: the PD loop damps and latches until `doggy-rt reset` (docs/safety.md).
+    pub fn stop() -> Self {
+        Self {
+            mode: CommandMode::Stop,
+            ..Self::stand()
+        }
+    }
+
+    /// A Stop.
+    pub fn is_stop(&self) -> bool {
+        self.mode == CommandMode::Stop
+    }
+
     /// Fill a contract message (sequence and stamp are the caller's).
     pub fn write(&self, c: &mut Command) {
         c.mode = self.mode as u8;

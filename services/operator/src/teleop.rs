@@ -21,7 +21,7 @@ use doggy_contract::CommandMode;
 use crate::{OperatorCommand, LIMITS};
 
 /// What the keyboard and the gamepad do, for the screen.
-pub const HELP: &str = "keys: k walk · c catch · t stand · x STOP (damping) · w/s forward ±0.1 m/s · \
+pub const HELP: &str = "keys: k walk · c catch · t stand · x STOP (damping, latched until `doggy-rt reset`) · w/s forward ±0.1 m/s · \
 a/d left/right ±0.1 m/s · q/e turn ±0.2 rad/s · space zero velocity · Esc or Ctrl-C quit (sends stand)\n\
 gamepad: left stick move, right stick turn · A walk · X catch · B stand · Back/Select STOP";
 

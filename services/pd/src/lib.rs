@@ -18,7 +18,12 @@
 //! - another task of the run failed ([`Task::run_failing`]) → damping, latched, from the next
 //!   tick until the executor stops the PD loop last;
 //! - `overrun_misses` ticks in a row that end after their deadline (from the executor's tick
-//!   records; one long stall that skips releases counts once) → damping, latched.
+//!   records; one long stall that skips releases counts once) → damping, latched;
+//! - an operator [`Command`] with mode Stop, from any publisher (`doggy-rt command stop`,
+//!   teleop, the robot's remote) → damping, latched (`operator_stop`): every sample queued
+//!   since the last tick is looked at, so a Stop among a stream of Walks is never superseded,
+//!   and whatever the policy does next (a stand policy that reads no command, a policy child
+//!   restarted under `--isolate`) the motors stay damped.
 //!
 //! A latched trip is cleared only by a [`SafetyReset`] message; afterwards the joints stay
 //! damped until *new* targets arrive. A reset while nothing is latched is ignored.
@@ -39,8 +44,8 @@
 
 use doggy_bus::{PortDecl, Ports, Publisher, Subscriber, TaskPorts};
 use doggy_contract::{
-    topic, GroundTruth, JointTargets, LowState, SafetyCause, SafetyReset, SafetyStatus,
-    MODE_DAMPING, NO_JOINT, NUM_JOINTS, SAFETY_DETAIL_LEN,
+    topic, Command, CommandMode, GroundTruth, JointTargets, LowState, SafetyCause, SafetyReset,
+    SafetyStatus, MODE_DAMPING, NO_JOINT, NUM_JOINTS, SAFETY_DETAIL_LEN,
 };
 use doggy_hal::{Actuation, RobotHal};
 use doggy_safety::{Demand, Limits, SafetyConfig, Supervisor};
@@ -62,6 +67,8 @@ pub struct PdConfig {
     /// Damping gain applied while no joint targets have arrived yet, N·m·s/rad.
     pub idle_kd: f32,
     /// Test-only disturbance (`[pd.test_stall]`), off by default: see [`timing::TestStall`].
+    /// Compiled in debug builds only: a release binary refuses the key as unknown.
+    #[cfg(debug_assertions)]
     pub test_stall: timing::TestStall,
 }
 
@@ -69,6 +76,7 @@ impl Default for PdConfig {
     fn default() -> Self {
         Self {
             idle_kd: 1.0,
+            #[cfg(debug_assertions)]
             test_stall: timing::TestStall::default(),
         }
     }
@@ -116,6 +124,7 @@ pub struct PdTask {
     status_out: Publisher<SafetyStatus>,
     targets_in: Subscriber<JointTargets>,
     reset_in: Subscriber<SafetyReset>,
+    command_in: Subscriber<Command>,
     targets: JointTargets,
     have_targets: bool,
     targets_rx_ns: u64,
@@ -148,6 +157,7 @@ pub struct PdTask {
     status_dirty: bool,
     detail: [u8; SAFETY_DETAIL_LEN],
     e2e: timing::EndToEnd,
+    #[cfg(debug_assertions)]
     stall: timing::TestStall,
 }
 
@@ -157,6 +167,7 @@ impl PdTask {
         inputs: &[
             PortDecl::of::<JointTargets>(topic::JOINT_TARGETS),
             PortDecl::of::<SafetyReset>(topic::SAFETY_RESET),
+            PortDecl::of::<Command>(topic::COMMAND),
         ],
         outputs: &[
             PortDecl::of::<LowState>(topic::LOW_STATE),
@@ -210,6 +221,7 @@ impl PdTask {
             status_out: ports.publisher(topic::SAFETY_STATUS)?,
             targets_in: ports.subscriber(topic::JOINT_TARGETS)?,
             reset_in: ports.subscriber(topic::SAFETY_RESET)?,
+            command_in: ports.subscriber(topic::COMMAND)?,
             targets: JointTargets::default(),
             have_targets: false,
             targets_rx_ns: 0,
@@ -241,6 +253,7 @@ impl PdTask {
             status_dirty: true,
             detail: [0; SAFETY_DETAIL_LEN],
             e2e: timing::EndToEnd::new(ports.instance()),
+            #[cfg(debug_assertions)]
             stall: config.test_stall,
             hal,
         })
@@ -389,6 +402,13 @@ impl Task for PdTask {
             self.supervisor
                 .trip_cause(SafetyCause::TaskFailed, 0.0, 0.0, ctx.tick);
         }
+        let mut stop = false;
+        self.command_in
+            .drain(|c| stop |= c.mode == CommandMode::Stop as u8)?;
+        if stop {
+            self.supervisor
+                .trip_cause(SafetyCause::OperatorStop, 0.0, 0.0, ctx.tick);
+        }
         let max_age = self.max_state_age_ns;
         if let Err(error) = self
             .hal
@@ -468,6 +488,7 @@ impl Task for PdTask {
             }
         }
         self.publish_status(ctx, decision.mode)?;
+        #[cfg(debug_assertions)]
         self.stall.apply(ctx.tick);
         Ok(self.hal.advance(ctx.period_ns)?)
     }

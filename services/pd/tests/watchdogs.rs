@@ -44,6 +44,7 @@ impl RobotHal for Shared {
 }
 
 struct Rig {
+    instance: String,
     pd: doggy_pd::PdTask,
     frozen: Arc<AtomicBool>,
     motors: Arc<Mutex<Option<MotorCommand>>>,
@@ -73,6 +74,7 @@ impl Rig {
         targets.kp = [35.0; NUM_JOINTS];
         targets.kd = [0.6; NUM_JOINTS];
         Rig {
+            instance,
             pd,
             frozen,
             motors,
@@ -98,6 +100,10 @@ impl Rig {
         };
         self.pd.tick(&ctx).unwrap();
         self.k += 1;
+    }
+
+    fn pd_instance(&self) -> &str {
+        &self.instance
     }
 
     fn motors(&self) -> MotorCommand {
@@ -178,4 +184,78 @@ fn a_failing_sibling_task_damps_at_the_next_tick() {
     let s = rig.last_status();
     assert_eq!(s.cause(), SafetyCause::TaskFailed);
     assert_eq!(s.trip_tick, 100);
+}
+
+#[test]
+fn an_operator_stop_among_walk_commands_latches_damping_until_a_reset() {
+    use doggy_contract::{Command, CommandMode, SafetyReset};
+    let mut rig = Rig::new("stop");
+    // Targets away from the pose, so that following and damping give different torques.
+    rig.targets.q = [0.3; NUM_JOINTS];
+    let bus = Bus::open(rig.pd_instance()).unwrap();
+    // Two publishers, as on the robot: the remote repeating Walk, the operator's Stop.
+    let mut remote = bus.publisher::<Command>().unwrap();
+    let mut operator = bus.publisher::<Command>().unwrap();
+    let mut reset = bus.publisher::<SafetyReset>().unwrap();
+    let mut state_in = bus.subscriber::<LowState>().unwrap();
+    let mut walk = Command::default();
+    walk.mode = CommandMode::Walk as u8;
+    walk.vx = 0.5;
+    let mut stop = Command::default();
+    stop.mode = CommandMode::Stop as u8;
+    for _ in 0..100 {
+        rig.tick();
+    }
+    assert_eq!(rig.pd.status().mode, MODE_FOLLOWING);
+    let ((), n) = counted(|| {
+        walk.seq += 1;
+        remote.publish(&walk).unwrap();
+        stop.seq += 1;
+        operator.publish(&stop).unwrap();
+        // Newer than the Stop: a reader of the newest sample only would never see the Stop.
+        walk.seq += 1;
+        remote.publish(&walk).unwrap();
+        rig.tick();
+    });
+    assert_eq!(n, 0, "the stop path allocated {n} times");
+    assert_eq!(
+        rig.pd.status().mode,
+        MODE_DAMPING,
+        "damped in the same tick"
+    );
+    let s = rig.last_status();
+    assert_eq!(s.cause(), SafetyCause::OperatorStop);
+    assert_eq!(s.trip_tick, 100);
+    // The remote keeps saying Walk and the policy keeps sending targets: still damped.
+    for _ in 0..100 {
+        walk.seq += 1;
+        remote.publish(&walk).unwrap();
+        rig.tick();
+    }
+    assert_eq!(rig.pd.status().mode, MODE_DAMPING);
+    // The damping law on the last measured velocity (τ = −kd·q̇, kd = [safety] damping_kd),
+    // not the policy's stand targets.
+    let mut state = LowState::default();
+    assert!(state_in.latest_into(&mut state).unwrap());
+    let m = rig.motors();
+    for j in 0..NUM_JOINTS {
+        assert!(
+            (m.tau[j] + 0.5 * state.dq[j]).abs() < 1e-4 && m.kp[j] == 0.0,
+            "joint {j}: {} N·m at q̇ {}",
+            m.tau[j],
+            state.dq[j]
+        );
+    }
+    // Only an explicit reset clears it; the next targets are followed again.
+    reset
+        .publish(&SafetyReset {
+            seq: 1,
+            stamp_ns: 0,
+        })
+        .unwrap();
+    for _ in 0..20 {
+        rig.tick();
+    }
+    assert_eq!(rig.pd.status().mode, MODE_FOLLOWING);
+    assert_eq!(rig.pd.supervisor().trips(), 1);
 }

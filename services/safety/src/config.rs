@@ -82,7 +82,7 @@ pub enum SafetyError {
         /// Key in `[safety]`.
         key: &'static str,
         /// What is allowed.
-        expected: &'static str,
+        expected: String,
         /// What was given.
         got: String,
     },
@@ -92,76 +92,75 @@ pub enum SafetyError {
 }
 
 impl SafetyConfig {
-    /// Check every value; the error names the key and the allowed range.
+    /// Check every value against its allowed range ([`SafetyConfig::BOUNDS`]): every limit is
+    /// bounded above too, so that no watchdog can be configured off by a large number. The
+    /// error names the key and the range.
     pub fn validate(&self) -> Result<(), SafetyError> {
-        let bad = |key, expected, got: String| Err(SafetyError::Bad { key, expected, got });
-        for (key, v) in [
-            ("joint_margin_rad", self.joint_margin_rad),
-            ("target_margin_rad", self.target_margin_rad),
-            ("velocity_margin_rad_s", self.velocity_margin_rad_s),
-            ("tau_est_margin_nm", self.tau_est_margin_nm),
-            ("damping_kd", self.damping_kd),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return bad(key, "a finite number ≥ 0", v.to_string());
+        for &(key, lo, lo_open, hi) in Self::BOUNDS {
+            let v = self.value(key);
+            let lo_ok = if lo_open { v > lo } else { v >= lo };
+            if !(v.is_finite() && lo_ok && v <= hi) {
+                return Err(SafetyError::Bad {
+                    key,
+                    expected: format!("in {}{lo}, {hi}]", if lo_open { "(" } else { "[" }),
+                    got: v.to_string(),
+                });
             }
-        }
-        for (key, v) in [
-            ("max_joint_velocity_rad_s", self.max_joint_velocity_rad_s),
-            ("max_tau_est_nm", self.max_tau_est_nm),
-            ("max_kp", self.max_kp),
-            ("max_kd", self.max_kd),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return bad(key, "a finite number > 0", v.to_string());
-            }
-        }
-        if !(self.resume_ramp_s.is_finite() && (0.0..=10.0).contains(&self.resume_ramp_s)) {
-            return bad(
-                "resume_ramp_s",
-                "a time in [0, 10] seconds",
-                self.resume_ramp_s.to_string(),
-            );
-        }
-        if !(self.command_torque_factor.is_finite() && self.command_torque_factor >= 1.0) {
-            return bad(
-                "command_torque_factor",
-                "a finite number ≥ 1",
-                self.command_torque_factor.to_string(),
-            );
-        }
-        if !(self.max_tilt_deg.is_finite() && self.max_tilt_deg > 0.0 && self.max_tilt_deg <= 180.0)
-        {
-            return bad(
-                "max_tilt_deg",
-                "an angle in (0, 180] degrees",
-                self.max_tilt_deg.to_string(),
-            );
-        }
-        for (key, v) in [
-            ("hold_after_periods", self.hold_after_periods),
-            ("state_stale_reads", self.state_stale_reads),
-            ("overrun_misses", self.overrun_misses),
-        ] {
-            if v == 0 {
-                return bad(key, "at least 1", v.to_string());
-            }
-        }
-        if !(1..=MAX_STATE_AGE_MS).contains(&self.max_state_age_ms) {
-            return bad(
-                "max_state_age_ms",
-                "a time in 1..=10000 ms",
-                self.max_state_age_ms.to_string(),
-            );
         }
         if self.damp_after_periods <= self.hold_after_periods {
-            return bad(
-                "damp_after_periods",
-                "larger than hold_after_periods (hold first, then damp)",
-                self.damp_after_periods.to_string(),
-            );
+            return Err(SafetyError::Bad {
+                key: "damp_after_periods",
+                expected: "larger than hold_after_periods (hold first, then damp)".into(),
+                got: self.damp_after_periods.to_string(),
+            });
         }
         Ok(())
+    }
+
+    /// Every key with its range: (key, low, low excluded, high). The ceilings sit well
+    /// above anything a Go2 needs (its motors: 30 rad/s, 45 N·m) and below what would switch
+    /// a check off: a 10 s watchdog is still a watchdog, a 1e9 one is not.
+    pub const BOUNDS: &'static [(&'static str, f64, bool, f64)] = &[
+        ("joint_margin_rad", 0.0, false, 0.5),
+        ("target_margin_rad", 0.0, false, 0.5),
+        ("velocity_margin_rad_s", 0.0, false, 20.0),
+        ("max_joint_velocity_rad_s", 0.0, true, 60.0),
+        ("tau_est_margin_nm", 0.0, false, 30.0),
+        ("max_tau_est_nm", 0.0, true, 100.0),
+        ("command_torque_factor", 1.0, false, 10.0),
+        ("max_kp", 0.0, true, 500.0),
+        ("max_kd", 0.0, true, 50.0),
+        ("max_tilt_deg", 0.0, true, 120.0),
+        ("damping_kd", 0.0, true, 10.0),
+        ("hold_after_periods", 1.0, false, 250.0),
+        ("damp_after_periods", 2.0, false, 500.0),
+        ("state_stale_reads", 1.0, false, 50.0),
+        ("max_state_age_ms", 1.0, false, MAX_STATE_AGE_MS as f64),
+        ("overrun_misses", 1.0, false, 500.0),
+        ("resume_ramp_s", 0.0, false, 10.0),
+    ];
+
+    fn value(&self, key: &str) -> f64 {
+        match key {
+            "joint_margin_rad" => f64::from(self.joint_margin_rad),
+            "target_margin_rad" => f64::from(self.target_margin_rad),
+            "velocity_margin_rad_s" => f64::from(self.velocity_margin_rad_s),
+            "max_joint_velocity_rad_s" => f64::from(self.max_joint_velocity_rad_s),
+            "tau_est_margin_nm" => f64::from(self.tau_est_margin_nm),
+            "max_tau_est_nm" => f64::from(self.max_tau_est_nm),
+            "command_torque_factor" => f64::from(self.command_torque_factor),
+            "max_kp" => f64::from(self.max_kp),
+            "max_kd" => f64::from(self.max_kd),
+            "max_tilt_deg" => f64::from(self.max_tilt_deg),
+            "damping_kd" => f64::from(self.damping_kd),
+            "hold_after_periods" => f64::from(self.hold_after_periods),
+            "damp_after_periods" => f64::from(self.damp_after_periods),
+            "state_stale_reads" => f64::from(self.state_stale_reads),
+            "max_state_age_ms" => f64::from(self.max_state_age_ms),
+            "overrun_misses" => f64::from(self.overrun_misses),
+            "resume_ramp_s" => f64::from(self.resume_ramp_s),
+            _ => f64::NAN,
+        }
     }
 
     /// The target watchdog's hold and damp thresholds for a policy period, ns: checked
@@ -172,7 +171,7 @@ impl SafetyConfig {
                 .checked_mul(policy_period_ns)
                 .ok_or_else(|| SafetyError::Bad {
                     key,
-                    expected: "a number of policy periods that fits in 2^64 ns",
+                    expected: "a number of policy periods that fits in 2^64 ns".into(),
                     got: format!("{periods} × {policy_period_ns} ns"),
                 })
         };
@@ -193,8 +192,8 @@ impl SafetyConfig {
     }
 }
 
-/// Largest `max_state_age_ms`: ten seconds of a robot nobody hears from is long past unsafe.
-pub const MAX_STATE_AGE_MS: u32 = 10_000;
+/// Largest `max_state_age_ms`: a second of a robot nobody hears from is long past unsafe.
+pub const MAX_STATE_AGE_MS: u32 = 1_000;
 
 #[cfg(test)]
 mod tests {
@@ -214,7 +213,7 @@ mod tests {
             ..Default::default()
         };
         let e = c.validate().unwrap_err().to_string();
-        assert!(e.contains("damping_kd") && e.contains("≥ 0"), "{e}");
+        assert!(e.contains("damping_kd") && e.contains("(0, 10]"), "{e}");
         c.damping_kd = 0.5;
         c.max_tilt_deg = f32::NAN;
         assert!(c
@@ -251,13 +250,34 @@ mod tests {
         }
         c.resume_ramp_s = 0.0;
         c.validate().unwrap();
-        for bad in [0, 10_001] {
+        for bad in [0, 1_001] {
             c.max_state_age_ms = bad;
             let e = c.validate().unwrap_err().to_string();
             assert!(e.contains("max_state_age_ms"), "{e}");
         }
         c.max_state_age_ms = 100;
         c.validate().unwrap();
+    }
+
+    #[test]
+    fn no_watchdog_or_limit_can_be_configured_off_by_a_large_number() {
+        for &(key, _, _, hi) in SafetyConfig::BOUNDS {
+            let mut text = format!("{key} = {}\n", hi * 10.0 + 1.0);
+            if key == "hold_after_periods" {
+                text.push_str("damp_after_periods = 500\n");
+            }
+            let c: SafetyConfig = match toml::from_str(&text) {
+                Ok(c) => c,
+                // An integer key given a float: refused by the parser already.
+                Err(_) => toml::from_str(&format!("{key} = {}\n", (hi * 10.0) as u64 + 1))
+                    .unwrap_or_else(|e| panic!("{key}: {e}")),
+            };
+            let e = c.validate().expect_err(key).to_string();
+            assert!(e.contains(key) && e.contains(&format!("{hi}]")), "{e}");
+        }
+        // One range per field of the section (a misspelt key reads NaN and fails
+        // `default_is_valid_and_parses_from_an_empty_section`).
+        assert_eq!(SafetyConfig::BOUNDS.len(), 17);
     }
 
     #[test]
