@@ -254,9 +254,10 @@ impl Supervisor {
         operator_stop: &StopFlag,
     ) -> Result<Self> {
         restart.validate()?;
-        let stats_dir = crate::instance_lock::lock_dir().join(format!("{instance}.children"));
-        std::fs::create_dir_all(&stats_dir)
-            .with_context(|| format!("cannot create {}", stats_dir.display()))?;
+        // In the user's private runtime directory, itself private: a child's stats file is
+        // never written through a symlink another user planted.
+        let stats_dir = crate::instance_lock::lock_dir()?.join(format!("{instance}.children"));
+        doggy_bus::runtime_dir::private_dir(&stats_dir)?;
         let launcher = Launcher {
             exe: iso.exe.clone(),
             instance: instance.to_string(),

@@ -244,7 +244,9 @@ pub fn run_task(opts: &TaskOptions) -> Result<()> {
             // The task and its subscribers are dropped: their recorders are collected.
             latencies: serialize_latencies(doggy_bus::latency::take(&opts.instance))?,
         };
-        std::fs::write(path, serde_json::to_string(&out)?)
+        use std::io::Write;
+        doggy_bus::runtime_dir::open_private_file(path, true)?
+            .write_all(serde_json::to_string(&out)?.as_bytes())
             .with_context(|| format!("cannot write {}", path.display()))?;
     }
     Ok(())

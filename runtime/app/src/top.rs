@@ -302,7 +302,7 @@ fn mode_name(mode: u8) -> &'static str {
 
 /// The pid in the instance's lock file, if that process is alive.
 fn runtime_pid(instance: &str) -> Option<u32> {
-    let path = crate::instance_lock::lock_dir().join(format!("{instance}.lock"));
+    let path = crate::instance_lock::lock_path(instance).ok()?;
     let pid: u32 = std::fs::read_to_string(path).ok()?.trim().parse().ok()?;
     std::path::Path::new(&format!("/proc/{pid}"))
         .exists()

@@ -11,6 +11,10 @@
 //! - Large payloads are written in place in a loaned shared-memory sample and read in place
 //!   from the received one: no copy between producer and consumer.
 //!
+//! - One namespace per user, whatever the environment: every node uses
+//!   [`iceoryx_config`] (root in the user's private [`runtime_dir`], a per-user file prefix),
+//!   never a config file found from the working directory, so every process of a user's
+//!   runtime — and only those — meet on the same bus.
 //! - Crashed peers leave no trouble behind: [`cleanup_dead_nodes`] (and every [`Bus::open`])
 //!   removes what dead processes left in shared memory. iceoryx2 0.9 creates every segment
 //!   owner-only (see `docs/isolation.md`).
@@ -56,6 +60,7 @@ use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
 
 pub mod latency;
 mod ports;
+pub mod runtime_dir;
 pub use doggy_contract::Message;
 pub use latency::Stamp;
 pub use ports::{Direction, Edge, PortDecl, Ports, TaskPorts};
@@ -157,6 +162,9 @@ pub enum BusError {
     /// The iceoryx2 node could not be created (shared memory unavailable?).
     #[error("could not create the iceoryx2 node: {0}")]
     Node(String),
+    /// The private directory of the bus is missing, unusable or not private.
+    #[error(transparent)]
+    RuntimeDir(#[from] runtime_dir::RuntimeDirError),
     /// Opening or creating a service failed, including a contract version mismatch.
     #[error("could not open service `{service}`: {reason}")]
     Service {
@@ -200,6 +208,34 @@ pub enum BusError {
     },
 }
 
+/// The iceoryx2 configuration of every doggy-rt node: iceoryx2's defaults with the root in
+/// this user's [`runtime_dir`] (`<dir>/iceoryx2/`, 0700) and the file prefix `doggy<uid>_`
+/// (its shared memory in `/dev/shm` is then this user's alone too). Built once per process;
+/// no `iceoryx2.toml` is read, so the working directory never changes which bus a process
+/// joins.
+pub fn iceoryx_config() -> Result<&'static Config, BusError> {
+    static CONFIG: std::sync::OnceLock<Result<Config, BusError>> = std::sync::OnceLock::new();
+    let made = CONFIG.get_or_init(|| {
+        let root = runtime_dir::path()?.join("iceoryx2");
+        runtime_dir::private_dir(&root)?;
+        let mut config = Config::default();
+        let root = format!("{}/", root.display());
+        let path = iceoryx2::prelude::Path::new(root.as_bytes())
+            .map_err(|e| BusError::Node(format!("iceoryx2 root {root}: {e:?}")))?;
+        config.global.set_root_path(&path);
+        // SAFETY: getuid has no preconditions and cannot fail.
+        let prefix = format!("doggy{}_", unsafe { libc::getuid() });
+        config.global.prefix = FileName::new(prefix.as_bytes())
+            .map_err(|e| BusError::Node(format!("iceoryx2 prefix {prefix}: {e:?}")))?;
+        Ok(config)
+    });
+    match made {
+        Ok(c) => Ok(c),
+        Err(BusError::RuntimeDir(e)) => Err(BusError::RuntimeDir(e.clone())),
+        Err(e) => Err(BusError::Node(e.to_string())),
+    }
+}
+
 /// Check an instance name: 1–64 letters, digits, '-' and '_' (it prefixes service names and
 /// names files).
 pub fn check_instance(instance: &str) -> Result<(), BusError> {
@@ -236,8 +272,12 @@ pub struct DeadNodeCleanup {
 /// process is already doing is waited for, up to 1 s per node. Call it once at start-up,
 /// before the first [`Bus::open`].
 pub fn cleanup_dead_nodes() -> DeadNodeCleanup {
+    let Ok(config) = iceoryx_config() else {
+        // No usable namespace: `Bus::open` says why; there is nothing of ours to clean.
+        return DeadNodeCleanup::default();
+    };
     let state = Node::<ipc::Service>::blocking_cleanup_dead_nodes(
-        Config::global_config(),
+        config,
         std::time::Duration::from_secs(1),
     );
     DeadNodeCleanup {
@@ -253,7 +293,7 @@ pub fn topics(instance: &str) -> Result<Vec<(String, String)>, BusError> {
     check_instance(instance)?;
     let prefix = format!("{instance}/");
     let mut found = Vec::new();
-    ipc::Service::list(Config::global_config(), |service| {
+    ipc::Service::list(iceoryx_config()?, |service| {
         let details = &service.static_details;
         use iceoryx2::service::static_config::messaging_pattern::MessagingPattern as Pattern;
         if let (Some(topic), Pattern::PublishSubscribe(ps)) = (
@@ -312,6 +352,7 @@ impl Bus {
         let node_name = NodeName::new(&node_name(instance))
             .map_err(|e| BusError::Node(format!("node name: {e:?}")))?;
         let node = NodeBuilder::new()
+            .config(iceoryx_config()?)
             .name(&node_name)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
@@ -404,7 +445,9 @@ impl Bus {
                 // Still stuck after 0.5 s: its creator may have died half-way (`kill -9`
                 // during start-up). Removing dead nodes frees what they held.
                 if attempt % 100 == 0 {
-                    Node::<ipc::Service>::try_cleanup_dead_nodes(Config::global_config());
+                    if let Ok(config) = iceoryx_config() {
+                        Node::<ipc::Service>::try_cleanup_dead_nodes(config);
+                    }
                 }
                 std::thread::sleep(std::time::Duration::from_millis(5));
                 continue;
@@ -924,7 +967,7 @@ mod tests {
         let _p = bus.publisher::<Small>().unwrap();
         let alive_named = || {
             let mut n = 0;
-            Node::<ipc::Service>::list(Config::global_config(), |state| {
+            Node::<ipc::Service>::list(iceoryx_config().unwrap(), |state| {
                 if let NodeState::Alive(view) = state {
                     if view
                         .details()

@@ -326,7 +326,7 @@ fn standing_policy(dir: &Path) -> PathBuf {
 /// Files of every live iceoryx2 node of `instance`: (path, mode, owner uid), and the pids of
 /// the processes those nodes belong to.
 fn instance_files(instance: &str) -> (Vec<(PathBuf, u32, u32)>, BTreeSet<i32>) {
-    let config = Config::global_config();
+    let config = doggy_bus::iceoryx_config().unwrap();
     let mut ids = Vec::new();
     let mut pids = BTreeSet::new();
     Node::<ipc::Service>::list(config, |state| {
@@ -352,9 +352,10 @@ fn instance_files(instance: &str) -> (Vec<(PathBuf, u32, u32)>, BTreeSet<i32>) {
         files.push(dir.clone());
         for e in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
             let name = e.file_name().to_string_lossy().to_string();
-            // iox2_<service hash>.service_tag, iox2_<port id>.port_tag
+            // <prefix><service hash>.service_tag, <prefix><port id>.port_tag
             if name.ends_with("_tag") {
-                if let Some(key) = name.strip_prefix("iox2_").and_then(|n| n.split('.').next()) {
+                let prefix = config.global.prefix.to_string();
+                if let Some(key) = name.strip_prefix(&prefix).and_then(|n| n.split('.').next()) {
                     keys.insert(key.to_string());
                 }
             }
@@ -422,7 +423,7 @@ fn perception_kill_run() -> &'static PerceptionKill {
             |s| s.joint_targets.iter().filter(|j| j.2 != 0).count() >= 25,
         );
         let (files, node_pids) = instance_files(&inst);
-        let lock = doggy_app::instance_lock::lock_dir().join(format!("{inst}.lock"));
+        let lock = doggy_app::instance_lock::lock_path(&inst).unwrap();
         let lock_mode = std::fs::metadata(lock).unwrap().permissions().mode() & 0o777;
         let pid = rt.task_pid("perception");
         kill9(pid);
