@@ -15,6 +15,7 @@ pub fn go2_caps() -> doggy_hal::Capabilities {
         simulated: true,
         has_camera: false,
         accepts_pd_setpoints: false,
+        pd_on_motors: false,
         torque_limit: std::array::from_fn(|i| if i % 3 == 2 { 30.0 } else { 23.7 }),
         joint_range: std::array::from_fn(|i| match i % 3 {
             0 => (-std::f32::consts::FRAC_PI_3, std::f32::consts::FRAC_PI_3),

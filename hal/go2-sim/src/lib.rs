@@ -106,9 +106,29 @@ pub struct Go2SimArgs {
     /// Also publish the remote on rt/wirelesscontroller, until this simulated time, s.
     #[arg(long, value_name = "S")]
     pub wireless_until: Option<f64>,
+    /// Model a firmware that damps (kp 0, kd 8, no torque) once no LowCmd has arrived for
+    /// this long, ms. Without it the emulator keeps applying the last LowCmd forever — the
+    /// worst case, and what we assume of the real Go2 until measured (docs/go2.md).
+    #[arg(long, value_name = "MS")]
+    pub silent_host_damp_ms: Option<u64>,
     /// Write DIR/go2_sim.json.
     #[arg(long, value_name = "DIR")]
     pub report: Option<PathBuf>,
+}
+
+/// What the motors were doing at the end of the run, from the command in force.
+pub fn classify_command(cmd: Option<&LowCmd>, to_sdk: &[usize; NUM_JOINTS]) -> &'static str {
+    let Some(c) = cmd else { return "none" };
+    let motors = || to_sdk.iter().map(|&m| &c.motor_cmd[m]);
+    if motors().any(|m| m.tau.abs() > 0.01) {
+        "torque"
+    } else if motors().any(|m| m.kp > 0.0) {
+        "hold"
+    } else if motors().any(|m| m.kd > 0.0) {
+        "damping"
+    } else {
+        "zero"
+    }
 }
 
 /// What the emulator saw, written to `go2_sim.json`.
@@ -160,6 +180,15 @@ pub struct SimReport {
     pub seq_before_damping: u32,
     /// Simulated time the first damping LowCmd arrived, s (0: none).
     pub first_damping_at_s: f64,
+    /// What the motors were commanded at the end: `torque` (a host torque, kept however
+    /// stale), `hold` (position set-points, no torque), `damping`, `zero` or `none`
+    /// (nothing ever arrived); with `--silent-host-damp-ms`, `damping` once the firmware
+    /// took over.
+    pub end_command: String,
+    /// Simulated seconds from the last LowCmd to the end of the run.
+    pub host_silent_s: f64,
+    /// With `--silent-host-damp-ms`: when the modelled firmware started damping, s.
+    pub firmware_damped_at_s: Option<f64>,
 }
 
 struct Press {
@@ -278,6 +307,12 @@ pub fn run_sim_with(
     time_arg("release-after", Some(args.release_after))?;
     time_arg("freeze-after", args.freeze_after)?;
     time_arg("wireless-until", args.wireless_until)?;
+    if args
+        .silent_host_damp_ms
+        .is_some_and(|ms| !(1..=60_000).contains(&ms))
+    {
+        bail!("--silent-host-damp-ms must be in 1..=60000");
+    }
     if args.sport_mode_refuse && !args.sport_mode {
         bail!("--sport-mode-refuse is an option of --sport-mode");
     }
@@ -323,6 +358,9 @@ pub fn run_sim_with(
     let mut cs = ContractState::default();
     let mut ls = LowState::new();
     let mut last_seq = 0u32;
+    let mut last_cmd_s: Option<f64> = None;
+    let mut firmware_damping = JointTargets::default();
+    firmware_damping.kd = [8.0; NUM_JOINTS];
     let (mut first_rx, mut last_rx): (Option<Instant>, Instant) = (None, Instant::now());
     let start = Instant::now();
     let mut next = start;
@@ -360,9 +398,19 @@ pub fn run_sim_with(
             rep.damping_cmds += u64::from(damping);
             last_seq = rx.reserve;
             cmd = Some(rx);
+            last_cmd_s = Some(t);
+            rep.firmware_damped_at_s = None;
+        }
+        let silent_too_long = match (args.silent_host_damp_ms, last_cmd_s) {
+            (Some(ms), Some(at)) => t - at > ms as f64 * 1e-3,
+            _ => false,
+        };
+        if silent_too_long {
+            rep.firmware_damped_at_s.get_or_insert(t);
         }
         match (&cmd, sport_on) {
             (_, true) => jt = sport,
+            (Some(_), false) if silent_too_long => jt = firmware_damping,
             (Some(c), false) => cmd_to_setpoints(c, &to_sdk, &mut jt),
             (None, false) => jt = JointTargets::default(),
         }
@@ -436,6 +484,12 @@ pub fn run_sim_with(
     }
     rep.sim_time_s = step as f64 * dt_s;
     rep.sport_mode = switcher.stats().clone();
+    rep.host_silent_s = last_cmd_s.map_or(0.0, |at| rep.sim_time_s - at);
+    rep.end_command = if rep.firmware_damped_at_s.is_some() {
+        "damping".into()
+    } else {
+        classify_command(cmd.as_ref(), &to_sdk).into()
+    };
     if let (Some(first), Some(c)) = (first_rx, &cmd) {
         let span = (last_rx - first).as_secs_f64();
         if rep.lowcmd_received > 1 && span > 0.0 {
@@ -515,6 +569,21 @@ mod tests {
             (0.0, 0.0, 0.0, 8.0)
         );
         assert_eq!(jt.kp[9], 0.0);
+    }
+
+    #[test]
+    fn the_end_command_says_whether_a_dead_host_left_a_torque() {
+        let to_sdk = contract_to_sdk();
+        assert_eq!(classify_command(None, &to_sdk), "none");
+        let mut c = LowCmd::new();
+        c.motor_cmd[to_sdk[4]].tau = 3.0;
+        assert_eq!(classify_command(Some(&c), &to_sdk), "torque");
+        c.motor_cmd[to_sdk[4]].tau = 0.0;
+        c.motor_cmd[to_sdk[4]].kp = 35.0;
+        assert_eq!(classify_command(Some(&c), &to_sdk), "hold");
+        c.motor_cmd[to_sdk[4]].kp = 0.0;
+        c.motor_cmd[to_sdk[4]].kd = 8.0;
+        assert_eq!(classify_command(Some(&c), &to_sdk), "damping");
     }
 
     #[test]

@@ -44,9 +44,12 @@ pub const TOPIC_LOWCMD_DRY_RUN: &str = "rt/doggy/lowcmd_dryrun";
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ActuationMode {
-    /// Pure torque: kp = kd = 0, `tau` = the PD service's torque.
+    /// Pure torque: kp = kd = 0, `tau` = the PD service's torque. A host that dies or
+    /// freezes leaves that torque on the motors for as long as the firmware keeps the last
+    /// command (docs/go2.md): opt in only with a guard of your own.
     Torque,
-    /// PD set-points (q, dq, kp, kd, tau): the motor drivers run the PD.
+    /// PD set-points (q, dq, kp, kd, tau): the motor drivers run the PD law the PD service
+    /// checked (the default): a host that dies leaves a position hold at the last targets.
     PdSetpoints,
 }
 
@@ -92,7 +95,7 @@ impl Default for Go2Config {
             live: false,
             network_interface: "eth0".into(),
             domain: 0,
-            actuation: ActuationMode::Torque,
+            actuation: ActuationMode::PdSetpoints,
             connect_timeout_s: 3.0,
             exit_damping_s: 1.0,
             remote_timeout_ms: 500,
@@ -347,6 +350,7 @@ pub fn capabilities(mode: ActuationMode) -> Capabilities {
         simulated: false,
         has_camera: false,
         accepts_pd_setpoints: mode == ActuationMode::PdSetpoints,
+        pd_on_motors: mode == ActuationMode::PdSetpoints,
         torque_limit: torque,
         joint_range: range,
         velocity_limit: vel,

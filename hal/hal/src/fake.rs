@@ -70,6 +70,13 @@ impl Default for FakeRobot {
 }
 
 impl FakeRobot {
+    /// The same robot, reporting that its drivers run the PD law
+    /// ([`Capabilities::pd_on_motors`]).
+    pub fn with_pd_on_motors(mut self) -> Self {
+        self.caps.pd_on_motors = true;
+        self
+    }
+
     /// A robot at rest at q = 0, clock at 0, torque limit 30 N·m, joint range ±3 rad,
     /// velocity limit 30 rad/s, taking torques and set-points.
     pub fn new() -> Self {
@@ -79,6 +86,7 @@ impl FakeRobot {
                 simulated: true,
                 has_camera: false,
                 accepts_pd_setpoints: true,
+                pd_on_motors: false,
                 torque_limit: [30.0; NUM_JOINTS],
                 joint_range: [(-3.0, 3.0); NUM_JOINTS],
                 velocity_limit: [30.0; NUM_JOINTS],

@@ -89,6 +89,11 @@ pub struct Capabilities {
     pub has_camera: bool,
     /// True when [`Actuation::PdSetpoints`] is accepted.
     pub accepts_pd_setpoints: bool,
+    /// The PD law runs in the motor drivers: the PD loop sends set-points (q*, kp, kd, τ_ff)
+    /// rather than a torque, so that a host that dies or freezes leaves its last command as a
+    /// position hold, not a stale torque (the Go2 with `actuation = "pd_setpoints"`). Implies
+    /// `accepts_pd_setpoints`.
+    pub pd_on_motors: bool,
     /// Torque limit per joint, N·m (the smaller of the motor's and any configured cap).
     pub torque_limit: [f32; NUM_JOINTS],
     /// Joint position range per joint, rad (lower, upper).

@@ -495,6 +495,7 @@ impl MujocoBackend {
             simulated: true,
             has_camera: true,
             accepts_pd_setpoints: true,
+            pd_on_motors: false,
             torque_limit: lay.torque_limit.map(|t| t as f32),
             joint_range,
             velocity_limit: std::array::from_fn(|i| VELOCITY_LIMIT[leg_of(i)]),

@@ -142,12 +142,13 @@ pub enum ConfigError {
         known: String,
     },
     /// A `[safety]` value out of its range.
-    #[error("config file {path}: {source}")]
+    #[error("config file {path}: {error}")]
     Safety {
         /// File.
         path: String,
-        /// Which key, what is allowed.
-        source: doggy_safety::SafetyError,
+        /// Which key, what is allowed (in the message itself, not a second line of the
+        /// error chain).
+        error: doggy_safety::SafetyError,
     },
 }
 
@@ -232,9 +233,9 @@ impl RuntimeConfig {
         config
             .safety
             .validate()
-            .map_err(|source| ConfigError::Safety {
+            .map_err(|error| ConfigError::Safety {
                 path: path.to_string(),
-                source,
+                error,
             })?;
         config
             .within_safety_limits()
@@ -297,6 +298,9 @@ pub struct IsolateConfig {
     pub restart_backoff_ms: u64,
     /// Largest delay after repeated quick exits, ms.
     pub restart_backoff_max_ms: u64,
+    /// A child that publishes no `TaskTiming` for this long (or five of its periods, if
+    /// longer) while its process lives is frozen: killed and restarted, ms (20 … 10000).
+    pub frozen_after_ms: u64,
 }
 
 impl IsolateConfig {
@@ -313,6 +317,12 @@ impl IsolateConfig {
                 self.restart_backoff_max_ms
             );
         }
+        if !(20..=10_000).contains(&self.frozen_after_ms) {
+            anyhow::bail!(
+                "[isolate] frozen_after_ms must be in 20..=10000, got {}",
+                self.frozen_after_ms
+            );
+        }
         Ok(())
     }
 }
@@ -322,6 +332,7 @@ impl Default for IsolateConfig {
         Self {
             restart_backoff_ms: 100,
             restart_backoff_max_ms: 2000,
+            frozen_after_ms: 200,
         }
     }
 }

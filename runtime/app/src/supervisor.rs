@@ -18,8 +18,12 @@
 //!   on fault rather than all at once (`doggy-rt task`).
 //! - On an operator stop the children are stopped first, lowest priority first (SIGTERM,
 //!   SIGKILL after [`STOP_TIMEOUT`]), and only then the in-process tasks (PD last).
+//! - A child that stops releasing ticks while its process lives (SIGSTOP, a deadlock, an
+//!   endless loop) is frozen: no `TaskTiming` sample for `[isolate] frozen_after_ms` (or five
+//!   periods, if longer) → logged, killed (SIGKILL) and restarted like a child that exited.
 //! - Their timing comes from their `TaskTiming` telemetry, aggregated here over every
-//!   incarnation (so a killed child's ticks still count); the scheduling policy and traces
+//!   incarnation (so a killed child's ticks still count, and the releases it missed while
+//!   frozen, dead or restarting count as deadline misses); the scheduling policy and traces
 //!   come from the stats file the last incarnation writes when it stops cleanly.
 
 use std::collections::BTreeMap;
@@ -46,6 +50,8 @@ pub const STOP_TIMEOUT: Duration = Duration::from_secs(2);
 pub const READY_TIMEOUT: Duration = Duration::from_secs(30);
 /// How often the supervisor looks at its children and drains telemetry.
 const POLL: Duration = Duration::from_millis(5);
+/// What a restarted child gets to load its model and tick once before it counts as frozen.
+const STARTUP_GRACE: Duration = Duration::from_secs(10);
 
 /// What `--isolate` needs besides the run's options.
 #[derive(Debug, Clone)]
@@ -81,6 +87,10 @@ struct Slot {
     restarts: u64,
     ready: bool,
     agg: Aggregate,
+    /// When its last `TaskTiming` sample arrived.
+    last_seen: Instant,
+    /// Killed for being frozen; waiting for the exit to be reaped.
+    killed_frozen: bool,
 }
 
 /// Per-task timing rebuilt from `TaskTiming` samples across incarnations.
@@ -110,9 +120,13 @@ impl Aggregate {
     }
 
     fn add(&mut self, t: &TaskTiming) {
-        // A tick number that does not grow starts a new incarnation: its counters restart.
+        // A tick number that does not grow starts a new incarnation: its counters restart,
+        // and every release between the last tick of the old one and the first of the new
+        // one (releases are on CLOCK_MONOTONIC in every process) was missed.
         if self.last_tick.is_some_and(|last| t.tick <= last) {
-            self.base_misses += self.cur_misses;
+            let gap = t.release_ns.saturating_sub(self.stats.last_release_ns);
+            let missed = (gap / self.stats.period_ns.max(1)).saturating_sub(1);
+            self.base_misses += self.cur_misses + missed;
             self.base_skipped += self.cur_skipped;
             self.prev_start = None;
         }
@@ -277,6 +291,7 @@ impl Supervisor {
         let expected = tasks.len();
         let backoff = Duration::from_millis(restart.restart_backoff_ms);
         let backoff_max = Duration::from_millis(restart.restart_backoff_max_ms);
+        let frozen_after = Duration::from_millis(restart.frozen_after_ms);
         // Lowest priority first: the order of spawning, and of stopping.
         let mut tasks = tasks;
         tasks.sort_by_key(|t| t.priority);
@@ -295,6 +310,7 @@ impl Supervisor {
                         launcher,
                         backoff,
                         backoff_max,
+                        frozen_after,
                         shared,
                         operator_stop,
                         exec_stop,
@@ -380,6 +396,7 @@ fn supervise(
     launcher: Launcher,
     backoff: Duration,
     backoff_max: Duration,
+    frozen_after: Duration,
     shared: Arc<Shared>,
     operator_stop: StopFlag,
     exec_stop: StopFlag,
@@ -425,6 +442,8 @@ fn supervise(
             backoff,
             restarts: 0,
             ready: false,
+            last_seen: now,
+            killed_frozen: false,
         })
         .collect();
     let mut stopping = false;
@@ -432,6 +451,7 @@ fn supervise(
         let _ = telemetry.drain(|t| {
             if let Some(slot) = slots.iter_mut().find(|s| s.spec.name == t.name()) {
                 slot.agg.add(t);
+                slot.last_seen = Instant::now();
                 if !slot.ready {
                     slot.ready = true;
                     shared
@@ -465,9 +485,25 @@ fn supervise(
                 let pid = child.id();
                 let status = match child.try_wait() {
                     Ok(Some(status)) => status,
-                    _ => continue,
+                    _ => {
+                        let silent = slot.last_seen.elapsed();
+                        let limit = frozen_after.max(Duration::from_nanos(slot.spec.period_ns * 5));
+                        if slot.ready && !slot.killed_frozen && silent > limit {
+                            tracing::warn!(
+                                "isolated task `{name}` (pid {pid}) released no tick for {} ms (> {} ms) while its process lives (stopped, deadlocked or looping): killing it",
+                                silent.as_millis(),
+                                limit.as_millis()
+                            );
+                            // SAFETY: a signal to our own child, which has not been reaped
+                            // (its pid is still ours).
+                            unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+                            slot.killed_frozen = true;
+                        }
+                        continue;
+                    }
                 };
                 slot.child = None;
+                slot.killed_frozen = false;
                 if !slot.ready {
                     fail(format!(
                         "isolated task `{name}` (pid {pid}) {} before it ticked once (its error is above)",
@@ -508,6 +544,8 @@ fn supervise(
                             tracing::info!("isolated task `{name}` started (pid {})", child.id());
                         }
                         slot.started = Instant::now();
+                        // A fresh incarnation gets the start-up allowance again.
+                        slot.last_seen = Instant::now() + STARTUP_GRACE;
                         slot.child = Some(child);
                     }
                     Err(e) => {

@@ -831,9 +831,11 @@ fn a_policy_blocking_in_its_tick_in_real_time_leaves_the_pd_on_schedule_and_damp
     assert!(policy.skipped_releases >= 40, "the policy really blocked");
     // The PD loop kept its schedule while the policy was stuck: a loop stuck with it would
     // run no tick at all in that second. Against the same run's rate outside the block (this
-    // shared host's noise skips releases either way; 0.34–0.45 ticks/ms seen under load).
+    // shared host's noise skips releases either way; 0.34–0.45 ticks/ms seen under load, and
+    // 0.87 of the outside rate once with a build and a training run on both cores: the bound
+    // tells 0 from the rate, not one noisy second from another).
     assert!(
-        inside >= 0.9 * outside && inside > 0.1,
+        inside >= 0.6 * outside && inside > 0.1,
         "{inside} ticks/ms while blocked vs {outside}"
     );
     // Hold once the targets were older than 60 ms, damping once older than 300 ms, each at

@@ -151,10 +151,12 @@ fn stands_up_in_the_emulator_runs_the_policy_and_damps_on_sigterm() {
         ["zero_torque", "stand_up", "hold", "policy", "damping"]
     );
     assert!(g["fault"].is_null(), "{g}");
-    // The remote's sticks became operator commands on the bus.
+    // The remote's sticks became operator commands on the bus — published on change only: a
+    // stick held still for seconds is one command per phase (stand, walk), not 50 a second
+    // that would drown an operator's command.
     let commands = r["services"]["command"]["sent"].as_u64().unwrap_or(0);
     assert!(
-        commands > 50,
+        (1..=5).contains(&commands),
         "Command messages: {commands}; services {}",
         r["services"]
     );
@@ -579,4 +581,76 @@ fn a_panicking_pd_task_ends_the_run_with_the_robot_damped_at_the_next_command() 
         (s["last_cmd_kp"].as_f64(), s["last_cmd_kd"].as_f64()),
         (Some(0.0), Some(8.0))
     );
+}
+
+/// `kill -9` of the runtime while the policy drives the emulated robot: what the motors keep.
+fn killed_mid_policy(tag: &str, domain: u32, actuation: &str, sim_extra: &[&str]) -> Value {
+    let (sim_dir, run_dir) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let robot = sim(domain, sim_dir.path(), sim_extra);
+    let cfg = run_dir.path().join("go2.toml");
+    std::fs::write(
+        &cfg,
+        format!("[go2]\nconnect_timeout_s = 30.0\n{actuation}[go2.sport_mode]\nrecheck_after_s = 0.3\n[safety]\nmax_state_age_ms = 1000\n"),
+    )
+    .unwrap();
+    let rt = bin()
+        .args([
+            "start",
+            "--backend",
+            "go2",
+            "--network-interface",
+            "lo",
+            "--no-camera",
+        ])
+        .args(["--live", "--auto", "--domain", &domain.to_string()])
+        .args(["--instance", &instance(tag), "--config"])
+        .arg(&cfg)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start doggy-rt");
+    // Stand-up ramp 2 s, hold 1 s, then the policy; killed while it runs.
+    std::thread::sleep(Duration::from_secs(6));
+    // SAFETY: a signal to our own child process.
+    unsafe { libc_kill(rt.id() as i32, 9) };
+    let _ = rt.wait_with_output();
+    std::thread::sleep(Duration::from_secs(1));
+    sigterm(&robot);
+    finish(robot, "go2-sim");
+    let s = json(&sim_dir.path().join("go2_sim.json"));
+    eprintln!("{tag}: sim {s}");
+    assert!(
+        s["standing_s"].as_f64().unwrap() > 2.0,
+        "the robot stood before the kill: {s}"
+    );
+    assert_eq!(s["damping_cmds"], 0, "nobody sent damping: {s}");
+    assert!(s["host_silent_s"].as_f64().unwrap() > 0.5, "{s}");
+    s
+}
+
+#[test]
+fn a_runtime_killed_mid_run_leaves_a_position_hold_never_a_stale_torque() {
+    let _serial = serial();
+    // The default actuation: the drivers run the PD; the last command is a hold.
+    let s = killed_mid_policy("kill9", 23, "", &[]);
+    assert_eq!(s["end_command"], "hold", "{s}");
+    assert!(s["last_cmd_kp"].as_f64().unwrap() > 0.0, "{s}");
+    assert!(
+        s["base_height_final_m"].as_f64().unwrap() > 0.2,
+        "still held up a second after the kill: {s}"
+    );
+}
+
+#[test]
+fn torque_mode_leaves_the_stale_torque_unless_the_firmware_damps_a_silent_host() {
+    let _serial = serial();
+    // What `actuation = "torque"` risks: the last torque stays (the emulator's default
+    // firmware keeps the last command) ...
+    let torque = "actuation = \"torque\"\n";
+    let s = killed_mid_policy("kill9t", 24, torque, &[]);
+    assert_eq!(s["end_command"], "torque", "{s}");
+    // ... and what a firmware that damps a silent host would do with it.
+    let s = killed_mid_policy("kill9f", 25, torque, &["--silent-host-damp-ms", "100"]);
+    assert_eq!(s["end_command"], "damping", "{s}");
+    assert!(s["firmware_damped_at_s"].as_f64().is_some(), "{s}");
 }

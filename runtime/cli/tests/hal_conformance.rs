@@ -62,6 +62,7 @@ impl Go2Rig {
             sport_mode_refuse: false,
             freeze_after: None,
             wireless_until: None,
+            silent_host_damp_ms: None,
         };
         let (s, f) = (stop.clone(), freeze.clone());
         let sim = std::thread::spawn(move || {

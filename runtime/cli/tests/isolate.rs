@@ -601,6 +601,39 @@ fn policy_killed_mid_run_is_restarted_and_rejoins_within_a_second() {
     assert_eq!(r["robot"]["fell"], false, "{}", r["robot"]);
 }
 
+/// A policy child frozen with SIGSTOP (its process alive, releasing nothing) is noticed,
+/// killed and restarted, and the releases it missed count as misses of that task.
+#[test]
+fn a_frozen_policy_child_is_killed_restarted_and_its_missed_releases_counted() {
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let inst = instance("frozen");
+    let rt = Runtime::spawn(&inst, &["--isolate", "--duration", "8", "--no-camera"]);
+    let obs = Observer::start(&inst);
+    obs.wait_for(
+        "the stand policy to ramp up",
+        Duration::from_secs(20),
+        |s| s.joint_targets.len() >= 125,
+    );
+    let pid = rt.task_pid("policy");
+    // SAFETY: a signal to a process this test started (a child of its runtime).
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGSTOP) }, 0);
+    let (r, stderr) = rt.finish();
+    let _ = obs.stop();
+    assert!(
+        stderr.contains("`policy`") && stderr.contains("released no tick"),
+        "{stderr}"
+    );
+    assert_eq!(r["restarts"]["policy"], 1, "{}", r["restarts"]);
+    // Frozen for at least 200 ms at 50 Hz, then restarted: ≥ 10 releases missed.
+    let misses = r["tasks"]["policy"]["deadline_misses"].as_u64().unwrap();
+    assert!(
+        misses >= 10,
+        "policy misses {misses}: {}",
+        r["tasks"]["policy"]
+    );
+    assert_pd_on_schedule(&r);
+}
+
 /// `doggy-rt reset --instance I`, its exit status and output.
 fn operator_reset(instance: &str) -> (bool, String) {
     let out = bin()

@@ -28,6 +28,11 @@
 //! A latched trip is cleared only by a [`SafetyReset`] message; afterwards the joints stay
 //! damped until *new* targets arrive. A reset while nothing is latched is ignored.
 //!
+//! Where the backend runs the PD law in its motor drivers (`Capabilities::pd_on_motors`: the
+//! Go2 with `actuation = "pd_setpoints"`, the default), the same checked targets go to the
+//! drivers as set-points and damping as kp 0, kd `damping_kd`: a host that dies mid-run then
+//! leaves the motors holding the last position targets, never a stale torque.
+//!
 //! The service never knows which backend it drives; it allocates nothing per tick.
 //!
 //! ```
@@ -137,7 +142,10 @@ pub struct PdTask {
     ramped: JointTargets,
     idle_kd: f32,
     damp_setpoints: JointTargets,
+    idle_setpoints: JointTargets,
     accepts_setpoints: bool,
+    /// The backend runs the PD law in its motor drivers: send set-points, not torques.
+    pd_on_motors: bool,
     state: LowState,
     truth: GroundTruth,
     torque: [f32; NUM_JOINTS],
@@ -208,6 +216,8 @@ impl PdTask {
         let limits = Limits::new(&caps, safety)?;
         let mut damp_setpoints = JointTargets::default();
         damp_setpoints.kd = [safety.damping_kd; NUM_JOINTS];
+        let mut idle_setpoints = JointTargets::default();
+        idle_setpoints.kd = [config.idle_kd; NUM_JOINTS];
         let (hold_after_ns, damp_after_ns) = safety
             .target_watchdog_ns(policy_period_ns)
             .map_err(|e| TaskError::new(format!("PD: {e}")))?;
@@ -231,7 +241,9 @@ impl PdTask {
             ramped: JointTargets::default(),
             idle_kd: config.idle_kd,
             damp_setpoints,
+            idle_setpoints,
             accepts_setpoints: caps.accepts_pd_setpoints,
+            pd_on_motors: caps.pd_on_motors && caps.accepts_pd_setpoints,
             state: LowState::default(),
             truth: GroundTruth::default(),
             torque: [0.0; NUM_JOINTS],
@@ -471,7 +483,23 @@ impl Task for PdTask {
             .step(&self.state, demand, ctx.tick, &mut self.torque);
         self.hal
             .safety_latched(self.supervisor.latched().map(|t| t.cause));
-        self.hal.apply(Actuation::Torque(&self.torque))?;
+        if !self.pd_on_motors {
+            self.hal.apply(Actuation::Torque(&self.torque))?;
+        } else if decision.mode == MODE_DAMPING {
+            // The drivers damp with their own, fresher velocity.
+            let damp = if self.supervisor.latched().is_some() {
+                &self.damp_setpoints
+            } else {
+                &self.idle_setpoints
+            };
+            self.hal.apply(Actuation::PdSetpoints(damp))?;
+        } else {
+            // The same law the supervisor checked, run by the drivers: the checks above
+            // (targets in range, gains ≤ max, the law's torque ≤ the factor × limit) hold
+            // for it; the drivers saturate at their own torque limit.
+            let followed = if ramping { &self.ramped } else { &self.targets };
+            self.hal.apply(Actuation::PdSetpoints(followed))?;
+        }
         if fresh && decision.mode == doggy_contract::MODE_FOLLOWING {
             // End to end ends here: these targets now drive the motors.
             let sent = self.targets_in.last_sent_ns();

@@ -55,6 +55,7 @@ fn every_pd_path_allocates_nothing() {
             simulated: false,
             has_camera: false,
             accepts_pd_setpoints: true,
+            pd_on_motors: false,
             torque_limit: [30.0; NUM_JOINTS],
             joint_range: [(-1.0, 1.0); NUM_JOINTS],
             velocity_limit: [30.0; NUM_JOINTS],

@@ -56,10 +56,14 @@ struct Rig {
 
 impl Rig {
     fn new(tag: &str) -> Rig {
+        Self::with_robot(tag, FakeRobot::new())
+    }
+
+    fn with_robot(tag: &str, robot: FakeRobot) -> Rig {
         let instance = format!("pd-watch-{tag}-{}", std::process::id());
         let (frozen, motors) = (Arc::new(AtomicBool::new(false)), Arc::default());
         let hal = Shared {
-            robot: FakeRobot::new(),
+            robot,
             frozen: Arc::clone(&frozen),
             motors: Arc::clone(&motors),
         };
@@ -258,4 +262,42 @@ fn an_operator_stop_among_walk_commands_latches_damping_until_a_reset() {
     }
     assert_eq!(rig.pd.status().mode, MODE_FOLLOWING);
     assert_eq!(rig.pd.supervisor().trips(), 1);
+}
+
+#[test]
+fn drivers_that_run_the_pd_law_get_set_points_so_a_dead_host_leaves_a_hold() {
+    use doggy_contract::{Command, CommandMode};
+    let mut rig = Rig::with_robot("onmotor", FakeRobot::new().with_pd_on_motors());
+    rig.targets.q = [0.3; NUM_JOINTS];
+    for _ in 0..5 {
+        rig.tick();
+    }
+    let ((), n) = counted(|| {
+        for _ in 0..100 {
+            rig.tick();
+        }
+    });
+    assert_eq!(n, 0, "the set-point path allocated {n} times");
+    assert_eq!(rig.pd.status().mode, MODE_FOLLOWING);
+    // What the drivers keep if the host dies now: the position targets with the gains,
+    // no torque of the host's.
+    let m = rig.motors();
+    for j in 0..NUM_JOINTS {
+        assert_eq!((m.q[j], m.kp[j], m.kd[j], m.tau[j]), (0.3, 35.0, 0.6, 0.0));
+    }
+    let bus = Bus::open(rig.pd_instance()).unwrap();
+    let mut operator = bus.publisher::<Command>().unwrap();
+    let mut stop = Command::default();
+    stop.mode = CommandMode::Stop as u8;
+    stop.seq = 1;
+    operator.publish(&stop).unwrap();
+    rig.tick();
+    let m = rig.motors();
+    for j in 0..NUM_JOINTS {
+        assert_eq!(
+            (m.kp[j], m.kd[j], m.tau[j]),
+            (0.0, 0.5, 0.0),
+            "driver damping"
+        );
+    }
 }

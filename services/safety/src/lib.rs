@@ -29,6 +29,7 @@
 //!     simulated: true,
 //!     has_camera: false,
 //!     accepts_pd_setpoints: false,
+//!     pd_on_motors: false,
 //!     torque_limit: [30.0; NUM_JOINTS],
 //!     joint_range: [(-1.0, 1.0); NUM_JOINTS],
 //!     velocity_limit: [30.0; NUM_JOINTS],

@@ -71,6 +71,7 @@ fn caps() -> Capabilities {
         simulated: true,
         has_camera: false,
         accepts_pd_setpoints: false,
+        pd_on_motors: false,
         torque_limit: std::array::from_fn(|i| if i % 3 == 2 { 30.0 } else { 23.7 }),
         joint_range,
         velocity_limit,
