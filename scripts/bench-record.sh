@@ -22,7 +22,7 @@ rows=()
 for run in off1 on1 off2 on2; do
   args=(start --backend mujoco --duration "$secs" --policy policies/doggybot_gru.toml
         --instance "benchrec-$$-$run" --report "$out/$run")
-  [[ $run == on* ]] && args+=(--record "$out/$run.mcap")
+  [[ $run == on* ]] && args+=(--record "$out/$run.mcap" --force)
   echo "bench-record: $run ($secs s)"
   "$rt" "${args[@]}" >"$out/$run.txt" 2>&1
   p50=$(py 'd["tasks"]["pd"]["wakeup_latency_us"]["p50"]' "$out/$run/report.json")

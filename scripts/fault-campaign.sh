@@ -149,6 +149,28 @@ s="kill -9, torque mode, firmware damps a silent host"
 end=$(go2_case k9f 34 KILL $'actuation = "torque"\n' --silent-host-damp-ms 100)
 [[ "$end" == damping* ]] && line "$s" "$end (tests/go2.rs)" || bad "$s" "$end"
 
+# --- a recording whose run is killed -------------------------------------------------------
+s="kill -9 of a recording run"
+inst="fc-rec-$$"
+"$rt" start --backend mujoco --no-camera --duration 30 --instance "$inst" \
+  --policy policies/doggybot_catch_mlp.toml --record "$work/killed.mcap" >/dev/null 2>&1 &
+pids+=($!)
+if wait_up "$inst"; then
+  sleep 4
+  kill -9 "${pids[-1]}"
+  wait "${pids[-1]}" 2>/dev/null || true
+  out=$("$rt" replay "$work/killed.mcap" --policy policies/doggybot_catch_mlp.toml 2>&1 || true)
+  rec=$(grep '^recording:' <<<"$out" || true)
+  rep=$(grep '^replayed' <<<"$out" | cut -d: -f1 || true)
+  if [[ "$rec" == *"up to the last complete record"* && -n "$rep" ]]; then
+    line "$s" "$(cut -d' ' -f2-3 <<<"$rec") read back, not closed; $rep (tests/recording_survives.rs)"
+  else
+    bad "$s" "$out"
+  fi
+else
+  bad "$s" "instance never came up"
+fi
+
 # --- a frozen policy child ------------------------------------------------------------------
 s="SIGSTOP of the policy child (--isolate)"
 inst="fc-frozen-$$"

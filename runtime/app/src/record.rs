@@ -138,8 +138,9 @@ pub fn record(
     stop: &StopFlag,
 ) -> Result<RecordSummary> {
     if let Some(d) = duration_s {
-        if !(d.is_finite() && d > 0.0) {
-            bail!("--duration must be a positive number of seconds, got {d}");
+        // A day at most: longer is not a duration a clock can count to without wrapping.
+        if !(d.is_finite() && d > 0.0 && d <= 86_400.0) {
+            bail!("--duration must be in (0, 86400] seconds, got {d}");
         }
     }
     // Ground truth or not decides where the frame transforms come from: look before

@@ -20,6 +20,8 @@ use doggy_record::{channel_topic, read::Recording};
 /// What a replay found.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct ReplayReport {
+    /// How much of the file was read (a killed run's recording ends mid-record).
+    pub read: String,
     /// Recorded policy outputs.
     pub recorded: usize,
     /// Steps where the model ran and its action was compared.
@@ -40,6 +42,7 @@ pub struct ReplayReport {
 
 impl fmt::Display for ReplayReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(f, "recording: {}", self.read)?;
         writeln!(
             f,
             "replayed {} recorded policy outputs: {} compared, {} bit-identical, {} stand/stop (not the model), {} with inputs missing",
@@ -61,6 +64,7 @@ pub fn replay(path: &Path, spec_path: &Path) -> Result<ReplayReport> {
     let spec =
         PolicySpec::load(spec_path).with_context(|| format!("--policy {}", spec_path.display()))?;
     let rec = Recording::open(path)?;
+    let read = rec.end()?.to_string();
     let states: Vec<LowState> = rec.messages(&channel_topic(topic::LOW_STATE))?;
     let targets: Vec<Target> = rec.messages(&channel_topic(topic::TARGET))?;
     let commands: Vec<Command> = rec.messages(&channel_topic(topic::COMMAND))?;
@@ -85,6 +89,7 @@ pub fn replay(path: &Path, spec_path: &Path) -> Result<ReplayReport> {
     let mut in_stand = stand_s > 0.0;
     let mut stopped = false;
     let mut report = ReplayReport {
+        read,
         recorded: actions.len(),
         ..ReplayReport::default()
     };

@@ -178,6 +178,9 @@ enum Command {
         /// TOML configuration for `[record]` (image rate, transform rate).
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Overwrite `--out` if it exists (refused otherwise: a recording is never lost).
+        #[arg(long)]
+        force: bool,
     },
     /// Re-run a policy on the inputs an MCAP recording holds and compare its actions with the
     /// recorded ones (exit 1 when they differ by more than --tolerance).
@@ -256,6 +259,9 @@ struct StartArgs {
     /// Record every topic to an MCAP file (Foxglove), off the real-time path.
     #[arg(long, value_name = "PATH")]
     record: Option<PathBuf>,
+    /// Overwrite the `--record` file if it exists (refused otherwise).
+    #[arg(long, requires = "record")]
+    force: bool,
     /// Learned policy spec (TOML beside its ONNX file) for the policy slot; without it the
     /// stand policy runs.
     #[arg(long, value_name = "SPEC")]
@@ -344,6 +350,9 @@ fn start(args: StartArgs) -> Result<()> {
     config.go2.auto |= args.auto;
     if args.backend != Backend::Go2 && (args.live || args.auto) {
         anyhow::bail!("--live and --auto are options of --backend go2");
+    }
+    if let Some(path) = &args.record {
+        refuse_overwrite(path, args.force, "--record")?;
     }
     let opts = StartOptions {
         backend: args.backend,
@@ -486,6 +495,17 @@ fn check(policy: &std::path::Path, inputs: Option<&std::path::Path>) -> Result<(
     Ok(())
 }
 
+/// A recording that exists is kept unless the user said `--force`.
+fn refuse_overwrite(path: &std::path::Path, force: bool, flag: &str) -> Result<()> {
+    if !force && path.exists() {
+        anyhow::bail!(
+            "{flag} {}: the file exists; pass --force to overwrite it",
+            path.display()
+        );
+    }
+    Ok(())
+}
+
 fn record(instance: &str, duration: f64, rate: f64, out: &std::path::Path) -> Result<()> {
     let stop = StopFlag::new();
     let flag = stop.clone();
@@ -617,7 +637,10 @@ fn main() -> ExitCode {
             out,
             duration,
             config,
-        } => doggy_app::commands::record(&instance, &out, duration, config.as_deref()),
+            force,
+        } => refuse_overwrite(&out, force, "--out").and_then(|()| {
+            doggy_app::commands::record(&instance, &out, duration, config.as_deref())
+        }),
         Command::Replay {
             path,
             policy,

@@ -252,8 +252,16 @@ fn replay_reproduces_the_recorded_actions_of_a_learned_policy() {
         .output()
         .unwrap();
     let text = ok(out, "replay");
+    assert!(
+        text.contains("messages, complete"),
+        "a closed recording reads to its end: {text}"
+    );
     // "replayed N recorded policy outputs: C compared, C bit-identical, …"
-    let nums: Vec<u64> = text
+    let replayed = text
+        .lines()
+        .find(|l| l.starts_with("replayed"))
+        .unwrap_or_else(|| panic!("no replay line: {text}"));
+    let nums: Vec<u64> = replayed
         .split(|c: char| !c.is_ascii_digit())
         .filter_map(|w| w.parse().ok())
         .collect();

@@ -1,4 +1,8 @@
 //! Reading a recording back: typed contract messages per channel, in file order.
+//!
+//! A recording whose run was killed was never closed (no summary, no end magic) and ends in
+//! the middle of its last chunk: it is read up to its last complete record, and
+//! [`Recording::end`] says how many messages that was and where the file stopped making sense.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -10,6 +14,29 @@ use crate::RecordError;
 pub struct Recording {
     bytes: Vec<u8>,
     path: PathBuf,
+}
+
+/// How far a recording could be read.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ReadEnd {
+    /// Messages read.
+    pub messages: u64,
+    /// Why reading stopped before the end of a properly closed file (a run that was killed:
+    /// the file ends mid-record), or `None` when the file was complete.
+    pub truncated: Option<String>,
+}
+
+impl std::fmt::Display for ReadEnd {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match &self.truncated {
+            None => write!(f, "{} messages, complete", self.messages),
+            Some(why) => write!(
+                f,
+                "{} messages up to the last complete record; the file was not closed (its run was killed?): {why}",
+                self.messages
+            ),
+        }
+    }
 }
 
 /// One decoded message with its times.
@@ -34,12 +61,51 @@ impl Recording {
         })
     }
 
-    /// Messages per channel topic.
+    /// Call `f` on every message in file order, up to the last complete record.
+    fn each(
+        &self,
+        mut f: impl FnMut(&mcap::Message<'_>) -> Result<(), RecordError>,
+    ) -> Result<ReadEnd, RecordError> {
+        use enumset::EnumSet;
+        let stream = mcap::MessageStream::new_with_options(
+            &self.bytes,
+            EnumSet::only(mcap::read::Options::IgnoreEndMagic),
+        )?;
+        let mut messages = 0;
+        for m in stream {
+            match m {
+                Ok(m) => {
+                    f(&m)?;
+                    messages += 1;
+                }
+                Err(e) => {
+                    return Ok(ReadEnd {
+                        messages,
+                        truncated: Some(e.to_string()),
+                    })
+                }
+            }
+        }
+        // Everything read: complete only if the file was closed (it has its end magic).
+        let closed = self.bytes.ends_with(mcap::MAGIC);
+        Ok(ReadEnd {
+            messages,
+            truncated: (!closed).then(|| "no summary or end magic".to_string()),
+        })
+    }
+
+    /// How far the file can be read: its message count, and whether it was closed.
+    pub fn end(&self) -> Result<ReadEnd, RecordError> {
+        self.each(|_| Ok(()))
+    }
+
+    /// Messages per channel topic (up to the last complete record: see [`Recording::end`]).
     pub fn counts(&self) -> Result<BTreeMap<String, u64>, RecordError> {
         let mut out = BTreeMap::new();
-        for m in mcap::MessageStream::new(&self.bytes)? {
-            *out.entry(m?.channel.topic.clone()).or_default() += 1;
-        }
+        self.each(|m| {
+            *out.entry(m.channel.topic.clone()).or_default() += 1;
+            Ok(())
+        })?;
         Ok(out)
     }
 
@@ -60,10 +126,9 @@ impl Recording {
     /// Every message on `topic` (e.g. `/low_state`), decoded, with its log time.
     pub fn stamped<T: JsonRecord>(&self, topic: &str) -> Result<Vec<Stamped<T>>, RecordError> {
         let mut out = Vec::new();
-        for m in mcap::MessageStream::new(&self.bytes)? {
-            let m = m?;
+        self.each(|m| {
             if m.channel.topic != topic {
-                continue;
+                return Ok(());
             }
             let v: serde_json::Value = serde_json::from_slice(&m.data).map_err(|e| {
                 RecordError::Encode(format!("{}: {topic}: {e}", self.path.display()))
@@ -79,7 +144,8 @@ impl Recording {
                 log_ns: m.log_time,
                 msg,
             });
-        }
+            Ok(())
+        })?;
         Ok(out)
     }
 

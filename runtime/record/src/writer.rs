@@ -9,6 +9,7 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
 use std::sync::Arc;
+use std::time::Instant;
 
 use base64::Engine as _;
 use doggy_contract::{
@@ -378,6 +379,9 @@ impl Sink {
     }
 }
 
+/// How often the writer closes its chunk and flushes the file.
+const FLUSH_EVERY: std::time::Duration = std::time::Duration::from_millis(500);
+
 fn writer_loop(
     mut enc: Encoder,
     rx: Receiver<Item>,
@@ -396,13 +400,28 @@ fn writer_loop(
     }
     let mut images = 0;
     let mut result = Ok(());
-    for item in rx.iter() {
-        if result.is_ok() {
-            result = enc.item(&item);
+    let mut flushed = Instant::now();
+    loop {
+        let item = match rx.recv_timeout(FLUSH_EVERY) {
+            Ok(item) => Some(item),
+            Err(mpsc::RecvTimeoutError::Timeout) => None,
+            Err(mpsc::RecvTimeoutError::Disconnected) => break,
+        };
+        if let Some(item) = item {
+            if result.is_ok() {
+                result = enc.item(&item);
+            }
+            if let Item::Image { bgr, .. } = item {
+                images += 1;
+                let _ = pool.send(bgr);
+            }
         }
-        if let Item::Image { bgr, .. } = item {
-            images += 1;
-            let _ = pool.send(bgr);
+        // Close the chunk and hand it to the OS every FLUSH_EVERY: a run that is killed
+        // loses at most that much of its recording (the reader stops at the last complete
+        // record of a file that was never closed).
+        if result.is_ok() && flushed.elapsed() >= FLUSH_EVERY {
+            result = enc.out.flush().map_err(RecordError::from);
+            flushed = Instant::now();
         }
         if result.is_err() {
             // Stop taking items: the task sees a closed queue and reports at the end.
