@@ -63,6 +63,17 @@ pub fn lock_path(instance: &str) -> Result<PathBuf, RuntimeDirError> {
     Ok(lock_dir()?.join(format!("{instance}.lock")))
 }
 
+/// The pid of the live runtime that holds `instance`, if any (from its lock file; a pid
+/// that no longer runs is no holder).
+pub fn holder_pid(instance: &str) -> Option<u32> {
+    let pid: u32 = std::fs::read_to_string(lock_path(instance).ok()?)
+        .ok()?
+        .trim()
+        .parse()
+        .ok()?;
+    Path::new(&format!("/proc/{pid}")).exists().then_some(pid)
+}
+
 /// Does `file` (locked by us) still have the name `path`? A runtime that removed a stale
 /// lock file between our open and our lock would leave us holding a nameless inode.
 fn still_named(file: &File, path: &Path) -> bool {

@@ -197,6 +197,7 @@ pub fn record(
     let end = duration_s.map(|d| start + (d * 1e9) as u64);
     let mut next = start;
     let mut last_state = start;
+    let mut said_quiet = false;
     let mut scratch = LowState::default();
     let mut progress = crate::progress::Progress::new(duration_s, "recording");
     while !stop.is_raised() && end.is_none_or(|e| next < e) {
@@ -206,9 +207,18 @@ pub fn record(
         let now = monotonic_ns();
         if quiet.latest_into(&mut scratch)? {
             last_state = now;
+            said_quiet = false;
         } else if now - last_state > 2_000_000_000 {
-            eprintln!("doggy-rt record: instance `{instance}` went quiet; stopping");
-            break;
+            // A fault (a lost robot state stops LowState) is when a recording matters most:
+            // only a runtime that is gone ends it.
+            if crate::instance_lock::holder_pid(instance).is_none() {
+                eprintln!("doggy-rt record: instance `{instance}` has stopped (its runtime is gone); stopping");
+                break;
+            }
+            if !said_quiet {
+                eprintln!("doggy-rt record: no LowState from instance `{instance}` for 2 s (a fault?); its runtime still runs: recording on");
+                said_quiet = true;
+            }
         }
         progress.set((now - start) as f64 * 1e-9);
     }

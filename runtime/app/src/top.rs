@@ -273,7 +273,7 @@ impl Monitor {
             ),
             _ => (None, None),
         };
-        let pid = runtime_pid(&self.instance);
+        let pid = crate::instance_lock::holder_pid(&self.instance);
         Snapshot {
             instance: self.instance.clone(),
             window_s: self.window_ns as f64 * 1e-9,
@@ -298,15 +298,6 @@ fn mode_name(mode: u8) -> &'static str {
         doggy_contract::MODE_HOLDING => "holding",
         _ => "damping",
     }
-}
-
-/// The pid in the instance's lock file, if that process is alive.
-fn runtime_pid(instance: &str) -> Option<u32> {
-    let path = crate::instance_lock::lock_path(instance).ok()?;
-    let pid: u32 = std::fs::read_to_string(path).ok()?.trim().parse().ok()?;
-    std::path::Path::new(&format!("/proc/{pid}"))
-        .exists()
-        .then_some(pid)
 }
 
 fn rss_kb(pid: u32) -> Option<u64> {

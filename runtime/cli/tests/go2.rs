@@ -654,3 +654,53 @@ fn torque_mode_leaves_the_stale_torque_unless_the_firmware_damps_a_silent_host()
     assert_eq!(s["end_command"], "damping", "{s}");
     assert!(s["firmware_damped_at_s"].as_f64().is_some(), "{s}");
 }
+
+#[test]
+fn record_keeps_recording_through_a_state_stale_fault() {
+    let _serial = serial();
+    let (sim_dir, run_dir) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    // The robot's state stream dies 5 s in: the PD loop damps and publishes no LowState.
+    let robot = sim(26, sim_dir.path(), &["--freeze-after", "5"]);
+    let rt = start_go2(
+        "recfault",
+        26,
+        run_dir.path(),
+        &["--auto", "--duration", "14"],
+    );
+    let inst = instance("recfault");
+    let mcap = run_dir.path().join("fault.mcap");
+    let t0 = std::time::Instant::now();
+    let mut rec = None;
+    while t0.elapsed() < Duration::from_secs(30) {
+        let o = bin()
+            .args(["record", "--instance", &inst, "--duration", "8", "--out"])
+            .arg(&mcap)
+            .output()
+            .unwrap();
+        if o.status.success() || !String::from_utf8_lossy(&o.stderr).contains("running?") {
+            rec = Some((o, t0.elapsed()));
+            break;
+        }
+    }
+    let (o, _) = rec.expect("record attached");
+    let said = String::from_utf8_lossy(&o.stderr).to_string();
+    sigterm(&rt);
+    let _ = rt.wait_with_output();
+    sigterm(&robot);
+    let _ = robot.wait_with_output();
+    assert!(o.status.success(), "record: {said}");
+    assert!(
+        said.contains("recording on"),
+        "it noticed the silence and went on: {said}"
+    );
+    let rec = doggy_record::read::Recording::open(&mcap).unwrap();
+    let counts = rec.counts().unwrap();
+    // The fault itself is in the file: the PD loop's safety status after the freeze.
+    let trips: Vec<doggy_contract::SafetyStatus> = rec.messages("/safety_status").unwrap();
+    assert!(
+        trips
+            .iter()
+            .any(|s| s.cause() == doggy_contract::SafetyCause::StateStale),
+        "the state_stale trip was recorded: {counts:?}"
+    );
+}

@@ -2,8 +2,9 @@
 //!
 //! Every field of a contract type becomes a JSON property of the same name; numbers keep
 //! their exact value (an `f32` is written as the shortest decimal that reads back to the same
-//! `f32`), so [`JsonRecord::from_json`] restores the very bytes that were published — which
-//! is what `doggy-rt replay` needs. A few fields get a readable twin for Foxglove's plots and
+//! `f32`; NaN, +∞ and −∞, which JSON cannot write as numbers, as the strings `"NaN"`,
+//! `"Infinity"`, `"-Infinity"`), so [`JsonRecord::from_json`] restores the values that were
+//! published — which is what `doggy-rt replay` needs. A few fields get a readable twin for Foxglove's plots and
 //! tables (`task` for a [`TaskTiming`]'s name bytes, `cause_name` for a [`SafetyStatus`]).
 
 use doggy_contract::{
@@ -39,44 +40,71 @@ macro_rules! int_field {
 }
 int_field!(u8, u32, u64);
 
+/// A float's JSON: the number, or — JSON has none for them — the strings `"NaN"`,
+/// `"Infinity"`, `"-Infinity"` (JavaScript's names, which Foxglove shows as such), so a
+/// non-finite value reads back as itself, not as a NaN standing in for an ∞.
+fn float_json(v: f64, finite: Value) -> Value {
+    if v.is_nan() {
+        Value::from("NaN")
+    } else if v == f64::INFINITY {
+        Value::from("Infinity")
+    } else if v == f64::NEG_INFINITY {
+        Value::from("-Infinity")
+    } else {
+        finite
+    }
+}
+
+/// A non-finite float from its JSON string (or `null`, what older recordings wrote for any
+/// non-finite value).
+fn non_finite(v: &Value) -> Option<f64> {
+    match v {
+        Value::Null => Some(f64::NAN),
+        Value::String(s) => match s.as_str() {
+            "NaN" => Some(f64::NAN),
+            "Infinity" => Some(f64::INFINITY),
+            "-Infinity" => Some(f64::NEG_INFINITY),
+            _ => None,
+        },
+        _ => None,
+    }
+}
+
+fn float_schema() -> Value {
+    json!({
+        "type": ["number", "string"],
+        "description": "a number; NaN, Infinity and -Infinity as those strings"
+    })
+}
+
 impl Field for f32 {
     fn schema() -> Value {
-        json!({ "type": "number" })
+        float_schema()
     }
     fn to_json(&self) -> Value {
-        // serde_json writes the shortest text that reads back to the same f32; NaN and ∞
-        // have no JSON form and become null (read back as NaN).
-        if self.is_finite() {
-            json!(*self)
-        } else {
-            Value::Null
-        }
+        // serde_json writes the shortest text that reads back to the same f32.
+        float_json(f64::from(*self), json!(*self))
     }
     fn from_json(v: &Value) -> Option<Self> {
         match v {
-            Value::Null => Some(f32::NAN),
             // Through the text, not through f64: "0.1" must become the f32 nearest 0.1.
             Value::Number(n) => n.to_string().parse().ok(),
-            _ => None,
+            v => non_finite(v).map(|x| x as f32),
         }
     }
 }
 
 impl Field for f64 {
     fn schema() -> Value {
-        json!({ "type": "number" })
+        float_schema()
     }
     fn to_json(&self) -> Value {
-        if self.is_finite() {
-            json!(*self)
-        } else {
-            Value::Null
-        }
+        float_json(*self, json!(*self))
     }
     fn from_json(v: &Value) -> Option<Self> {
         match v {
-            Value::Null => Some(f64::NAN),
-            v => v.as_f64(),
+            Value::Number(_) => v.as_f64(),
+            v => non_finite(v),
         }
     }
 }
@@ -359,6 +387,27 @@ mod tests {
         assert_eq!(v["task"], "pd");
         assert_eq!(v["wakeup_ns"], 15);
         assert_eq!(TaskTiming::from_json(&v).unwrap(), t);
+    }
+
+    #[test]
+    fn non_finite_floats_read_back_as_themselves() {
+        let mut s = LowState::default();
+        s.q[0] = f32::INFINITY;
+        s.q[1] = f32::NEG_INFINITY;
+        s.q[2] = f32::NAN;
+        let text = serde_json::to_string(&s.record_json()).unwrap();
+        assert!(
+            text.contains("\"Infinity\"") && text.contains("\"-Infinity\""),
+            "{text}"
+        );
+        let back = LowState::from_json(&serde_json::from_str(&text).unwrap()).unwrap();
+        assert_eq!(back.q[0], f32::INFINITY);
+        assert_eq!(back.q[1], f32::NEG_INFINITY);
+        assert!(back.q[2].is_nan());
+        // A recording from before: null was any non-finite value.
+        assert!(f64::from_json(&Value::Null).unwrap().is_nan());
+        assert_eq!(f64::from_json(&json!("-Infinity")), Some(f64::NEG_INFINITY));
+        assert_eq!(f64::from_json(&json!("fast")), None);
     }
 
     #[test]

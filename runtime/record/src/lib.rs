@@ -161,6 +161,10 @@ pub struct RecordSummary {
     pub images: u64,
     /// Images skipped because no image buffer was free (real time only).
     pub images_skipped: u64,
+    /// Frames whose header claims an image larger than the frame's buffer (a broken or
+    /// hostile writer): their header is recorded, their pixels are never read.
+    #[serde(default)]
+    pub frames_refused: u64,
 }
 
 impl RecordSummary {

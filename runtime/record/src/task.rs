@@ -172,6 +172,7 @@ pub struct RecordTask {
     next_image_ns: u64,
     scale: usize,
     image_skips: u64,
+    frames_refused: u64,
     writer_stopped: bool,
     summary: RecordSummary,
     out: Option<SummarySink>,
@@ -249,6 +250,7 @@ impl RecordTask {
             next_image_ns: 0,
             scale,
             image_skips: 0,
+            frames_refused: 0,
             writer_stopped: false,
             summary: RecordSummary {
                 path: path.display().to_string(),
@@ -365,6 +367,14 @@ impl RecordTask {
             // Images on a grid of the image period (a frame up to 1 ms early counts), so
             // 5 Hz out of 30 Hz frames is every 6th frame, not every 7th.
             let due = header.capture_ns.saturating_add(IMAGE_SLACK_NS);
+            // Another process wrote this header: its size must fit the fixed buffer before a
+            // pixel is indexed by it.
+            let fits = (1..=CAMERA_WIDTH).contains(&(header.width as usize))
+                && (1..=CAMERA_HEIGHT).contains(&(header.height as usize));
+            if !fits {
+                self.frames_refused += 1;
+                continue;
+            }
             if self.image_period_ns != u64::MAX && due >= self.next_image_ns {
                 match self.sink.image_buffer() {
                     Some(mut bgr) => {
@@ -412,6 +422,7 @@ impl RecordTask {
         s.lost_upstream.retain(|_, n| *n > 0);
         s.dropped_queue = self.sink.queue_drops;
         s.images_skipped = self.image_skips;
+        s.frames_refused = self.frames_refused;
         Ok(s.clone())
     }
 }
@@ -492,6 +503,43 @@ mod tests {
             "{e}"
         );
         assert!(e.to_string().contains("rename the topic"), "{e}");
+    }
+
+    #[test]
+    fn a_frame_header_claiming_a_huge_image_is_refused_not_indexed() {
+        let instance = format!("record-frame-{}", std::process::id());
+        let dir = tempfile::tempdir().unwrap();
+        let options = RecordOptions {
+            config: RecordConfig {
+                image_hz: 30.0,
+                ..RecordConfig::default()
+            },
+            tf_source: TransformSource::LowState,
+            mount: CameraMount::builtin(),
+            lossless: true,
+            core: None,
+            metadata: BTreeMap::new(),
+            extra: vec![],
+        };
+        let ports = Ports::open(&instance).unwrap();
+        let mut task = RecordTask::new(&ports, &dir.path().join("f.mcap"), &options, None).unwrap();
+        let bus = doggy_bus::Bus::open(&instance).unwrap();
+        let mut camera = bus.publisher::<CameraFrame>().unwrap();
+        for (k, (w, h)) in [(640, 480), (u32::MAX, 480), (640, 100_000), (320, 240)]
+            .into_iter()
+            .enumerate()
+        {
+            let mut loan = camera.loan_zeroed().unwrap();
+            let f = loan.payload_mut();
+            f.header.seq = k as u64 + 1;
+            f.header.capture_ns = (k as u64 + 1) * 100_000_000;
+            (f.header.width, f.header.height) = (w, h);
+            camera.send(loan).unwrap();
+            task.drain_all().unwrap();
+        }
+        let s = task.finish_recording().unwrap();
+        assert_eq!(s.frames_refused, 2, "{s:?}");
+        assert_eq!(s.images, 2, "the good frames are still recorded: {s:?}");
     }
 
     #[test]
