@@ -5,8 +5,13 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-/var/cache/doggy-rt/target}
-cargo build --release -q -p doggy-rt
-BIN=$CARGO_TARGET_DIR/release/doggy-rt
+# DOGGY_RT=path/to/doggy-rt hashes that binary (e.g. one built before a change) instead.
+if [[ -n "${DOGGY_RT:-}" ]]; then
+  BIN=$DOGGY_RT
+else
+  cargo build --release -q -p doggy-rt
+  BIN=$CARGO_TARGET_DIR/release/doggy-rt
+fi
 OUT=$(mktemp -d)
 trap 'rm -rf "$OUT"' EXIT
 run() {

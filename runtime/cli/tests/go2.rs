@@ -704,3 +704,45 @@ fn record_keeps_recording_through_a_state_stale_fault() {
         "the state_stale trip was recorded: {counts:?}"
     );
 }
+
+#[test]
+fn command_stop_with_the_remote_active_damps_the_robot_and_stays_latched() {
+    let _serial = serial();
+    let (sim_dir, run_dir) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    // The remote's stick pushed forward the whole run: it keeps asking for Walk.
+    let robot = sim(27, sim_dir.path(), &["--sticks", "0,0.5,0,0"]);
+    let rt = start_go2(
+        "stopremote",
+        27,
+        run_dir.path(),
+        &["--live", "--auto", "--duration", "10"],
+    );
+    let inst = instance("stopremote");
+    // Past stand-up and hold, in the policy phase.
+    std::thread::sleep(Duration::from_secs(6));
+    let stop = bin()
+        .args(["command", "--instance", &inst, "stop"])
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&stop.stdout).to_string();
+    let out = finish(rt, "doggy-rt start");
+    sigterm(&robot);
+    finish(robot, "go2-sim");
+    assert!(
+        stop.status.success() && said.contains("operator_stop latched"),
+        "{said}{}",
+        String::from_utf8_lossy(&stop.stderr)
+    );
+    let r = json(&run_dir.path().join("report.json"));
+    let s = json(&sim_dir.path().join("go2_sim.json"));
+    let trips = r["safety"]["trips"].as_array().unwrap();
+    assert_eq!(trips[0]["cause"], "operator_stop", "{}", r["safety"]);
+    assert_eq!(r["safety"]["final_mode"], "damping", "{}", r["safety"]);
+    // The robot got damping from the stop on, not only at exit.
+    let stop_at = s["first_damping_at_s"].as_f64().unwrap();
+    assert!(
+        stop_at > 5.0 && stop_at < s["sim_time_s"].as_f64().unwrap() - 1.0,
+        "damping began at {stop_at} s: {s}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

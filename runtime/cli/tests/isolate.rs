@@ -634,6 +634,40 @@ fn a_frozen_policy_child_is_killed_restarted_and_its_missed_releases_counted() {
     assert_pd_on_schedule(&r);
 }
 
+/// An operator Stop, then the policy child killed and restarted: the restarted policy does
+/// not stand the robot back up — the latch lives in the PD loop, not in the child.
+#[test]
+fn a_policy_child_restarted_after_an_operator_stop_finds_the_robot_still_stopped() {
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let inst = instance("stopkill");
+    let rt = Runtime::spawn(&inst, &["--isolate", "--duration", "7", "--no-camera"]);
+    let obs = Observer::start(&inst);
+    obs.wait_for(
+        "the stand policy to ramp up",
+        Duration::from_secs(20),
+        |s| s.joint_targets.len() >= 125,
+    );
+    let stop = bin()
+        .args(["command", "--instance", &inst, "stop"])
+        .output()
+        .expect("command runs");
+    let said = String::from_utf8_lossy(&stop.stdout).to_string();
+    assert!(
+        stop.status.success() && said.contains("operator_stop"),
+        "{said}"
+    );
+    kill9(rt.task_pid("policy"));
+    let (r, stderr) = rt.finish();
+    let _ = obs.stop();
+    assert_eq!(r["restarts"]["policy"], 1, "{stderr}");
+    let s = &r["safety"];
+    let trips = s["trips"].as_array().expect("trips");
+    assert_eq!(trips.len(), 1, "{s}");
+    assert_eq!(trips[0]["cause"], "operator_stop");
+    assert_eq!(s["final_mode"], "damping", "still stopped at the end: {s}");
+    assert_eq!(s["latched_at_end"], true, "{s}");
+}
+
 /// `doggy-rt reset --instance I`, its exit status and output.
 fn operator_reset(instance: &str) -> (bool, String) {
     let out = bin()
