@@ -57,9 +57,12 @@ fn a_latched_trip_damps_the_motors_during_stand_up_and_stays() {
     }
     assert_eq!(hal.phase(), Phase::StandUp, "--auto stands up by itself");
     let c = newest(&cmds);
+    // As a torque (torque mode) or as position set-points (pd_setpoints, the default).
     assert!(
-        to_sdk.iter().any(|&k| c.motor_cmd[k].tau.abs() > 0.1),
-        "standing up: the deploy machine's own ramp drives the motors (torque mode): {:?}",
+        to_sdk
+            .iter()
+            .any(|&k| c.motor_cmd[k].tau.abs() > 0.1 || c.motor_cmd[k].kp > 0.0),
+        "standing up: the deploy machine's own ramp drives the motors: {:?}",
         c.motor_cmd[to_sdk[1]]
     );
     tick(&mut hal, &mut st, Some(SafetyCause::Tilt));

@@ -631,7 +631,9 @@ mod tests {
         agg.add(&timing(1, 11 * p, 11 * p + 30, 1, 0));
         let s = &agg.stats;
         assert_eq!(s.ticks, 5);
-        assert_eq!(s.deadline_misses, 3);
+        // 2 + 1 of the incarnations' own, and the 7 releases (3p … 9p) nobody ran while the
+        // task was dead: a killed or frozen task does not read "0 misses".
+        assert_eq!(s.deadline_misses, 2 + 1 + 7);
         assert_eq!(s.skipped_releases, 1);
         assert_eq!(s.first_release_ns, 0);
         assert_eq!(s.last_release_ns, 11 * p);

@@ -538,7 +538,9 @@ fn a_panicking_pd_task_ends_the_run_with_the_robot_damped_at_the_next_command() 
         run_dir.path(),
         &["--live", "--auto", "--duration", "10"],
         "[safety]\nmax_state_age_ms = 1000\n",
-        &[("DOGGY_RT_TEST_PANIC", "pd@2500")],
+        // No backtrace: symbolising one of this debug binary takes the panicking thread a
+        // second on a loaded machine, which is the shell's setting, not the runtime's reaction.
+        &[("DOGGY_RT_TEST_PANIC", "pd@2500"), ("RUST_BACKTRACE", "0")],
     );
     let out = rt.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);

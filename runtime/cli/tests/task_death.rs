@@ -29,6 +29,7 @@ fn a_panicking_policy_ends_the_run_with_the_pd_loop_damping_from_its_next_tick()
         .arg(dir.path())
         // Policy tick 100 = 2 s: the robot stands, the PD follows the stand policy.
         .env("DOGGY_RT_TEST_PANIC", "policy@100")
+        .env("RUST_BACKTRACE", "0") // the reaction is timed, not the backtrace printing
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
