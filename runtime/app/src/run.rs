@@ -138,6 +138,9 @@ pub fn usable_cores() -> Vec<usize> {
     ids
 }
 
+/// Longest `--duration` a run takes, s.
+pub const MAX_DURATION_S: f64 = 30.0 * 86_400.0;
+
 /// Run the runtime until the duration ends or `stop` is raised.
 pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
     start_impl(opts, stop, None, Vec::new())
@@ -220,8 +223,10 @@ fn plan(
         .check_cores(&usable_cores())
         .with_context(|| format!("schedule in {}", opts.config_source))?;
     if let Some(d) = opts.duration_s {
-        if !(d.is_finite() && d > 0.0) {
-            bail!("--duration must be a positive number of seconds, got {d}");
+        // Thirty days at most: beyond ~584 years the nanosecond clock wraps, and well before
+        // that a typo (1e11) would silently become "for ever".
+        if !(d.is_finite() && d > 0.0 && d <= MAX_DURATION_S) {
+            bail!("--duration must be in (0, {MAX_DURATION_S}] seconds (30 days), got {d}");
         }
     }
 

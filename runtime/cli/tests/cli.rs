@@ -300,6 +300,19 @@ fn bad_input_gets_one_clear_error() {
         &["--backend", "mujoco", "--physics", "quick"],
         &["quick", "fast or accurate"],
     );
+    // A duration no clock can count to is refused, not made "for ever".
+    assert_clear_error(
+        &[
+            "start",
+            "--lockstep",
+            "--no-camera",
+            "--backend",
+            "mujoco",
+            "--duration",
+            "1e11",
+        ],
+        &["--duration", "30 days", "100000000000"],
+    );
 
     run_with(
         &["--backend", "mujoco", "--config", "/nonexistent/doggy.toml"],
