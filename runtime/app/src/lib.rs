@@ -27,6 +27,7 @@
 //! println!("trace_hash {:016x}", outcome.trace_hash);
 //! ```
 
+pub mod attach;
 pub mod chart;
 pub mod commands;
 pub mod config;

@@ -16,7 +16,6 @@ use doggy_contract::{Command, LowState, SafetyCause, SafetyStatus, MODE_DAMPING}
 use doggy_operator::teleop::{Effect, Key, Teleop, HELP};
 use doggy_operator::OperatorCommand;
 
-const ATTACH_TIMEOUT: Duration = Duration::from_secs(2);
 /// Re-send period of a held command: a policy process restarted by `--isolate` picks it up.
 /// How long a one-shot `doggy-rt command` stays to hand its command over.
 const HANDOVER: Duration = Duration::from_millis(500);
@@ -36,16 +35,7 @@ impl Operator {
         let bus = Bus::open(instance).with_context(|| format!("instance `{instance}`"))?;
         let mut state_in = bus.subscriber::<LowState>()?;
         let mut state = LowState::default();
-        let t0 = Instant::now();
-        while !state_in.latest_into(&mut state)? {
-            if t0.elapsed() > ATTACH_TIMEOUT {
-                bail!(
-                    "no LowState on instance `{instance}` within {} s: is `doggy-rt start --instance {instance}` running?",
-                    ATTACH_TIMEOUT.as_secs()
-                );
-            }
-            std::thread::sleep(Duration::from_millis(2));
-        }
+        crate::attach::wait_for(instance, None, || Ok(state_in.latest_into(&mut state)?))?;
         let out = bus.publisher::<Command>()?;
         // Later than any seq sent before by another publisher of this topic.
         let seq = std::time::SystemTime::now()

@@ -125,9 +125,6 @@ pub fn summary_line(s: &RecordSummary) -> String {
     )
 }
 
-/// How long `doggy-rt record` waits for the instance's first robot state.
-const FIRST_STATE_TIMEOUT_NS: u64 = 3_000_000_000;
-
 /// `doggy-rt record`: record `instance` into `out` until `duration_s` (or Ctrl-C, or the
 /// instance going quiet for 2 s).
 pub fn record(
@@ -148,27 +145,15 @@ pub fn record(
     let bus = Bus::open(instance).with_context(|| format!("instance `{instance}`"))?;
     let mut states = bus.subscriber::<LowState>()?;
     let mut truth = bus.subscriber::<GroundTruth>()?;
-    let t0 = monotonic_ns();
     let mut s = LowState::default();
     let mut g = GroundTruth::default();
     let mut has_truth = false;
-    loop {
+    crate::attach::wait_for(instance, Some(stop), || {
         has_truth |= truth.latest_into(&mut g)?;
-        if states.latest_into(&mut s)? {
-            has_truth |= truth.latest_into(&mut g)?;
-            break;
-        }
-        if stop.is_raised() {
-            bail!("stopped before the instance answered");
-        }
-        if monotonic_ns() - t0 > FIRST_STATE_TIMEOUT_NS {
-            bail!(
-                "no LowState on instance `{instance}` within {} s: is `doggy-rt start --instance {instance}` running?",
-                FIRST_STATE_TIMEOUT_NS / 1_000_000_000
-            );
-        }
-        std::thread::sleep(std::time::Duration::from_millis(10));
-    }
+        let up = states.latest_into(&mut s)?;
+        has_truth |= up && truth.latest_into(&mut g)?;
+        Ok(up)
+    })?;
     drop((states, truth));
     let slot = config.schedule.get(TASK);
     let rate_hz = slot.map_or(25.0, |t| t.rate_hz);

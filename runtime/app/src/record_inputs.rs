@@ -12,9 +12,6 @@ use doggy_policy::{InputLogWriter, InputRecord};
 use doggy_sched::realtime::{monotonic_ns, sleep_until_ns};
 use doggy_sched::StopFlag;
 
-/// How long to wait for the first `LowState` before saying nothing is running.
-const FIRST_STATE_TIMEOUT_NS: u64 = 3_000_000_000;
-
 /// Record `duration_s` seconds at `rate_hz` from `instance` into `out`; returns the number of
 /// records.
 pub fn record_inputs(
@@ -56,11 +53,8 @@ pub fn record_inputs(
         }
         command_in.latest_into(&mut record.command)?;
         if !have_state {
-            if monotonic_ns() - t0 > FIRST_STATE_TIMEOUT_NS {
-                bail!(
-                    "no LowState on instance `{instance}` within {} s: is `doggy-rt start --instance {instance}` running?",
-                    FIRST_STATE_TIMEOUT_NS / 1_000_000_000
-                );
+            if monotonic_ns() - t0 > crate::attach::ATTACH_TIMEOUT.as_nanos() as u64 {
+                bail!("{}", crate::attach::not_running(instance));
             }
             continue;
         }

@@ -13,9 +13,6 @@ use doggy_bus::Bus;
 use doggy_contract::{LowState, SafetyReset, SafetyStatus, MODE_DAMPING, MODE_HOLDING};
 use doggy_sched::realtime::monotonic_ns;
 
-/// How long to listen for the PD loop's state before saying nothing runs.
-const STATE_TIMEOUT_NS: u64 = 2_000_000_000;
-
 /// What a reset did.
 #[derive(Debug, Clone, PartialEq)]
 pub enum ResetOutcome {
@@ -77,22 +74,9 @@ pub fn reset(instance: &str, answer_timeout: Duration) -> Result<ResetOutcome> {
     let mut state_in = bus.subscriber::<LowState>()?;
     let mut status_in = bus.subscriber::<SafetyStatus>()?;
     let mut state = LowState::default();
-    let t0 = monotonic_ns();
-    let mut seen = false;
-    // Two fresh states in a row: the second one was published after this process attached.
-    let mut fresh = 0;
-    while fresh < 2 {
-        if state_in.latest_into(&mut state)? {
-            seen = true;
-            fresh += 1;
-        }
-        if !seen && monotonic_ns() - t0 > STATE_TIMEOUT_NS {
-            bail!(
-                "no LowState on instance `{instance}` within {} s: is `doggy-rt start --instance {instance}` running?",
-                STATE_TIMEOUT_NS / 1_000_000_000
-            );
-        }
-        std::thread::sleep(Duration::from_millis(2));
+    // Two fresh states: the second one was published after this process attached.
+    for _ in 0..2 {
+        crate::attach::wait_for(instance, None, || Ok(state_in.latest_into(&mut state)?))?;
     }
     if state.damping != MODE_DAMPING {
         return Ok(ResetOutcome::NothingLatched {
