@@ -78,7 +78,8 @@ fn start_go2(tag: &str, domain: u32, dir: &Path, extra: &[&str]) -> Child {
     )
 }
 
-/// [`start_go2`] with more config (`toml`, after `[go2] connect_timeout_s`) and environment.
+/// [`start_go2`] with more config (`toml`, after `[go2.sport_mode] recheck_after_s`: its keys,
+/// then any tables) and environment.
 fn start_go2_with(
     tag: &str,
     domain: u32,
@@ -87,10 +88,23 @@ fn start_go2_with(
     toml: &str,
     env: &[(&str, &str)],
 ) -> Child {
+    start_go2_keys(tag, domain, dir, extra, "", toml, env)
+}
+
+/// [`start_go2_with`] with `go2_keys` in the `[go2]` table itself (e.g. `actuation`).
+fn start_go2_keys(
+    tag: &str,
+    domain: u32,
+    dir: &Path,
+    extra: &[&str],
+    go2_keys: &str,
+    toml: &str,
+    env: &[(&str, &str)],
+) -> Child {
     let cfg = dir.join("go2.toml");
     std::fs::write(
         &cfg,
-        format!("[go2]\nconnect_timeout_s = 30.0\n[go2.sport_mode]\nrecheck_after_s = 0.3\n{toml}"),
+        format!("[go2]\nconnect_timeout_s = 30.0\n{go2_keys}[go2.sport_mode]\nrecheck_after_s = 0.3\n{toml}"),
     )
     .unwrap();
     bin()
@@ -589,28 +603,15 @@ fn a_panicking_pd_task_ends_the_run_with_the_robot_damped_at_the_next_command() 
 fn killed_mid_policy(tag: &str, domain: u32, actuation: &str, sim_extra: &[&str]) -> Value {
     let (sim_dir, run_dir) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     let robot = sim(domain, sim_dir.path(), sim_extra);
-    let cfg = run_dir.path().join("go2.toml");
-    std::fs::write(
-        &cfg,
-        format!("[go2]\nconnect_timeout_s = 30.0\n{actuation}[go2.sport_mode]\nrecheck_after_s = 0.3\n[safety]\nmax_state_age_ms = 1000\n"),
-    )
-    .unwrap();
-    let rt = bin()
-        .args([
-            "start",
-            "--backend",
-            "go2",
-            "--network-interface",
-            "lo",
-            "--no-camera",
-        ])
-        .args(["--live", "--auto", "--domain", &domain.to_string()])
-        .args(["--instance", &instance(tag), "--config"])
-        .arg(&cfg)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start doggy-rt");
+    let rt = start_go2_keys(
+        tag,
+        domain,
+        run_dir.path(),
+        &["--live", "--auto"],
+        actuation,
+        "[safety]\nmax_state_age_ms = 1000\n",
+        &[],
+    );
     // Stand-up ramp 2 s, hold 1 s, then the policy; killed while it runs.
     std::thread::sleep(Duration::from_secs(6));
     // SAFETY: a signal to our own child process.
