@@ -3,12 +3,11 @@
 //! holding an iceoryx2 config file that points elsewhere — is refused naming the first one's
 //! pid, and the tools run from that shell still find the running instance.
 
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::Stdio;
+use std::time::Duration;
 
-fn doggy() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_doggy-rt"))
-}
+mod support;
+use support::{doggy, wait_until_up_with};
 
 /// A shell unlike the test's: its own `$TMPDIR` and working directory, the latter with the
 /// `config/iceoryx2.toml` iceoryx2 would read by default, naming another root.
@@ -52,24 +51,11 @@ fn a_second_start_from_another_tmpdir_and_directory_is_refused_and_tools_still_a
         .spawn()
         .unwrap();
     // Up when a tool run from the other shell can command it.
-    let t0 = Instant::now();
-    loop {
-        let o = doggy()
-            .args(["command", "--instance", &inst, "stand"])
-            .env("TMPDIR", &tmp_b)
-            .current_dir(&cwd_b)
-            .output()
-            .unwrap();
-        if o.status.success() {
-            break;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(30),
-            "the tool never found the instance: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
-        std::thread::sleep(Duration::from_millis(200));
-    }
+    wait_until_up_with(&inst, Duration::from_secs(30), || {
+        let mut c = doggy();
+        c.env("TMPDIR", &tmp_b).current_dir(&cwd_b);
+        c
+    });
     let second = doggy()
         .args([
             "start",

@@ -2,14 +2,13 @@
 //! that reads back up to its last complete record — at most the writer's flush period lost —
 //! and says it was not closed; an existing recording is never overwritten without `--force`.
 
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use doggy_record::read::Recording;
 
-fn doggy() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_doggy-rt"))
-}
+mod support;
+use support::doggy;
 
 #[test]
 fn a_killed_runs_recording_reads_back_to_its_last_second_and_is_never_overwritten() {
@@ -70,40 +69,24 @@ fn a_killed_runs_recording_reads_back_to_its_last_second_and_is_never_overwritte
 
     // The file is kept: a second run refuses to overwrite it without --force.
     let before = std::fs::metadata(&mcap).unwrap().len();
-    let again = doggy()
-        .args([
-            "start",
-            "--backend",
-            "mujoco",
-            "--lockstep",
-            "--no-camera",
-            "--duration",
-            "0.2",
-        ])
-        .args(["--instance", &format!("{inst}-2"), "--record"])
-        .arg(&mcap)
-        .output()
-        .unwrap();
+    let record_again = |tag: &str, force: &[&str]| {
+        doggy()
+            .args(["start", "--backend", "mujoco", "--lockstep", "--no-camera"])
+            .args(["--duration", "0.2", "--instance", &format!("{inst}-{tag}")])
+            .args(force)
+            .arg("--record")
+            .arg(&mcap)
+            .output()
+            .unwrap()
+    };
+    let again = record_again("2", &[]);
     let said = String::from_utf8_lossy(&again.stderr);
     assert!(
         !again.status.success() && said.contains("--force"),
         "{said}"
     );
     assert_eq!(std::fs::metadata(&mcap).unwrap().len(), before, "untouched");
-    let forced = doggy()
-        .args([
-            "start",
-            "--backend",
-            "mujoco",
-            "--lockstep",
-            "--no-camera",
-            "--duration",
-            "0.2",
-        ])
-        .args(["--instance", &format!("{inst}-3"), "--force", "--record"])
-        .arg(&mcap)
-        .output()
-        .unwrap();
+    let forced = record_again("3", &["--force"]);
     assert!(
         forced.status.success(),
         "{}",

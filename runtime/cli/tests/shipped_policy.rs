@@ -5,7 +5,6 @@
 //! has no test: the shipped policy does not yet walk, policies/README.md.)
 
 use std::path::Path;
-use std::process::{Command, Output};
 
 use serde_json::Value;
 
@@ -14,12 +13,8 @@ const SPEC: &str = concat!(
     "/../../policies/doggybot_catch_mlp.toml"
 );
 
-fn run(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_doggy-rt"))
-        .args(args)
-        .output()
-        .expect("doggy-rt runs")
-}
+mod support;
+use support::{doggy, run};
 
 fn json(path: &Path) -> Value {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
@@ -83,7 +78,7 @@ distance_m = 1.0
 fn start_standing(dir: &Path, instance: &str) -> std::process::Child {
     let cfg = dir.join("ahead.toml");
     std::fs::write(&cfg, BALL_AHEAD).expect("config written");
-    Command::new(env!("CARGO_BIN_EXE_doggy-rt"))
+    doggy()
         .args([
             "start",
             "--backend",
@@ -118,26 +113,9 @@ fn finish(child: std::process::Child, dir: &Path) -> Value {
     json(&dir.join("report").join("report.json"))
 }
 
-/// Wait until `instance` takes operator commands (its services are up), sending `stand` — what
-/// it does anyway — until one is accepted. Still inside the spec's 3 s stand phase: the policy
-/// has to see the catch command from its first step, as in training (a robot left in Stand
-/// mode with the ball in view is outside what it was trained on, policies/README.md).
-fn wait_until_up(instance: &str) {
-    let t0 = std::time::Instant::now();
-    loop {
-        if run(&["command", "--instance", instance, "stand"])
-            .status
-            .success()
-        {
-            return;
-        }
-        assert!(
-            t0.elapsed() < std::time::Duration::from_secs(20),
-            "instance {instance} never came up"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(100));
-    }
-}
+// Waiting for the instance (support::wait_until_up) stays inside the spec's 3 s stand phase:
+// the policy has to see the catch command from its first step, as in training (a robot left in
+// Stand mode with the ball in view is outside what it was trained on, policies/README.md).
 
 fn instance(tag: &str) -> String {
     format!("shipped-{tag}-{}", std::process::id())
@@ -148,7 +126,7 @@ fn doggy_rt_command_sends_a_running_robot_after_the_ball() {
     let dir = tempfile::tempdir().expect("tmp");
     let inst = instance("cmd");
     let child = start_standing(dir.path(), &inst);
-    wait_until_up(&inst);
+    support::wait_until_up(&inst, std::time::Duration::from_secs(20));
     let o = run(&["command", "--instance", &inst, "catch"]);
     assert!(
         o.status.success(),
@@ -167,8 +145,8 @@ fn teleop_keys_send_a_running_robot_after_the_ball_and_stand_it_on_exit() {
     let dir = tempfile::tempdir().expect("tmp");
     let inst = instance("teleop");
     let child = start_standing(dir.path(), &inst);
-    wait_until_up(&inst);
-    let mut teleop = Command::new(env!("CARGO_BIN_EXE_doggy-rt"))
+    support::wait_until_up(&inst, std::time::Duration::from_secs(20));
+    let mut teleop = doggy()
         .args(["teleop", "--instance", &inst, "--no-gamepad"])
         .stdin(std::process::Stdio::piped())
         .stdout(std::process::Stdio::piped())

@@ -4,17 +4,13 @@
 //! latched through later commands until `doggy-rt reset`.
 
 use std::path::Path;
-use std::process::{Child, Command, Output, Stdio};
-use std::time::{Duration, Instant};
+use std::process::{Child, Output, Stdio};
+use std::time::Duration;
 
 use serde_json::Value;
 
-fn run(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_doggy-rt"))
-        .args(args)
-        .output()
-        .expect("doggy-rt runs")
-}
+mod support;
+use support::{doggy, run, wait_until_up};
 
 fn text(o: &Output) -> String {
     format!(
@@ -26,7 +22,7 @@ fn text(o: &Output) -> String {
 
 /// A real-time run of the stand policy (the default without `--policy`) on `instance`.
 fn start_stand(dir: &Path, instance: &str, duration_s: &str) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_doggy-rt"))
+    doggy()
         .args([
             "start",
             "--backend",
@@ -45,21 +41,6 @@ fn start_stand(dir: &Path, instance: &str, duration_s: &str) -> Child {
         .expect("start runs")
 }
 
-/// Wait until `instance` takes operator commands.
-fn wait_until_up(instance: &str) {
-    let t0 = Instant::now();
-    while !run(&["command", "--instance", instance, "stand"])
-        .status
-        .success()
-    {
-        assert!(
-            t0.elapsed() < Duration::from_secs(30),
-            "instance {instance} never came up"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
-}
-
 fn finish(child: Child, dir: &Path) -> Value {
     let o = child.wait_with_output().expect("start ends");
     assert!(o.status.success(), "start: {}", text(&o));
@@ -73,7 +54,7 @@ fn command_stop_damps_the_stand_policy_and_stays_latched_until_reset() {
     let dir = tempfile::tempdir().expect("tmp");
     let inst = format!("stop-stand-{}", std::process::id());
     let child = start_stand(dir.path(), &inst, "12");
-    wait_until_up(&inst);
+    wait_until_up(&inst, Duration::from_secs(30));
 
     let stop = run(&["command", "--instance", &inst, "stop"]);
     let said = text(&stop);
