@@ -103,6 +103,8 @@ pub struct MujocoBackend {
     anchor: Anchor,
     mode: Mode,
     tau_applied: [f64; NUM_JOINTS],
+    /// What each motor delivers per commanded N·m (1 unless a trainer randomises it).
+    motor_strength: [f64; NUM_JOINTS],
     foot_force: [f64; NUM_FEET],
     caught: bool,
     base_push: [f64; 6],
@@ -513,6 +515,7 @@ impl MujocoBackend {
             anchor,
             mode: Mode::Torque([0.0; NUM_JOINTS]),
             tau_applied: [0.0; NUM_JOINTS],
+            motor_strength: [1.0; NUM_JOINTS],
             foot_force: [0.0; NUM_FEET],
             caught: false,
             base_push: [0.0; 6],
@@ -532,6 +535,13 @@ impl MujocoBackend {
         Ok(be)
     }
 
+    /// Make each motor deliver `strength[i]` × the torque it is commanded (after the torque
+    /// limit): the motor-strength randomisation of training, a model of motors that are
+    /// weaker or stronger than their datasheet. Kept across [`MujocoBackend::reset`].
+    pub fn set_motor_strength(&mut self, strength: [f64; NUM_JOINTS]) {
+        self.motor_strength = strength;
+    }
+
     /// Put robot and ball back to their initial state (time 0) and restart the scenario
     /// with the same seed-derived sequence it started with.
     pub fn reset(&mut self) {
@@ -541,7 +551,7 @@ impl MujocoBackend {
         let h = self.cfg.initial_base_height_m;
         let mut pose = self.cfg.initial_joint_pos;
         let noise = self.cfg.initial_joint_noise_rad;
-        let mut rng = crate::scenario::SplitMix64::new(self.seed ^ 0x1A17_0F05_E000);
+        let mut rng = doggy_rng::SplitMix64::new(self.seed ^ 0x1A17_0F05_E000);
         for q in &mut pose {
             *q += rng.range(-noise, noise);
         }
@@ -800,8 +810,12 @@ impl MujocoBackend {
                 }
             }
         }
-        for (t, lim) in tau.iter_mut().zip(self.lay.torque_limit) {
-            *t = doggy_control::clamp_torque(*t, lim);
+        for ((t, lim), strength) in tau
+            .iter_mut()
+            .zip(self.lay.torque_limit)
+            .zip(self.motor_strength)
+        {
+            *t = doggy_control::clamp_torque(*t, lim) * strength;
         }
         self.tau_applied = tau;
         for (i, d) in self.lay.drive.iter().enumerate() {

@@ -8,7 +8,6 @@
 //!   the ground-truth ball position in the gripper frame, a field-of-view rule on the ball in
 //!   the camera frame, per-frame noise, random dropouts, the same latency. It is what
 //!   `doggy-rt eval --perception truth` feeds the policy and what the trainer trains on.
-//! - [`SplitMix64`]: the small seeded PRNG both use (same seed, same numbers on every machine).
 //!
 //! ```
 //! use doggy_contract::{GroundTruth, Target};
@@ -33,6 +32,7 @@
 #![warn(missing_docs)]
 
 use doggy_contract::{GroundTruth, Target};
+use doggy_rng::SplitMix64;
 use serde::{Deserialize, Serialize};
 
 /// Invalid sensor-model settings.
@@ -41,41 +41,6 @@ pub enum SensorModelError {
     /// A setting is out of range; the message names it and the range.
     #[error("{0}")]
     Config(String),
-}
-
-/// SplitMix64 (Steele, Lea, Flood 2014): tiny, fast, and the same sequence on every platform.
-#[derive(Debug, Clone)]
-pub struct SplitMix64(u64);
-
-impl SplitMix64 {
-    /// A generator seeded with `seed`.
-    pub fn new(seed: u64) -> Self {
-        Self(seed)
-    }
-
-    /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1).
-    pub fn next_f64(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
-    }
-
-    /// Uniform in [lo, hi).
-    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.next_f64()
-    }
-
-    /// Uniform integer in [0, n] (n + 1 values), without modulo bias worth noting.
-    pub fn up_to(&mut self, n: u64) -> u64 {
-        ((self.next_u64() as u128 * (n as u128 + 1)) >> 64) as u64
-    }
 }
 
 fn to_ns(s: f64) -> u64 {

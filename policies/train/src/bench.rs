@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use doggy_contract::{JointTargets, LowState, NUM_JOINTS};
 use doggy_hal::{Actuation, RobotHal};
 use doggy_mujoco::MujocoBackend;
-use doggy_sensor_model::SplitMix64;
+use doggy_rng::SplitMix64;
 use serde::Serialize;
 
 use crate::config::TrainConfig;

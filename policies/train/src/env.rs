@@ -1,6 +1,7 @@
-//! One training environment: the runtime's own MuJoCo backend, PD law, safety supervisor,
-//! observation builder and ground-truth perception, ticked on the lockstep executor's
-//! timeline without the bus — so that what the policy is trained on is, bit for bit, what
+//! One training environment: the runtime's own MuJoCo backend, PD loop (`doggy-pd-core`: the
+//! watchdogs, safety supervisor and PD law of the PD task), observation builder and
+//! ground-truth perception, ticked on the lockstep executor's timeline (the releases of the
+//! runtime's default schedule, [`crate::schedule`]) without the bus — so that what the policy is trained on is, bit for bit, what
 //! `doggy-rt start --lockstep` and `doggy-rt eval --perception truth` feed it.
 //!
 //! Timeline of one policy period (the lockstep executor's release order, PD at phase 0,
@@ -8,8 +9,9 @@
 //! physics step, `env.physics_dt_s` (5 ms by default, the paper's: the runtime's own 2 ms step with its
 //! accurate contacts costs ~5× more per policy step, and legged RL trains this way; the
 //! coarser step is covered by randomising motor strength, PD gains and the action delay):
-//! - PD tick at t: read the state, let the supervisor turn the current joint targets into
-//!   torques (or trip), apply them, take the ground truth, advance one physics step;
+//! - PD tick at t: the PD core reads the state, lets the supervisor turn the current joint
+//!   targets into torques (or trip) and applies them (the simulated motors deliver them ×
+//!   the episode's motor strength); take the ground truth, advance one physics step;
 //! - a perception release in (t, t + step) captures that ground truth through
 //!   [`TruthPerception`] and may deliver a target;
 //! - the policy release at t + 0.5 ms after the last PD tick of a period sees the state of
@@ -21,20 +23,18 @@ use std::f64::consts::PI;
 use doggy_contract::{
     Command, CommandMode, GroundTruth, JointTargets, LowState, Target, NUM_FEET, NUM_JOINTS,
 };
-use doggy_hal::{Actuation, RobotHal};
+use doggy_hal::RobotHal;
 use doggy_mujoco::{MujocoBackend, MujocoConfig, ScenarioConfig, ScenarioKind};
+use doggy_pd_core::PdCore;
 use doggy_policy::{Inputs, ObservationBuilder, PolicySpec, Resolved};
-use doggy_safety::{Demand, Limits, SafetyConfig, Supervisor};
-use doggy_sensor_model::{CameraFov, SplitMix64, TruthPerception};
+use doggy_rng::SplitMix64;
+use doggy_safety::{Limits, SafetyConfig};
+use doggy_sensor_model::{CameraFov, TruthPerception};
 
 use crate::config::{CurriculumConfig, EnvConfig, RewardConfig};
+use crate::schedule::Timeline;
 use crate::TrainError;
 
-/// Policy release phase after the PD tick whose state it sees, ns.
-const POLICY_PHASE_NS: u64 = 500_000;
-/// Perception period and phase (the default schedule's 30 Hz at +1 ms), ns.
-const PERCEPTION_PERIOD_NS: u64 = 33_333_333;
-const PERCEPTION_PHASE_NS: u64 = 1_000_000;
 /// Values of privileged simulator state the critic sees besides the actor's observation.
 pub const PRIVILEGED_LEN: usize = 17;
 
@@ -114,6 +114,23 @@ pub struct StepOutcome {
     pub info: Option<EpisodeInfo>,
 }
 
+/// One PD tick as an environment ran it (see [`CatchEnv::log_pd_ticks`]).
+#[derive(Debug, Clone, Copy)]
+pub struct PdTickLog {
+    /// The tick's number and time in the episode, ns.
+    pub tick: u64,
+    /// Its time in the episode, ns.
+    pub now_ns: u64,
+    /// The robot state the PD loop read.
+    pub state: LowState,
+    /// Targets that arrived for this tick.
+    pub fresh: Option<JointTargets>,
+    /// The torque it sent, N·m (before the simulated motors' strength).
+    pub torque: [f32; NUM_JOINTS],
+    /// Following, holding or damping.
+    pub mode: u8,
+}
+
 /// Read-only pieces every environment shares.
 #[derive(Debug, Clone)]
 pub struct EnvShared {
@@ -135,6 +152,8 @@ pub struct EnvShared {
     pub decimation: u32,
     /// PD (= physics) period, ns.
     pub pd_period_ns: u64,
+    /// The runtime's policy and perception releases (its default schedule).
+    pub timeline: Timeline,
 }
 
 impl EnvShared {
@@ -156,6 +175,15 @@ impl EnvShared {
                 spec.period_s, cfg.physics_dt_s
             )));
         }
+        let timeline = Timeline::runtime_default().map_err(TrainError::Spec)?;
+        if period != timeline.policy_period_ns {
+            return Err(TrainError::Spec(format!(
+                "period_s {} is not the runtime's policy period ({} s, [schedule.policy] of \
+                 runtime/app/default.toml)",
+                spec.period_s,
+                timeline.policy_period_ns as f64 * 1e-9
+            )));
+        }
         let decimation = (period / pd_period_ns) as u32;
         let steps = |s: f64| (s * 1e9 / period as f64).round().max(1.0) as u32;
         let max_steps = steps(cfg.episode_s);
@@ -170,6 +198,7 @@ impl EnvShared {
             max_catch_steps,
             decimation,
             pd_period_ns,
+            timeline,
         })
     }
 
@@ -229,7 +258,9 @@ pub fn training_mujoco_config(cfg: &EnvConfig) -> MujocoConfig {
 /// One environment.
 pub struct CatchEnv {
     sim: MujocoBackend,
-    supervisor: Supervisor,
+    /// The runtime's PD loop: watchdogs, supervisor, actuation.
+    pd: PdCore,
+    timeline: Timeline,
     builder: ObservationBuilder,
     perception: TruthPerception,
     rng: SplitMix64,
@@ -243,7 +274,6 @@ pub struct CatchEnv {
     episode_level: u32,
     replay: bool,
     max_steps: u32,
-    motor_strength: [f32; NUM_JOINTS],
     gain_scale: [f32; NUM_JOINTS],
     action_delay_ticks: u32,
     pending_targets: JointTargets,
@@ -259,7 +289,6 @@ pub struct CatchEnv {
     action: [f32; NUM_JOINTS],
     last_action: [f32; NUM_JOINTS],
     last_dq: [f32; NUM_JOINTS],
-    state: LowState,
     truth: GroundTruth,
     target: Target,
     have_target: bool,
@@ -274,6 +303,8 @@ pub struct CatchEnv {
     sum_vx: f64,
     joint_range: [(f32, f32); NUM_JOINTS],
     dq_soft: [f32; NUM_JOINTS],
+    /// Every PD tick, while [`CatchEnv::log_pd_ticks`] is on.
+    pd_log: Option<Vec<PdTickLog>>,
 }
 
 fn wrap_pi(a: f64) -> f64 {
@@ -300,9 +331,16 @@ impl CatchEnv {
         let sim =
             MujocoBackend::open(&mcfg, env_seed).map_err(|e| TrainError::Sim(e.to_string()))?;
         let caps = sim.capabilities().clone();
-        let limits = Limits::new(&caps, &SafetyConfig::default())
-            .map_err(|e| TrainError::Sim(e.to_string()))?;
+        let safety = SafetyConfig::default();
+        let limits = Limits::new(&caps, &safety).map_err(|e| TrainError::Sim(e.to_string()))?;
         let limits_dq = limits.dq_max;
+        let pd = PdCore::new(
+            &caps,
+            doggy_pd_core::DEFAULT_IDLE_KD,
+            &safety,
+            shared.timeline.policy_period_ns,
+        )
+        .map_err(|e| TrainError::Sim(e.to_string()))?;
         let model = sim.model();
         let names = &mcfg.names;
         let base = model.body_id(&names.base_body).unwrap_or(0);
@@ -344,7 +382,8 @@ impl CatchEnv {
         );
         let mut env = Self {
             sim,
-            supervisor: Supervisor::new(limits),
+            pd,
+            timeline: shared.timeline,
             builder: ObservationBuilder::new(
                 &shared.resolved,
                 shared.spec.observation_clip,
@@ -359,7 +398,6 @@ impl CatchEnv {
             episode_level: level,
             replay: false,
             max_steps: shared.max_steps,
-            motor_strength: [1.0; NUM_JOINTS],
             gain_scale: [1.0; NUM_JOINTS],
             action_delay_ticks: 0,
             pending_targets: default_targets,
@@ -368,14 +406,13 @@ impl CatchEnv {
             command: Command::default(),
             tick: 0,
             now_ns: 0,
-            next_perception_ns: PERCEPTION_PHASE_NS,
+            next_perception_ns: shared.timeline.perception_phase_ns,
             steps: 0,
             targets: default_targets,
             default_targets,
             action: [0.0; NUM_JOINTS],
             last_action: [0.0; NUM_JOINTS],
             last_dq: [0.0; NUM_JOINTS],
-            state: LowState::default(),
             truth: GroundTruth::default(),
             target: Target::default(),
             have_target: false,
@@ -390,6 +427,7 @@ impl CatchEnv {
             sum_vx: 0.0,
             joint_range: caps.joint_range,
             dq_soft: std::array::from_fn(|j| 0.8 * limits_dq[j]),
+            pd_log: None,
         };
         env.reset_episode(shared, level, level)?;
         Ok(env)
@@ -398,6 +436,17 @@ impl CatchEnv {
     /// The simulator (tests, tools).
     pub fn sim(&self) -> &MujocoBackend {
         &self.sim
+    }
+
+    /// Record every PD tick from now on (true) or stop and drop the record (false): what a
+    /// test compares with the runtime's PD task.
+    pub fn log_pd_ticks(&mut self, on: bool) {
+        self.pd_log = on.then(Vec::new);
+    }
+
+    /// The PD ticks recorded since the last call.
+    pub fn take_pd_log(&mut self) -> Vec<PdTickLog> {
+        self.pd_log.as_mut().map(std::mem::take).unwrap_or_default()
     }
 
     /// The current episode's skill.
@@ -557,18 +606,19 @@ impl CatchEnv {
             EpisodeMode::Walk => shared.max_steps,
             EpisodeMode::Catch => shared.max_catch_steps,
         };
-        for j in 0..NUM_JOINTS {
-            self.motor_strength[j] =
-                self.rng.range(c.motor_strength[0], c.motor_strength[1]) as f32;
-            self.gain_scale[j] = self.rng.range(c.pd_gain_scale[0], c.pd_gain_scale[1]) as f32;
+        let mut strength = [1.0; NUM_JOINTS];
+        for (motor, gain) in strength.iter_mut().zip(&mut self.gain_scale) {
+            *motor = self.rng.range(c.motor_strength[0], c.motor_strength[1]);
+            *gain = self.rng.range(c.pd_gain_scale[0], c.pd_gain_scale[1]) as f32;
         }
+        self.sim.set_motor_strength(strength);
         self.action_delay_ticks = self.rng.up_to(u64::from(c.action_delay_ticks_max)) as u32;
-        self.supervisor.reset();
+        self.pd.restart();
         self.builder.reset();
         self.perception.reset();
         self.tick = 0;
         self.now_ns = 0;
-        self.next_perception_ns = PERCEPTION_PHASE_NS;
+        self.next_perception_ns = self.timeline.perception_phase_ns;
         self.steps = 0;
         self.targets = self.scaled(&self.default_targets);
         self.pending_targets = self.targets;
@@ -586,31 +636,30 @@ impl CatchEnv {
         self.sum_vx = 0.0;
         // PD tick 0: the state the first policy release sees (a start that trips shows up
         // at the first step).
-        let _ = self.pd_tick();
-        self.last_dq = self.state.dq;
+        let _ = self.pd_tick(true);
+        self.last_dq = self.pd.state().dq;
         Ok(())
     }
 
-    /// One PD tick with the current targets; the cause when the episode must end.
-    fn pd_tick(&mut self) -> Result<(), EndCause> {
-        if self.sim.read_state(&mut self.state).is_err() {
+    /// One PD tick of the runtime's own PD loop with the current targets (`fresh`: they
+    /// were just set); the cause when the episode must end.
+    fn pd_tick(&mut self, fresh: bool) -> Result<(), EndCause> {
+        let fresh = fresh.then_some(&self.targets);
+        let Ok(outcome) = self.pd.tick(&mut self.sim, fresh, self.tick, self.now_ns) else {
             return Err(EndCause::SimError);
-        }
-        let mut tau = [0.0f32; NUM_JOINTS];
-        let decision = self.supervisor.step(
-            &self.state,
-            Demand::Follow(&self.targets),
-            self.tick,
-            &mut tau,
-        );
-        for t in tau {
+        };
+        for t in self.pd.torque() {
             self.torque_sq += f64::from(t * t);
         }
-        if self.sim.apply(Actuation::Torque(&tau)).is_err() {
-            return Err(EndCause::SimError);
-        }
-        for (t, s) in tau.iter_mut().zip(self.motor_strength) {
-            *t *= s;
+        if let Some(log) = &mut self.pd_log {
+            log.push(PdTickLog {
+                tick: self.tick,
+                now_ns: self.now_ns,
+                state: *self.pd.state(),
+                fresh: fresh.copied(),
+                torque: *self.pd.torque(),
+                mode: outcome.mode,
+            });
         }
         let dt = self.pd_period_ns;
         let need_truth = self.next_perception_ns < self.now_ns + dt;
@@ -627,7 +676,7 @@ impl CatchEnv {
             {
                 self.have_target = true;
             }
-            self.next_perception_ns += PERCEPTION_PERIOD_NS;
+            self.next_perception_ns += self.timeline.perception_period_ns;
         }
         self.tick += 1;
         self.now_ns += dt;
@@ -635,7 +684,7 @@ impl CatchEnv {
             self.caught_at = Some(self.now_ns);
         }
         // A trip latches damping in the runtime: the episode is lost either way.
-        match (decision.tripped, self.supervisor.latched()) {
+        match (outcome.tripped, self.pd.supervisor().latched()) {
             (true, Some(trip)) => Err(EndCause::Trip(trip.cause)),
             _ => Ok(()),
         }
@@ -654,10 +703,10 @@ impl CatchEnv {
     /// Write the actor observation of the current state into `obs`.
     pub fn observe(&mut self, obs: &mut [f32]) {
         let inputs = Inputs {
-            state: &self.state,
+            state: self.pd.state(),
             target: self.have_target.then_some(&self.target),
             command: &self.command,
-            now_ns: self.now_ns - self.pd_period_ns + POLICY_PHASE_NS,
+            now_ns: self.now_ns - self.pd_period_ns + self.timeline.policy_phase_ns,
         };
         self.builder.build(&inputs, obs);
     }
@@ -670,7 +719,7 @@ impl CatchEnv {
         let q = glam::DQuat::from_xyzw(bq[1], bq[2], bq[3], bq[0]);
         let rel = q.inverse()
             * glam::DVec3::new(ball[0] - mouth[0], ball[1] - mouth[1], ball[2] - mouth[2]);
-        let lin = self.state.base_lin_vel;
+        let lin = self.pd.state().base_lin_vel;
         let contacts = self.foot_contact.map(|c| if c { 1.0 } else { 0.0 });
         let catch = (self.mode == EpisodeMode::Catch) as u8 as f32;
         let vals = [
@@ -746,10 +795,11 @@ impl CatchEnv {
         self.torque_sq = 0.0;
         let mut end = None;
         for k in 0..shared.decimation {
-            if k == self.action_delay_ticks {
+            let fresh = k == self.action_delay_ticks;
+            if fresh {
                 self.targets = self.pending_targets;
             }
-            if let Err(cause) = self.pd_tick() {
+            if let Err(cause) = self.pd_tick(fresh) {
                 end = Some(cause);
                 break;
             }
@@ -830,7 +880,7 @@ impl CatchEnv {
     fn reward(&mut self, shared: &EnvShared, penalised: u32) -> f64 {
         let r = &shared.rewards;
         let dt = shared.spec.period_s;
-        let s = &self.state;
+        let s = self.pd.state();
         let (bp, bq) = self.sim.base_pose();
         let vw = {
             let v = self.sim.data().qvel();

@@ -35,6 +35,7 @@ pub mod export;
 pub mod net;
 pub mod ppo;
 pub mod run;
+pub mod schedule;
 
 use std::path::PathBuf;
 

@@ -11,7 +11,7 @@
 use std::collections::HashMap;
 
 use candle_core::{DType, Device, Tensor, Var, D};
-use doggy_sensor_model::SplitMix64;
+use doggy_rng::SplitMix64;
 use rayon::prelude::*;
 
 use crate::config::{Backbone, NetworkConfig};

@@ -6,7 +6,7 @@ use candle_core::{Tensor, D};
 use rayon::prelude::*;
 
 use doggy_contract::NUM_JOINTS;
-use doggy_sensor_model::SplitMix64;
+use doggy_rng::SplitMix64;
 
 use crate::config::{Backbone, TrainConfig};
 use crate::env::{CatchEnv, EnvShared, EpisodeInfo, EpisodeMode};

@@ -1,7 +1,7 @@
 //! Trial layouts: the robot at the origin with a random heading, the ball hanging at a random
 //! distance and bearing in front of it at the height under test.
 
-use doggy_sensor_model::SplitMix64;
+use doggy_rng::SplitMix64;
 use serde::{Deserialize, Serialize};
 
 /// `[eval]` ranges of the random layout.

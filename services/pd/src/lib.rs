@@ -33,7 +33,9 @@
 //! drivers as set-points and damping as kp 0, kd `damping_kd`: a host that dies mid-run then
 //! leaves the motors holding the last position targets, never a stale torque.
 //!
-//! The service never knows which backend it drives; it allocates nothing per tick.
+//! The decisions are [`PdCore`]'s (crate `doggy-pd-core`, bus-free, which the trainer ticks
+//! too); this crate puts the topics around it. The service never knows which backend it
+//! drives; it allocates nothing per tick.
 //!
 //! ```
 //! use doggy_contract::{JointTargets, LowState, NUM_JOINTS};
@@ -52,8 +54,9 @@ use doggy_contract::{
     topic, Command, CommandMode, GroundTruth, JointTargets, LowState, SafetyCause, SafetyReset,
     SafetyStatus, MODE_DAMPING, NO_JOINT, NUM_JOINTS, SAFETY_DETAIL_LEN,
 };
-use doggy_hal::{Actuation, RobotHal};
-use doggy_safety::{Demand, Limits, SafetyConfig, Supervisor};
+use doggy_hal::RobotHal;
+pub use doggy_pd_core::{PdCore, PdOutcome};
+use doggy_safety::{SafetyConfig, Supervisor};
 use doggy_sched::{Task, TaskError, TickContext, TickRecord};
 use serde::Deserialize;
 
@@ -80,7 +83,7 @@ pub struct PdConfig {
 impl Default for PdConfig {
     fn default() -> Self {
         Self {
-            idle_kd: 1.0,
+            idle_kd: doggy_pd_core::DEFAULT_IDLE_KD,
             #[cfg(debug_assertions)]
             test_stall: timing::TestStall::default(),
         }
@@ -100,70 +103,20 @@ pub fn pd_torque(
     }
 }
 
-/// Writes text into a fixed buffer, truncating; never allocates.
-struct Detail<'a> {
-    buf: &'a mut [u8; SAFETY_DETAIL_LEN],
-    len: usize,
-}
-
-impl std::fmt::Write for Detail<'_> {
-    fn write_str(&mut self, s: &str) -> std::fmt::Result {
-        for ch in s.chars() {
-            let mut b = [0u8; 4];
-            let enc = ch.encode_utf8(&mut b).as_bytes();
-            if self.len + enc.len() > SAFETY_DETAIL_LEN {
-                return Ok(());
-            }
-            self.buf[self.len..self.len + enc.len()].copy_from_slice(enc);
-            self.len += enc.len();
-        }
-        Ok(())
-    }
-}
-
-/// The PD task. Build it on the thread that runs it (see [`PdTask::new`]).
+/// The PD task: [`PdCore`] between its topics. Build it on the thread that runs it (see
+/// [`PdTask::new`]).
 pub struct PdTask {
     hal: Box<dyn RobotHal>,
+    core: PdCore,
     state_out: Publisher<LowState>,
     truth_out: Option<Publisher<GroundTruth>>,
     status_out: Publisher<SafetyStatus>,
     targets_in: Subscriber<JointTargets>,
     reset_in: Subscriber<SafetyReset>,
     command_in: Subscriber<Command>,
-    targets: JointTargets,
-    have_targets: bool,
-    targets_rx_ns: u64,
-    /// Set by an operator reset: the next fresh targets start the resume ramp.
-    resume_pending: bool,
-    /// Resume ramp in progress: (start time, the measured pose it starts from).
-    resume: Option<(u64, [f32; NUM_JOINTS])>,
-    resume_ramp_ns: u64,
-    /// The targets on their way during the resume ramp.
-    ramped: JointTargets,
-    idle_kd: f32,
-    damp_setpoints: JointTargets,
-    idle_setpoints: JointTargets,
-    accepts_setpoints: bool,
-    /// The backend runs the PD law in its motor drivers: send set-points, not torques.
-    pd_on_motors: bool,
-    state: LowState,
     truth: GroundTruth,
-    torque: [f32; NUM_JOINTS],
-    supervisor: Supervisor,
-    safety: SafetyConfig,
-    hold_after_ns: u64,
-    damp_after_ns: u64,
-    read_failures: u32,
-    max_state_age_ns: u64,
-    /// Set by [`Task::run_failing`]: trip at the next tick.
-    run_failing: bool,
-    last_misses: u64,
-    last_skipped: u64,
-    late_streak: u64,
     reset_msg: SafetyReset,
     status: SafetyStatus,
-    status_dirty: bool,
-    detail: [u8; SAFETY_DETAIL_LEN],
     e2e: timing::EndToEnd,
     #[cfg(debug_assertions)]
     stall: timing::TestStall,
@@ -213,13 +166,7 @@ impl PdTask {
             return Err(TaskError::new("PD: the policy period must be > 0"));
         }
         let caps = hal.capabilities().clone();
-        let limits = Limits::new(&caps, safety)?;
-        let mut damp_setpoints = JointTargets::default();
-        damp_setpoints.kd = [safety.damping_kd; NUM_JOINTS];
-        let mut idle_setpoints = JointTargets::default();
-        idle_setpoints.kd = [config.idle_kd; NUM_JOINTS];
-        let (hold_after_ns, damp_after_ns) = safety
-            .target_watchdog_ns(policy_period_ns)
+        let core = PdCore::new(&caps, config.idle_kd, safety, policy_period_ns)
             .map_err(|e| TaskError::new(format!("PD: {e}")))?;
         Ok(Self {
             state_out: ports.publisher(topic::LOW_STATE)?,
@@ -232,39 +179,14 @@ impl PdTask {
             targets_in: ports.subscriber(topic::JOINT_TARGETS)?,
             reset_in: ports.subscriber(topic::SAFETY_RESET)?,
             command_in: ports.subscriber(topic::COMMAND)?,
-            targets: JointTargets::default(),
-            have_targets: false,
-            targets_rx_ns: 0,
-            resume_pending: false,
-            resume: None,
-            resume_ramp_ns: safety.resume_ramp_ns(),
-            ramped: JointTargets::default(),
-            idle_kd: config.idle_kd,
-            damp_setpoints,
-            idle_setpoints,
-            accepts_setpoints: caps.accepts_pd_setpoints,
-            pd_on_motors: caps.pd_on_motors && caps.accepts_pd_setpoints,
-            state: LowState::default(),
+            core,
             truth: GroundTruth::default(),
-            torque: [0.0; NUM_JOINTS],
-            supervisor: Supervisor::new(limits),
-            hold_after_ns,
-            damp_after_ns,
-            safety: safety.clone(),
-            read_failures: 0,
-            max_state_age_ns: safety.max_state_age_ns(),
-            run_failing: false,
-            last_misses: 0,
-            last_skipped: 0,
-            late_streak: 0,
             reset_msg: SafetyReset::default(),
             status: SafetyStatus {
                 mode: u8::MAX, // the first tick always publishes
                 ..SafetyStatus::default()
             },
-            status_dirty: true,
-            detail: [0; SAFETY_DETAIL_LEN],
-            e2e: timing::EndToEnd::new(ports.instance()),
+            e2e: timing::EndToEnd::new(ports),
             #[cfg(debug_assertions)]
             stall: config.test_stall,
             hal,
@@ -273,12 +195,12 @@ impl PdTask {
 
     /// The torque applied in the last tick, N·m.
     pub fn last_torque(&self) -> &[f32; NUM_JOINTS] {
-        &self.torque
+        self.core.torque()
     }
 
     /// The supervisor (its latched trip, trip count, limits).
     pub fn supervisor(&self) -> &Supervisor {
-        &self.supervisor
+        self.core.supervisor()
     }
 
     /// The last published safety status.
@@ -287,14 +209,12 @@ impl PdTask {
     }
 
     fn publish_status(&mut self, ctx: &TickContext, mode: u8) -> Result<(), TaskError> {
-        let latched = self.supervisor.latched().copied();
-        let trips = self.supervisor.trips();
+        let dirty = self.core.take_status_dirty();
+        let supervisor = self.core.supervisor();
+        let latched = supervisor.latched().copied();
+        let trips = supervisor.trips();
         let s = &mut self.status;
-        if !self.status_dirty
-            && s.mode == mode
-            && s.trips == trips
-            && (s.latched != 0) == latched.is_some()
-        {
+        if !dirty && s.mode == mode && s.trips == trips && (s.latched != 0) == latched.is_some() {
             // Unchanged, so nothing is sent: let a reader that attached since (`top`) have
             // the status in force, ten times a second.
             if ctx.tick.is_multiple_of(STATUS_CONNECT_EVERY) {
@@ -302,7 +222,6 @@ impl PdTask {
             }
             return Ok(());
         }
-        self.status_dirty = false;
         s.seq += 1;
         s.stamp_ns = ctx.now_ns;
         s.tick = ctx.tick;
@@ -318,7 +237,7 @@ impl PdTask {
                 s.limit = t.limit;
                 s.trip_tick = t.tick;
                 if t.cause == SafetyCause::StateStale {
-                    s.detail = self.detail;
+                    s.detail = *self.core.stale_detail();
                 }
             }
             None => {
@@ -326,9 +245,10 @@ impl PdTask {
                 s.trip_tick = 0;
                 s.joint = NO_JOINT;
                 if mode == doggy_contract::MODE_HOLDING {
+                    let rx = self.core.targets_rx_ns();
                     s.cause = SafetyCause::TargetsStale as u8;
-                    s.value = (ctx.now_ns.saturating_sub(self.targets_rx_ns)) as f32 * 1e-6;
-                    s.limit = self.hold_after_ns as f32 * 1e-6;
+                    s.value = (ctx.now_ns.saturating_sub(rx)) as f32 * 1e-6;
+                    s.limit = self.core.hold_after_ns() as f32 * 1e-6;
                 } else {
                     s.cause = SafetyCause::None as u8;
                     s.value = 0.0;
@@ -337,49 +257,6 @@ impl PdTask {
             }
         }
         Ok(self.status_out.publish(&self.status)?)
-    }
-
-    /// A tick without a fresh robot state: damp through the drivers if they take set-points
-    /// (they have the fresh velocity), else let go (0 N·m).
-    fn tick_without_state(
-        &mut self,
-        ctx: &TickContext,
-        error: doggy_hal::HalError,
-    ) -> Result<(), TaskError> {
-        self.read_failures = self.read_failures.saturating_add(1);
-        // A stale state trips with its age and the limit (ms), a failed read with the count.
-        let (value, limit) = match error {
-            doggy_hal::HalError::StateStale { age_ns, limit_ns } => {
-                (age_ns as f32 * 1e-6, limit_ns as f32 * 1e-6)
-            }
-            _ => (
-                self.read_failures as f32,
-                self.safety.state_stale_reads as f32,
-            ),
-        };
-        if self.read_failures >= self.safety.state_stale_reads
-            && self
-                .supervisor
-                .trip_cause(SafetyCause::StateStale, value, limit, ctx.tick)
-        {
-            self.detail = [0; SAFETY_DETAIL_LEN];
-            let mut w = Detail {
-                buf: &mut self.detail,
-                len: 0,
-            };
-            let _ = std::fmt::Write::write_fmt(&mut w, format_args!("{error}"));
-        }
-        self.torque = [0.0; NUM_JOINTS];
-        self.hal
-            .safety_latched(self.supervisor.latched().map(|t| t.cause));
-        if self.accepts_setpoints {
-            self.hal
-                .apply(Actuation::PdSetpoints(&self.damp_setpoints))?;
-        } else {
-            self.hal.apply(Actuation::Torque(&self.torque))?;
-        }
-        self.publish_status(ctx, MODE_DAMPING)?;
-        Ok(self.hal.advance(ctx.period_ns)?)
     }
 }
 
@@ -399,115 +276,24 @@ impl doggy_bus::Traced for PdTask {
 impl Task for PdTask {
     fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
         let now = ctx.now_ns;
-        // Operator reset: clear the latch, wait for new targets. Without a latch it is
-        // ignored (a late-joining PD loop also receives the last reset ever sent).
-        if self.reset_in.latest_into(&mut self.reset_msg)? && self.supervisor.latched().is_some() {
-            self.supervisor.reset();
-            self.have_targets = false;
-            self.resume_pending = true;
-            self.resume = None;
-            self.read_failures = 0;
-            self.late_streak = 0;
-            self.status_dirty = true;
-        }
-        if std::mem::take(&mut self.run_failing) {
-            self.supervisor
-                .trip_cause(SafetyCause::TaskFailed, 0.0, 0.0, ctx.tick);
-        }
+        let reset = self.reset_in.latest_into(&mut self.reset_msg)?;
         let mut stop = false;
         self.command_in
             .drain(|c| stop |= c.mode == CommandMode::Stop as u8)?;
-        if stop {
-            self.supervisor
-                .trip_cause(SafetyCause::OperatorStop, 0.0, 0.0, ctx.tick);
+        self.core.begin(reset, stop, ctx.tick);
+        if !self.core.read_state(&mut *self.hal, ctx.tick, now)? {
+            self.publish_status(ctx, MODE_DAMPING)?;
+            return Ok(self.hal.advance(ctx.period_ns)?);
         }
-        let max_age = self.max_state_age_ns;
-        if let Err(error) = self
-            .hal
-            .read_state(&mut self.state)
-            .and_then(|f| f.check(max_age))
-        {
-            return self.tick_without_state(ctx, error);
-        }
-        self.read_failures = 0;
-        self.state.seq += 1;
-        self.state.tick = ctx.tick;
-        self.state.stamp_ns = now;
-        let fresh = self.targets_in.latest_into(&mut self.targets)?;
-        if fresh {
-            self.have_targets = true;
-            self.targets_rx_ns = now;
-            if std::mem::take(&mut self.resume_pending) && self.resume_ramp_ns > 0 {
-                self.resume = Some((now, self.state.q));
-            }
-        }
-        // After a reset the robot has sunk under damping: move the position targets from
-        // where it is to the policy's, instead of one step that throws it.
-        let ramping = match self.resume {
-            Some((t0, from)) if now.saturating_sub(t0) < self.resume_ramp_ns => {
-                self.ramped = self.targets;
-                self.ramped.q = doggy_control::ramp(
-                    &from,
-                    &self.targets.q,
-                    now.saturating_sub(t0) as f32,
-                    self.resume_ramp_ns as f32,
-                );
-                true
-            }
-            _ => {
-                self.resume = None;
-                false
-            }
-        };
-        let targets = if ramping { &self.ramped } else { &self.targets };
-        let demand = if !self.have_targets {
-            Demand::Idle { kd: self.idle_kd }
-        } else {
-            let age = now.saturating_sub(self.targets_rx_ns);
-            if age > self.damp_after_ns {
-                self.supervisor.trip_cause(
-                    SafetyCause::TargetsStale,
-                    age as f32 * 1e-6,
-                    self.damp_after_ns as f32 * 1e-6,
-                    ctx.tick,
-                );
-            }
-            if age > self.hold_after_ns {
-                Demand::Hold(targets)
-            } else {
-                Demand::Follow(targets)
-            }
-        };
-        let decision = self
-            .supervisor
-            .step(&self.state, demand, ctx.tick, &mut self.torque);
-        self.hal
-            .safety_latched(self.supervisor.latched().map(|t| t.cause));
-        if !self.pd_on_motors {
-            self.hal.apply(Actuation::Torque(&self.torque))?;
-        } else if decision.mode == MODE_DAMPING {
-            // The drivers damp with their own, fresher velocity.
-            let damp = if self.supervisor.latched().is_some() {
-                &self.damp_setpoints
-            } else {
-                &self.idle_setpoints
-            };
-            self.hal.apply(Actuation::PdSetpoints(damp))?;
-        } else {
-            // The same law the supervisor checked, run by the drivers: the checks above
-            // (targets in range, gains ≤ max, the law's torque ≤ the factor × limit) hold
-            // for it; the drivers saturate at their own torque limit.
-            let followed = if ramping { &self.ramped } else { &self.targets };
-            self.hal.apply(Actuation::PdSetpoints(followed))?;
-        }
-        if fresh && decision.mode == doggy_contract::MODE_FOLLOWING {
+        let fresh = self.targets_in.latest_into(self.core.targets_mut())?;
+        let outcome = self.core.drive(&mut *self.hal, fresh, ctx.tick, now)?;
+        if outcome.followed_fresh {
             // End to end ends here: these targets now drive the motors.
             let sent = self.targets_in.last_sent_ns();
             self.e2e
-                .record(&self.targets, sent, ctx.now_ns, ctx.clock_ns());
+                .record(self.core.targets(), sent, ctx.now_ns, ctx.clock_ns());
         }
-        self.state.damping = decision.mode;
-        self.state_out.publish(&self.state)?;
+        self.state_out.publish(self.core.state())?;
         if let Some(out) = &mut self.truth_out {
             if self.hal.ground_truth(&mut self.truth) {
                 self.truth.seq += 1;
@@ -515,36 +301,19 @@ impl Task for PdTask {
                 out.publish(&self.truth)?;
             }
         }
-        self.publish_status(ctx, decision.mode)?;
+        self.publish_status(ctx, outcome.mode)?;
         #[cfg(debug_assertions)]
         self.stall.apply(ctx.tick);
         Ok(self.hal.advance(ctx.period_ns)?)
     }
 
     fn run_failing(&mut self) {
-        self.run_failing = true;
+        self.core.run_failing();
     }
 
     fn observe(&mut self, record: &TickRecord) {
-        // Did this tick end after its deadline? (Misses minus the releases it skipped: one
-        // long stall is one late tick, not a streak.)
-        let misses = record.deadline_misses.saturating_sub(self.last_misses);
-        let skipped = record.skipped_releases.saturating_sub(self.last_skipped);
-        self.last_misses = record.deadline_misses;
-        self.last_skipped = record.skipped_releases;
-        if misses <= skipped {
-            self.late_streak = 0;
-            return;
-        }
-        self.late_streak += 1;
-        if self.late_streak >= self.safety.overrun_misses as u64 {
-            self.supervisor.trip_cause(
-                SafetyCause::Overrun,
-                self.late_streak as f32,
-                self.safety.overrun_misses as f32,
-                record.tick,
-            );
-        }
+        self.core
+            .observe_timing(record.deadline_misses, record.skipped_releases, record.tick);
     }
 }
 
@@ -582,18 +351,5 @@ mod tests {
         pd_torque(&t, &s, &[30.0; NUM_JOINTS], &mut tau);
         assert_eq!(tau[0], 0.0);
         assert_eq!(tau[5], 0.0);
-    }
-
-    #[test]
-    fn detail_truncates_without_splitting_characters() {
-        let mut buf = [0u8; SAFETY_DETAIL_LEN];
-        let mut w = Detail {
-            buf: &mut buf,
-            len: 0,
-        };
-        let long = "é".repeat(40);
-        std::fmt::Write::write_str(&mut w, &long).unwrap();
-        assert_eq!(w.len, 64);
-        assert!(std::str::from_utf8(&buf).is_ok());
     }
 }

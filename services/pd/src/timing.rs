@@ -15,13 +15,17 @@
 //! total = capture_to_target + waiting + processing.
 //!
 //! ```
+//! use doggy_bus::{latency::Latencies, Ports};
 //! use doggy_pd::timing::EndToEnd;
-//! let mut e2e = EndToEnd::new("doc-e2e");
+//! let run = Latencies::default();
+//! let mut e2e = EndToEnd::new(&Ports::open("doc-e2e").unwrap().with_latencies(run.clone()));
 //! let mut t = doggy_contract::JointTargets::default();
 //! (t.target_capture_ns, t.target_publish_ns, t.stamp_ns) = (1_000, 40_000, 45_000);
 //! e2e.record(&t, 46_000, 50_000, 50_100);
 //! drop(e2e);
-//! assert_eq!(doggy_bus::latency::take("doc-e2e").len(), 4);
+//! let parts = run.take();
+//! assert_eq!(parts.len(), 4);
+//! assert_eq!(parts[0].service, "doc-e2e/e2e/capture_to_target");
 //! ```
 
 use doggy_bus::latency::Recorder;
@@ -58,9 +62,10 @@ pub struct EndToEnd {
 }
 
 impl EndToEnd {
-    /// Recorders for `instance` (allocated here, never on the hot path).
-    pub fn new(instance: &str) -> Self {
-        let r = |part: &str| Recorder::new(&format!("{instance}/e2e/{part}"));
+    /// Recorders of the task with `ports`, filed like its subscribers (allocated here, never
+    /// on the hot path).
+    pub fn new(ports: &doggy_bus::Ports) -> Self {
+        let r = |part: &str| ports.latency_recorder(&format!("e2e/{part}"));
         Self {
             total: r("total"),
             processing: r("processing"),

@@ -15,21 +15,18 @@ use doggy_contract::{
 use std::f32::consts::{FRAC_PI_2, FRAC_PI_3};
 
 use doggy_hal::Capabilities;
+use doggy_rng::SplitMix64;
 use doggy_safety::{Demand, Limits, SafetyConfig, Supervisor};
 
-/// splitmix64: fast, seeded, good enough to cover the input space.
-struct Rng(u64);
+/// The project's seeded PRNG with the draws this test needs.
+struct Rng(SplitMix64);
 
 impl Rng {
     fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
     fn unit(&mut self) -> f32 {
-        (self.next() >> 40) as f32 / (1u64 << 24) as f32
+        self.0.next_f32()
     }
     fn range(&mut self, lo: f32, hi: f32) -> f32 {
         lo + (hi - lo) * self.unit()
@@ -221,7 +218,7 @@ fn a_million_random_ticks_keep_the_torque_limit_and_the_damping_rules() {
     let c = caps();
     let cfg = SafetyConfig::default();
     let mut sup = Supervisor::new(Limits::new(&c, &cfg).unwrap());
-    let mut r = Rng(0x5AFE_D066);
+    let mut r = Rng(SplitMix64::new(0x5AFE_D066));
     let mut trips_by_cause = [0u64; 16];
     let (mut follows, mut holds, mut damped, mut resets) = (0u64, 0u64, 0u64, 0u64);
     let mut tau = [0.0f32; NUM_JOINTS];
