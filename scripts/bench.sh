@@ -29,8 +29,8 @@ py() { python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print($1)" "
 
 # 1. PD wakeup vs cyclictest, alternating on the PD core: floor, stack, floor, stack, floor.
 # The floor is every cyclictest sample pooled; the PD figure is the pooled stack runs.
-pd_core=$(awk '/^\[schedule.pd\]/{p=1} p&&/^core/{print $3; exit}' runtime/app/default.toml)
-pd_prio=$(awk '/^\[schedule.pd\]/{p=1} p&&/^priority/{print $3; exit}' runtime/app/default.toml)
+pd_core=$("$rt" default-config --get schedule.pd.core)
+pd_prio=$("$rt" default-config --get schedule.pd.priority)
 echo "bench 1/6: PD wakeup vs the cyclictest floor of core $pd_core (alternating: 3 × 10 s cyclictest, 2 × 25 s full stack)"
 : >"$out/cyclictest.txt"
 for round in 1 2 3; do

@@ -32,7 +32,7 @@ fn options(tag: &str, config: RuntimeConfig, lockstep: bool, duration_s: f64) ->
         policy: None,
         perception: doggy_app::run::PerceptionMode::Camera,
         command: None,
-        kinds: Default::default(),
+        kinds: doggy_app::kinds::Registry::builtin(),
     }
 }
 

@@ -55,65 +55,64 @@ use serde::Serialize;
 
 use doggy_mujoco::MujocoConfig;
 
-/// `doggy-rt go2-sim` arguments.
-#[derive(Debug, Clone, clap::Args)]
-pub struct Go2SimArgs {
+/// How the emulator runs (`doggy-rt go2-sim`'s flags; [`Default`] is a plain robot on `lo`,
+/// domain 1, forever).
+#[derive(Debug, Clone)]
+pub struct Go2SimOptions {
     /// Network interface to serve on.
-    #[arg(long, default_value = "lo")]
     pub network_interface: String,
     /// DDS domain (simulator convention: 1).
-    #[arg(long, default_value_t = 1)]
     pub domain: u32,
-    /// TOML configuration of doggy-rt (its `[mujoco]` section sets up the model; read by the
-    /// caller, see [`serve`]).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Seconds of simulated time to run; without it, run until Ctrl-C or SIGTERM.
-    #[arg(long)]
+    /// Seconds of simulated time to run; `None`: until stopped.
     pub duration: Option<f64>,
     /// Seed of the MuJoCo backend.
-    #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Press a remote key at a simulated time for 0.2 s: `KEY@SECONDS`, e.g. `start@1`,
-    /// `a@5`, `select@9` (repeatable).
-    #[arg(long, value_name = "KEY@S")]
+    /// Remote key presses of 0.2 s at simulated times: `KEY@SECONDS` (`start@1`, `a@5`).
     pub press: Vec<String>,
-    /// Hold the remote's sticks at `LX,LY,RX,RY` (each −1 … 1) for the whole run.
-    #[arg(
-        long,
-        value_name = "LX,LY,RX,RY",
-        value_delimiter = ',',
-        allow_negative_numbers = true
-    )]
+    /// The remote's sticks held at `[LX, LY, RX, RY]` (each −1 … 1) for the whole run; empty:
+    /// centred.
     pub sticks: Vec<f32>,
-    /// Corrupt the CRC of every Nth LowState (tests the receiver's CRC check).
-    #[arg(long, value_name = "N", default_value_t = 0)]
+    /// Corrupt the CRC of every Nth LowState (0: never).
     pub corrupt_every: u64,
     /// Start under the robot's own controller (sport mode `normal`): it stands by itself and
     /// ignores LowCmd until its motion switcher has released it.
-    #[arg(long)]
     pub sport_mode: bool,
-    /// With `--sport-mode`: ReleaseMode takes effect this many seconds after the request.
-    #[arg(long, value_name = "S", default_value_t = 0.5)]
+    /// With `sport_mode`: ReleaseMode takes effect this many seconds after the request.
     pub release_after: f64,
-    /// With `--sport-mode`: answer ReleaseMode but never release (a robot that will not let go).
-    #[arg(long)]
+    /// With `sport_mode`: answer ReleaseMode but never release.
     pub sport_mode_refuse: bool,
-    /// Stop publishing rt/lowstate at this simulated time, s (a robot whose state stream
-    /// died; it keeps applying its last command).
-    #[arg(long, value_name = "S")]
+    /// Stop publishing rt/lowstate at this simulated time, s (it keeps applying its last
+    /// command).
     pub freeze_after: Option<f64>,
-    /// Also publish the remote on rt/wirelesscontroller, until this simulated time, s.
-    #[arg(long, value_name = "S")]
+    /// Also publish the remote on rt/wirelesscontroller until this simulated time, s.
     pub wireless_until: Option<f64>,
     /// Model a firmware that damps (kp 0, kd 8, no torque) once no LowCmd has arrived for
-    /// this long, ms. Without it the emulator keeps applying the last LowCmd forever — the
-    /// worst case, and what we assume of the real Go2 until measured (docs/go2.md).
-    #[arg(long, value_name = "MS")]
+    /// this long, ms. `None` keeps applying the last LowCmd forever — the worst case, and
+    /// what we assume of the real Go2 until measured (docs/go2.md).
     pub silent_host_damp_ms: Option<u64>,
     /// Write DIR/go2_sim.json.
-    #[arg(long, value_name = "DIR")]
     pub report: Option<PathBuf>,
+}
+
+impl Default for Go2SimOptions {
+    fn default() -> Self {
+        Self {
+            network_interface: "lo".into(),
+            domain: 1,
+            duration: None,
+            seed: 0,
+            press: Vec::new(),
+            sticks: Vec::new(),
+            corrupt_every: 0,
+            sport_mode: false,
+            release_after: 0.5,
+            sport_mode_refuse: false,
+            freeze_after: None,
+            wireless_until: None,
+            silent_host_damp_ms: None,
+            report: None,
+        }
+    }
 }
 
 /// What the motors were doing at the end of the run, from the command in force.
@@ -273,14 +272,14 @@ pub fn state_to_sdk(
 }
 
 /// Run the emulator until the duration ends or `stop` is raised.
-pub fn run_sim(args: &Go2SimArgs, mujoco: &MujocoConfig, stop: &StopFlag) -> Result<SimReport> {
+pub fn run_sim(args: &Go2SimOptions, mujoco: &MujocoConfig, stop: &StopFlag) -> Result<SimReport> {
     run_sim_with(args, mujoco, stop, &StopFlag::new())
 }
 
 /// [`run_sim`], also stopping `rt/lowstate` while `freeze` is raised (for tests that freeze
 /// the robot's state stream at a moment of their choosing).
 pub fn run_sim_with(
-    args: &Go2SimArgs,
+    args: &Go2SimOptions,
     mujoco: &MujocoConfig,
     stop: &StopFlag,
     freeze: &StopFlag,
@@ -505,7 +504,7 @@ pub fn run_sim_with(
 
 /// `doggy-rt go2-sim`: serve until `stop` (or `--duration`), print what happened, write
 /// `--report DIR/go2_sim.json`.
-pub fn serve(args: &Go2SimArgs, mujoco: &MujocoConfig, stop: &StopFlag) -> Result<()> {
+pub fn serve(args: &Go2SimOptions, mujoco: &MujocoConfig, stop: &StopFlag) -> Result<()> {
     let rep = run_sim(args, mujoco, stop)?;
     if rep.sport_mode.initial.is_some() {
         println!(

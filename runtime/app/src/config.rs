@@ -9,19 +9,6 @@ use serde::Deserialize;
 /// The embedded default configuration.
 pub const DEFAULT_CONFIG: &str = include_str!("../default.toml");
 
-/// Tasks the runtime knows how to build.
-pub const KNOWN_TASKS: [&str; 9] = [
-    "pd",
-    "policy",
-    "perception",
-    "camera",
-    "monitor",
-    "recorder",
-    "mcap",
-    "command",
-    "referee",
-];
-
 /// Robot watch settings (`[robot]`): what counts as a fall.
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
@@ -131,7 +118,7 @@ pub enum ConfigError {
         /// The TOML parser's message, with line, column and key.
         message: String,
     },
-    /// A schedule entry for a task the runtime does not have.
+    /// A schedule entry whose slot names no task kind.
     #[error("config file {path}: [schedule.{task}] is not a task of doggy-rt (tasks: {known}); a task of your own needs [graph.tasks.{task}] kind = \"...\"")]
     UnknownTask {
         /// File.
@@ -204,19 +191,20 @@ impl RuntimeConfig {
                     }
                 })?
         };
+        // Every slot runs a kind: the default names one for each of its slots, a slot of
+        // the user's own must name its own.
         if let Some(task) = config.schedule.keys().find(|k| {
-            // A slot of the user's own is a task of a kind the `[graph]` names.
-            !KNOWN_TASKS.contains(&k.as_str())
-                && config
-                    .graph
-                    .tasks
-                    .get(k.as_str())
-                    .is_none_or(|w| w.kind.is_none())
+            config
+                .graph
+                .tasks
+                .get(k.as_str())
+                .is_none_or(|w| w.kind.is_none())
         }) {
+            let known = config.schedule.keys().filter(|k| *k != task);
             return Err(ConfigError::UnknownTask {
                 path: path.to_string(),
                 task: task.clone(),
-                known: KNOWN_TASKS.join(", "),
+                known: known.cloned().collect::<Vec<_>>().join(", "),
             });
         }
         config.record.validate().map_err(|e| ConfigError::Parse {
@@ -500,7 +488,9 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(
-            err.contains("planner") && err.contains("pd, policy"),
+            err.contains("planner")
+                && err.contains("pd, perception, policy")
+                && err.contains("[graph.tasks.planner] kind"),
             "{err}"
         );
     }

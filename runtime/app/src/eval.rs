@@ -154,6 +154,20 @@ pub fn run_trial(
     let started = Instant::now();
     let rules = opts.config.eval.rules.clone();
     let cfg = trial_config(&opts.config, layout);
+    // The referee judges in its own slot (`[graph.tasks.referee] kind = "referee"`), a kind
+    // of this trial's: it hands the verdict over and stops the run.
+    let verdict: Verdict = Arc::new(Mutex::new(None));
+    let stop = StopFlag::new();
+    let mut kinds = crate::kinds::Registry::builtin();
+    let (v, s, r) = (verdict.clone(), stop.clone(), rules.clone());
+    kinds.register(
+        "referee",
+        doggy_eval::RefereeTask::PORTS,
+        move |ports, _params| {
+            let task = doggy_eval::RefereeTask::new(ports, &r, v.clone(), s.clone())?;
+            Ok(Box::new(task))
+        },
+    );
     let start = StartOptions {
         backend: Backend::Mujoco,
         config: cfg,
@@ -174,18 +188,9 @@ pub fn run_trial(
             vy: 0.0,
             yaw_rate: 0.0,
         }),
-        kinds: crate::wiring::TaskKinds::shipped(),
+        kinds,
     };
-    let verdict: Verdict = Arc::new(Mutex::new(None));
-    let stop = StopFlag::new();
-    let (v, s, r) = (verdict.clone(), stop.clone(), rules.clone());
-    let referee = crate::wiring::wired_factory(
-        "referee",
-        ("referee", doggy_eval::RefereeTask::PORTS),
-        instance.to_string(),
-        move |i| doggy_eval::RefereeTask::new(i, &r, v, s),
-    );
-    let outcome = run::start_with(&start, &stop, vec![referee])?;
+    let outcome = run::start(&start, &stop)?;
     let sim_s = outcome
         .stats
         .tasks

@@ -1,6 +1,5 @@
 //! The Go2 pieces of the application: the connection of `start --backend go2` (the Go2 HAL
-//! from `[go2]`), the `remote` task that turns the robot's remote into `Command`s, and
-//! `doggy-rt go2-sim` (the emulator of `doggy-go2-sim`, set up from the config).
+//! from `[go2]`) and the `remote` task that turns the robot's remote into `Command`s.
 
 use std::sync::Arc;
 
@@ -8,24 +7,10 @@ use anyhow::{Context, Result};
 use doggy_bus::{PortDecl, Ports, Publisher, TaskPorts, Traced};
 use doggy_contract::{topic, Command};
 use doggy_go2::hal::TOPIC_LOWCMD;
-use doggy_go2_sim::Go2SimArgs;
 use doggy_hal::RobotHal;
-use doggy_sched::{StopFlag, Task, TaskError, TickContext};
+use doggy_sched::{Task, TaskError, TickContext};
 
 use crate::config::RuntimeConfig;
-
-/// `doggy-rt go2-sim`: the emulator with the `[mujoco]` section of `--config`, until Ctrl-C.
-pub fn main(args: Go2SimArgs) -> Result<()> {
-    let config = match &args.config {
-        Some(p) => RuntimeConfig::load(p)?,
-        None => RuntimeConfig::default_config(),
-    };
-    let stop = StopFlag::new();
-    let flag = stop.clone();
-    ctrlc::set_handler(move || flag.raise())
-        .context("cannot install the Ctrl-C / SIGTERM handler")?;
-    doggy_go2_sim::serve(&args, &config.mujoco, &stop)
-}
 
 /// What `start --backend go2` gets from [`connect`].
 pub struct Go2Parts {

@@ -1,4 +1,5 @@
-//! The doggy-rt application: configuration, the run's graph and its wiring (`wiring`, `run`),
+//! The doggy-rt application: configuration, the registry of task kinds (`kinds`), the run's
+//! graph and its wiring (`wiring`, `run`),
 //! the isolation supervisor, `eval`, reports and the tools that look at runs. This is the
 //! composition root, the one crate that names concrete backends and services; everything
 //! below it knows only traits and messages. The `doggy-rt` binary (`runtime/cli`) is argument
@@ -21,7 +22,7 @@
 //!     policy: None,
 //!     perception: doggy_app::run::PerceptionMode::Camera,
 //!     command: None,
-//!     kinds: doggy_app::wiring::TaskKinds::shipped(),
+//!     kinds: doggy_app::kinds::Registry::builtin(),
 //! };
 //! let outcome = start(&opts, &doggy_sched::StopFlag::new()).unwrap();
 //! println!("trace_hash {:016x}", outcome.trace_hash);
@@ -29,13 +30,13 @@
 
 pub mod attach;
 pub mod chart;
-pub mod commands;
 pub mod config;
 pub mod eval;
 pub mod fault_inject;
 pub mod go2_sim;
 pub mod html;
 pub mod instance_lock;
+pub mod kinds;
 pub mod monitor;
 pub mod operator;
 pub mod progress;

@@ -57,19 +57,6 @@ impl Drop for Progress {
     }
 }
 
-/// Release time of the newest PD tick plus one, ns (0: none yet), written by the task
-/// wrapper after every PD tick (one relaxed store: no allocation, no lock) and read by a
-/// [`Watcher`]. Process-wide: the progress of the one run a command shows.
-static PD_RELEASE: AtomicU64 = AtomicU64::new(0);
-
-/// Note a finished tick of task `name` (NUL-padded, as in `TaskTiming`).
-#[inline]
-pub fn observe(name: &[u8], release_ns: u64) {
-    if name.len() > 2 && name[..3] == *b"pd\0" {
-        PD_RELEASE.store(release_ns + 1, Ordering::Relaxed);
-    }
-}
-
 /// A thread that shows a run's progress (PD releases against the duration) until dropped.
 pub struct Watcher {
     stop: Arc<AtomicBool>,
@@ -77,13 +64,13 @@ pub struct Watcher {
 }
 
 impl Watcher {
-    /// Watch the run against `total_s` (a spinner without one); `None` when stderr is not a
-    /// terminal (nothing to show).
-    pub fn start(total_s: Option<f64>, what: &str) -> Option<Self> {
+    /// Watch the run against `total_s` (a spinner without one) on `pd_release` (the PD
+    /// loop's newest release plus one, ns; 0 until its first tick, see
+    /// [`crate::wiring::RunWiring`]); `None` when stderr is not a terminal (nothing to show).
+    pub fn start(total_s: Option<f64>, what: &str, pd_release: Arc<AtomicU64>) -> Option<Self> {
         if !std::io::stderr().is_terminal() {
             return None;
         }
-        PD_RELEASE.store(0, Ordering::Relaxed);
         let stop = Arc::new(AtomicBool::new(false));
         let flag = stop.clone();
         let what = what.to_string();
@@ -93,7 +80,7 @@ impl Watcher {
                 let mut p = Progress::new(total_s, &what);
                 let mut first = None;
                 while !flag.load(Ordering::Relaxed) {
-                    let now = PD_RELEASE.load(Ordering::Relaxed);
+                    let now = pd_release.load(Ordering::Relaxed);
                     if now > 0 {
                         let t0 = *first.get_or_insert(now);
                         p.set((now - t0) as f64 * 1e-9);

@@ -4,34 +4,33 @@
 //! the command line.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::{bail, Context, Result};
 use doggy_bus::{Bus, Edge};
 use doggy_contract::{GroundTruth, LowState};
 use doggy_graph::Graph;
-use doggy_record::{foxglove::CameraMount, RecordOptions, RecordSummary, RecordTask, SummarySink};
+use doggy_record::{foxglove::CameraMount, RecordOptions, RecordSummary, RecordTask};
 use doggy_sched::realtime::{monotonic_ns, sleep_until_ns};
-use doggy_sched::{StopFlag, TaskError, TaskFactory};
+use doggy_sched::{StopFlag, TaskError};
 
 use crate::config::RuntimeConfig;
-use crate::wiring::{wired, RunWiring, MCAP_TASK as TASK};
+use crate::kinds::{Job, RecordPlan};
 
-/// The recording task of `start --record`: `backend` names the run's backend in the file's
-/// metadata, `truth` says whether frame transforms come from the simulator's ground truth,
-/// `lockstep` makes the recording lossless (the writer is waited for).
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn factory(
-    path: PathBuf,
-    instance: String,
-    backend: &str,
-    truth: bool,
-    lockstep: bool,
-    cfg: &RuntimeConfig,
-    core: Option<usize>,
-    wiring: &RunWiring,
-    out: SummarySink,
-) -> (String, TaskFactory) {
+/// The name of the MCAP recording's kind and schedule slot.
+pub const TASK: &str = "mcap";
+
+/// The recording task of `start --record` (`plan`): its metadata names the run's backend,
+/// frame transforms come from the simulator's ground truth when there is one, a lockstep run
+/// is recorded losslessly (the writer is waited for); its writer thread goes on `core`.
+pub(crate) fn job(plan: RecordPlan, cfg: &RuntimeConfig, core: usize, graph: &Graph) -> Job {
+    let RecordPlan {
+        path,
+        backend,
+        truth,
+        lockstep,
+        summary,
+    } = plan;
     let mut metadata = BTreeMap::new();
     metadata.insert("backend".into(), backend.to_string());
     metadata.insert(
@@ -52,13 +51,14 @@ pub(crate) fn factory(
         },
         mount: CameraMount::builtin(),
         lossless: lockstep,
-        core,
+        core: Some(core),
         metadata,
-        extra: extra_topics(&wiring.graph),
+        extra: extra_topics(graph),
     };
-    wired(TASK, instance, wiring, move |i| {
-        RecordTask::new(i, &path, &options, Some(out))
-            .map_err(|e| TaskError::new(format!("--record {}: {e}", path.display())))
+    Box::new(move |ports| {
+        let task = RecordTask::new(ports, &path, &options, Some(summary))
+            .map_err(|e| TaskError::new(format!("--record {}: {e}", path.display())))?;
+        Ok(Box::new(task) as Box<dyn crate::wiring::UserTask>)
     })
 }
 

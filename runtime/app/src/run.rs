@@ -1,19 +1,20 @@
 //! `doggy-rt start`: build the backend, wire the services to the schedule, run, report.
 
 use std::path::PathBuf;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
 use doggy_bus::Trace;
 use doggy_graph::Graph;
-use doggy_sched::{Mode, RunLimit, RunStats, Schedule, StopFlag, TaskError, TaskFactory};
+use doggy_sched::{Mode, RunLimit, RunStats, Schedule, StopFlag};
 
 use crate::config::RuntimeConfig;
-use crate::monitor::{MonitorReport, MonitorTask, RobotSummary};
-use crate::wiring::{resolve_graph, wired, ExtraTask, RunWiring, TaskKinds, MCAP_TASK};
+use crate::kinds::{RecordPlan, RunParts};
+use crate::monitor::{MonitorReport, RobotSummary};
+use crate::wiring::{resolve_graph, RunWiring};
 
-/// Robot backends.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+/// Robot backends (`mujoco`, `go2`: [`Backend::NAMES`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Backend {
     /// MuJoCo 2.2.2 simulation of the Go2 with gripper, camera and ball.
     Mujoco,
@@ -22,11 +23,25 @@ pub enum Backend {
 }
 
 impl Backend {
-    /// Name in reports.
+    /// Every backend's name, as `--backend` takes it.
+    pub const NAMES: [&'static str; 2] = ["mujoco", "go2"];
+
+    /// Name in reports and on the command line.
     pub fn as_str(self) -> &'static str {
         match self {
             Backend::Mujoco => "mujoco",
             Backend::Go2 => "go2",
+        }
+    }
+}
+
+impl std::str::FromStr for Backend {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "mujoco" => Ok(Backend::Mujoco),
+            "go2" => Ok(Backend::Go2),
+            _ => Err(format!("unknown backend '{s}' (expected mujoco or go2)")),
         }
     }
 }
@@ -63,12 +78,13 @@ pub struct StartOptions {
     /// `--command`: one operator command held for the run (replaces the config's
     /// `[[command]]` schedule).
     pub command: Option<doggy_operator::OperatorCommand>,
-    /// Task kinds beyond the built-in ones, for `[graph.tasks.X] kind = "..."`.
-    pub kinds: TaskKinds,
+    /// The task kinds the run's slots may name (`[graph.tasks.X] kind = "..."`): the
+    /// runtime's own ([`crate::kinds::Registry::builtin`]) and the caller's.
+    pub kinds: crate::kinds::Registry,
 }
 
-/// What produces the `Target` topic.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+/// What produces the `Target` topic (`camera`, `truth`: [`PerceptionMode::NAMES`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum PerceptionMode {
     /// Rendered RGB-D frames through the HSV detector (the real robot's path).
     #[default]
@@ -78,8 +94,24 @@ pub enum PerceptionMode {
     Truth,
 }
 
+impl std::str::FromStr for PerceptionMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "camera" => Ok(PerceptionMode::Camera),
+            "truth" => Ok(PerceptionMode::Truth),
+            _ => Err(format!(
+                "unknown perception '{s}' (expected camera or truth)"
+            )),
+        }
+    }
+}
+
 impl PerceptionMode {
-    /// Name in reports.
+    /// Every mode's name, as `--perception` takes it.
+    pub const NAMES: [&'static str; 2] = ["camera", "truth"];
+
+    /// Name in reports and on the command line.
     pub fn as_str(self) -> &'static str {
         match self {
             PerceptionMode::Camera => "camera",
@@ -143,47 +175,46 @@ pub const MAX_DURATION_S: f64 = 30.0 * 86_400.0;
 
 /// Run the runtime until the duration ends or `stop` is raised.
 pub fn start(opts: &StartOptions, stop: &StopFlag) -> Result<RunOutcome> {
-    start_impl(opts, stop, None, Vec::new())
+    start_impl(opts, stop, None)
 }
 
-/// [`start`] with more tasks of the caller's, each in the schedule slot of its name (which
-/// the config must enable): how `doggy-rt eval` adds its referee.
-pub fn start_with(
-    opts: &StartOptions,
-    stop: &StopFlag,
-    extra: Vec<ExtraTask>,
-) -> Result<RunOutcome> {
-    start_impl(opts, stop, None, extra)
-}
-
-/// [`start`] with the policy and perception tasks in supervised child processes
+/// [`start`] with the isolatable slots (policy, perception) in supervised child processes
 /// (`--isolate`, real time only; see `supervisor`).
 pub fn start_isolated(
     opts: &StartOptions,
     stop: &StopFlag,
     iso: &crate::supervisor::IsolateOptions,
 ) -> Result<RunOutcome> {
-    start_impl(opts, stop, Some(iso), Vec::new())
+    start_impl(opts, stop, Some(iso))
 }
 
 /// What a run of `opts` will be, before anything is opened: the configuration as the
-/// options amend it, the learned policy's spec, the schedule, the operator commands.
+/// options amend it (slots enabled, slot kinds set), the learned policy's spec, the
+/// schedule, the operator commands and the task graph.
 struct Plan {
     config: RuntimeConfig,
     policy_spec: Option<doggy_policy::PolicySpec>,
     schedule: Schedule,
     commands: doggy_operator::CommandSchedule,
-    truth_perception: bool,
     /// The run's task graph, checked before any backend opens.
     graph: Graph,
 }
 
-/// `extra`: the kinds of the caller's own tasks ([`ExtraTask`]) by slot.
-fn plan(
-    opts: &StartOptions,
-    isolated: bool,
-    extra: &[(&'static str, (&'static str, doggy_bus::TaskPorts))],
-) -> Result<Plan> {
+/// Set slot `slot`'s kind (a command-line flag overwrites the configuration's).
+fn set_kind(config: &mut RuntimeConfig, slot: &str, kind: &str) {
+    config.graph.tasks.entry(slot.to_string()).or_default().kind = Some(kind.to_string());
+}
+
+/// Enable slot `slot` if the configuration has it.
+fn enable(config: &mut RuntimeConfig, slot: &str) {
+    if let Some(s) = config.schedule.get_mut(slot) {
+        s.enabled = true;
+    }
+}
+
+/// The options' amendments to the configuration: a learned policy's rate and kind, the
+/// truth perception's kind, the slots that flags turn on.
+fn amend(opts: &StartOptions) -> Result<(RuntimeConfig, Option<doggy_policy::PolicySpec>)> {
     let mut config = opts.config.clone();
     // A learned policy runs at the period it was trained at: the spec decides the slot's rate.
     let policy_spec = match &opts.policy {
@@ -193,53 +224,12 @@ fn plan(
             if let Some(slot) = config.schedule.get_mut("policy") {
                 slot.rate_hz = 1e9 / spec.period_ns() as f64;
             }
+            set_kind(&mut config, "policy", "learned_policy");
             Some(spec)
         }
         None => None,
     };
-    if opts.record_video.is_some() {
-        if opts.no_camera && config.video.needs_camera() {
-            bail!("--record-video with [video] view = robot or pip needs the camera; drop --no-camera");
-        }
-        if let Some(recorder) = config.schedule.get_mut("recorder") {
-            recorder.enabled = true;
-        }
-    }
-    if opts.record.is_some() {
-        if let Some(slot) = config.schedule.get_mut(MCAP_TASK) {
-            slot.enabled = true;
-        }
-    }
-    if opts.backend == Backend::Go2 {
-        config
-            .schedule
-            .entry("remote".into())
-            .or_insert_with(crate::go2_sim::remote_task_config);
-    }
-    config.stand.validate()?;
-    let mut schedule = Schedule::from_configs(config.schedule.iter().map(|(k, v)| (k.as_str(), v)))
-        .with_context(|| format!("schedule in {}", opts.config_source))?;
-    schedule
-        .check_cores(&usable_cores())
-        .with_context(|| format!("schedule in {}", opts.config_source))?;
-    if let Some(d) = opts.duration_s {
-        // Thirty days at most: beyond ~584 years the nanosecond clock wraps, and well before
-        // that a typo (1e11) would silently become "for ever".
-        if !(d.is_finite() && d > 0.0 && d <= MAX_DURATION_S) {
-            bail!("--duration must be in (0, {MAX_DURATION_S}] seconds (30 days), got {d}");
-        }
-    }
-
-    let commands = match opts.command {
-        Some(c) => doggy_operator::CommandSchedule::hold(c),
-        None => doggy_operator::CommandSchedule::from_entries(&config.command)
-            .with_context(|| format!("[[command]] in {}", opts.config_source))?,
-    };
-    if commands.is_empty() && schedule.task("command").is_some() {
-        schedule = schedule.without("command")?;
-    }
-    let truth_perception = opts.perception == PerceptionMode::Truth;
-    if truth_perception {
+    if opts.perception == PerceptionMode::Truth {
         if opts.backend != Backend::Mujoco {
             bail!("--perception truth needs the simulator's ground truth (--backend mujoco); on a robot the camera is the only perception");
         }
@@ -247,35 +237,64 @@ fn plan(
             .truth_perception
             .validate()
             .with_context(|| format!("[truth_perception] in {}", opts.config_source))?;
-        if isolated {
-            bail!("--perception truth runs in the runtime's process; it cannot be combined with --isolate");
+        set_kind(&mut config, "perception", "truth_perception");
+    }
+    if opts.record_video.is_some() {
+        if opts.no_camera && config.video.needs_camera() {
+            bail!("--record-video with [video] view = robot or pip needs the camera; drop --no-camera");
+        }
+        enable(&mut config, "recorder");
+    }
+    if opts.record.is_some() {
+        enable(&mut config, crate::record::TASK);
+    }
+    if opts.backend == Backend::Go2 {
+        enable(&mut config, "remote");
+    }
+    config.stand.validate()?;
+    Ok((config, policy_spec))
+}
+
+fn plan(opts: &StartOptions) -> Result<Plan> {
+    let (config, policy_spec) = amend(opts)?;
+    let source = &opts.config_source;
+    let mut schedule = Schedule::from_configs(config.schedule.iter().map(|(k, v)| (k.as_str(), v)))
+        .with_context(|| format!("schedule in {source}"))?;
+    schedule
+        .check_cores(&usable_cores())
+        .with_context(|| format!("schedule in {source}"))?;
+    if let Some(d) = opts.duration_s {
+        // Thirty days at most: beyond ~584 years the nanosecond clock wraps, and well before
+        // that a typo (1e11) would silently become "for ever".
+        if !(d.is_finite() && d > 0.0 && d <= MAX_DURATION_S) {
+            bail!("--duration must be in (0, {MAX_DURATION_S}] seconds (30 days), got {d}");
         }
     }
+    let commands = match opts.command {
+        Some(c) => doggy_operator::CommandSchedule::hold(c),
+        None => doggy_operator::CommandSchedule::from_entries(&config.command)
+            .with_context(|| format!("[[command]] in {source}"))?,
+    };
+    if commands.is_empty() && schedule.task("command").is_some() {
+        schedule = schedule.without("command")?;
+    }
     // The camera renders only on the simulator, and only for the detector.
-    if (opts.no_camera || truth_perception || opts.backend == Backend::Go2)
+    let detector = crate::wiring::slot_kind(&config, "perception").ok() == Some("hsv_detector");
+    if (opts.no_camera || !detector || opts.backend == Backend::Go2)
         && schedule.task("camera").is_some()
     {
         schedule = schedule.without("camera")?;
     }
-    let graph = resolve_graph(
-        &config,
-        &schedule,
-        &opts.kinds,
-        extra,
-        policy_spec.is_some(),
-        truth_perception,
-    )
-    .with_context(|| format!("graph in {}", opts.config_source))?;
+    let graph = resolve_graph(&config, &schedule, &opts.kinds)
+        .with_context(|| format!("graph in {source}"))?;
     if opts.record.is_some() {
-        crate::record::check_taps(&graph)
-            .with_context(|| format!("graph in {}", opts.config_source))?;
+        crate::record::check_taps(&graph).with_context(|| format!("graph in {source}"))?;
     }
     Ok(Plan {
         config,
         policy_spec,
         schedule,
         commands,
-        truth_perception,
         graph,
     })
 }
@@ -283,52 +302,37 @@ fn plan(
 /// The task graph `doggy-rt start` would run with `opts` (on the MuJoCo backend with its
 /// camera unless `--no-camera` or truth perception): what `doggy-rt graph` prints.
 pub fn planned_graph(opts: &StartOptions) -> Result<Graph> {
-    Ok(plan(opts, false, &[])?.graph)
+    Ok(plan(opts)?.graph)
 }
 
-fn start_impl(
+/// The simulated camera's field of view as truth perception models it: the model camera's
+/// vertical field of view `fovy_deg` at the `[camera]` image size.
+pub fn camera_fov(fovy_deg: f64, cfg: &RuntimeConfig) -> doggy_sensor_model::CameraFov {
+    doggy_sensor_model::CameraFov::from_fovy(fovy_deg, cfg.camera.width, cfg.camera.height)
+}
+
+/// What the backend gives the run besides the task parts.
+#[derive(Default)]
+struct BackendTaps {
+    /// Go2 statistics, read at the end.
+    go2: Option<doggy_go2::StatsSink>,
+    /// Wall time inside MuJoCo's step functions, read at the end.
+    physics_clock: Option<Arc<std::sync::atomic::AtomicU64>>,
+    /// The simulated camera's vertical field of view, degrees (for an isolated truth
+    /// perception, which has no model of its own).
+    camera_fovy_deg: Option<f64>,
+}
+
+/// Open the backend: the robot (and on the simulator, its camera, chase view and field of
+/// view) into `parts`.
+fn open_backend(
     opts: &StartOptions,
-    stop: &StopFlag,
-    iso: Option<&crate::supervisor::IsolateOptions>,
-    extra: Vec<ExtraTask>,
-) -> Result<RunOutcome> {
-    if iso.is_some() && opts.lockstep {
-        bail!("--isolate runs tasks as separate real-time processes; it cannot be combined with --lockstep (one thread, virtual time): drop one of them");
-    }
-    // One live runtime per instance; then remove what crashed runs left in shared memory.
-    doggy_bus::check_instance(&opts.instance)?;
-    let _instance_lock = crate::instance_lock::InstanceLock::acquire(&opts.instance)?;
-    let cleaned = doggy_bus::cleanup_dead_nodes();
-    if cleaned.cleaned > 0 || cleaned.failed > 0 {
-        tracing::warn!(
-            "removed the shared-memory leftovers of {} dead iceoryx2 node(s) (crashed runs){}",
-            cleaned.cleaned,
-            if cleaned.failed > 0 {
-                format!("; {} could not be removed", cleaned.failed)
-            } else {
-                String::new()
-            }
-        );
-    }
-    let Plan {
-        config,
-        policy_spec,
-        mut schedule,
-        commands,
-        truth_perception,
-        graph,
-    } = plan(
-        opts,
-        iso.is_some(),
-        &extra.iter().map(|e| (e.name, e.kind)).collect::<Vec<_>>(),
-    )?;
-    let cfg = &config;
-    let mut go2_sink = None;
-    let mut physics_clock = None;
-    let mut go2_remote = None;
-    let mut camera_fov = None;
-    let mut chase_parts = None;
-    let (hal, camera_parts): (Box<dyn doggy_hal::RobotHal>, _) = match opts.backend {
+    cfg: &RuntimeConfig,
+    schedule: &Schedule,
+    parts: &mut RunParts,
+) -> Result<BackendTaps> {
+    let mut taps = BackendTaps::default();
+    match opts.backend {
         Backend::Mujoco => {
             let backend = doggy_mujoco::MujocoBackend::open(&cfg.mujoco, opts.seed)
                 .context("MuJoCo backend")?;
@@ -352,205 +356,185 @@ fn start_impl(
                     backend.additions().describe()
                 );
             }
-            physics_clock = Some(backend.physics_wall_ns());
+            taps.physics_clock = Some(backend.physics_wall_ns());
             let model = backend.model();
             let fovy = model
                 .camera_id(backend.camera_name())
                 .map_or(58.0, |c| model.cam_fovy()[c]);
-            camera_fov = Some(doggy_sensor_model::CameraFov::from_fovy(
-                fovy,
-                cfg.camera.width,
-                cfg.camera.height,
-            ));
-            chase_parts = Some(crate::recorder::ChaseParts {
+            taps.camera_fovy_deg = Some(fovy);
+            parts.camera_fov = Some(camera_fov(fovy, cfg));
+            parts.chase = Some(crate::recorder::ChaseParts {
                 model: backend.model(),
                 snapshots: backend.snapshots(),
                 camera: backend.camera_name().to_string(),
             });
-            let camera_parts = if schedule.task("camera").is_none() {
-                None
-            } else {
+            if schedule.task("camera").is_some() {
                 cfg.camera.validate().context("[camera] config")?;
                 let name = cfg
                     .camera
                     .camera
                     .clone()
                     .unwrap_or_else(|| backend.camera_name().to_string());
-                Some((backend.model(), backend.snapshots(), name))
-            };
-            (Box::new(backend), camera_parts)
+                parts.camera = Some((backend.model(), backend.snapshots(), name));
+            }
+            parts.hal = Some(Box::new(backend));
         }
         Backend::Go2 => {
             if opts.lockstep {
                 bail!("--lockstep needs a simulator (--backend mujoco): the go2 backend runs in real time (for a robot to talk to, run `doggy-rt go2-sim`)");
             }
-            let parts = crate::go2_sim::connect(cfg)?;
-            go2_sink = Some(parts.stats);
-            go2_remote = Some(parts.remote);
-            (parts.hal, None)
+            let go2 = crate::go2_sim::connect(cfg)?;
+            taps.go2 = Some(go2.stats);
+            parts.go2_remote = Some(go2.remote);
+            parts.hal = Some(go2.hal);
         }
-    };
+    }
+    Ok(taps)
+}
 
+/// One live runtime per instance; then remove what crashed runs left in shared memory.
+fn claim_instance(instance: &str) -> Result<crate::instance_lock::InstanceLock> {
+    doggy_bus::check_instance(instance)?;
+    let lock = crate::instance_lock::InstanceLock::acquire(instance)?;
+    let cleaned = doggy_bus::cleanup_dead_nodes();
+    if cleaned.cleaned > 0 || cleaned.failed > 0 {
+        tracing::warn!(
+            "removed the shared-memory leftovers of {} dead iceoryx2 node(s) (crashed runs){}",
+            cleaned.cleaned,
+            if cleaned.failed > 0 {
+                format!("; {} could not be removed", cleaned.failed)
+            } else {
+                String::new()
+            }
+        );
+    }
+    Ok(lock)
+}
+
+/// `--isolate`: the isolatable slots leave `schedule` for supervised child processes, each
+/// told its slot's kind; the supervisor is up once every child is ready.
+fn isolate(
+    schedule: &mut Schedule,
+    plan_graph: &Graph,
+    opts: &StartOptions,
+    iso: &crate::supervisor::IsolateOptions,
+    cfg: &RuntimeConfig,
+    camera_fovy_deg: Option<f64>,
+    stop: &StopFlag,
+) -> Result<crate::supervisor::Supervisor> {
+    let mut isolated = Vec::new();
+    for name in crate::task::ISOLATABLE {
+        if let Some(spec) = schedule.task(name) {
+            let kind = plan_graph
+                .task(name)
+                .map_or_else(String::new, |t| t.kind.clone());
+            isolated.push((spec.clone(), kind));
+            *schedule = schedule.without(name)?;
+        }
+    }
+    // A child checks the same before it starts: fail here, once, not in a restart loop.
+    for (spec, kind) in &isolated {
+        crate::task::child_schedule(&crate::task::TaskOptions {
+            name: spec.name.clone(),
+            kind: kind.clone(),
+            instance: opts.instance.clone(),
+            config: iso.config.clone(),
+            policy: iso.policy.clone(),
+            seed: opts.seed,
+            camera_fovy_deg,
+            stats: None,
+            parent_pid: None,
+        })?;
+    }
+    let sup = crate::supervisor::Supervisor::start(
+        isolated,
+        &opts.instance,
+        plan_graph.bus_edge(doggy_contract::topic::TELEMETRY),
+        iso,
+        crate::supervisor::ChildArgs {
+            seed: opts.seed,
+            camera_fovy_deg,
+        },
+        &cfg.isolate,
+        stop,
+    )?;
+    sup.wait_ready(crate::supervisor::READY_TIMEOUT)?;
+    Ok(sup)
+}
+
+fn start_impl(
+    opts: &StartOptions,
+    stop: &StopFlag,
+    iso: Option<&crate::supervisor::IsolateOptions>,
+) -> Result<RunOutcome> {
+    if iso.is_some() && opts.lockstep {
+        bail!("--isolate runs tasks as separate real-time processes; it cannot be combined with --lockstep (one thread, virtual time): drop one of them");
+    }
+    let _instance_lock = claim_instance(&opts.instance)?;
+    let Plan {
+        config,
+        policy_spec,
+        mut schedule,
+        commands,
+        graph,
+    } = plan(opts)?;
+    let cfg = &config;
+    let mut parts = RunParts {
+        policy_period_ns: schedule
+            .task("policy")
+            .map_or(doggy_pd::DEFAULT_POLICY_PERIOD_NS, |t| t.period_ns),
+        policy_spec,
+        commands: Some(commands),
+        video: opts.record_video.clone(),
+        ..RunParts::default()
+    };
+    let taps = open_backend(opts, cfg, &schedule, &mut parts)?;
+    let record_summary: doggy_record::SummarySink = Arc::default();
+    parts.record = opts.record.clone().map(|path| RecordPlan {
+        path,
+        backend: opts.backend.as_str(),
+        truth: opts.backend == Backend::Mujoco,
+        lockstep: opts.lockstep,
+        summary: record_summary.clone(),
+    });
+    let monitor_report = parts.monitor_out.clone();
     // Drift windows: a minute, or a quarter of a shorter run.
     let window_ns = opts
         .duration_s
         .map_or(60e9, |d| (d * 0.25e9).clamp(1e9, 60e9)) as u64;
-    let wiring = RunWiring {
-        graph: Arc::new(graph),
-        traces: Arc::default(),
-        drift: Arc::default(),
-        drift_window_ns: window_ns,
-    };
-    let monitor_report: Arc<Mutex<MonitorReport>> = Arc::default();
-    let instance = opts.instance.clone();
-    let mut factories: Vec<(String, TaskFactory)> = Vec::new();
-    let pd_config = cfg.pd.clone();
-    let safety = cfg.safety.clone();
-    let policy_period_ns = schedule
-        .task("policy")
-        .map_or(doggy_pd::DEFAULT_POLICY_PERIOD_NS, |t| t.period_ns);
-    factories.push(wired("pd", instance.clone(), &wiring, move |i| {
-        doggy_pd::PdTask::with_safety(i, hal, &pd_config, &safety, policy_period_ns)
-    }));
-    let stand = cfg.stand.clone();
-    match policy_spec {
-        Some(spec) => factories.push(wired("policy", instance.clone(), &wiring, move |i| {
-            doggy_policy::PolicyTask::new(i, &spec)
-        })),
-        None => factories.push(wired("policy", instance.clone(), &wiring, move |i| {
-            doggy_stand::StandTask::new(i, &stand)
-        })),
-    }
-    match (truth_perception, camera_fov) {
-        (true, Some(fov)) => {
-            let truth = cfg.truth_perception.clone();
-            let seed = opts.seed;
-            factories.push(wired("perception", instance.clone(), &wiring, move |i| {
-                doggy_truth_perception::TruthPerceptionTask::new(i, &truth, fov, seed)
-            }));
-        }
-        _ => {
-            let perception = cfg.perception.clone();
-            factories.push(wired("perception", instance.clone(), &wiring, move |i| {
-                doggy_perception::PerceptionTask::with_config(i, &perception)
-            }));
-        }
-    }
-    if !commands.is_empty() {
-        factories.push(wired("command", instance.clone(), &wiring, move |i| {
-            doggy_operator::CommandTask::new(i, commands)
-        }));
-    }
-    if let Some((model, snapshots, name)) = camera_parts {
-        let camera_cfg = cfg.camera.clone();
-        let seed = opts.seed;
-        factories.push(wired("camera", instance.clone(), &wiring, move |i| {
-            let camera =
-                doggy_mujoco_render::SimCamera::new(model, snapshots, &name, &camera_cfg, seed)
-                    .map_err(|e| TaskError::new(format!("camera: {e}")))?;
-            doggy_camera::CameraTask::new(i, Box::new(camera))
-        }));
-    }
-    if let Some(path) = opts.record_video.clone() {
-        let video = cfg.video.clone();
-        factories.push(wired("recorder", instance.clone(), &wiring, move |i| {
-            crate::recorder::RecorderTask::new(i, &path, &video, chase_parts)
-        }));
-    }
-    if let Some(share) = go2_remote {
-        factories.push(wired("remote", instance.clone(), &wiring, move |i| {
-            crate::go2_sim::RemoteCommandTask::new(i, share)
-        }));
-    }
-    let record_summary: doggy_record::SummarySink = Arc::default();
-    if let Some(path) = opts.record.clone() {
-        let core = schedule.task(MCAP_TASK).map(|t| t.core);
-        factories.push(crate::record::factory(
-            path,
-            instance.clone(),
-            opts.backend.as_str(),
-            opts.backend == Backend::Mujoco,
-            opts.lockstep,
-            cfg,
-            core,
-            &wiring,
-            record_summary.clone(),
-        ));
-    }
-    let watch = cfg.robot.clone();
-    let perception = cfg.perception.clone();
-    let out = monitor_report.clone();
-    factories.push(wired("monitor", instance.clone(), &wiring, move |i| {
-        MonitorTask::new(i, &watch, &perception, out)
-    }));
-    for task in extra {
-        let (name, factory) = (task.build)(&wiring);
-        if schedule.task(&name).is_none() {
-            bail!("task `{name}` has no enabled [schedule.{name}] slot");
-        }
-        factories.push((name, factory));
-    }
-    // Tasks of the user's own kinds, as the graph names them.
-    for task in &wiring.graph.tasks {
-        let Some(kind) = opts.kinds.get(&task.kind) else {
-            continue;
-        };
-        if factories.iter().any(|(n, _)| *n == task.name) {
-            continue;
-        }
-        let build = kind.build.clone();
-        let params = cfg
-            .graph
-            .tasks
-            .get(&task.name)
-            .map(|w| w.params.clone())
-            .unwrap_or_default();
-        factories.push(wired(&task.name, instance.clone(), &wiring, move |p| {
-            build(p, &params)
-        }));
-    }
     let full_schedule = schedule.clone();
-    // --isolate: the isolated slots leave this process's schedule for child processes.
-    let mut isolated = Vec::new();
-    if iso.is_some() {
-        for name in crate::task::ISOLATABLE {
-            if let Some(spec) = schedule.task(name) {
-                isolated.push(spec.clone());
-                schedule = schedule.without(name)?;
-            }
-        }
-    }
-    // Tasks the config disabled are not in the schedule: drop their factories.
-    factories.retain(|(name, _)| schedule.task(name).is_some());
     let supervisor = match iso {
-        Some(iso) => {
-            for spec in &isolated {
-                crate::task::child_schedule(
-                    &spec.name,
-                    iso.config.as_deref(),
-                    iso.policy.as_deref(),
-                )?;
-            }
-            let sup = crate::supervisor::Supervisor::start(
-                isolated,
-                &instance,
-                wiring.graph.bus_edge(doggy_contract::topic::TELEMETRY),
-                iso,
-                &cfg.isolate,
-                stop,
-            )?;
-            sup.wait_ready(crate::supervisor::READY_TIMEOUT)?;
-            Some(sup)
-        }
+        Some(iso) => Some(isolate(
+            &mut schedule,
+            &graph,
+            opts,
+            iso,
+            cfg,
+            taps.camera_fovy_deg,
+            stop,
+        )?),
         None => None,
     };
+    let wiring = RunWiring::new(graph, window_ns);
+    let factories = crate::wiring::factories(
+        &opts.kinds,
+        cfg,
+        &schedule,
+        opts.seed,
+        &opts.instance,
+        &wiring,
+        &mut parts,
+    )?;
     let exec_stop = supervisor.as_ref().map_or(stop, |s| s.exec_stop());
-
     let limit = opts
         .duration_s
         .map_or(RunLimit::until_stopped(), RunLimit::duration_s);
     let rss = crate::soak::RssSampler::start(std::time::Duration::from_secs(1));
-    let progress = crate::progress::Watcher::start(opts.duration_s, run_label(opts.lockstep));
+    let progress = crate::progress::Watcher::start(
+        opts.duration_s,
+        run_label(opts.lockstep),
+        wiring.pd_release.clone(),
+    );
     let result = if opts.lockstep {
         doggy_sched::lockstep::run_until(&schedule, factories, limit, stop)
     } else {
@@ -581,7 +565,7 @@ fn start_impl(
     // Every in-process task (and so every subscriber) has been dropped: their latencies are
     // collected. Isolated tasks' subscribers measured in their own processes (same
     // CLOCK_MONOTONIC) and sent theirs in their stats files.
-    let mut latencies = doggy_bus::latency::take(&opts.instance);
+    let mut latencies = wiring.latencies.take();
     latencies.extend(child_latencies);
     latencies.sort_by(|a, b| (&a.service, &a.owner).cmp(&(&b.service, &b.owner)));
     let trace_hash = doggy_bus::combine_traces(&traces);
@@ -607,8 +591,12 @@ fn start_impl(
         trace_hash,
         schedule: full_schedule,
         restarts,
-        go2: go2_sink.and_then(|s| s.lock().unwrap_or_else(|p| p.into_inner()).take()),
-        physics_wall_ns: physics_clock.map(|c| c.load(std::sync::atomic::Ordering::Relaxed)),
+        go2: taps
+            .go2
+            .and_then(|s| s.lock().unwrap_or_else(|p| p.into_inner()).take()),
+        physics_wall_ns: taps
+            .physics_clock
+            .map(|c| c.load(std::sync::atomic::Ordering::Relaxed)),
         latencies,
         memory,
         drift,

@@ -64,6 +64,16 @@ pub struct IsolateOptions {
     pub policy: Option<PathBuf>,
 }
 
+/// What the runtime tells every child besides its config and policy: the run's seed and,
+/// on the simulator, the camera's vertical field of view (for truth perception).
+#[derive(Debug, Clone, Copy)]
+pub struct ChildArgs {
+    /// The run's `--seed`.
+    pub seed: u64,
+    /// The simulated camera's vertical field of view, degrees.
+    pub camera_fovy_deg: Option<f64>,
+}
+
 /// What the supervisor measured, for the report.
 #[derive(Debug, Clone, Default)]
 pub struct IsolationReport {
@@ -194,6 +204,9 @@ struct Launcher {
     instance: String,
     config: Option<PathBuf>,
     policy: Option<PathBuf>,
+    args: ChildArgs,
+    /// Each isolated slot's kind, as the parent's graph resolved it.
+    kinds: std::collections::BTreeMap<String, String>,
     stats_dir: PathBuf,
 }
 
@@ -208,8 +221,16 @@ impl Launcher {
             .arg(name)
             .arg("--instance")
             .arg(&self.instance)
+            .arg("--seed")
+            .arg(self.args.seed.to_string())
             .arg("--stats")
             .arg(self.stats_file(name));
+        if let Some(kind) = self.kinds.get(name) {
+            cmd.arg("--kind").arg(kind);
+        }
+        if let Some(fovy) = self.args.camera_fovy_deg {
+            cmd.arg("--camera-fovy").arg(fovy.to_string());
+        }
         if let Some(c) = &self.config {
             cmd.arg("--config").arg(c);
         }
@@ -255,15 +276,17 @@ fn stop_child(name: &str, child: &mut Child) {
 }
 
 impl Supervisor {
-    /// Spawn one child per task in `tasks` (schedule specs of the isolated slots).
+    /// Spawn one child per task in `tasks` (schedule specs of the isolated slots, each with
+    /// the kind it runs), with what the parent knows that a child needs (`args`).
     /// `telemetry` is the run's telemetry edge (its graph sizing: the children open it so).
     /// `operator_stop` is the run's Ctrl-C/SIGTERM flag: when it is raised the children are
     /// stopped first and then [`Supervisor::exec_stop`] is raised for the in-process tasks.
     pub fn start(
-        tasks: Vec<TaskSpec>,
+        tasks: Vec<(TaskSpec, String)>,
         instance: &str,
         telemetry: Edge,
         iso: &IsolateOptions,
+        args: ChildArgs,
         restart: &IsolateConfig,
         operator_stop: &StopFlag,
     ) -> Result<Self> {
@@ -277,8 +300,14 @@ impl Supervisor {
             instance: instance.to_string(),
             config: iso.config.clone(),
             policy: iso.policy.clone(),
+            args,
+            kinds: tasks
+                .iter()
+                .map(|(t, kind)| (t.name.clone(), kind.clone()))
+                .collect(),
             stats_dir,
         };
+        let tasks: Vec<TaskSpec> = tasks.into_iter().map(|(t, _)| t).collect();
         for spec in &tasks {
             let _ = std::fs::remove_file(launcher.stats_file(&spec.name));
         }

@@ -7,15 +7,16 @@
 //! policy it got, its publishers' traces) to `--stats FILE` for the parent's report. It sets
 //! `PR_SET_PDEATHSIG` itself first thing (`--parent-pid`), so it dies with the runtime.
 
-use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
+use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
-use doggy_sched::{RunLimit, Schedule, StopFlag, TaskFactory};
+use doggy_policy::PolicySpec;
+use doggy_sched::{RunLimit, Schedule, StopFlag};
 use serde::{Deserialize, Serialize};
 
 use crate::config::RuntimeConfig;
-use crate::wiring::wired;
+use crate::kinds::{Registry, RunParts};
+use crate::wiring::RunWiring;
 
 /// Tasks that can run in a process of their own.
 pub const ISOLATABLE: [&str; 2] = ["policy", "perception"];
@@ -93,12 +94,18 @@ fn serialize_latencies(latencies: Vec<doggy_bus::latency::Latency>) -> Result<Ve
 pub struct TaskOptions {
     /// `policy` or `perception`.
     pub name: String,
+    /// The kind the slot runs (the parent's graph says which); empty: the configuration's.
+    pub kind: String,
     /// Runtime instance.
     pub instance: String,
     /// The runtime's `--config` file, if any.
     pub config: Option<PathBuf>,
     /// The runtime's `--policy` spec, if any.
     pub policy: Option<PathBuf>,
+    /// The runtime's `--seed`.
+    pub seed: u64,
+    /// The simulated camera's vertical field of view, degrees (truth perception).
+    pub camera_fovy_deg: Option<f64>,
     /// Where to write [`ChildStats`] at the end.
     pub stats: Option<PathBuf>,
     /// The runtime that spawned this child: die with it (`PR_SET_PDEATHSIG`), and refuse to
@@ -131,32 +138,32 @@ fn die_with(parent: i32) -> Result<()> {
     Ok(())
 }
 
-/// The configuration and single-slot schedule a child runs (the parent checks the same
-/// before it spawns anything, so a bad config fails once, in the parent).
+/// What a child runs: its configuration (with the slot's kind), the single-slot schedule,
+/// the policy spec and the slot's graph. The parent checks the same before it spawns
+/// anything, so a bad config fails once, in the parent.
 pub fn child_schedule(
-    name: &str,
-    config: Option<&Path>,
-    policy: Option<&Path>,
+    opts: &TaskOptions,
 ) -> Result<(
     RuntimeConfig,
     Schedule,
     Option<doggy_policy::PolicySpec>,
     doggy_graph::Graph,
 )> {
+    let name = opts.name.as_str();
     if !ISOLATABLE.contains(&name) {
         bail!(
             "task `{name}` cannot run in its own process (isolatable: {})",
             ISOLATABLE.join(", ")
         );
     }
-    let (mut cfg, source) = match config {
+    let (mut cfg, source) = match &opts.config {
         Some(path) => (RuntimeConfig::load(path)?, path.display().to_string()),
         None => (
             RuntimeConfig::default_config(),
             "<built-in default>".to_string(),
         ),
     };
-    let spec = match policy {
+    let spec = match &opts.policy {
         Some(path) => {
             let spec = doggy_policy::PolicySpec::load(path)
                 .with_context(|| format!("--policy {}", path.display()))?;
@@ -167,65 +174,63 @@ pub fn child_schedule(
         }
         None => None,
     };
+    if !opts.kind.is_empty() {
+        cfg.graph.tasks.entry(name.to_string()).or_default().kind = Some(opts.kind.clone());
+    }
     let full = Schedule::from_configs(cfg.schedule.iter().map(|(k, v)| (k.as_str(), v)))
         .with_context(|| format!("schedule in {source}"))?;
     let Some(slot) = full.task(name) else {
         bail!("task `{name}` is not enabled in the schedule of {source}");
     };
     let schedule = Schedule::new(vec![slot.clone()])?;
-    let graph = crate::wiring::resolve_task_graph(&cfg, &schedule, spec.is_some())
+    let graph = crate::wiring::resolve_task_graph(&cfg, &schedule, &Registry::builtin())
         .with_context(|| format!("graph in {source}"))?;
     Ok((cfg, schedule, spec, graph))
 }
 
-/// Run one isolated task until SIGTERM/SIGINT.
-pub fn run_task(opts: &TaskOptions) -> Result<()> {
+/// What a child has of the run's resources: the policy spec and, on the simulator, the
+/// camera's field of view. Never the robot.
+fn child_parts(opts: &TaskOptions, cfg: &RuntimeConfig, spec: Option<PolicySpec>) -> RunParts {
+    RunParts {
+        policy_spec: spec,
+        camera_fov: opts
+            .camera_fovy_deg
+            .map(|fovy| crate::run::camera_fov(fovy, cfg)),
+        ..RunParts::default()
+    }
+}
+
+/// Run one isolated task until `stop` is raised (the binary raises it on SIGTERM/SIGINT).
+pub fn run_task(opts: &TaskOptions, stop: &StopFlag) -> Result<()> {
     if let Some(parent) = opts.parent_pid {
         die_with(parent)?;
     }
-    let (cfg, schedule, spec, graph) =
-        child_schedule(&opts.name, opts.config.as_deref(), opts.policy.as_deref())?;
+    let (cfg, schedule, spec, graph) = child_schedule(opts)?;
     // Before any start-up work (model load and optimisation, page locking): onto the slot's
     // core, off the PD loop's.
     if let Some(slot) = schedule.tasks().first() {
         confine_to(&[slot.core]);
     }
-    let stop = StopFlag::new();
-    let flag = stop.clone();
-    ctrlc::set_handler(move || flag.raise()).context("cannot install the SIGTERM handler")?;
     // The whole run's graph (this child's ports are wired as the parent's are); drift
     // windows of a minute, as a soak run of the runtime uses (see `soak`).
-    let wiring = crate::wiring::RunWiring {
-        graph: Arc::new(graph),
-        traces: Arc::new(Mutex::new(Vec::new())),
-        drift: Arc::default(),
-        drift_window_ns: 60_000_000_000,
-    };
-    let instance = opts.instance.clone();
-    let factory: (String, TaskFactory) = match (opts.name.as_str(), spec) {
-        ("policy", Some(spec)) => wired("policy", instance, &wiring, move |i| {
-            doggy_policy::PolicyTask::new(i, &spec)
-        }),
-        ("policy", None) => {
-            let stand = cfg.stand.clone();
-            wired("policy", instance, &wiring, move |i| {
-                doggy_stand::StandTask::new(i, &stand)
-            })
-        }
-        _ => {
-            let perception = cfg.perception.clone();
-            wired("perception", instance, &wiring, move |i| {
-                doggy_perception::PerceptionTask::with_config(i, &perception)
-            })
-        }
-    };
+    let wiring = RunWiring::new(graph, 60_000_000_000);
+    let mut parts = child_parts(opts, &cfg, spec);
+    let factories = crate::wiring::factories(
+        &Registry::builtin(),
+        &cfg,
+        &schedule,
+        opts.seed,
+        &opts.instance,
+        &wiring,
+        &mut parts,
+    )?;
     // Pages are locked as they are touched, not all at once: this process may start while the
     // PD loop runs (a restart).
     let stats = doggy_sched::realtime::run_with(
         &schedule,
-        vec![factory],
+        factories,
         RunLimit::until_stopped(),
-        &stop,
+        stop,
         doggy_sched::realtime::LockMemory::OnFault,
     )
     .with_context(|| format!("isolated task `{}`", opts.name))?;
@@ -242,7 +247,7 @@ pub fn run_task(opts: &TaskOptions) -> Result<()> {
                 .map(|(topic, t)| (topic.clone(), t.sent, t.hash))
                 .collect(),
             // The task and its subscribers are dropped: their recorders are collected.
-            latencies: serialize_latencies(doggy_bus::latency::take(&opts.instance))?,
+            latencies: serialize_latencies(wiring.latencies.take())?,
         };
         use std::io::Write;
         doggy_bus::runtime_dir::open_private_file(path, true)?

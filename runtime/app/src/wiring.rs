@@ -1,93 +1,121 @@
-//! How the tasks of a run are wired: the kinds a slot can run (built-in, an extra task's,
-//! a user's), the run's graph resolved from them, and the wrapper every task runs in
-//! (ports from the graph, telemetry, traces, drift).
+//! How the tasks of a run are wired: the run's graph resolved from each slot's kind (the
+//! `[graph.tasks.<slot>] kind` of the configuration, looked up in the [`Registry`]), the
+//! factories that build every task of the graph, and the wrapper every task runs in (ports
+//! from the graph, telemetry, traces, drift, progress).
 
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
-use anyhow::{bail, Result};
-use doggy_bus::{Bus, Ports, Publisher, TaskPorts, Trace, Traced};
+use anyhow::{anyhow, Result};
+use doggy_bus::{Bus, Ports, Publisher, Trace, Traced};
 use doggy_contract::{TaskTiming, MAX_TASK_NAME};
 use doggy_graph::{Graph, TaskNode};
 use doggy_sched::{Schedule, Task, TaskError, TaskFactory, TickContext, TickRecord};
 
 use crate::config::RuntimeConfig;
+use crate::kinds::{BuildContext, Registry, RunParts};
 
-/// Name of the MCAP recording task in the schedule (`start --record`).
-pub const MCAP_TASK: &str = "mcap";
-
-/// A task of a kind of the user's, as its builder returns it.
+/// A task as a kind's builder returns it.
 pub trait UserTask: Task + Traced {}
 impl<T: Task + Traced> UserTask for T {}
 
-/// Builds a task of a user's kind from its ports and its `[graph.tasks.X.params]`.
-pub type KindBuilder =
-    Arc<dyn Fn(&Ports, &toml::Table) -> Result<Box<dyn UserTask>, TaskError> + Send + Sync>;
-
-/// A task kind of the user's: its declared ports and its builder.
-#[derive(Clone)]
-pub struct TaskKind {
-    /// What it reads and writes.
-    pub ports: TaskPorts,
-    /// How to build it (on its own thread).
-    pub build: KindBuilder,
+/// The kind slot `slot` runs (`[graph.tasks.<slot>] kind`; `default.toml` names one for
+/// every slot it schedules, `--policy` and `--perception` overwrite theirs).
+pub fn slot_kind<'a>(config: &'a RuntimeConfig, slot: &str) -> Result<&'a str> {
+    config
+        .graph
+        .tasks
+        .get(slot)
+        .and_then(|w| w.kind.as_deref())
+        .ok_or_else(|| {
+            anyhow!("[schedule.{slot}] has no task kind: add [graph.tasks.{slot}] kind = \"...\"")
+        })
 }
 
-/// The task kinds a run may use beyond the built-in slots (a user's estimator, a filter):
-/// adding one is a crate, one [`TaskKinds::register`] line where the binary is made, and a
-/// `[graph.tasks.X]` line in the config.
-#[derive(Clone, Default)]
-pub struct TaskKinds(std::collections::BTreeMap<String, TaskKind>);
-
-impl std::fmt::Debug for TaskKinds {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_list().entries(self.0.keys()).finish()
-    }
+/// The graph node of every slot of `schedule`, by its kind's declared ports.
+fn nodes(config: &RuntimeConfig, schedule: &Schedule, kinds: &Registry) -> Result<Vec<TaskNode>> {
+    schedule
+        .tasks()
+        .iter()
+        .map(|spec| {
+            let slot = spec.name.as_str();
+            let kind = slot_kind(config, slot)?;
+            let k = kinds.get(kind).ok_or_else(|| {
+                anyhow!(
+                    "[graph.tasks.{slot}] kind = \"{kind}\" is not a task kind of this build (kinds: {})",
+                    kinds.names().join(", ")
+                )
+            })?;
+            Ok(TaskNode::new(slot, kind, k.ports))
+        })
+        .collect()
 }
 
-impl TaskKinds {
-    /// The kinds shipped with doggy-rt: the example `target_filter`.
-    pub fn shipped() -> Self {
-        let mut kinds = Self::default();
-        kinds.register(
-            doggy_target_filter::KIND,
-            doggy_target_filter::TargetFilterTask::PORTS,
-            |ports, params| {
-                Ok(Box::new(doggy_target_filter::TargetFilterTask::new(
-                    ports, params,
-                )?))
-            },
-        );
-        kinds
-    }
+/// The graph of a run with `schedule`: each slot's kind wired as `config.graph` says.
+pub fn resolve_graph(
+    config: &RuntimeConfig,
+    schedule: &Schedule,
+    kinds: &Registry,
+) -> Result<Graph> {
+    let nodes = nodes(config, schedule, kinds)?;
+    // The section of a slot this run leaves out (`camera` with --no-camera, `command`
+    // without commands, a disabled slot) is not a typo; one for a slot no schedule names is.
+    let mut graph = config.graph.clone();
+    graph
+        .tasks
+        .retain(|name, _| schedule.task(name).is_some() || !config.schedule.contains_key(name));
+    Ok(Graph::resolve(&graph, &nodes)?)
+}
 
-    /// Add (or replace) kind `name`.
-    pub fn register(
-        &mut self,
-        name: &str,
-        ports: TaskPorts,
-        build: impl Fn(&Ports, &toml::Table) -> Result<Box<dyn UserTask>, TaskError>
-            + Send
-            + Sync
-            + 'static,
-    ) {
-        self.0.insert(
-            name.to_string(),
-            TaskKind {
-                ports,
-                build: Arc::new(build),
-            },
-        );
-    }
+/// The wiring of the one task of `slot` (an isolated child's process): the same ports the
+/// parent's [`resolve_graph`] gives it, without the whole graph's checks (the parent made
+/// them).
+pub fn resolve_task_graph(
+    config: &RuntimeConfig,
+    slot: &Schedule,
+    kinds: &Registry,
+) -> Result<Graph> {
+    Ok(Graph::resolve_part(
+        &config.graph,
+        &nodes(config, slot, kinds)?,
+    )?)
+}
 
-    /// Kind `name`.
-    pub fn get(&self, name: &str) -> Option<&TaskKind> {
-        self.0.get(name)
+/// The factory of every task of `wiring`'s graph that `schedule` runs, in graph order, each
+/// built by its kind from `parts` (what the run has: the robot, the simulator's camera, …).
+pub fn factories(
+    kinds: &Registry,
+    config: &RuntimeConfig,
+    schedule: &Schedule,
+    seed: u64,
+    instance: &str,
+    wiring: &RunWiring,
+    parts: &mut RunParts,
+) -> Result<Vec<(String, TaskFactory)>> {
+    let mut out = Vec::new();
+    for task in &wiring.graph.tasks {
+        let Some(spec) = schedule.task(&task.name) else {
+            continue;
+        };
+        let empty = toml::Table::new();
+        let params = config
+            .graph
+            .tasks
+            .get(&task.name)
+            .map_or(&empty, |w| &w.params);
+        let mut cx = BuildContext {
+            slot: &task.name,
+            core: spec.core,
+            params,
+            config,
+            seed,
+            graph: &wiring.graph,
+            parts,
+        };
+        let job = kinds.job(&task.kind, &mut cx)?;
+        out.push(wired(&task.name, instance.to_string(), wiring, job));
     }
-
-    /// Their names, for errors.
-    pub fn names(&self) -> Vec<&str> {
-        self.0.keys().map(String::as_str).collect()
-    }
+    Ok(out)
 }
 
 /// Where tasks hand their publishers' traces (topic, trace) when they finish.
@@ -105,6 +133,26 @@ pub struct RunWiring {
     pub drift: DriftSink,
     /// Drift window, ns.
     pub drift_window_ns: u64,
+    /// Release time of the PD loop's newest tick plus one, ns (0: none yet): the run's
+    /// progress, as [`crate::progress::Watcher`] shows it.
+    pub pd_release: Arc<AtomicU64>,
+    /// Send → receive latencies of every task's subscribers and probes, collected as the
+    /// tasks end.
+    pub latencies: doggy_bus::latency::Latencies,
+}
+
+impl RunWiring {
+    /// The wiring of a run of `graph` with drift windows of `drift_window_ns`.
+    pub fn new(graph: Graph, drift_window_ns: u64) -> Self {
+        Self {
+            graph: Arc::new(graph),
+            traces: Arc::default(),
+            drift: Arc::default(),
+            drift_window_ns,
+            pd_release: Arc::default(),
+            latencies: Default::default(),
+        }
+    }
 }
 
 /// Wraps a service: publishes its per-tick timing as telemetry and hands its publishers'
@@ -116,6 +164,8 @@ struct Wired<T: Task + Traced> {
     sink: TraceSink,
     drift: crate::soak::DriftProbe,
     drift_sink: DriftSink,
+    /// The run's progress clock, for the PD loop (the task that sets simulated time).
+    progress: Option<Arc<AtomicU64>>,
 }
 
 /// Where tasks hand their release-schedule drift (task, summary) when they finish.
@@ -135,6 +185,7 @@ impl<T: Task + Traced> Wired<T> {
             sink: wiring.traces,
             drift: crate::soak::DriftProbe::new(name, wiring.drift_window_ns),
             drift_sink: wiring.drift,
+            progress: (name == "pd").then_some(wiring.pd_release),
         })
     }
 }
@@ -159,7 +210,10 @@ impl<T: Task + Traced> Task for Wired<T> {
         t.deadline_misses = r.deadline_misses;
         t.skipped_releases = r.skipped_releases;
         self.drift.observe(r);
-        crate::progress::observe(&self.timing.name, r.release_ns);
+        if let Some(p) = &self.progress {
+            // One relaxed store: no allocation, no lock.
+            p.store(r.release_ns + 1, Ordering::Relaxed);
+        }
         // Telemetry is best effort: a full buffer never stops a control task.
         let _ = self.telemetry.publish(&self.timing);
     }
@@ -192,130 +246,13 @@ pub(crate) fn wired<T: Task + Traced + 'static>(
         let name = owned.as_str();
         // The ports file this task's receive latencies under its name; so does the bus for
         // what the task opens itself (the PD loop's end-to-end probes).
-        let ports = wiring.graph.ports(&instance, name)?;
-        doggy_bus::latency::set_owner(name);
-        let inner = build(&ports);
-        doggy_bus::latency::set_owner("");
-        let task = Box::new(Wired::new(name, &instance, inner?, wiring)?) as Box<dyn Task>;
+        let ports = wiring
+            .graph
+            .ports(&instance, name)?
+            .with_latencies(wiring.latencies.clone());
+        let inner = build(&ports)?;
+        let task = Box::new(Wired::new(name, &instance, inner, wiring)?) as Box<dyn Task>;
         Ok(crate::fault_inject::wrap(name, task))
     });
     (name.to_string(), factory)
-}
-
-/// A task of the caller's for [`start_with`], wired like the runtime's own (ports from the
-/// graph, telemetry, traces, drift) once the run's wiring exists. Build it
-/// with [`wired_factory`]; its schedule slot must be enabled and its kind's ports given.
-pub struct ExtraTask {
-    /// Schedule slot.
-    pub name: &'static str,
-    /// Its kind's name and ports, for the graph.
-    pub kind: (&'static str, TaskPorts),
-    pub(crate) build: BuildExtra,
-}
-
-/// How an [`ExtraTask`] makes its factory once the run's wiring exists.
-type BuildExtra = Box<dyn FnOnce(&RunWiring) -> (String, TaskFactory) + Send>;
-
-/// An [`ExtraTask`] in slot `name`, of a kind with `ports`, built on the run's thread by
-/// `build`.
-pub fn wired_factory<T: Task + Traced + 'static>(
-    name: &'static str,
-    kind: (&'static str, TaskPorts),
-    instance: String,
-    build: impl FnOnce(&Ports) -> Result<T, TaskError> + Send + 'static,
-) -> ExtraTask {
-    ExtraTask {
-        name,
-        kind,
-        build: Box::new(move |wiring| wired(name, instance, wiring, build)),
-    }
-}
-
-/// The kind that runs in built-in slot `slot` of a run (`--policy`, `--perception` and the
-/// backend choose some), with its ports; `None` for a slot of the user's own.
-fn builtin_kind(
-    slot: &str,
-    learned_policy: bool,
-    truth_perception: bool,
-) -> Option<(&'static str, TaskPorts)> {
-    Some(match slot {
-        "pd" => ("pd", doggy_pd::PdTask::PORTS),
-        "policy" if learned_policy => ("learned_policy", doggy_policy::PolicyTask::PORTS),
-        "policy" => ("stand", doggy_stand::StandTask::PORTS),
-        "perception" if truth_perception => (
-            "truth_perception",
-            doggy_truth_perception::TruthPerceptionTask::PORTS,
-        ),
-        "perception" => ("hsv_detector", doggy_perception::PerceptionTask::PORTS),
-        "camera" => ("camera", doggy_camera::CameraTask::PORTS),
-        "command" => ("command_schedule", doggy_operator::CommandTask::PORTS),
-        "monitor" => ("monitor", crate::monitor::MonitorTask::PORTS),
-        "recorder" => ("video", crate::recorder::RecorderTask::PORTS),
-        "remote" => ("go2_remote", crate::go2_sim::RemoteCommandTask::PORTS),
-        MCAP_TASK => ("mcap", doggy_record::RecordTask::PORTS),
-        _ => return None,
-    })
-}
-
-/// The graph of a run with `schedule`: each slot's kind (built-in, an extra task's, or the
-/// `[graph.tasks.X] kind` of the user's) wired as `config.graph` says.
-pub fn resolve_graph(
-    config: &RuntimeConfig,
-    schedule: &Schedule,
-    kinds: &TaskKinds,
-    extra: &[(&'static str, (&'static str, TaskPorts))],
-    learned_policy: bool,
-    truth_perception: bool,
-) -> Result<Graph> {
-    let mut nodes = Vec::new();
-    for spec in schedule.tasks() {
-        let slot = spec.name.as_str();
-        let asked = config.graph.tasks.get(slot).and_then(|w| w.kind.as_deref());
-        let builtin = builtin_kind(slot, learned_policy, truth_perception)
-            .or_else(|| extra.iter().find(|(n, _)| *n == slot).map(|(_, k)| *k));
-        let (kind, ports) = match (builtin, asked) {
-            (Some((kind, ports)), None) => (kind.to_string(), ports),
-            (Some((kind, ports)), Some(asked)) if asked == kind => (kind.to_string(), ports),
-            (Some((kind, _)), Some(asked)) => bail!(
-                "[graph.tasks.{slot}] kind = \"{asked}\": the {slot} slot runs `{kind}` in this run (its kind follows --policy, --perception and the backend); give your task a slot of its own"
-            ),
-            (None, Some(asked)) => match kinds.get(asked) {
-                Some(k) => (asked.to_string(), k.ports),
-                None => bail!(
-                    "[graph.tasks.{slot}] kind = \"{asked}\" is not a task kind of this build (kinds of your own: {})",
-                    kinds.names().join(", ")
-                ),
-            },
-            (None, None) => bail!(
-                "[schedule.{slot}] has no task kind: add [graph.tasks.{slot}] kind = \"...\""
-            ),
-        };
-        nodes.push(TaskNode::new(slot, &kind, ports));
-    }
-    // A section for a built-in slot this run does not use (`camera` with --no-camera,
-    // `command` without commands) is not a typo.
-    let mut graph = config.graph.clone();
-    graph.tasks.retain(|name, _| {
-        schedule.task(name).is_some() || !crate::config::KNOWN_TASKS.contains(&name.as_str())
-    });
-    Ok(Graph::resolve(&graph, &nodes)?)
-}
-
-/// The wiring of the one task of `slot` (an isolated child's process): the same ports the
-/// parent's [`resolve_graph`] gives it, without the whole graph's checks (the parent made
-/// them).
-pub fn resolve_task_graph(
-    config: &RuntimeConfig,
-    slot: &Schedule,
-    learned_policy: bool,
-) -> Result<Graph> {
-    let nodes: Vec<TaskNode> = slot
-        .tasks()
-        .iter()
-        .filter_map(|spec| {
-            builtin_kind(&spec.name, learned_policy, false)
-                .map(|(kind, ports)| TaskNode::new(&spec.name, kind, ports))
-        })
-        .collect();
-    Ok(Graph::resolve_part(&config.graph, &nodes)?)
 }

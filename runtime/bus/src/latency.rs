@@ -3,26 +3,29 @@
 //! Each sample carries a [`Stamp`] (iceoryx2 user header) written by the publisher right
 //! before the send. Each subscriber owns a [`Recorder`]: on every received sample it records
 //! `now − sent` into a pre-sized HDR histogram (auto-resize off, so recording never
-//! allocates). When a recorder is dropped — when the task owning it ends — its histogram is
-//! merged into a process-wide collection keyed by (service, owner), which the runtime takes
-//! with [`take`] after the run.
+//! allocates). A recorder made for a run ([`Latencies::recorder`]; a task's `Ports` carry the
+//! run's [`Latencies`]) hands its histogram to that run's collection, keyed by (service,
+//! owner), when it is dropped — when the task owning it ends; the run takes the collection
+//! after it ([`Latencies::take`]). No process-wide state: two runs in one process (eval's
+//! parallel trials) never mix their figures.
 //!
 //! The clock is the executor's ([`doggy_sched::clock`]): `CLOCK_MONOTONIC`, or virtual time
 //! while the lockstep executor runs a task on this thread — then both the stamp and the
 //! receive time are virtual, and latencies are in virtual time.
 //!
 //! ```
-//! use doggy_bus::latency;
-//! latency::set_owner("example");
-//! let mut r = latency::Recorder::new("doc-latency/example");
+//! use doggy_bus::latency::Latencies;
+//! let run = Latencies::default();
+//! let mut r = run.recorder("doc-latency/example", "example");
 //! r.record(1_500);
 //! drop(r);
-//! let got = latency::take("doc-latency");
+//! let got = run.take();
 //! assert_eq!(got[0].owner, "example");
 //! assert_eq!(got[0].histogram.len(), 1);
+//! assert!(run.take().is_empty(), "taken once");
 //! ```
 
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::ZeroCopySend;
@@ -37,20 +40,6 @@ pub const MAX_NS: u64 = 10_000_000_000;
 pub struct Stamp {
     /// Send time, ns (`CLOCK_MONOTONIC`, or virtual time under lockstep).
     pub sent_ns: u64,
-}
-
-thread_local! {
-    static OWNER: std::cell::RefCell<String> = const { std::cell::RefCell::new(String::new()) };
-}
-
-/// Name recorders created on this thread from now on are filed under (the task that builds
-/// its ports here).
-pub fn set_owner(owner: &str) {
-    OWNER.with(|o| {
-        let mut o = o.borrow_mut();
-        o.clear();
-        o.push_str(owner);
-    });
 }
 
 /// The bus clock, ns: the executor's ([`doggy_sched::clock::now_ns`]).
@@ -79,29 +68,67 @@ pub struct Latency {
     pub refused: u64,
 }
 
-static COLLECTED: Mutex<Vec<Latency>> = Mutex::new(Vec::new());
+/// One run's latency collection: every recorder made from it hands its histogram here when
+/// dropped. Cheap to clone (all clones are the one collection); its lock is taken only when
+/// a recorder is dropped and when the run takes the collection, never per sample.
+#[derive(Debug, Clone, Default)]
+pub struct Latencies(Arc<Mutex<Vec<Latency>>>);
 
-/// Records latencies into its own histogram; hands it to the collection when dropped.
+impl Latencies {
+    /// A recorder for `service`, filed under task `owner` in this collection.
+    pub fn recorder(&self, service: &str, owner: &str) -> Recorder {
+        let mut r = Recorder::unfiled(service, owner);
+        r.sink = Some(self.clone());
+        r
+    }
+
+    /// Take everything collected so far, sorted by service then owner.
+    pub fn take(&self) -> Vec<Latency> {
+        let mut all = std::mem::take(&mut *self.0.lock().unwrap_or_else(|p| p.into_inner()));
+        all.sort_by(|a, b| (&a.service, &a.owner).cmp(&(&b.service, &b.owner)));
+        all
+    }
+
+    fn file(&self, service: String, owner: &str, histogram: Histogram<u64>, refused: u64) {
+        let mut all = self.0.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(l) = all
+            .iter_mut()
+            .find(|l| l.service == service && l.owner == owner)
+        {
+            // Same bounds on both sides: the add cannot fail.
+            let _ = l.histogram.add(&histogram);
+            l.refused += refused;
+            return;
+        }
+        all.push(Latency {
+            service,
+            owner: owner.to_string(),
+            histogram,
+            refused,
+        });
+    }
+}
+
+/// Records latencies into its own histogram; hands it to its run's [`Latencies`] when
+/// dropped (an unfiled one keeps it to itself: a tool's subscriber).
 pub struct Recorder {
     service: String,
     owner: String,
     histogram: Histogram<u64>,
     refused: u64,
+    sink: Option<Latencies>,
 }
 
 impl Recorder {
-    /// A recorder filed under `service` and this thread's current owner ([`set_owner`]).
-    pub fn new(service: &str) -> Self {
-        OWNER.with(|o| Self::owned_by(service, &o.borrow()))
-    }
-
-    /// A recorder filed under `service` and task `owner`.
-    pub fn owned_by(service: &str, owner: &str) -> Self {
+    /// A recorder for `service` and task `owner` that belongs to no run: it records (see
+    /// [`Recorder::histogram`]) and its figures end with it.
+    pub fn unfiled(service: &str, owner: &str) -> Self {
         Self {
             service: service.to_string(),
             owner: owner.to_string(),
             histogram: histogram(),
             refused: 0,
+            sink: None,
         }
     }
 
@@ -130,37 +157,19 @@ impl Recorder {
 
 impl Drop for Recorder {
     fn drop(&mut self) {
+        let Some(sink) = self.sink.take() else {
+            return;
+        };
         if self.histogram.is_empty() && self.refused == 0 {
             return;
         }
-        let mut all = COLLECTED.lock().unwrap_or_else(|p| p.into_inner());
-        if let Some(l) = all
-            .iter_mut()
-            .find(|l| l.service == self.service && l.owner == self.owner)
-        {
-            // Same bounds on both sides: the add cannot fail.
-            let _ = l.histogram.add(&self.histogram);
-            l.refused += self.refused;
-            return;
-        }
-        all.push(Latency {
-            service: std::mem::take(&mut self.service),
-            owner: self.owner.to_string(),
-            histogram: std::mem::replace(&mut self.histogram, Histogram::new(1).expect("1 sigfig")),
-            refused: self.refused,
-        });
+        let histogram =
+            std::mem::replace(&mut self.histogram, Histogram::new(1).expect("1 sigfig"));
+        sink.file(
+            std::mem::take(&mut self.service),
+            &self.owner,
+            histogram,
+            self.refused,
+        );
     }
-}
-
-/// Take every collected latency of `instance` (services named `<instance>/…`) out of the
-/// collection, sorted by service then owner.
-pub fn take(instance: &str) -> Vec<Latency> {
-    let prefix = format!("{instance}/");
-    let mut all = COLLECTED.lock().unwrap_or_else(|p| p.into_inner());
-    let (mine, rest): (Vec<Latency>, Vec<Latency>) =
-        all.drain(..).partition(|l| l.service.starts_with(&prefix));
-    *all = rest;
-    let mut mine = mine;
-    mine.sort_by(|a, b| (&a.service, &a.owner).cmp(&(&b.service, &b.owner)));
-    mine
 }

@@ -21,7 +21,7 @@
 //! - Every sample carries a bus-level [`Stamp`] (an iceoryx2 user header, outside the payload
 //!   and outside the trace hash) with the time it was sent; every subscriber records
 //!   send → receive latency of every sample it takes into an HDR histogram (no allocation
-//!   after start-up), collected per service and receiving task with [`latency::take`].
+//!   after start-up), collected per service and receiving task into the run's [`latency::Latencies`].
 //!
 //! Apart from the sizing of the contract's topics, this crate knows nothing about robots; the
 //! message types come from the contract crate as
@@ -497,18 +497,27 @@ impl Bus {
         })
     }
 
-    /// A subscriber for `T` on `edge`; its latencies are filed under this thread's owner
-    /// ([`latency::set_owner`]).
+    /// A subscriber for `T` on `edge` whose latencies belong to no run (a tool's; see
+    /// [`Bus::subscriber_filed`]).
     pub fn subscriber_on<T: Message>(&self, edge: &Edge) -> Result<Subscriber<T>, BusError> {
         self.subscriber_for(edge, None)
     }
 
-    /// A subscriber for `T` on `edge` whose latencies are filed under task `owner` (or this
-    /// thread's owner).
-    pub(crate) fn subscriber_for<T: Message>(
+    /// A subscriber for `T` on `edge` whose latencies go to the run's `latencies` under
+    /// task `owner` when it is dropped (a task's `Ports` make theirs so).
+    pub fn subscriber_filed<T: Message>(
         &self,
         edge: &Edge,
-        owner: Option<&str>,
+        owner: &str,
+        latencies: &latency::Latencies,
+    ) -> Result<Subscriber<T>, BusError> {
+        self.subscriber_for(edge, Some((owner, latencies)))
+    }
+
+    fn subscriber_for<T: Message>(
+        &self,
+        edge: &Edge,
+        filed: Option<(&str, &latency::Latencies)>,
     ) -> Result<Subscriber<T>, BusError> {
         let service = self.service::<T>(edge)?;
         let name = self.service_name(&edge.topic);
@@ -520,9 +529,9 @@ impl Bus {
                 service: name.clone(),
                 reason: format!("{e:?}"),
             })?;
-        let latency = match owner {
-            Some(owner) => latency::Recorder::owned_by(&name, owner),
-            None => latency::Recorder::new(&name),
+        let latency = match filed {
+            Some((owner, run)) => run.recorder(&name, owner),
+            None => latency::Recorder::unfiled(&name, ""),
         };
         Ok(Subscriber {
             inner,
@@ -995,9 +1004,10 @@ mod tests {
         let name = instance("latency");
         let bus = Bus::open(&name).unwrap();
         let mut p = bus.publisher::<Small>().unwrap();
-        latency::set_owner("consumer");
-        let mut s = bus.subscriber::<Small>().unwrap();
-        latency::set_owner("");
+        let run = latency::Latencies::default();
+        let mut s = bus
+            .subscriber_filed::<Small>(&Edge::builtin(Small::TOPIC), "consumer", &run)
+            .unwrap();
         doggy_sched::clock::set_virtual_now(Some(1_000_000));
         p.publish(&Small { a: 1, b: 0 }).unwrap();
         doggy_sched::clock::set_virtual_now(Some(1_250_000));
@@ -1007,14 +1017,14 @@ mod tests {
         assert_eq!(s.last_sent_ns(), 1_250_000);
         doggy_sched::clock::set_virtual_now(None);
         drop(s);
-        let got = latency::take(&name);
+        let got = run.take();
         assert_eq!(got.len(), 1);
         assert_eq!(got[0].owner, "consumer");
         let h = &got[0].histogram;
         assert_eq!(h.len(), 2);
         assert!(h.equivalent(h.min(), 1_750_000), "{}", h.min());
         assert!(h.equivalent(h.max(), 2_000_000), "{}", h.max());
-        assert!(latency::take(&name).is_empty(), "taken once");
+        assert!(run.take().is_empty(), "taken once");
     }
 
     #[test]
@@ -1022,7 +1032,10 @@ mod tests {
         let name = instance("latest");
         let bus = Bus::open(&name).unwrap();
         let mut p = bus.publisher::<Small>().unwrap();
-        let mut s = bus.subscriber::<Small>().unwrap();
+        let run = latency::Latencies::default();
+        let mut s = bus
+            .subscriber_filed::<Small>(&Edge::builtin(Small::TOPIC), "", &run)
+            .unwrap();
         for (t, a) in [(100, 1), (200, 2), (300, 3)] {
             doggy_sched::clock::set_virtual_now(Some(t));
             p.publish(&Small { a, b: 0 }).unwrap();
@@ -1032,7 +1045,7 @@ mod tests {
         assert!(s.latest_into(&mut got).unwrap());
         doggy_sched::clock::set_virtual_now(None);
         drop(s);
-        let h = &latency::take(&name)[0].histogram;
+        let h = &run.take()[0].histogram;
         assert_eq!(h.len(), 1, "superseded samples are not receptions");
         assert_eq!(h.max(), 700, "the newest: sent at 300, taken at 1000");
     }
@@ -1042,8 +1055,9 @@ mod tests {
         let name = instance("checked");
         let bus = Bus::open(&name).unwrap();
         let mut p = bus.publisher::<Small>().unwrap();
+        let run = latency::Latencies::default();
         let mut s = bus
-            .subscriber::<Small>()
+            .subscriber_filed::<Small>(&Edge::builtin(Small::TOPIC), "", &run)
             .unwrap()
             .checked(|m: &Small| m.b == 0);
         for (a, b) in [(1, 0), (2, 7), (3, 0), (4, 9)] {
@@ -1066,7 +1080,7 @@ mod tests {
         );
         assert_eq!(got.a, 5, "the kept value is untouched");
         drop(s);
-        let got = latency::take(&name);
+        let got = run.take();
         assert_eq!(got.len(), 1);
         assert_eq!(got[0].refused, 4, "the count reaches the run's collection");
         assert_eq!(

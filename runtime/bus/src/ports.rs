@@ -94,6 +94,8 @@ pub struct Ports {
     task: String,
     declared: Option<TaskPorts>,
     wired: Vec<(Direction, &'static str, Edge)>,
+    /// The run's latency collection, if these ports belong to a run.
+    latencies: Option<crate::latency::Latencies>,
 }
 
 impl Ports {
@@ -105,6 +107,7 @@ impl Ports {
             task: String::new(),
             declared: None,
             wired: Vec::new(),
+            latencies: None,
         })
     }
 
@@ -122,7 +125,32 @@ impl Ports {
             task: task.to_string(),
             declared: Some(declared),
             wired,
+            latencies: None,
         })
+    }
+
+    /// The same ports, filing their subscribers' latencies (and [`Ports::latency_recorder`]s)
+    /// under this task in the run's `latencies`.
+    pub fn with_latencies(mut self, latencies: crate::latency::Latencies) -> Self {
+        self.latencies = Some(latencies);
+        self
+    }
+
+    /// A latency recorder for probe `name` (service `<instance>/<name>`) of this task,
+    /// filed like its subscribers: the PD loop's end-to-end probes.
+    pub fn latency_recorder(&self, name: &str) -> crate::latency::Recorder {
+        let service = self.bus.service_name(name);
+        match &self.latencies {
+            Some(run) => run.recorder(&service, &self.task),
+            None => crate::latency::Recorder::unfiled(&service, &self.task),
+        }
+    }
+
+    fn subscriber_on<T: Message>(&self, edge: &Edge) -> Result<Subscriber<T>, BusError> {
+        match &self.latencies {
+            Some(run) => self.bus.subscriber_filed(edge, &self.task, run),
+            None => self.bus.subscriber_on(edge),
+        }
     }
 
     /// The runtime instance.
@@ -140,16 +168,14 @@ impl Ports {
     pub fn subscriber<T: Message>(&self, port: &'static str) -> Result<Subscriber<T>, BusError> {
         let edge = self.edge::<T>(port, false)?;
         // Latencies are filed under the task the graph built these ports for.
-        let owner = (!self.task.is_empty()).then_some(self.task.as_str());
-        self.bus.subscriber_for(&edge, owner)
+        self.subscriber_on(&edge)
     }
 
     /// A subscriber on `edge`, which need not be one of this task's ports: for a task that
     /// observes the whole graph (the MCAP recorder records every edge it is told of), never
     /// for one that computes from its inputs — those declare them, so the graph shows them.
     pub fn tap<T: Message>(&self, edge: &Edge) -> Result<Subscriber<T>, BusError> {
-        let owner = (!self.task.is_empty()).then_some(self.task.as_str());
-        self.bus.subscriber_for(edge, owner)
+        self.subscriber_on(edge)
     }
 
     fn edge<T: Message>(&self, port: &'static str, output: bool) -> Result<Edge, BusError> {

@@ -21,7 +21,10 @@ fn publish_loan_send_and_receive_do_not_allocate() {
     let instance = format!("busalloc-{}", std::process::id());
     let bus = doggy_bus::Bus::open(&instance).unwrap();
     let mut p = bus.publisher::<Msg>().unwrap();
-    let mut s = bus.subscriber::<Msg>().unwrap();
+    let run = doggy_bus::latency::Latencies::default();
+    let mut s = bus
+        .subscriber_filed::<Msg>(&doggy_bus::Edge::builtin("msg"), "", &run)
+        .unwrap();
     let mut m = Msg::default();
     for _ in 0..100 {
         p.publish(&m).unwrap();
@@ -47,7 +50,7 @@ fn publish_loan_send_and_receive_do_not_allocate() {
     // Every received sample's send → receive latency was recorded, inside the counted block
     // too: the histogram is pre-sized.
     drop(s);
-    let lat = doggy_bus::latency::take(&instance);
+    let lat = run.take();
     assert_eq!(lat.len(), 1);
     assert_eq!(lat[0].service, format!("{instance}/msg"));
     // 100 warm-up rounds through latest_into (the kept sample each), 2000 drained.

@@ -4,9 +4,9 @@
 
 use std::process::Command;
 
-use doggy_app::config::RuntimeConfig;
+use doggy_app::config::{RuntimeConfig, DEFAULT_CONFIG};
+use doggy_app::kinds::Registry;
 use doggy_app::run::{self, Backend, PerceptionMode, StartOptions};
-use doggy_app::wiring::TaskKinds;
 
 fn example() -> std::path::PathBuf {
     std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/examples/target-filter.toml")
@@ -91,7 +91,7 @@ fn a_filter_task_added_by_config_sits_between_perception_and_the_policy() {
         policy: None,
         perception: PerceptionMode::Camera,
         command: None,
-        kinds: TaskKinds::shipped(),
+        kinds: Registry::builtin(),
     };
     let outcome = run::start(&opts, &doggy_sched::StopFlag::new()).unwrap();
     let trace = |topic: &str| {
@@ -173,4 +173,96 @@ fn bad_wiring_is_refused_before_anything_starts_with_the_port_named() {
             assert!(err.contains(e), "for\n{text}\nexpected `{e}` in: {err}");
         }
     }
+}
+
+/// The built-in graph is data: every slot `default.toml` schedules names its kind there, and
+/// `doggy-rt graph` prints exactly those kinds.
+#[test]
+fn the_built_in_graph_is_the_one_default_toml_states() {
+    let text = String::from_utf8_lossy(&graph(&[]).stdout).into_owned();
+    let defaults: toml::Table = toml::from_str(DEFAULT_CONFIG).unwrap();
+    let kinds = defaults["graph"]["tasks"].as_table().unwrap();
+    let mut printed = 0;
+    for (slot, entry) in defaults["schedule"].as_table().unwrap() {
+        let kind = kinds
+            .get(slot)
+            .and_then(|k| k.get("kind"))
+            .and_then(|k| k.as_str())
+            .unwrap_or_else(|| panic!("default.toml names no kind for slot `{slot}`"));
+        let enabled = entry.get("enabled").and_then(|e| e.as_bool()) != Some(false);
+        let line = format!("task {slot} (kind {kind})");
+        // `command` runs only with commands to send.
+        if enabled && slot != "command" {
+            assert!(text.contains(&line), "missing `{line}` in:\n{text}");
+            printed += 1;
+        } else {
+            assert!(
+                !text.contains(&format!("task {slot} ")),
+                "{slot} is off:\n{text}"
+            );
+        }
+    }
+    assert_eq!(
+        printed,
+        text.lines().filter(|l| l.starts_with("task ")).count()
+    );
+}
+
+/// A config moves a slot to another kind: truth perception in the perception slot, without
+/// `--perception truth`. The graph shows it (and drops the camera, which only the detector
+/// reads), and a lockstep run feeds the policy from it.
+#[test]
+fn a_config_moves_the_perception_slot_to_truth_perception() {
+    let file = tempfile::NamedTempFile::new().unwrap();
+    std::fs::write(
+        file.path(),
+        "[graph.tasks.perception]\nkind = \"truth_perception\"\n",
+    )
+    .unwrap();
+    let cfg = file.path().to_str().unwrap();
+    let text = String::from_utf8_lossy(&graph(&["--config", cfg]).stdout).into_owned();
+    assert!(
+        text.contains("task perception (kind truth_perception)"),
+        "{text}"
+    );
+    assert!(!text.contains("task camera"), "{text}");
+    let dir = tempfile::tempdir().unwrap();
+    let instance = format!("graph-moved-{}", std::process::id());
+    let out = Command::new(env!("CARGO_BIN_EXE_doggy-rt"))
+        .args([
+            "start",
+            "--backend",
+            "mujoco",
+            "--lockstep",
+            "--duration",
+            "2",
+        ])
+        .args([
+            "--config",
+            cfg,
+            "--command",
+            "catch",
+            "--instance",
+            &instance,
+        ])
+        .arg("--report")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("report.json")).unwrap())
+            .unwrap();
+    let targets = report["services"]["target"]["sent"].as_u64().unwrap_or(0);
+    // 30 Hz for 2 s, once the modelled camera latency has passed and the ball is in view.
+    assert!(targets > 30, "{targets} targets: {}", report["services"]);
+    assert!(
+        report["tasks"].get("camera").is_none(),
+        "{}",
+        report["tasks"]
+    );
 }

@@ -15,7 +15,7 @@ use doggy_go2::deploy::Phase;
 use doggy_go2::joints::contract_to_sdk;
 use doggy_go2::wire::LowCmd;
 use doggy_go2::{Go2Config, Go2Hal, StatsSink};
-use doggy_go2_sim::{run_sim_with, Go2SimArgs};
+use doggy_go2_sim::{run_sim_with, Go2SimOptions};
 use doggy_hal::{Actuation, RobotHal};
 use doggy_hal_conformance::{Motors, Rig, PERIOD_NS};
 use doggy_sched::StopFlag;
@@ -47,22 +47,9 @@ impl Go2Rig {
         let serial = serial();
         let d = domain();
         let (stop, freeze) = (StopFlag::new(), StopFlag::new());
-        let args = Go2SimArgs {
-            network_interface: "lo".into(),
+        let args = Go2SimOptions {
             domain: d,
-            config: None,
-            duration: None,
-            seed: 0,
-            press: vec![],
-            sticks: vec![],
-            corrupt_every: 0,
-            report: None,
-            sport_mode: false,
-            release_after: 0.5,
-            sport_mode_refuse: false,
-            freeze_after: None,
-            wireless_until: None,
-            silent_host_damp_ms: None,
+            ..Go2SimOptions::default()
         };
         let (s, f) = (stop.clone(), freeze.clone());
         let sim = std::thread::spawn(move || {

@@ -1051,3 +1051,67 @@ fn implausible_samples_from_another_process_are_refused_counted_and_change_nothi
     let trips = r["safety"]["trips"].as_array().unwrap();
     assert!(trips.is_empty(), "no safety trip: {trips:?}");
 }
+
+/// Any kind the graph allows runs isolated: truth perception (the simulator's ground truth
+/// through the modelled camera) in a child process of its own, told its kind and the camera's
+/// field of view by the runtime, feeds the learned policy as it does in-process — and is
+/// restarted like any isolated task.
+#[test]
+fn truth_perception_runs_in_its_own_process_and_is_restarted_when_killed() {
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let inst = instance("truth");
+    let policy = policies_dir().join("doggybot_catch_mlp.toml");
+    let rt = Runtime::spawn(
+        &inst,
+        &[
+            "--isolate",
+            "--duration",
+            "6",
+            "--perception",
+            "truth",
+            "--policy",
+            policy.to_str().unwrap(),
+            "--command",
+            "catch",
+        ],
+    );
+    let obs = Observer::start(&inst);
+    obs.wait_for(
+        "targets from the isolated truth perception",
+        Duration::from_secs(20),
+        |s| s.targets.len() >= 20,
+    );
+    let pid = rt.task_pid("perception");
+    let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+    let args: Vec<String> = cmdline
+        .split(|b| *b == 0)
+        .map(|a| String::from_utf8_lossy(a).into_owned())
+        .collect();
+    let kind = args
+        .iter()
+        .position(|a| a == "--kind")
+        .map(|i| args[i + 1].as_str());
+    assert_eq!(kind, Some("truth_perception"), "{args:?}");
+    kill9(pid);
+    let k = monotonic_ns();
+    let (r, stderr) = rt.finish();
+    let seen = obs.stop();
+    assert_eq!(
+        r["restarts"]["perception"], 1,
+        "{}: {stderr}",
+        r["restarts"]
+    );
+    let rejoin = rejoin_ns(&seen.targets, k).expect("truth perception rejoined: new targets");
+    assert!(
+        rejoin - k < REJOIN_NS,
+        "truth perception rejoined {} ms after the kill",
+        (rejoin - k) / 1_000_000
+    );
+    // 30 Hz for 6 s, less the restart: the child delivered targets all run long.
+    assert!(seen.targets.len() > 120, "{} targets", seen.targets.len());
+    assert!(
+        r["tasks"].get("camera").is_none(),
+        "no camera for truth perception"
+    );
+    assert_pd_on_schedule(&r);
+}

@@ -6,6 +6,7 @@
 
 use doggy_alloc_count::{counted, CountingAllocator};
 use doggy_app::config::RuntimeConfig;
+use doggy_bus::latency::Latencies;
 use doggy_contract::JointTargets;
 use doggy_sched::{Mode, Task, TickContext};
 
@@ -14,19 +15,16 @@ static ALLOCATOR: CountingAllocator = CountingAllocator;
 
 const PD_PERIOD_NS: u64 = 2_000_000;
 
-/// A PD task on the MuJoCo backend with the default config; its bus receivers' latency
-/// histograms belong to `owner`.
-fn pd_task(instance: &str, config: &RuntimeConfig, owner: &'static str) -> doggy_pd::PdTask {
+/// A PD task on the MuJoCo backend with the default config, its ports those of task `pd`;
+/// with `run`, its receivers' and probes' latency histograms go there.
+fn pd_task(instance: &str, config: &RuntimeConfig, run: Option<&Latencies>) -> doggy_pd::PdTask {
     let backend = doggy_mujoco::MujocoBackend::open(&config.mujoco, 3).unwrap();
-    doggy_bus::latency::set_owner(owner);
-    let pd = doggy_pd::PdTask::new(
-        &doggy_bus::Ports::open(instance).unwrap(),
-        Box::new(backend),
-        &config.pd,
-    )
-    .unwrap();
-    doggy_bus::latency::set_owner("");
-    pd
+    let mut ports =
+        doggy_bus::Ports::wired(instance, "pd", doggy_pd::PdTask::PORTS, Vec::new()).unwrap();
+    if let Some(run) = run {
+        ports = ports.with_latencies(run.clone());
+    }
+    doggy_pd::PdTask::new(&ports, Box::new(backend), &config.pd).unwrap()
 }
 
 /// Lockstep context of PD tick `k`.
@@ -45,7 +43,7 @@ fn pd_ctx(k: u64) -> TickContext {
 fn pd_and_policy_ticks_allocate_nothing_after_warm_up() {
     let instance = format!("noalloc-{}", std::process::id());
     let config = RuntimeConfig::default_config();
-    let mut pd = pd_task(&instance, &config, "");
+    let mut pd = pd_task(&instance, &config, None);
     let mut policy =
         doggy_stand::StandTask::new(&doggy_bus::Ports::open(&instance).unwrap(), &config.stand)
             .unwrap();
@@ -82,7 +80,8 @@ fn pd_and_policy_ticks_allocate_nothing_after_warm_up() {
 fn hop_and_end_to_end_recording_allocate_nothing() {
     let instance = format!("noalloc-timing-{}", std::process::id());
     let config = RuntimeConfig::default_config();
-    let mut pd = pd_task(&instance, &config, "pd");
+    let run = Latencies::default();
+    let mut pd = pd_task(&instance, &config, Some(&run));
     let bus = doggy_bus::Bus::open(&instance).unwrap();
     let mut targets_out = bus.publisher::<JointTargets>().unwrap();
     let period = PD_PERIOD_NS;
@@ -116,7 +115,7 @@ fn hop_and_end_to_end_recording_allocate_nothing() {
         "2000 PD ticks with timing allocated {allocations} times"
     );
     drop(pd);
-    let lat = doggy_bus::latency::take(&instance);
+    let lat = run.take();
     let get = |name: &str| {
         lat.iter()
             .find(|l| l.service == format!("{instance}/{name}"))
