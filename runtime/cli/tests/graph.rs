@@ -4,6 +4,8 @@
 
 use std::process::Command;
 
+mod support;
+
 use doggy_app::config::{RuntimeConfig, DEFAULT_CONFIG};
 use doggy_app::kinds::Registry;
 use doggy_app::run::{self, Backend, PerceptionMode, StartOptions};
@@ -226,37 +228,8 @@ fn a_config_moves_the_perception_slot_to_truth_perception() {
         "{text}"
     );
     assert!(!text.contains("task camera"), "{text}");
-    let dir = tempfile::tempdir().unwrap();
     let instance = format!("graph-moved-{}", std::process::id());
-    let out = Command::new(env!("CARGO_BIN_EXE_doggy-rt"))
-        .args([
-            "start",
-            "--backend",
-            "mujoco",
-            "--lockstep",
-            "--duration",
-            "2",
-        ])
-        .args([
-            "--config",
-            cfg,
-            "--command",
-            "catch",
-            "--instance",
-            &instance,
-        ])
-        .arg("--report")
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("report.json")).unwrap())
-            .unwrap();
+    let report = support::lockstep(&instance, "2", &["--config", cfg, "--command", "catch"]);
     let targets = report["services"]["target"]["sent"].as_u64().unwrap_or(0);
     // 30 Hz for 2 s, once the modelled camera latency has passed and the ball is in view.
     assert!(targets > 30, "{targets} targets: {}", report["services"]);

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 use doggy_app::run::{self, PerceptionMode};
 
-use super::{load_config, one_of};
+use super::{load_config, mujoco_flags, one_of};
 
 /// `doggy-rt eval` arguments.
 #[derive(clap::Args)]
@@ -49,12 +49,7 @@ pub struct Args {
 pub fn run(args: Args) -> Result<()> {
     use std::io::IsTerminal;
     let (mut config, config_source) = load_config(args.config.as_deref())?;
-    if let Some(mjcf) = args.mjcf {
-        config.mujoco.mjcf = Some(mjcf);
-    }
-    if let Some(physics) = args.physics {
-        config.mujoco.physics = physics;
-    }
+    mujoco_flags(&mut config, args.mjcf, args.physics);
     let jobs = args
         .jobs
         .unwrap_or_else(|| run::usable_cores().len().max(1));

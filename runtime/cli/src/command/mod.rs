@@ -109,6 +109,20 @@ pub fn load_config(path: Option<&Path>) -> Result<(RuntimeConfig, String)> {
     })
 }
 
+/// `--mjcf` and `--physics` of `start` and `eval` into the configuration's `[mujoco]`.
+pub fn mujoco_flags(
+    config: &mut RuntimeConfig,
+    mjcf: Option<std::path::PathBuf>,
+    physics: Option<doggy_mujoco::PhysicsProfile>,
+) {
+    if let Some(mjcf) = mjcf {
+        config.mujoco.mjcf = Some(mjcf);
+    }
+    if let Some(physics) = physics {
+        config.mujoco.physics = physics;
+    }
+}
+
 /// The process's one Ctrl-C / SIGTERM handler: it raises the returned flag instead of killing
 /// the process, so that a run stops with its report written and its motors damped. Only
 /// commands that stop on the flag install it (any other command dies on Ctrl-C as usual).

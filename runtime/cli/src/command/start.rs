@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use doggy_app::report::Saved;
 use doggy_app::run::{self, Backend, PerceptionMode, StartOptions};
 
-use super::{load_config, one_of, refuse_overwrite, stop_on_ctrl_c};
+use super::{load_config, mujoco_flags, one_of, refuse_overwrite, stop_on_ctrl_c};
 
 /// `doggy-rt start` arguments.
 #[derive(clap::Args)]
@@ -91,12 +91,7 @@ pub struct Args {
 /// `doggy-rt start`.
 pub fn run(args: Args) -> Result<()> {
     let (mut config, config_source) = load_config(args.config.as_deref())?;
-    if let Some(mjcf) = args.mjcf {
-        config.mujoco.mjcf = Some(mjcf);
-    }
-    if let Some(physics) = args.physics {
-        config.mujoco.physics = physics;
-    }
+    mujoco_flags(&mut config, args.mjcf, args.physics);
     if let Some(scenario) = args.scenario {
         config.mujoco.scenario = scenario;
     }

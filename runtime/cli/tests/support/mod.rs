@@ -42,3 +42,30 @@ pub fn wait_until_up_with(instance: &str, timeout: Duration, cmd: impl Fn() -> C
 pub fn wait_until_up(instance: &str, timeout: Duration) {
     wait_until_up_with(instance, timeout, doggy);
 }
+
+/// `doggy-rt start --backend mujoco --lockstep --duration SECONDS --instance INSTANCE` with
+/// `args`, to the end; panics with its standard error unless it succeeds. Its report.json.
+pub fn lockstep(instance: &str, seconds: &str, args: &[&str]) -> serde_json::Value {
+    let dir = tempfile::tempdir().expect("a temporary directory");
+    let out = doggy()
+        .args([
+            "start",
+            "--backend",
+            "mujoco",
+            "--lockstep",
+            "--duration",
+            seconds,
+        ])
+        .args(["--instance", instance, "--report"])
+        .arg(dir.path())
+        .args(args)
+        .output()
+        .expect("doggy-rt runs");
+    assert!(
+        out.status.success(),
+        "doggy-rt start {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(dir.path().join("report.json")).expect("report.json");
+    serde_json::from_str(&text).expect("report.json is JSON")
+}

@@ -1,163 +1,23 @@
-//! `doggy-rt start`: build the backend, wire the services to the schedule, run, report.
+//! `doggy-rt start`, in steps: [`amend`] the configuration with the options (slot kinds,
+//! slots turned on), [`plan`] the schedule, commands and graph, claim the instance, open the
+//! backend (the robot and the simulator's parts), start the `--isolate` children, build
+//! every task of the graph through the kind registry ([`crate::wiring::factories`]), run the
+//! executor, [`collect`] the outcome.
 
-use std::path::PathBuf;
 use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
-use doggy_bus::Trace;
 use doggy_graph::Graph;
 use doggy_sched::{Mode, RunLimit, RunStats, Schedule, StopFlag};
 
 use crate::config::RuntimeConfig;
 use crate::kinds::{RecordPlan, RunParts};
-use crate::monitor::{MonitorReport, RobotSummary};
+use crate::monitor::MonitorReport;
 use crate::wiring::{resolve_graph, RunWiring};
 
-/// Robot backends (`mujoco`, `go2`: [`Backend::NAMES`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Backend {
-    /// MuJoCo 2.2.2 simulation of the Go2 with gripper, camera and ball.
-    Mujoco,
-    /// A real Go2 over unitree_sdk2's DDS protocol.
-    Go2,
-}
+mod options;
 
-impl Backend {
-    /// Every backend's name, as `--backend` takes it.
-    pub const NAMES: [&'static str; 2] = ["mujoco", "go2"];
-
-    /// Name in reports and on the command line.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Backend::Mujoco => "mujoco",
-            Backend::Go2 => "go2",
-        }
-    }
-}
-
-impl std::str::FromStr for Backend {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "mujoco" => Ok(Backend::Mujoco),
-            "go2" => Ok(Backend::Go2),
-            _ => Err(format!("unknown backend '{s}' (expected mujoco or go2)")),
-        }
-    }
-}
-
-/// Everything `start` needs, from the command line.
-#[derive(Debug, Clone)]
-pub struct StartOptions {
-    /// Backend.
-    pub backend: Backend,
-    /// Configuration (already loaded).
-    pub config: RuntimeConfig,
-    /// Where the configuration came from, for the report.
-    pub config_source: String,
-    /// Executor time to run, s; `None` until Ctrl-C / SIGTERM.
-    pub duration_s: Option<f64>,
-    /// Lockstep (virtual time) instead of real time.
-    pub lockstep: bool,
-    /// Seed for every random choice (scenario, camera latency).
-    pub seed: u64,
-    /// Run without camera rendering.
-    pub no_camera: bool,
-    /// Instance prefix of every service name.
-    pub instance: String,
-    /// Directory for `report.json`.
-    pub report_dir: Option<PathBuf>,
-    /// Record every topic to this MCAP file (`--record`).
-    pub record: Option<PathBuf>,
-    /// Write the camera's frames to this video file.
-    pub record_video: Option<PathBuf>,
-    /// Policy spec (TOML beside its ONNX file); `None` runs the stand policy.
-    pub policy: Option<PathBuf>,
-    /// What fills the perception slot: the camera detector or the ground-truth perception.
-    pub perception: PerceptionMode,
-    /// `--command`: one operator command held for the run (replaces the config's
-    /// `[[command]]` schedule).
-    pub command: Option<doggy_operator::OperatorCommand>,
-    /// The task kinds the run's slots may name (`[graph.tasks.X] kind = "..."`): the
-    /// runtime's own ([`crate::kinds::Registry::builtin`]) and the caller's.
-    pub kinds: crate::kinds::Registry,
-}
-
-/// What produces the `Target` topic (`camera`, `truth`: [`PerceptionMode::NAMES`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum PerceptionMode {
-    /// Rendered RGB-D frames through the HSV detector (the real robot's path).
-    #[default]
-    Camera,
-    /// The simulator's ground truth through the modelled camera: field of view, in-order
-    /// latency, noise, dropouts (`[truth_perception]`). What the trainer trains on.
-    Truth,
-}
-
-impl std::str::FromStr for PerceptionMode {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "camera" => Ok(PerceptionMode::Camera),
-            "truth" => Ok(PerceptionMode::Truth),
-            _ => Err(format!(
-                "unknown perception '{s}' (expected camera or truth)"
-            )),
-        }
-    }
-}
-
-impl PerceptionMode {
-    /// Every mode's name, as `--perception` takes it.
-    pub const NAMES: [&'static str; 2] = ["camera", "truth"];
-
-    /// Name in reports and on the command line.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            PerceptionMode::Camera => "camera",
-            PerceptionMode::Truth => "truth",
-        }
-    }
-}
-
-/// The outcome of a run.
-#[derive(Debug, Clone)]
-pub struct RunOutcome {
-    /// Executor statistics.
-    pub stats: RunStats,
-    /// Robot summary from the monitor.
-    pub robot: RobotSummary,
-    /// Perception scored against ground truth.
-    pub perception: doggy_perception::evaluate::PerceptionSummary,
-    /// Safety trips from the PD loop's supervisor.
-    pub safety: crate::monitor::SafetySummary,
-    /// Every publisher's trace, by topic.
-    pub traces: Vec<(String, Trace)>,
-    /// Hash over all traces.
-    pub trace_hash: u64,
-    /// The schedule that ran.
-    pub schedule: Schedule,
-    /// `--isolate`: restarts per isolated task (empty without it).
-    pub restarts: std::collections::BTreeMap<String, u64>,
-    /// Go2 backend statistics (LowCmd rate, round trip, CRC drops, phases).
-    pub go2: Option<doggy_go2::Go2Stats>,
-    /// Send → receive latency of every sample per service and receiving task, and the PD
-    /// loop's end-to-end probes (`<instance>/e2e/…`), from the bus.
-    pub latencies: Vec<doggy_bus::latency::Latency>,
-    /// Resident memory sampled during the run (soak figures).
-    pub memory: crate::soak::MemorySummary,
-    /// Release-schedule drift per task (soak figures).
-    pub drift: Vec<(String, crate::soak::DriftSummary)>,
-    /// `--record`: what the MCAP recording wrote and lost.
-    pub record: Option<doggy_record::RecordSummary>,
-    /// The robot's time series (height, tilt, velocity, …) for the report's plots.
-    pub robot_series: crate::track::RobotSeries,
-    /// The task whose error or panic stopped the run (the statistics above run to the stop).
-    pub failure: Option<doggy_sched::TaskFailure>,
-    /// MuJoCo backend: wall time spent inside MuJoCo's step functions, ns (the physics floor
-    /// of this run's own trajectory).
-    pub physics_wall_ns: Option<u64>,
-}
+pub use options::{Backend, PerceptionMode, RunOutcome, StartOptions};
 
 /// Cores this process may run on.
 pub fn usable_cores() -> Vec<usize> {
@@ -462,6 +322,31 @@ fn isolate(
     Ok(sup)
 }
 
+/// The run's parts that come from the options and the plan (the backend adds the robot's).
+fn options_parts(
+    opts: &StartOptions,
+    schedule: &Schedule,
+    policy_spec: Option<doggy_policy::PolicySpec>,
+    commands: doggy_operator::CommandSchedule,
+) -> RunParts {
+    RunParts {
+        policy_period_ns: schedule
+            .task("policy")
+            .map_or(doggy_pd::DEFAULT_POLICY_PERIOD_NS, |t| t.period_ns),
+        policy_spec,
+        commands: Some(commands),
+        video: opts.record_video.clone(),
+        record: opts.record.clone().map(|path| RecordPlan {
+            path,
+            backend: opts.backend.as_str(),
+            truth: opts.backend == Backend::Mujoco,
+            lockstep: opts.lockstep,
+            summary: Arc::default(),
+        }),
+        ..RunParts::default()
+    }
+}
+
 fn start_impl(
     opts: &StartOptions,
     stop: &StopFlag,
@@ -479,24 +364,12 @@ fn start_impl(
         graph,
     } = plan(opts)?;
     let cfg = &config;
-    let mut parts = RunParts {
-        policy_period_ns: schedule
-            .task("policy")
-            .map_or(doggy_pd::DEFAULT_POLICY_PERIOD_NS, |t| t.period_ns),
-        policy_spec,
-        commands: Some(commands),
-        video: opts.record_video.clone(),
-        ..RunParts::default()
-    };
+    let mut parts = options_parts(opts, &schedule, policy_spec, commands);
+    let record_summary = parts
+        .record
+        .as_ref()
+        .map_or_else(Default::default, |r| r.summary.clone());
     let taps = open_backend(opts, cfg, &schedule, &mut parts)?;
-    let record_summary: doggy_record::SummarySink = Arc::default();
-    parts.record = opts.record.clone().map(|path| RecordPlan {
-        path,
-        backend: opts.backend.as_str(),
-        truth: opts.backend == Backend::Mujoco,
-        lockstep: opts.lockstep,
-        summary: record_summary.clone(),
-    });
     let monitor_report = parts.monitor_out.clone();
     // Drift windows: a minute, or a quarter of a shorter run.
     let window_ns = opts
@@ -541,13 +414,55 @@ fn start_impl(
         doggy_sched::realtime::run(&schedule, factories, limit, exec_stop)
     };
     // A task that failed mid-run still gets its report: the run up to the stop, and why.
-    let (mut stats, failure) = match result {
+    let (stats, failure) = match result {
         Ok(stats) => (stats, None),
         Err(doggy_sched::RunError::Failed { failure, stats }) => (*stats, Some(failure)),
         Err(e) => return Err(e.into()),
     };
     drop(progress);
-    let memory = rss.finish();
+    Ok(collect(Finished {
+        stats,
+        failure,
+        memory: rss.finish(),
+        wiring,
+        supervisor,
+        operator_stopped: stop.is_raised(),
+        record_summary,
+        monitor_report,
+        taps,
+        schedule: full_schedule,
+    }))
+}
+
+/// What a finished run leaves to collect its outcome from.
+struct Finished {
+    stats: RunStats,
+    failure: Option<doggy_sched::TaskFailure>,
+    memory: crate::soak::MemorySummary,
+    wiring: RunWiring,
+    supervisor: Option<crate::supervisor::Supervisor>,
+    operator_stopped: bool,
+    record_summary: doggy_record::SummarySink,
+    monitor_report: Arc<std::sync::Mutex<MonitorReport>>,
+    taps: BackendTaps,
+    schedule: Schedule,
+}
+
+/// The outcome of a finished run: the executor's statistics with the isolated children's,
+/// every trace, latency and summary the tasks handed over as they ended.
+fn collect(f: Finished) -> RunOutcome {
+    let Finished {
+        mut stats,
+        failure,
+        memory,
+        wiring,
+        supervisor,
+        operator_stopped,
+        record_summary,
+        monitor_report,
+        taps,
+        schedule,
+    } = f;
     let mut traces = std::mem::take(&mut *wiring.traces.lock().unwrap_or_else(|p| p.into_inner()));
     let mut drift = std::mem::take(&mut *wiring.drift.lock().unwrap_or_else(|p| p.into_inner()));
     drift.sort_by(|a, b| a.0.cmp(&b.0));
@@ -560,7 +475,7 @@ fn start_impl(
         child_latencies = iso.latencies;
         restarts = iso.restarts;
         // An operator stop reached the executor through the supervisor.
-        stats.stopped_early |= stop.is_raised();
+        stats.stopped_early |= operator_stopped;
     }
     // Every in-process task (and so every subscriber) has been dropped: their latencies are
     // collected. Isolated tasks' subscribers measured in their own processes (same
@@ -582,14 +497,14 @@ fn start_impl(
         .lock()
         .unwrap_or_else(|p| p.into_inner())
         .clone();
-    Ok(RunOutcome {
+    RunOutcome {
         stats,
         robot,
         perception,
         safety,
         traces,
         trace_hash,
-        schedule: full_schedule,
+        schedule,
         restarts,
         go2: taps
             .go2
@@ -603,7 +518,7 @@ fn start_impl(
         record,
         robot_series,
         failure,
-    })
+    }
 }
 
 fn run_label(lockstep: bool) -> &'static str {

@@ -27,9 +27,8 @@
 //!   come from the stats file the last incarnation writes when it stops cleanly.
 
 use std::collections::BTreeMap;
-use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::PathBuf;
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::Child;
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -41,6 +40,12 @@ use doggy_sched::{StopFlag, TaskSpec, TaskStats};
 
 use crate::config::IsolateConfig;
 use crate::task::{confine_to, ChildStats};
+
+mod aggregate;
+mod launch;
+
+use aggregate::Aggregate;
+use launch::{describe, stop_child, Launcher};
 
 /// A child that ran at least this long before exiting resets the backoff.
 pub const STABLE_AFTER: Duration = Duration::from_secs(5);
@@ -103,65 +108,6 @@ struct Slot {
     killed_frozen: bool,
 }
 
-/// Per-task timing rebuilt from `TaskTiming` samples across incarnations.
-struct Aggregate {
-    stats: TaskStats,
-    last_tick: Option<u64>,
-    prev_start: Option<u64>,
-    base_misses: u64,
-    base_skipped: u64,
-    cur_misses: u64,
-    cur_skipped: u64,
-}
-
-impl Aggregate {
-    fn new(spec: &TaskSpec) -> Self {
-        let mut stats = TaskStats::new(&spec.name, spec.period_ns, spec.core);
-        stats.sched_policy = "unknown (isolated; no clean exit)".to_string();
-        Self {
-            stats,
-            last_tick: None,
-            prev_start: None,
-            base_misses: 0,
-            base_skipped: 0,
-            cur_misses: 0,
-            cur_skipped: 0,
-        }
-    }
-
-    fn add(&mut self, t: &TaskTiming) {
-        // A tick number that does not grow starts a new incarnation: its counters restart,
-        // and every release between the last tick of the old one and the first of the new
-        // one (releases are on CLOCK_MONOTONIC in every process) was missed.
-        if self.last_tick.is_some_and(|last| t.tick <= last) {
-            let gap = t.release_ns.saturating_sub(self.stats.last_release_ns);
-            let missed = (gap / self.stats.period_ns.max(1)).saturating_sub(1);
-            self.base_misses += self.cur_misses + missed;
-            self.base_skipped += self.cur_skipped;
-            self.prev_start = None;
-        }
-        self.last_tick = Some(t.tick);
-        self.cur_misses = t.deadline_misses;
-        self.cur_skipped = t.skipped_releases;
-        let s = &mut self.stats;
-        if s.ticks == 0 {
-            s.first_release_ns = t.release_ns;
-        }
-        s.ticks += 1;
-        s.last_release_ns = t.release_ns;
-        s.deadline_misses = self.base_misses + self.cur_misses;
-        s.skipped_releases = self.base_skipped + self.cur_skipped;
-        s.wakeup_latency
-            .saturating_record(t.start_ns.saturating_sub(t.release_ns));
-        s.exec_time.saturating_record(t.exec_ns);
-        if let Some(p) = self.prev_start {
-            s.period_jitter
-                .saturating_record(t.start_ns.saturating_sub(p).abs_diff(s.period_ns));
-        }
-        self.prev_start = Some(t.start_ns);
-    }
-}
-
 struct Shared {
     /// Raised by [`Supervisor::finish`]: stop the children and end.
     finish: StopFlag,
@@ -177,102 +123,6 @@ pub struct Supervisor {
     exec_stop: StopFlag,
     expected: usize,
     thread: Option<JoinHandle<IsolationReport>>,
-}
-
-fn describe(status: ExitStatus) -> String {
-    if let Some(sig) = status.signal() {
-        let name = match sig {
-            libc::SIGKILL => " (SIGKILL)",
-            libc::SIGTERM => " (SIGTERM)",
-            libc::SIGSEGV => " (SIGSEGV)",
-            libc::SIGABRT => " (SIGABRT)",
-            libc::SIGINT => " (SIGINT)",
-            _ => "",
-        };
-        format!("killed by signal {sig}{name}")
-    } else {
-        match status.code() {
-            Some(0) => "exited cleanly (status 0)".to_string(),
-            Some(c) => format!("exited with status {c}"),
-            None => format!("ended ({status})"),
-        }
-    }
-}
-
-struct Launcher {
-    exe: PathBuf,
-    instance: String,
-    config: Option<PathBuf>,
-    policy: Option<PathBuf>,
-    args: ChildArgs,
-    /// Each isolated slot's kind, as the parent's graph resolved it.
-    kinds: std::collections::BTreeMap<String, String>,
-    stats_dir: PathBuf,
-}
-
-impl Launcher {
-    fn stats_file(&self, name: &str) -> PathBuf {
-        self.stats_dir.join(format!("{name}.json"))
-    }
-
-    fn spawn(&self, name: &str) -> std::io::Result<Child> {
-        let mut cmd = Command::new(&self.exe);
-        cmd.arg("task")
-            .arg(name)
-            .arg("--instance")
-            .arg(&self.instance)
-            .arg("--seed")
-            .arg(self.args.seed.to_string())
-            .arg("--stats")
-            .arg(self.stats_file(name));
-        if let Some(kind) = self.kinds.get(name) {
-            cmd.arg("--kind").arg(kind);
-        }
-        if let Some(fovy) = self.args.camera_fovy_deg {
-            cmd.arg("--camera-fovy").arg(fovy.to_string());
-        }
-        if let Some(c) = &self.config {
-            cmd.arg("--config").arg(c);
-        }
-        if let Some(p) = &self.policy {
-            cmd.arg("--policy").arg(p);
-        }
-        // The child ties its life to ours itself (PR_SET_PDEATHSIG, then a check that we are
-        // still its parent): no `pre_exec` hook, so std spawns with posix_spawn (vfork, shared
-        // page tables) instead of fork. A fork would copy the page tables of this whole
-        // mlock'ed process under its mm lock and leave every page copy-on-write, and the PD
-        // thread's next writes would fault: a restart the PD loop can feel.
-        // SAFETY: getpid has no preconditions.
-        let parent = unsafe { libc::getpid() };
-        cmd.arg("--parent-pid").arg(parent.to_string());
-        cmd.stdin(Stdio::null()).process_group(0);
-        cmd.spawn()
-    }
-}
-
-fn stop_child(name: &str, child: &mut Child) {
-    let pid = child.id() as libc::pid_t;
-    if let Ok(Some(_)) = child.try_wait() {
-        return;
-    }
-    // SAFETY: signalling our own child, which has not been reaped (try_wait said so).
-    unsafe { libc::kill(pid, libc::SIGTERM) };
-    let deadline = Instant::now() + STOP_TIMEOUT;
-    while Instant::now() < deadline {
-        if let Ok(Some(status)) = child.try_wait() {
-            tracing::info!(
-                "isolated task `{name}` (pid {pid}) stopped: {}",
-                describe(status)
-            );
-            return;
-        }
-        std::thread::sleep(POLL);
-    }
-    tracing::warn!(
-        "isolated task `{name}` (pid {pid}) did not stop within {STOP_TIMEOUT:?} of SIGTERM: killing it"
-    );
-    let _ = child.kill();
-    let _ = child.wait();
 }
 
 impl Supervisor {
@@ -628,59 +478,4 @@ fn supervise(
     }
     let _ = std::fs::remove_dir(&launcher.stats_dir);
     report
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn timing(tick: u64, release: u64, start: u64, misses: u64, skipped: u64) -> TaskTiming {
-        let mut t = TaskTiming::default();
-        t.tick = tick;
-        t.release_ns = release;
-        t.start_ns = start;
-        t.end_ns = start + 1000;
-        t.exec_ns = 1000;
-        t.deadline_misses = misses;
-        t.skipped_releases = skipped;
-        t
-    }
-
-    #[test]
-    fn telemetry_of_several_incarnations_adds_up() {
-        let spec = TaskSpec::new("perception", 50.0);
-        let mut agg = Aggregate::new(&spec);
-        let p = 20_000_000;
-        // First incarnation: 3 ticks, one skipped release at the end.
-        agg.add(&timing(0, 0, 10, 0, 0));
-        agg.add(&timing(1, p, p + 10, 0, 0));
-        agg.add(&timing(2, 2 * p, 2 * p + 10, 2, 1));
-        // Killed; the new one counts from tick 0 with its own counters.
-        agg.add(&timing(0, 10 * p, 10 * p + 30, 0, 0));
-        agg.add(&timing(1, 11 * p, 11 * p + 30, 1, 0));
-        let s = &agg.stats;
-        assert_eq!(s.ticks, 5);
-        // 2 + 1 of the incarnations' own, and the 7 releases (3p … 9p) nobody ran while the
-        // task was dead: a killed or frozen task does not read "0 misses".
-        assert_eq!(s.deadline_misses, 2 + 1 + 7);
-        assert_eq!(s.skipped_releases, 1);
-        assert_eq!(s.first_release_ns, 0);
-        assert_eq!(s.last_release_ns, 11 * p);
-        // Jitter only within an incarnation: 3 samples, all 0 (no 8-period gap).
-        assert_eq!(s.period_jitter.len(), 3);
-        assert_eq!(s.period_jitter.max(), 0);
-        assert_eq!(s.wakeup_latency.max(), 30);
-    }
-
-    #[test]
-    fn exit_statuses_are_described_with_the_signal() {
-        assert_eq!(
-            describe(ExitStatus::from_raw(9)),
-            "killed by signal 9 (SIGKILL)"
-        );
-        assert_eq!(
-            describe(ExitStatus::from_raw(1 << 8)),
-            "exited with status 1"
-        );
-    }
 }
