@@ -75,6 +75,11 @@ pub struct EnvConfig {
     /// Contact settings of the training model (`fast`: legged RL's; `accurate`: the
     /// runtime's model file as written).
     pub physics: doggy_mujoco::PhysicsProfile,
+    /// Fraction of the environments (the first ones by index) that train on the runtime's
+    /// accurate contacts (elliptic cone, impratio 100, condim-6 feet) instead of `physics`:
+    /// a policy that leaps only where the feet slip as in the fast profile falls on the
+    /// accurate one (sim2sim). Each costs ~3× a fast one per step.
+    pub accurate_fraction: f64,
     /// Physics timestep, s; the PD law runs once per step (at 1/this Hz). Must divide the
     /// spec's policy period. The runtime itself always runs 2 ms steps under its 500 Hz PD.
     pub physics_dt_s: f64,
@@ -125,6 +130,7 @@ impl Default for EnvConfig {
             catch_episode_s: 4.0,
             end_after_catch_s: 1.0,
             physics: doggy_mujoco::PhysicsProfile::Fast,
+            accurate_fraction: 0.0,
             physics_dt_s: 0.005,
             motor_strength: [0.9, 1.1],
             pd_gain_scale: [0.9, 1.1],
@@ -486,6 +492,9 @@ impl TrainConfig {
             if !(range_ok(r) && r[0] > 0.0 && r[1] <= 2.0) {
                 return Err(format!("{n} must be [low, high] with 0 < low <= high <= 2"));
             }
+        }
+        if !(e.accurate_fraction.is_finite() && (0.0..=1.0).contains(&e.accurate_fraction)) {
+            return Err("env.accurate_fraction must be in 0..=1".into());
         }
         if e.action_delay_ticks_max > 10 {
             return Err("env.action_delay_ticks_max must be <= 10".into());

@@ -225,6 +225,11 @@ impl EnvShared {
         self.resolved.obs_len + PRIVILEGED_LEN
     }
 
+    /// Does environment `index` train on the accurate contacts (`env.accurate_fraction`)?
+    pub fn accurate_env(&self, index: usize) -> bool {
+        (index as f64) < (self.cfg.accurate_fraction * self.cfg.num_envs as f64).round()
+    }
+
     /// Ball height of a curriculum level, m (without the jitter).
     pub fn level_height(&self, level: u32) -> f64 {
         self.curriculum.base_height_m + self.curriculum.level_step_m * level as f64
@@ -324,7 +329,10 @@ impl CatchEnv {
         index: usize,
         level: u32,
     ) -> Result<Self, TrainError> {
-        let mcfg = training_mujoco_config(&shared.cfg);
+        let mut mcfg = training_mujoco_config(&shared.cfg);
+        if shared.accurate_env(index) {
+            mcfg.physics = doggy_mujoco::PhysicsProfile::Accurate;
+        }
         let env_seed = seed
             .wrapping_mul(0x9E37_79B9_7F4A_7C15)
             .wrapping_add(index as u64 + 1);

@@ -295,3 +295,40 @@ fn the_deterministic_evaluation_scores_fixed_tasks_the_same_way_every_time() {
         .iter()
         .all(|x| (0.0..=1.0).contains(&x.1)));
 }
+
+#[test]
+fn a_fraction_of_the_environments_trains_on_the_accurate_contacts_and_stands_at_5_ms() {
+    let mut c = tiny(Backbone::Mlp);
+    c.env.num_envs = 4;
+    c.env.accurate_fraction = 0.25;
+    c.env.catch_episode_s = 2.0;
+    let shared = shared_of(&c);
+    assert!(shared.accurate_env(0) && !shared.accurate_env(1));
+    let accurate = CatchEnv::new(&shared, 5, 0, 0).expect("env");
+    let fast = CatchEnv::new(&shared, 5, 1, 0).expect("env");
+    let (a, f) = (accurate.sim().model(), fast.sim().model());
+    assert!(
+        a.cone_is_elliptic() && a.impratio() > 10.0,
+        "env 0: the model file's contacts"
+    );
+    assert!(
+        !f.cone_is_elliptic() && f.impratio() < 2.0,
+        "env 1: legged RL's"
+    );
+    assert_eq!(a.timestep(), 0.005, "both at the training step");
+    // The accurate contacts are stable at the 5 ms training step: standing with zero
+    // actions, the episode runs to its time limit.
+    let mut env = accurate;
+    env.reset_with(&shared, EpisodeMode::Catch, 0)
+        .expect("reset");
+    let (ol, cl) = (shared.obs_len(), shared.critic_len());
+    let (mut o, mut cr, mut term) = (vec![0.0; ol], vec![0.0; cl], vec![0.0; cl]);
+    let info = loop {
+        let out = env.step(&shared, &[0.0; 12], &mut o, &mut cr, &mut term, 0, |_, l| l);
+        if let Some(i) = out.info {
+            break i;
+        }
+    };
+    assert!(!info.fell, "{info:?}");
+    assert_eq!(info.steps, shared.max_catch_steps, "{info:?}");
+}
