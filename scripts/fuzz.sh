@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Long fuzz runs of the parsers and decoders (docs/safety.md, "Fuzzing"). Not part of CI: CI
-# replays the seeds and seeded mutants as ordinary tests (runtime/cli/tests/fuzz_corpus.rs).
+# replays the seeds and seeded mutants as ordinary tests (runtime/app/tests/fuzz_corpus.rs).
 #
 #   scripts/fuzz.sh [RUNS_PER_TARGET] [TARGET ...]
 #   scripts/fuzz.sh 10000000                     # every target, 10^7 executions each

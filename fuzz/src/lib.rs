@@ -1,5 +1,5 @@
 //! The bodies of doggy-rt's fuzz targets, shared by the cargo-fuzz binaries in
-//! `fuzz_targets/` and by the corpus replay test (`runtime/cli/tests/fuzz_corpus.rs`, which
+//! `fuzz_targets/` and by the corpus replay test (`runtime/app/tests/fuzz_corpus.rs`, which
 //! includes this file as a module). Each takes arbitrary bytes; a panic is a bug: parsers and
 //! decoders must return errors.
 

@@ -5,7 +5,7 @@
 //! stream, look at what reached the motors) — and instantiating the suite with
 //! [`conformance_tests!`]. Instantiated for: the fake ([`doggy_hal::fake::FakeRobot`],
 //! `hal/conformance/tests/fake.rs`), MuJoCo (`hal/mujoco/tests/conformance.rs`) and the Go2
-//! HAL over its emulator (`runtime/cli/tests/hal_conformance.rs`). The pattern is iceoryx2's
+//! HAL over its emulator (`hal/conformance/tests/backends.rs`). The pattern is iceoryx2's
 //! conformance tests: the property is written once, so a new backend cannot quietly differ.
 //!
 //! What every backend must do:
