@@ -14,7 +14,7 @@ use doggy_go2::dds::{DdsConfig, Participant, Reader};
 use doggy_go2::deploy::Phase;
 use doggy_go2::joints::contract_to_sdk;
 use doggy_go2::wire::LowCmd;
-use doggy_go2::{Go2Config, Go2Hal, StatsSink};
+use doggy_go2::{Go2Config, Go2Hal};
 use doggy_go2_sim::{run_sim_with, Go2SimOptions};
 use doggy_hal::{Actuation, RobotHal};
 use doggy_hal_conformance::{Motors, Rig, PERIOD_NS};
@@ -70,7 +70,8 @@ impl Go2Rig {
             exit_damping_s: 0.3,
             ..Go2Config::default()
         };
-        let hal = Go2Hal::connect(&cfg, true, StatsSink::default()).expect("connect");
+        let hal =
+            Go2Hal::connect(&cfg, true, doggy_observe::Summaries::default()).expect("connect");
         Go2Rig {
             hal: Some(hal),
             lowcmd,

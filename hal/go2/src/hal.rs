@@ -16,7 +16,7 @@
 
 use std::f32::consts::{FRAC_PI_2, FRAC_PI_3, FRAC_PI_6};
 use std::sync::atomic::{AtomicU32, AtomicU64, AtomicU8, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use doggy_contract::{LowState as ContractState, NUM_JOINTS};
@@ -247,8 +247,8 @@ pub struct Go2Stats {
     pub fault: Option<String>,
 }
 
-/// Where [`Go2Hal`] leaves its [`Go2Stats`] when dropped.
-pub type StatsSink = Arc<Mutex<Option<Go2Stats>>>;
+/// The name of the [`Go2Stats`] in the run's summaries.
+pub const STATS_SUMMARY: &str = "go2";
 
 /// The remote's operator command (sticks → vx, vy, yaw rate; phase → mode), shared
 /// lock-free by [`Go2Hal`] with the task that publishes it as `doggy_contract::Command`.
@@ -321,7 +321,9 @@ pub struct Go2Hal {
     remote_out: Arc<RemoteCommand>,
     phases: Vec<&'static str>,
     stats: Go2Stats,
-    sink: StatsSink,
+    /// The run's summaries: the link statistics go there (`go2`) when the HAL is dropped,
+    /// after its exit damping.
+    summaries: doggy_observe::Summaries,
 }
 
 const HINT: &str = "is the robot (or `doggy-rt go2-sim`) running on this domain? Check the cable, that the interface has an address in the robot's subnet (Go2: 192.168.123.161; use e.g. 192.168.123.99/24), the domain id (robot: 0), that no firewall drops UDP 7400-7700, and that the robot's sport mode is released";
@@ -360,7 +362,11 @@ pub fn capabilities(mode: ActuationMode) -> Capabilities {
 impl Go2Hal {
     /// Open DDS on the configured interface and domain and wait for the first valid
     /// `rt/lowstate`. `live`: publish on `rt/lowcmd`; otherwise on [`TOPIC_LOWCMD_DRY_RUN`].
-    pub fn connect(cfg: &Go2Config, live: bool, sink: StatsSink) -> Result<Go2Hal, Go2Error> {
+    pub fn connect(
+        cfg: &Go2Config,
+        live: bool,
+        summaries: doggy_observe::Summaries,
+    ) -> Result<Go2Hal, Go2Error> {
         cfg.validate()?;
         let dds = DdsConfig {
             domain: cfg.domain,
@@ -414,7 +420,7 @@ impl Go2Hal {
                 lowcmd_topic: topic.to_string(),
                 ..Go2Stats::default()
             },
-            sink,
+            summaries,
             cfg: cfg.clone(),
         };
         hal.phases.push(Phase::ZeroTorque.as_str());
@@ -784,7 +790,7 @@ impl Drop for Go2Hal {
         self.first_tx_ns = first;
         self.last_tx_ns = last;
         let stats = self.stats();
-        *self.sink.lock().unwrap_or_else(|p| p.into_inner()) = Some(stats);
+        self.summaries.put(STATS_SUMMARY, stats);
     }
 }
 

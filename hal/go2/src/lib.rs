@@ -34,4 +34,4 @@ pub mod remote;
 pub mod rpc;
 pub mod wire;
 
-pub use hal::{ActuationMode, Go2Config, Go2Error, Go2Hal, Go2Stats, RemoteCommand, StatsSink};
+pub use hal::{ActuationMode, Go2Config, Go2Error, Go2Hal, Go2Stats, RemoteCommand, STATS_SUMMARY};

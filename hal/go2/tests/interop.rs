@@ -11,8 +11,9 @@ use std::time::{Duration, Instant};
 use doggy_contract::LowState as ContractState;
 use doggy_go2::deploy::Phase;
 use doggy_go2::remote::{Key, Remote};
-use doggy_go2::{ActuationMode, Go2Config, Go2Hal, StatsSink};
+use doggy_go2::{ActuationMode, Go2Config, Go2Hal, Go2Stats, STATS_SUMMARY};
 use doggy_hal::{Actuation, RobotHal};
+use doggy_observe::Summaries;
 
 fn python() -> PathBuf {
     let p = std::env::var_os("DOGGY_GO2_PYTHON")
@@ -57,7 +58,7 @@ fn lowcmd_and_lowstate_interoperate_with_cyclone_python() {
         },
         ..Go2Config::default()
     };
-    let sink = StatsSink::default();
+    let sink = Summaries::default();
     let mut hal = match Go2Hal::connect(&cfg, true, sink.clone()) {
         Ok(h) => h,
         Err(e) => {
@@ -137,7 +138,7 @@ fn lowcmd_and_lowstate_interoperate_with_cyclone_python() {
         assert_eq!(first["kp"][j].as_f64(), Some(40.0), "stand-up kp: {first}");
         assert_eq!(first["kd"][j].as_f64(), Some(1.0));
     }
-    let stats = sink.lock().unwrap().clone().unwrap();
+    let stats = sink.take::<Go2Stats>(STATS_SUMMARY).unwrap();
     assert_eq!(stats.sport_mode.outcome, "released");
     assert_eq!(stats.sport_mode.found.as_deref(), Some("normal"));
     assert_eq!(stats.lowstate_crc_drops, 0);

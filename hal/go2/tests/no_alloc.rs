@@ -10,7 +10,7 @@ use doggy_alloc_count::{counted, CountingAllocator};
 use doggy_contract::LowState as ContractState;
 use doggy_go2::deploy::Phase;
 use doggy_go2::wire::LowState;
-use doggy_go2::{Go2Hal, StatsSink};
+use doggy_go2::Go2Hal;
 use doggy_hal::{Actuation, RobotHal};
 
 #[global_allocator]
@@ -23,7 +23,7 @@ fn pd_tick_does_not_allocate() {
     state.motor_state[0].q = 0.1;
     let robot = FakeRobot::start(domain, state);
     let cfg = FakeRobot::config(domain);
-    let mut hal = Go2Hal::connect(&cfg, false, StatsSink::default()).unwrap();
+    let mut hal = Go2Hal::connect(&cfg, false, doggy_observe::Summaries::default()).unwrap();
     let mut st = ContractState::default();
     let tau = [0.5f32; 12];
     // Warm up: first samples, phase changes.

@@ -11,7 +11,7 @@ use doggy_go2::deploy::Phase;
 use doggy_go2::hal::TOPIC_LOWCMD_DRY_RUN;
 use doggy_go2::joints::contract_to_sdk;
 use doggy_go2::wire::{LowCmd, LowState};
-use doggy_go2::{Go2Hal, StatsSink};
+use doggy_go2::Go2Hal;
 use doggy_hal::{Actuation, RobotHal};
 
 /// The newest LowCmd the HAL wrote (dry run topic), waiting up to 2 s for one.
@@ -41,7 +41,7 @@ fn a_latched_trip_damps_the_motors_during_stand_up_and_stays() {
         .reader::<LowCmd>(TOPIC_LOWCMD_DRY_RUN, 64)
         .unwrap();
     let cfg = FakeRobot::config(domain);
-    let mut hal = Go2Hal::connect(&cfg, false, StatsSink::default()).unwrap();
+    let mut hal = Go2Hal::connect(&cfg, false, doggy_observe::Summaries::default()).unwrap();
     let mut st = ContractState::default();
     let idle = [0.0f32; 12];
     let to_sdk = contract_to_sdk();

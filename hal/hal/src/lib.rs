@@ -169,6 +169,12 @@ pub trait RobotHal: Send {
     /// backend with phases of its own (the Go2's deploy machine stands the robot up by itself)
     /// must damp in every phase while this is `Some`.
     fn safety_latched(&mut self, _cause: Option<doggy_contract::SafetyCause>) {}
+
+    /// At the end of the run (from the PD task's `Task::report`, before the backend
+    /// is dropped): hand what the backend measured to the run's summaries (the simulator's
+    /// physics time). A backend that measures on until it is dropped (the Go2's exit damping)
+    /// hands its figures over then instead.
+    fn report(&mut self, _out: &doggy_observe::Summaries) {}
 }
 
 /// The camera side of a backend. Owned by the camera task, on its own thread.

@@ -928,6 +928,11 @@ impl MujocoBackend {
 }
 
 impl RobotHal for MujocoBackend {
+    fn report(&mut self, out: &doggy_observe::Summaries) {
+        // Wall time inside MuJoCo's step functions: this run's physics floor.
+        out.put("physics_wall_ns", self.physics_ns.load(Ordering::Relaxed));
+    }
+
     fn capabilities(&self) -> &Capabilities {
         &self.caps
     }

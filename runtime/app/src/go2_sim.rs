@@ -16,8 +16,6 @@ use crate::config::RuntimeConfig;
 pub struct Go2Parts {
     /// The HAL, for the PD task.
     pub hal: Box<dyn RobotHal>,
-    /// Where the HAL leaves its statistics when dropped.
-    pub stats: doggy_go2::StatsSink,
     /// The remote's operator command, for [`RemoteCommandTask`].
     pub remote: Arc<doggy_go2::RemoteCommand>,
 }
@@ -96,7 +94,7 @@ impl Traced for RemoteCommandTask {
 /// Bring up the Go2 HAL for `start --backend go2`: says which mode (live or dry run) is
 /// active, waits for the robot, returns the HAL, where its statistics will land and its
 /// remote command.
-pub fn connect(config: &RuntimeConfig) -> Result<Go2Parts> {
+pub fn connect(config: &RuntimeConfig, summaries: doggy_observe::Summaries) -> Result<Go2Parts> {
     let g = &config.go2;
     if g.live {
         eprintln!(
@@ -119,8 +117,7 @@ pub fn connect(config: &RuntimeConfig) -> Result<Go2Parts> {
             "waiting for the remote"
         }
     );
-    let sink = doggy_go2::StatsSink::default();
-    let hal = doggy_go2::Go2Hal::connect(g, g.live, sink.clone()).context("go2 backend")?;
+    let hal = doggy_go2::Go2Hal::connect(g, g.live, summaries).context("go2 backend")?;
     let sm = hal.stats().sport_mode;
     let found = sm.found.as_deref().unwrap_or("");
     eprintln!(
@@ -140,6 +137,5 @@ pub fn connect(config: &RuntimeConfig) -> Result<Go2Parts> {
     Ok(Go2Parts {
         remote: hal.remote_command(),
         hal: Box::new(hal),
-        stats: sink,
     })
 }

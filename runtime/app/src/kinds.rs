@@ -20,7 +20,7 @@
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
 use anyhow::{anyhow, Context, Result};
 use doggy_bus::{Ports, TaskPorts};
@@ -28,7 +28,6 @@ use doggy_graph::Graph;
 use doggy_sched::TaskError;
 
 use crate::config::RuntimeConfig;
-use crate::monitor::MonitorReport;
 use crate::wiring::UserTask;
 
 /// Builds a task from its ports, on the task's own thread.
@@ -54,8 +53,6 @@ pub struct RecordPlan {
     pub truth: bool,
     /// Lockstep: the writer is waited for (a lossless recording).
     pub lockstep: bool,
-    /// What the recording wrote and lost, when it ends.
-    pub summary: doggy_record::SummarySink,
 }
 
 /// The run's one-of resources, each taken by the kind that needs it. A process that lacks
@@ -78,8 +75,6 @@ pub struct RunParts {
     pub policy_spec: Option<doggy_policy::PolicySpec>,
     /// The policy period the PD loop's target watchdog counts in, ns.
     pub policy_period_ns: u64,
-    /// Where the monitor leaves its summary.
-    pub monitor_out: Arc<Mutex<MonitorReport>>,
     /// `--record-video`: the video file.
     pub video: Option<PathBuf>,
     /// `--record`: the MCAP recording.
@@ -207,9 +202,8 @@ impl Registry {
         );
         r.insert("monitor", crate::monitor::MonitorTask::PORTS, |cx| {
             let (watch, perception) = (cx.config.robot.clone(), cx.config.perception.clone());
-            let out = cx.parts.monitor_out.clone();
             Ok(job(move |p| {
-                crate::monitor::MonitorTask::new(p, &watch, &perception, out)
+                crate::monitor::MonitorTask::new(p, &watch, &perception)
             }))
         });
         r.insert("video", crate::recorder::RecorderTask::PORTS, |cx| {

@@ -1,8 +1,6 @@
 //! The monitor task: watches simulation ground truth for the run's robot summary, and scores
 //! perception's targets against it.
 
-use std::sync::{Arc, Mutex};
-
 use doggy_bus::{PortDecl, Ports, Subscriber, TaskPorts, Trace, Traced};
 use doggy_contract::{topic, CameraFrame, Command, GroundTruth, SafetyCause, SafetyStatus, Target};
 use doggy_perception::evaluate::{PerceptionSummary, Scorer};
@@ -106,10 +104,14 @@ pub struct MonitorTask {
     scorer: Scorer,
     watch: RobotWatch,
     summary: RobotSummary,
-    out: Arc<Mutex<MonitorReport>>,
+    /// The summaries of the finished run, for [`Task::report`].
+    report: Option<MonitorReport>,
     first_ns: Option<u64>,
     last_caught_ns: Option<u64>,
 }
+
+/// The name of the [`MonitorReport`] in the run's summaries.
+pub const SUMMARY: &str = "monitor";
 
 impl MonitorTask {
     /// What the task reads and writes.
@@ -124,12 +126,12 @@ impl MonitorTask {
         outputs: &[],
     };
 
-    /// Subscribe on `instance`; the summaries are written to `out` when the task finishes.
+    /// Subscribe on `instance`; when the task finishes, its [`MonitorReport`] goes to the
+    /// run's summaries as [`SUMMARY`] ([`Task::report`]).
     pub fn new(
         ports: &Ports,
         watch: &RobotWatch,
         perception: &doggy_perception::PerceptionConfig,
-        out: Arc<Mutex<MonitorReport>>,
     ) -> Result<Self, TaskError> {
         Ok(Self {
             truth_in: ports.subscriber(topic::GROUND_TRUTH)?,
@@ -146,7 +148,7 @@ impl MonitorTask {
                 .map_err(|e| TaskError::new(format!("[perception] {e}")))?,
             watch: watch.clone(),
             summary: RobotSummary::default(),
-            out,
+            report: None,
             first_ns: None,
             last_caught_ns: None,
         })
@@ -275,13 +277,19 @@ impl Task for MonitorTask {
         self.tick(&TickContext::final_drain())?;
         let mut robot = self.summary.clone();
         robot.track = self.tracker.summary.clone();
-        *self.out.lock().unwrap_or_else(|p| p.into_inner()) = MonitorReport {
+        self.report = Some(MonitorReport {
             robot,
             perception: self.scorer.summary(),
             safety: self.safety.clone(),
             series: std::mem::take(&mut self.tracker.series),
-        };
+        });
         Ok(())
+    }
+
+    fn report(&mut self, out: &doggy_observe::Summaries) {
+        if let Some(report) = self.report.take() {
+            out.put(SUMMARY, report);
+        }
     }
 }
 
@@ -308,9 +316,25 @@ mod tests {
             &doggy_bus::Ports::open(&format!("montest-{tag}-{}", std::process::id())).unwrap(),
             &RobotWatch::default(),
             &Default::default(),
-            Arc::default(),
         )
         .unwrap()
+    }
+
+    #[test]
+    fn the_finished_summary_reaches_the_runs_summaries_once() {
+        let mut m = monitor("report");
+        m.observe_truth(&truth(0.0, 0.05, [1.0, 0.0, 0.0, 0.0]));
+        m.observe_truth(&truth(3.0, 0.28, [1.0, 0.0, 0.0, 0.0]));
+        m.finish().unwrap();
+        let run = doggy_observe::Summaries::default();
+        m.report(&run);
+        let r = run.take::<MonitorReport>(SUMMARY).expect("reported");
+        assert_eq!(r.robot.base_height_min_m, Some(0.28f32 as f64));
+        m.report(&run);
+        assert!(
+            run.take::<MonitorReport>(SUMMARY).is_none(),
+            "reported once"
+        );
     }
 
     #[test]

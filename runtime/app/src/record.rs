@@ -29,7 +29,6 @@ pub(crate) fn job(plan: RecordPlan, cfg: &RuntimeConfig, core: usize, graph: &Gr
         backend,
         truth,
         lockstep,
-        summary,
     } = plan;
     let mut metadata = BTreeMap::new();
     metadata.insert("backend".into(), backend.to_string());
@@ -56,7 +55,7 @@ pub(crate) fn job(plan: RecordPlan, cfg: &RuntimeConfig, core: usize, graph: &Gr
         extra: extra_topics(graph),
     };
     Box::new(move |ports| {
-        let task = RecordTask::new(ports, &path, &options, Some(summary))
+        let task = RecordTask::new(ports, &path, &options)
             .map_err(|e| TaskError::new(format!("--record {}: {e}", path.display())))?;
         Ok(Box::new(task) as Box<dyn crate::wiring::UserTask>)
     })
@@ -174,7 +173,7 @@ pub fn record(
         // Outside a run there is no graph to ask: what the instance has on the bus.
         extra: found_topics(instance)?,
     };
-    let mut task = RecordTask::new(&doggy_bus::Ports::open(instance)?, out, &options, None)
+    let mut task = RecordTask::new(&doggy_bus::Ports::open(instance)?, out, &options)
         .with_context(|| format!("recording to {}", out.display()))?;
     let mut quiet = bus.subscriber::<LowState>()?;
     let period = (1e9 / rate_hz) as u64;

@@ -213,7 +213,7 @@ pub fn run_task(opts: &TaskOptions, stop: &StopFlag) -> Result<()> {
     }
     // The whole run's graph (this child's ports are wired as the parent's are); drift
     // windows of a minute, as a soak run of the runtime uses (see `soak`).
-    let wiring = RunWiring::new(graph, 60_000_000_000);
+    let wiring = RunWiring::new(graph, 60_000_000_000, Default::default());
     let mut parts = child_parts(opts, &cfg, spec);
     let factories = crate::wiring::factories(
         &Registry::builtin(),
@@ -240,9 +240,9 @@ pub fn run_task(opts: &TaskOptions, stop: &StopFlag) -> Result<()> {
             sched_policy: task.map(|t| t.sched_policy.clone()).unwrap_or_default(),
             pinned: task.is_some_and(|t| t.pinned),
             traces: wiring
-                .traces
-                .lock()
-                .unwrap_or_else(|p| p.into_inner())
+                .summaries
+                .take::<Vec<(String, doggy_bus::Trace)>>(crate::wiring::TRACES)
+                .unwrap_or_default()
                 .iter()
                 .map(|(topic, t)| (topic.clone(), t.sent, t.hash))
                 .collect(),

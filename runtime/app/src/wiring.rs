@@ -4,10 +4,10 @@
 //! from the graph, telemetry, traces, drift, progress).
 
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
 use anyhow::{anyhow, Result};
-use doggy_bus::{Bus, Ports, Publisher, Trace, Traced};
+use doggy_bus::{Bus, Ports, Publisher, Traced};
 use doggy_contract::{TaskTiming, MAX_TASK_NAME};
 use doggy_graph::{Graph, TaskNode};
 use doggy_sched::{Schedule, Task, TaskError, TaskFactory, TickContext, TickRecord};
@@ -118,19 +118,20 @@ pub fn factories(
     Ok(out)
 }
 
-/// Where tasks hand their publishers' traces (topic, trace) when they finish.
-pub type TraceSink = Arc<Mutex<Vec<(String, Trace)>>>;
+/// Every publisher's trace (topic, trace) in the run's summaries.
+pub const TRACES: &str = "traces";
+/// Every task's release drift (task, summary) in the run's summaries.
+pub const DRIFT: &str = "drift";
 
 /// What every task of a run is wired with: the run's graph (its ports) and where it hands
-/// its traces and drift when it finishes.
+/// what it measured when it finishes (the run's summaries: its own, its traces and drift).
 #[derive(Clone)]
 pub struct RunWiring {
     /// The run's task graph.
     pub graph: Arc<Graph>,
-    /// Traces of every publisher.
-    pub traces: TraceSink,
-    /// Release drift of every task.
-    pub drift: DriftSink,
+    /// The run's summaries: every task's report, its traces ([`TRACES`]) and drift
+    /// ([`DRIFT`]).
+    pub summaries: doggy_observe::Summaries,
     /// Drift window, ns.
     pub drift_window_ns: u64,
     /// Release time of the PD loop's newest tick plus one, ns (0: none yet): the run's
@@ -143,11 +144,10 @@ pub struct RunWiring {
 
 impl RunWiring {
     /// The wiring of a run of `graph` with drift windows of `drift_window_ns`.
-    pub fn new(graph: Graph, drift_window_ns: u64) -> Self {
+    pub fn new(graph: Graph, drift_window_ns: u64, summaries: doggy_observe::Summaries) -> Self {
         Self {
             graph: Arc::new(graph),
-            traces: Arc::default(),
-            drift: Arc::default(),
+            summaries,
             drift_window_ns,
             pd_release: Arc::default(),
             latencies: Default::default(),
@@ -161,15 +161,11 @@ struct Wired<T: Task + Traced> {
     inner: T,
     telemetry: Publisher<TaskTiming>,
     timing: TaskTiming,
-    sink: TraceSink,
+    summaries: doggy_observe::Summaries,
     drift: crate::soak::DriftProbe,
-    drift_sink: DriftSink,
     /// The run's progress clock, for the PD loop (the task that sets simulated time).
     progress: Option<Arc<AtomicU64>>,
 }
-
-/// Where tasks hand their release-schedule drift (task, summary) when they finish.
-pub type DriftSink = Arc<Mutex<Vec<(String, crate::soak::DriftSummary)>>>;
 
 impl<T: Task + Traced> Wired<T> {
     fn new(name: &str, instance: &str, inner: T, wiring: RunWiring) -> Result<Self, TaskError> {
@@ -182,9 +178,8 @@ impl<T: Task + Traced> Wired<T> {
             inner,
             telemetry,
             timing,
-            sink: wiring.traces,
+            summaries: wiring.summaries,
             drift: crate::soak::DriftProbe::new(name, wiring.drift_window_ns),
-            drift_sink: wiring.drift,
             progress: (name == "pd").then_some(wiring.pd_release),
         })
     }
@@ -220,14 +215,10 @@ impl<T: Task + Traced> Task for Wired<T> {
 
     fn finish(&mut self) -> Result<(), TaskError> {
         self.inner.finish()?;
-        self.sink
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .extend(self.inner.traces());
-        self.drift_sink
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .push(self.drift.summary());
+        // The one path of a task's results to the run: its report, traces and drift.
+        self.inner.report(&self.summaries);
+        self.summaries.extend(TRACES, self.inner.traces());
+        self.summaries.extend(DRIFT, vec![self.drift.summary()]);
         Ok(())
     }
 }

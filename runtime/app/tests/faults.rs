@@ -288,6 +288,19 @@ impl<T: Task> Traced for Plain<T> {
     }
 }
 
+/// A task that hands its report to `out` when it finishes, as the runtime's wrapper does.
+struct Reporting<T: Task>(T, doggy_observe::Summaries);
+impl<T: Task> Task for Reporting<T> {
+    fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
+        self.0.tick(ctx)
+    }
+    fn finish(&mut self) -> Result<(), TaskError> {
+        self.0.finish()?;
+        self.0.report(&self.1);
+        Ok(())
+    }
+}
+
 fn factory<T: Task + 'static>(
     name: &str,
     build: impl FnOnce() -> Result<T, TaskError> + Send + 'static,
@@ -435,7 +448,7 @@ fn run(sc: Scenario) -> Outcome {
     let instance = format!("faults-{}-{}", sc.tag, std::process::id());
     let log: Arc<Mutex<Vec<Rec>>> = Arc::default();
     let seen: Arc<Mutex<Seen>> = Arc::default();
-    let monitor_out: Arc<Mutex<MonitorReport>> = Arc::default();
+    let summaries = doggy_observe::Summaries::default();
     let caps = RecordingHal::new(Faults::default(), Arc::default())
         .capabilities()
         .clone();
@@ -519,14 +532,14 @@ fn run(sc: Scenario) -> Outcome {
         }));
     }
     {
-        let (i, out) = (instance.clone(), monitor_out.clone());
+        let (i, out) = (instance.clone(), summaries.clone());
         factories.push(factory("monitor", move || {
-            MonitorTask::new(
+            let monitor = MonitorTask::new(
                 &doggy_bus::Ports::open(&i).unwrap(),
                 &Default::default(),
                 &Default::default(),
-                out,
-            )
+            )?;
+            Ok(Reporting(monitor, out))
         }));
     }
     let limit = RunLimit::duration_s(sc.duration_s);
@@ -537,7 +550,10 @@ fn run(sc: Scenario) -> Outcome {
     };
     let log = std::mem::take(&mut *log.lock().unwrap());
     let seen = seen.lock().unwrap().clone();
-    let safety = monitor_out.lock().unwrap().safety.clone();
+    let safety = summaries
+        .take::<MonitorReport>(doggy_app::monitor::SUMMARY)
+        .expect("the monitor reported")
+        .safety;
     Outcome {
         log,
         seen,

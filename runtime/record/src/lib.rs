@@ -32,7 +32,7 @@
 //!     // A topic of the graph beyond the task's own ports: a channel of its own.
 //!     extra: vec![(doggy_bus::Edge::of::<LowState>("state_raw"), LowState::TYPE_NAME)],
 //! };
-//! let mut task = RecordTask::new(&doggy_bus::Ports::open(&instance)?, &path, &options, None)?;
+//! let mut task = RecordTask::new(&doggy_bus::Ports::open(&instance)?, &path, &options)?;
 //! let bus = doggy_bus::Bus::open(&instance)?;
 //! let mut publisher = bus.publisher::<LowState>()?;
 //! let mut raw = bus.publisher_on::<LowState>(&doggy_bus::Edge::of::<LowState>("state_raw"))?;
@@ -61,7 +61,6 @@ mod writer;
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::sync::{Arc, Mutex};
 
 use serde::{Deserialize, Serialize};
 
@@ -174,8 +173,8 @@ impl RecordSummary {
     }
 }
 
-/// Where a [`RecordTask`] leaves its summary when it finishes.
-pub type SummarySink = Arc<Mutex<Option<RecordSummary>>>;
+/// The name of a recording's [`RecordSummary`] in the run's summaries.
+pub const SUMMARY: &str = "record";
 
 /// Why recording or reading a recording failed.
 #[derive(Debug, thiserror::Error)]

@@ -15,7 +15,7 @@ use doggy_sched::{Task, TaskError, TickContext};
 
 use crate::foxglove::CameraMount;
 use crate::writer::{Item, Payload, Sink, SinkOptions, TransformSource};
-use crate::{RecordConfig, RecordError, RecordSummary, SummarySink};
+use crate::{RecordConfig, RecordError, RecordSummary, SUMMARY};
 
 /// How early a frame may be and still count for the image due at a grid instant, ns.
 const IMAGE_SLACK_NS: u64 = 1_000_000;
@@ -175,7 +175,8 @@ pub struct RecordTask {
     frames_refused: u64,
     writer_stopped: bool,
     summary: RecordSummary,
-    out: Option<SummarySink>,
+    /// What the finished recording wrote and lost, for [`Task::report`].
+    finished: Option<RecordSummary>,
 }
 
 impl RecordTask {
@@ -195,14 +196,9 @@ impl RecordTask {
         outputs: &[],
     };
 
-    /// Subscribe to every topic ([`RecordTask::PORTS`]) and start writing `path`. The summary is put
-    /// into `out` (if given) when the task finishes.
-    pub fn new(
-        ports: &Ports,
-        path: &Path,
-        options: &RecordOptions,
-        out: Option<SummarySink>,
-    ) -> Result<Self, RecordError> {
+    /// Subscribe to every topic ([`RecordTask::PORTS`]) and start writing `path`. When the
+    /// task finishes, its summary goes to the run's summaries as [`SUMMARY`] ([`Task::report`]).
+    pub fn new(ports: &Ports, path: &Path, options: &RecordOptions) -> Result<Self, RecordError> {
         options.config.validate()?;
         let scale = options.config.image_downscale.max(1) as usize;
         let (w, h) = (CAMERA_WIDTH / scale, CAMERA_HEIGHT / scale);
@@ -256,7 +252,7 @@ impl RecordTask {
                 path: path.display().to_string(),
                 ..RecordSummary::default()
             },
-            out,
+            finished: None,
         })
     }
 
@@ -464,10 +460,14 @@ impl Task for RecordTask {
         let summary = self
             .finish_recording()
             .map_err(|e| TaskError::new(format!("--record {}: {e}", self.summary.path)))?;
-        if let Some(out) = &self.out {
-            *out.lock().unwrap_or_else(|p| p.into_inner()) = Some(summary);
-        }
+        self.finished = Some(summary);
         Ok(())
+    }
+
+    fn report(&mut self, out: &doggy_observe::Summaries) {
+        if let Some(summary) = self.finished.take() {
+            out.put(SUMMARY, summary);
+        }
     }
 }
 
@@ -495,7 +495,7 @@ mod tests {
             extra: vec![(Edge::of::<LowState>("tf"), LowState::TYPE_NAME)],
         };
         let ports = Ports::open(&instance).unwrap();
-        let e = RecordTask::new(&ports, &dir.path().join("r.mcap"), &options, None)
+        let e = RecordTask::new(&ports, &dir.path().join("r.mcap"), &options)
             .err()
             .expect("refused");
         assert!(
@@ -522,7 +522,7 @@ mod tests {
             extra: vec![],
         };
         let ports = Ports::open(&instance).unwrap();
-        let mut task = RecordTask::new(&ports, &dir.path().join("f.mcap"), &options, None).unwrap();
+        let mut task = RecordTask::new(&ports, &dir.path().join("f.mcap"), &options).unwrap();
         let bus = doggy_bus::Bus::open(&instance).unwrap();
         let mut camera = bus.publisher::<CameraFrame>().unwrap();
         for (k, (w, h)) in [(640, 480), (u32::MAX, 480), (640, 100_000), (320, 240)]

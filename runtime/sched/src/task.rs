@@ -151,6 +151,11 @@ pub trait Task {
     fn finish(&mut self) -> Result<(), TaskError> {
         Ok(())
     }
+
+    /// After [`Task::finish`]: hand what the task measured to the run's summaries (the
+    /// monitor's robot summary, a recording's losses, the backend's statistics). The
+    /// runtime's task wrapper calls it; most tasks have nothing to hand over.
+    fn report(&mut self, _out: &doggy_observe::Summaries) {}
 }
 
 /// A boxed task (a user's kind, built behind a trait object) is a task.
@@ -166,6 +171,9 @@ impl<T: Task + ?Sized> Task for Box<T> {
     }
     fn finish(&mut self) -> Result<(), TaskError> {
         (**self).finish()
+    }
+    fn report(&mut self, out: &doggy_observe::Summaries) {
+        (**self).report(out);
     }
 }
 

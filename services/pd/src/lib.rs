@@ -311,6 +311,10 @@ impl Task for PdTask {
         self.core.run_failing();
     }
 
+    fn report(&mut self, out: &doggy_observe::Summaries) {
+        self.hal.report(out);
+    }
+
     fn observe(&mut self, record: &TickRecord) {
         self.core
             .observe_timing(record.deadline_misses, record.skipped_releases, record.tick);

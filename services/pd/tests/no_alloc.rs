@@ -1,6 +1,6 @@
 //! The PD tick allocates nothing on any path: following, holding stale targets, a trip and
 //! latched damping, an operator reset, failed state reads, an overrun trip. A fake HAL keeps
-//! the test about the PD service alone (the MuJoCo path is `runtime/cli/tests/no_alloc.rs`).
+//! the test about the PD service alone (the MuJoCo path is `runtime/app/tests/no_alloc.rs`).
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;

@@ -4,8 +4,6 @@
 //! every task of the graph through the kind registry ([`crate::wiring::factories`]), run the
 //! executor, [`collect`] the outcome.
 
-use std::sync::Arc;
-
 use anyhow::{bail, Context, Result};
 use doggy_graph::Graph;
 use doggy_sched::{Mode, RunLimit, RunStats, Schedule, StopFlag};
@@ -171,27 +169,18 @@ pub fn camera_fov(fovy_deg: f64, cfg: &RuntimeConfig) -> doggy_sensor_model::Cam
     doggy_sensor_model::CameraFov::from_fovy(fovy_deg, cfg.camera.width, cfg.camera.height)
 }
 
-/// What the backend gives the run besides the task parts.
-#[derive(Default)]
-struct BackendTaps {
-    /// Go2 statistics, read at the end.
-    go2: Option<doggy_go2::StatsSink>,
-    /// Wall time inside MuJoCo's step functions, read at the end.
-    physics_clock: Option<Arc<std::sync::atomic::AtomicU64>>,
-    /// The simulated camera's vertical field of view, degrees (for an isolated truth
-    /// perception, which has no model of its own).
-    camera_fovy_deg: Option<f64>,
-}
-
 /// Open the backend: the robot (and on the simulator, its camera, chase view and field of
-/// view) into `parts`.
+/// view) into `parts`; its end-of-run figures go to `summaries`. Returns the simulated
+/// camera's vertical field of view, degrees (for an isolated truth perception, which has no
+/// model of its own).
 fn open_backend(
     opts: &StartOptions,
     cfg: &RuntimeConfig,
     schedule: &Schedule,
     parts: &mut RunParts,
-) -> Result<BackendTaps> {
-    let mut taps = BackendTaps::default();
+    summaries: &doggy_observe::Summaries,
+) -> Result<Option<f64>> {
+    let mut camera_fovy_deg = None;
     match opts.backend {
         Backend::Mujoco => {
             let backend = doggy_mujoco::MujocoBackend::open(&cfg.mujoco, opts.seed)
@@ -216,12 +205,11 @@ fn open_backend(
                     backend.additions().describe()
                 );
             }
-            taps.physics_clock = Some(backend.physics_wall_ns());
             let model = backend.model();
             let fovy = model
                 .camera_id(backend.camera_name())
                 .map_or(58.0, |c| model.cam_fovy()[c]);
-            taps.camera_fovy_deg = Some(fovy);
+            camera_fovy_deg = Some(fovy);
             parts.camera_fov = Some(camera_fov(fovy, cfg));
             parts.chase = Some(crate::recorder::ChaseParts {
                 model: backend.model(),
@@ -243,13 +231,12 @@ fn open_backend(
             if opts.lockstep {
                 bail!("--lockstep needs a simulator (--backend mujoco): the go2 backend runs in real time (for a robot to talk to, run `doggy-rt go2-sim`)");
             }
-            let go2 = crate::go2_sim::connect(cfg)?;
-            taps.go2 = Some(go2.stats);
+            let go2 = crate::go2_sim::connect(cfg, summaries.clone())?;
             parts.go2_remote = Some(go2.remote);
             parts.hal = Some(go2.hal);
         }
     }
-    Ok(taps)
+    Ok(camera_fovy_deg)
 }
 
 /// One live runtime per instance; then remove what crashed runs left in shared memory.
@@ -341,7 +328,6 @@ fn options_parts(
             backend: opts.backend.as_str(),
             truth: opts.backend == Backend::Mujoco,
             lockstep: opts.lockstep,
-            summary: Arc::default(),
         }),
         ..RunParts::default()
     }
@@ -365,12 +351,8 @@ fn start_impl(
     } = plan(opts)?;
     let cfg = &config;
     let mut parts = options_parts(opts, &schedule, policy_spec, commands);
-    let record_summary = parts
-        .record
-        .as_ref()
-        .map_or_else(Default::default, |r| r.summary.clone());
-    let taps = open_backend(opts, cfg, &schedule, &mut parts)?;
-    let monitor_report = parts.monitor_out.clone();
+    let summaries = doggy_observe::Summaries::default();
+    let camera_fovy_deg = open_backend(opts, cfg, &schedule, &mut parts, &summaries)?;
     // Drift windows: a minute, or a quarter of a shorter run.
     let window_ns = opts
         .duration_s
@@ -383,12 +365,12 @@ fn start_impl(
             opts,
             iso,
             cfg,
-            taps.camera_fovy_deg,
+            camera_fovy_deg,
             stop,
         )?),
         None => None,
     };
-    let wiring = RunWiring::new(graph, window_ns);
+    let wiring = RunWiring::new(graph, window_ns, summaries);
     let factories = crate::wiring::factories(
         &opts.kinds,
         cfg,
@@ -427,9 +409,6 @@ fn start_impl(
         wiring,
         supervisor,
         operator_stopped: stop.is_raised(),
-        record_summary,
-        monitor_report,
-        taps,
         schedule: full_schedule,
     }))
 }
@@ -442,9 +421,6 @@ struct Finished {
     wiring: RunWiring,
     supervisor: Option<crate::supervisor::Supervisor>,
     operator_stopped: bool,
-    record_summary: doggy_record::SummarySink,
-    monitor_report: Arc<std::sync::Mutex<MonitorReport>>,
-    taps: BackendTaps,
     schedule: Schedule,
 }
 
@@ -458,13 +434,13 @@ fn collect(f: Finished) -> RunOutcome {
         wiring,
         supervisor,
         operator_stopped,
-        record_summary,
-        monitor_report,
-        taps,
         schedule,
     } = f;
-    let mut traces = std::mem::take(&mut *wiring.traces.lock().unwrap_or_else(|p| p.into_inner()));
-    let mut drift = std::mem::take(&mut *wiring.drift.lock().unwrap_or_else(|p| p.into_inner()));
+    let summaries = &wiring.summaries;
+    let mut traces: Vec<(String, doggy_bus::Trace)> =
+        summaries.take(crate::wiring::TRACES).unwrap_or_default();
+    let mut drift: Vec<(String, crate::soak::DriftSummary)> =
+        summaries.take(crate::wiring::DRIFT).unwrap_or_default();
     drift.sort_by(|a, b| a.0.cmp(&b.0));
     let mut restarts = std::collections::BTreeMap::new();
     let mut child_latencies = Vec::new();
@@ -484,19 +460,13 @@ fn collect(f: Finished) -> RunOutcome {
     latencies.extend(child_latencies);
     latencies.sort_by(|a, b| (&a.service, &a.owner).cmp(&(&b.service, &b.owner)));
     let trace_hash = doggy_bus::combine_traces(&traces);
-    let record = record_summary
-        .lock()
-        .unwrap_or_else(|p| p.into_inner())
-        .take();
+    let record = summaries.take(doggy_record::SUMMARY);
     let MonitorReport {
         robot,
         perception,
         safety,
         series: robot_series,
-    } = monitor_report
-        .lock()
-        .unwrap_or_else(|p| p.into_inner())
-        .clone();
+    } = summaries.take(crate::monitor::SUMMARY).unwrap_or_default();
     RunOutcome {
         stats,
         robot,
@@ -506,12 +476,10 @@ fn collect(f: Finished) -> RunOutcome {
         trace_hash,
         schedule,
         restarts,
-        go2: taps
-            .go2
-            .and_then(|s| s.lock().unwrap_or_else(|p| p.into_inner()).take()),
-        physics_wall_ns: taps
-            .physics_clock
-            .map(|c| c.load(std::sync::atomic::Ordering::Relaxed)),
+        // The Go2 HAL hands its statistics over when dropped (after its exit damping),
+        // which the executor has done by now.
+        go2: summaries.take(doggy_go2::STATS_SUMMARY),
+        physics_wall_ns: summaries.take("physics_wall_ns"),
         latencies,
         memory,
         drift,
