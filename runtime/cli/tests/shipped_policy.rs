@@ -53,7 +53,7 @@ fn the_shipped_catch_policy_keeps_its_measured_success_rate() {
     // Measured when the policy was shipped (policies/README.md): 10 trials, seed 1, truth
     // perception, at the height it catches best (0.4 m). The margin (2 of 10) covers another
     // MuJoCo build's rounding, not a worse policy: the stand policy scores 0 here.
-    const MEASURED_AT_0_4: u64 = 5;
+    const MEASURED_AT_0_4: u64 = 10;
     const MARGIN: u64 = 2;
     let dir = tempfile::tempdir().expect("tmp");
     let (ok, h) = successes("0.4", "10", "1", &dir.path().join("e"));
