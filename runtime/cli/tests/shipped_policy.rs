@@ -64,6 +64,36 @@ fn the_shipped_catch_policy_keeps_its_measured_success_rate() {
     assert_eq!(h["fell"], 0, "and never fell: {h}");
 }
 
+#[test]
+fn the_shipped_catch_policy_catches_at_the_papers_lowest_height() {
+    // Measured when the policy was shipped (policies/README.md): 10 trials, seed 1, truth
+    // perception, 0.5 m: 6/10 (0.65 of 100 at seed 0). The stand policy scores 0 here.
+    const MEASURED_AT_0_5: u64 = 6;
+    const MARGIN: u64 = 2;
+    let dir = tempfile::tempdir().expect("tmp");
+    let (ok, h) = successes("0.5", "10", "1", &dir.path().join("e"));
+    assert!(
+        ok + MARGIN >= MEASURED_AT_0_5,
+        "the shipped policy caught {ok}/10 at 0.5 m, measured {MEASURED_AT_0_5}: {h}"
+    );
+    assert_eq!(h["fell"], 0, "and never fell: {h}");
+}
+
+#[test]
+fn the_shipped_policy_walks_on_command() {
+    // 10 s at a 0.5 m/s command (3 s of them the spec's stand ramp and hold), in lockstep on
+    // the runtime's default contacts: 2.8 m when shipped.
+    let report = support::lockstep(
+        &instance("walk"),
+        "10",
+        &["--no-camera", "--policy", SPEC, "--command", "walk:0.5,0,0"],
+    );
+    let robot = &report["robot"];
+    let distance = robot["distance_m"].as_f64().expect("distance_m");
+    assert!(distance >= 2.5, "walked {distance:.2} m in 10 s: {robot}");
+    assert_eq!(robot["fell"], false, "{robot}");
+}
+
 /// The ball hung 1 m ahead at 0.4 m, the height the shipped policy catches best.
 const BALL_AHEAD: &str = r#"
 [mujoco]
