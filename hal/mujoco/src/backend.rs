@@ -927,10 +927,17 @@ impl MujocoBackend {
     }
 }
 
+/// The name, in the run's summaries, of the wall time spent inside MuJoCo's step functions
+/// (ns, `u64`): the physics floor of the run's own trajectory.
+pub const PHYSICS_WALL_SUMMARY: &str = "physics_wall_ns";
+
 impl RobotHal for MujocoBackend {
     fn report(&mut self, out: &doggy_observe::Summaries) {
         // Wall time inside MuJoCo's step functions: this run's physics floor.
-        out.put("physics_wall_ns", self.physics_ns.load(Ordering::Relaxed));
+        out.put(
+            PHYSICS_WALL_SUMMARY,
+            self.physics_ns.load(Ordering::Relaxed),
+        );
     }
 
     fn capabilities(&self) -> &Capabilities {

@@ -36,7 +36,7 @@ pub mod mjcf;
 pub mod scenario;
 pub mod snapshot;
 
-pub use backend::{MotorDrive, MujocoBackend};
+pub use backend::{MotorDrive, MujocoBackend, PHYSICS_WALL_SUMMARY};
 pub use config::{
     scenario_names, CatchConfig, MujocoConfig, NameMap, PhysicsProfile, ScenarioConfig,
     ScenarioKind, TorqueVia, DEFAULT_STAND_POSE,

@@ -164,14 +164,7 @@ pub fn child_schedule(
         ),
     };
     let spec = match &opts.policy {
-        Some(path) => {
-            let spec = doggy_policy::PolicySpec::load(path)
-                .with_context(|| format!("--policy {}", path.display()))?;
-            if let Some(slot) = cfg.schedule.get_mut("policy") {
-                slot.rate_hz = 1e9 / spec.period_ns() as f64;
-            }
-            Some(spec)
-        }
+        Some(path) => Some(crate::run::load_policy(path, &mut cfg)?),
         None => None,
     };
     if !opts.kind.is_empty() {

@@ -70,21 +70,28 @@ fn enable(config: &mut RuntimeConfig, slot: &str) {
     }
 }
 
+/// Load the learned policy of `--policy` into `config`'s policy slot: its kind, and its rate
+/// (a learned policy runs at the period it was trained at: the spec decides). The runtime and
+/// an isolated policy child amend their configurations the same way.
+pub(crate) fn load_policy(
+    path: &std::path::Path,
+    config: &mut RuntimeConfig,
+) -> Result<doggy_policy::PolicySpec> {
+    let spec = doggy_policy::PolicySpec::load(path)
+        .with_context(|| format!("--policy {}", path.display()))?;
+    if let Some(slot) = config.schedule.get_mut("policy") {
+        slot.rate_hz = 1e9 / spec.period_ns() as f64;
+    }
+    set_kind(config, "policy", "learned_policy");
+    Ok(spec)
+}
+
 /// The options' amendments to the configuration: a learned policy's rate and kind, the
 /// truth perception's kind, the slots that flags turn on.
 fn amend(opts: &StartOptions) -> Result<(RuntimeConfig, Option<doggy_policy::PolicySpec>)> {
     let mut config = opts.config.clone();
-    // A learned policy runs at the period it was trained at: the spec decides the slot's rate.
     let policy_spec = match &opts.policy {
-        Some(path) => {
-            let spec = doggy_policy::PolicySpec::load(path)
-                .with_context(|| format!("--policy {}", path.display()))?;
-            if let Some(slot) = config.schedule.get_mut("policy") {
-                slot.rate_hz = 1e9 / spec.period_ns() as f64;
-            }
-            set_kind(&mut config, "policy", "learned_policy");
-            Some(spec)
-        }
+        Some(path) => Some(load_policy(path, &mut config)?),
         None => None,
     };
     if opts.perception == PerceptionMode::Truth {
@@ -479,7 +486,7 @@ fn collect(f: Finished) -> RunOutcome {
         // The Go2 HAL hands its statistics over when dropped (after its exit damping),
         // which the executor has done by now.
         go2: summaries.take(doggy_go2::STATS_SUMMARY),
-        physics_wall_ns: summaries.take("physics_wall_ns"),
+        physics_wall_ns: summaries.take(doggy_mujoco::PHYSICS_WALL_SUMMARY),
         latencies,
         memory,
         drift,
