@@ -143,9 +143,17 @@ fn plan(opts: &StartOptions) -> Result<Plan> {
     if commands.is_empty() && schedule.task("command").is_some() {
         schedule = schedule.without("command")?;
     }
-    // The camera renders only on the simulator, and only for the detector.
-    let detector = crate::wiring::slot_kind(&config, "perception").ok() == Some("hsv_detector");
-    if (opts.no_camera || !detector || opts.backend == Backend::Go2)
+    // The camera renders only on the simulator, and only for a perception kind that reads
+    // frames (the HSV detector, a user's detector; not truth perception).
+    let reads_frames = crate::wiring::slot_kind(&config, "perception")
+        .ok()
+        .and_then(|kind| opts.kinds.get(kind))
+        .is_some_and(|k| {
+            k.ports.inputs.iter().any(|p| {
+                p.type_name == <doggy_contract::CameraFrame as doggy_contract::Message>::TYPE_NAME
+            })
+        });
+    if (opts.no_camera || !reads_frames || opts.backend == Backend::Go2)
         && schedule.task("camera").is_some()
     {
         schedule = schedule.without("camera")?;
