@@ -82,7 +82,7 @@ type Port<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<i
 /// The bare baseline carries the same bytes as the bus: `Wire<LowState>` is `LowState` with
 /// iceoryx2's marker.
 fn bare_service(node: &Node<ipc::Service>, name: &str) -> Port<Wire<LowState>> {
-    let o = doggy_bus::ServiceOptions::DEFAULT;
+    let o = doggy_bus::Sizing::DEFAULT;
     node.service_builder(&name.try_into().unwrap())
         .publish_subscribe::<Wire<LowState>>()
         .subscriber_max_buffer_size(o.subscriber_buffer)

@@ -9,27 +9,7 @@ use serde::Deserialize;
 /// The embedded default configuration.
 pub const DEFAULT_CONFIG: &str = include_str!("../default.toml");
 
-/// Robot watch settings (`[robot]`): what counts as a fall.
-#[derive(Debug, Clone, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
-pub struct RobotWatch {
-    /// Time from start after which the robot must be standing, s.
-    pub settle_s: f64,
-    /// A base lower than this after settling is a fall, m.
-    pub fell_height_m: f64,
-    /// A base tilted more than this after settling is a fall, degrees.
-    pub fell_tilt_deg: f64,
-}
-
-impl Default for RobotWatch {
-    fn default() -> Self {
-        Self {
-            settle_s: 2.5,
-            fell_height_m: 0.15,
-            fell_tilt_deg: 45.0,
-        }
-    }
-}
+pub use doggy_monitor::RobotWatch;
 
 /// The whole configuration.
 #[derive(Debug, Clone, Deserialize, PartialEq)]
@@ -43,7 +23,7 @@ pub struct RuntimeConfig {
     pub pd: doggy_pd::PdConfig,
     /// Stand policy.
     #[serde(default)]
-    pub stand: doggy_stand::StandConfig,
+    pub stand: doggy_control::stand::StandConfig,
     /// Fall detection.
     #[serde(default)]
     pub robot: RobotWatch,

@@ -64,7 +64,7 @@ pub struct RunParts {
     /// The simulated camera, for the camera task.
     pub camera: Option<CameraParts>,
     /// The chase view's model and snapshots, for the video.
-    pub chase: Option<crate::recorder::ChaseParts>,
+    pub chase: Option<crate::video::recorder::ChaseParts>,
     /// The simulated camera's field of view, for truth perception.
     pub camera_fov: Option<doggy_sensor_model::CameraFov>,
     /// The Go2's remote, for the `go2_remote` task.
@@ -200,13 +200,13 @@ impl Registry {
                 Ok(job(move |p| doggy_operator::CommandTask::new(p, commands)))
             },
         );
-        r.insert("monitor", crate::monitor::MonitorTask::PORTS, |cx| {
+        r.insert("monitor", doggy_monitor::MonitorTask::PORTS, |cx| {
             let (watch, perception) = (cx.config.robot.clone(), cx.config.perception.clone());
             Ok(job(move |p| {
-                crate::monitor::MonitorTask::new(p, &watch, &perception)
+                doggy_monitor::MonitorTask::new(p, &watch, &perception)
             }))
         });
-        r.insert("video", crate::recorder::RecorderTask::PORTS, |cx| {
+        r.insert("video", crate::video::recorder::RecorderTask::PORTS, |cx| {
             let path = need(
                 cx.slot,
                 cx.parts.video.take(),
@@ -214,22 +214,16 @@ impl Registry {
             )?;
             let (video, chase) = (cx.config.video.clone(), cx.parts.chase.take());
             Ok(job(move |p| {
-                crate::recorder::RecorderTask::new(p, &path, &video, chase)
+                crate::video::recorder::RecorderTask::new(p, &path, &video, chase)
             }))
         });
-        r.insert(
-            "go2_remote",
-            crate::go2_sim::RemoteCommandTask::PORTS,
-            |cx| {
-                let share = need(cx.slot, cx.parts.go2_remote.take(), "the Go2's remote")?;
-                Ok(job(move |p| {
-                    crate::go2_sim::RemoteCommandTask::new(p, share)
-                }))
-            },
-        );
-        r.insert(crate::record::TASK, doggy_record::RecordTask::PORTS, |cx| {
+        r.insert("go2_remote", crate::go2::RemoteCommandTask::PORTS, |cx| {
+            let share = need(cx.slot, cx.parts.go2_remote.take(), "the Go2's remote")?;
+            Ok(job(move |p| crate::go2::RemoteCommandTask::new(p, share)))
+        });
+        r.insert(crate::mcap::TASK, doggy_record::RecordTask::PORTS, |cx| {
             let plan = need(cx.slot, cx.parts.record.take(), "an MCAP file (--record)")?;
-            Ok(crate::record::job(plan, cx.config, cx.core, cx.graph))
+            Ok(crate::mcap::job(plan, cx.config, cx.core, cx.graph))
         });
         r.register(
             doggy_target_filter::KIND,

@@ -1,7 +1,9 @@
 //! The doggy-rt application: configuration, the registry of task kinds (`kinds`), the run's
-//! graph and its wiring (`wiring`, `run`),
-//! the isolation supervisor, `eval`, reports and the tools that look at runs. This is the
-//! composition root, the one crate that names concrete backends and services; everything
+//! graph and its wiring (`wiring`, `run`), the isolation supervisor, `eval`, and the tasks
+//! tied to one backend or output (`go2`: the real robot's connection and remote; `mcap`:
+//! the recording task and `doggy-rt record`; `video`: `--record-video`). The report renders
+//! in `doggy-report`, the tools that join a running instance are `doggy-tools`, the monitor
+//! task is `doggy-monitor`. This is the composition root, the one crate that names concrete backends and services; everything
 //! below it knows only traits and messages. The `doggy-rt` binary (`runtime/cli`) is argument
 //! parsing over it.
 //!
@@ -28,30 +30,15 @@
 //! println!("trace_hash {:016x}", outcome.trace_hash);
 //! ```
 
-pub mod attach;
-pub mod chart;
 pub mod config;
 pub mod eval;
 pub mod fault_inject;
-pub mod go2_sim;
-pub mod html;
-pub mod instance_lock;
+pub mod go2;
 pub mod kinds;
-pub mod monitor;
-pub mod operator;
+pub mod mcap;
 pub mod progress;
-pub mod record;
-pub mod record_inputs;
-pub mod recorder;
-pub mod replay;
-pub mod report;
-pub mod reset;
-pub mod robot_html;
 pub mod run;
-pub mod soak;
 pub mod supervisor;
 pub mod task;
-pub mod top;
-pub mod track;
 pub mod video;
 pub mod wiring;

@@ -205,7 +205,7 @@ pub fn run_task(opts: &TaskOptions, stop: &StopFlag) -> Result<()> {
         confine_to(&[slot.core]);
     }
     // The whole run's graph (this child's ports are wired as the parent's are); drift
-    // windows of a minute, as a soak run of the runtime uses (see `soak`).
+    // windows of a minute, as a soak run of the runtime uses (see `doggy_sched::drift`).
     let wiring = RunWiring::new(graph, 60_000_000_000, Default::default());
     let mut parts = child_parts(opts, &cfg, spec);
     let factories = crate::wiring::factories(

@@ -162,7 +162,7 @@ struct Wired<T: Task + Traced> {
     telemetry: Publisher<TaskTiming>,
     timing: TaskTiming,
     summaries: doggy_observe::Summaries,
-    drift: crate::soak::DriftProbe,
+    drift: doggy_sched::drift::DriftProbe,
     /// The run's progress clock, for the PD loop (the task that sets simulated time).
     progress: Option<Arc<AtomicU64>>,
 }
@@ -179,7 +179,7 @@ impl<T: Task + Traced> Wired<T> {
             telemetry,
             timing,
             summaries: wiring.summaries,
-            drift: crate::soak::DriftProbe::new(name, wiring.drift_window_ns),
+            drift: doggy_sched::drift::DriftProbe::new(name, wiring.drift_window_ns),
             progress: (name == "pd").then_some(wiring.pd_release),
         })
     }

@@ -12,13 +12,13 @@ use std::ops::Range;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use doggy_app::monitor::{MonitorReport, MonitorTask, SafetySummary};
 use doggy_bus::{Bus, Publisher, Subscriber, Trace, Traced};
 use doggy_contract::{
     GroundTruth, JointTargets, LowState, SafetyCause, SafetyReset, SafetyStatus, Target,
     MODE_DAMPING, MODE_FOLLOWING, MODE_HOLDING, NUM_JOINTS,
 };
 use doggy_hal::{Actuation, Capabilities, Freshness, HalError, RobotHal};
+use doggy_monitor::{MonitorReport, MonitorTask, SafetySummary};
 use doggy_safety::{cos_tilt, SafetyConfig};
 use doggy_sched::{
     lockstep, realtime, RunLimit, RunStats, Schedule, StopFlag, Task, TaskError, TaskFactory,
@@ -162,7 +162,7 @@ impl TestPolicy {
     fn new(instance: &str, misbehave: Misbehave, from_tick: u64) -> Result<Self, TaskError> {
         let bus = Bus::open(instance)?;
         let mut targets = JointTargets::default();
-        targets.q = doggy_stand::StandConfig::default().default_pose();
+        targets.q = doggy_control::stand::StandConfig::default().default_pose();
         targets.kp = [35.0; NUM_JOINTS];
         targets.kd = [0.6; NUM_JOINTS];
         Ok(Self {
@@ -551,7 +551,7 @@ fn run(sc: Scenario) -> Outcome {
     let log = std::mem::take(&mut *log.lock().unwrap());
     let seen = seen.lock().unwrap().clone();
     let safety = summaries
-        .take::<MonitorReport>(doggy_app::monitor::SUMMARY)
+        .take::<MonitorReport>(doggy_monitor::SUMMARY)
         .expect("the monitor reported")
         .safety;
     Outcome {
@@ -722,7 +722,7 @@ fn after_a_reset_the_pd_loop_ramps_from_the_slumped_pose_to_the_targets_and_stan
             .and_then(|r| r.state)
             .unwrap()
     };
-    let stand = doggy_stand::StandConfig::default().default_pose();
+    let stand = doggy_control::stand::StandConfig::default().default_pose();
     let slumped = state_at(resumed);
     let off: f32 = (0..NUM_JOINTS)
         .map(|i| (slumped.q[i] - stand[i]).abs())

@@ -26,7 +26,7 @@
 //! Apart from the sizing of the contract's topics, this crate knows nothing about robots; the
 //! message types come from the contract crate as
 //! [`Message`]s, and this crate adds what iceoryx2 needs: the `ZeroCopySend` marker (on
-//! [`Wire`]) and the service sizing ([`ServiceOptions`]). Which topic a task's port is wired
+//! [`Wire`]) and the service sizing ([`Sizing`]). Which topic a task's port is wired
 //! to is the runtime graph's decision, handed to the task as [`Ports`].
 //!
 //! ```
@@ -58,10 +58,11 @@ use iceoryx2::sample::Sample as IoxSample;
 use iceoryx2::sample_mut::SampleMut;
 use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
 
+pub mod instance_lock;
 pub mod latency;
 mod ports;
 pub mod runtime_dir;
-pub use doggy_contract::Message;
+pub use doggy_contract::{Message, Sizing};
 pub use latency::Stamp;
 pub use ports::{Direction, Edge, PortDecl, Ports, TaskPorts};
 
@@ -70,37 +71,6 @@ const SERVICE_OPEN_ATTEMPTS: u32 = 400;
 
 /// The attribute every service carries.
 pub const VERSION_ATTRIBUTE: &str = "doggy.contract_version";
-
-/// Sizing of a service. Every opener of a service must ask for the same or less: the
-/// built-in sizing of each contract topic is [`ServiceOptions::for_topic`], a graph may only
-/// enlarge it (tools attach with the built-in one).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct ServiceOptions {
-    /// Samples a subscriber can hold unread before the oldest is dropped.
-    pub subscriber_buffer: usize,
-    /// Samples delivered to a late-joining subscriber.
-    pub history: usize,
-    /// Publishers allowed at once.
-    pub max_publishers: usize,
-    /// Subscribers allowed at once.
-    pub max_subscribers: usize,
-    /// Samples a publisher may hold loaned before sending (in-flight frames, say).
-    pub max_loaned: usize,
-    /// Samples a subscriber may hold received at once.
-    pub max_borrowed: usize,
-}
-
-impl ServiceOptions {
-    /// Small messages: a few of each, a short buffer.
-    pub const DEFAULT: Self = Self {
-        subscriber_buffer: 4,
-        history: 1,
-        max_publishers: 4,
-        max_subscribers: 8,
-        max_loaned: 2,
-        max_borrowed: 2,
-    };
-}
 
 /// How a [`Message`] travels in iceoryx2: the same bytes (`repr(transparent)`), with the
 /// `ZeroCopySend` marker and the contract's type name, which iceoryx2 compares when a port
@@ -116,40 +86,6 @@ pub struct Wire<T>(pub T);
 unsafe impl<T: Message> ZeroCopySend for Wire<T> {
     unsafe fn type_name() -> &'static str {
         T::TYPE_NAME
-    }
-}
-
-impl ServiceOptions {
-    /// The sizing of the contract's topics: what every opener of a built-in topic uses unless
-    /// the runtime's graph sets the edge's own ([`Edge`]).
-    pub fn for_topic(topic: &str) -> Self {
-        use doggy_contract::topic;
-        // Readers that drain at 25 Hz (monitor, recorder) must not lose samples from 500 Hz
-        // writers.
-        const STREAM: ServiceOptions = ServiceOptions {
-            subscriber_buffer: 64,
-            ..ServiceOptions::DEFAULT
-        };
-        match topic {
-            topic::LOW_STATE | topic::TARGET | topic::GROUND_TRUTH | topic::SAFETY_STATUS => STREAM,
-            // Frames are 1.5 MB: few subscribers, short buffers; a consumer may hold up to 4
-            // frames received but not yet ready (their modelled latency has not elapsed).
-            topic::CAMERA_FRAME => ServiceOptions {
-                subscriber_buffer: 2,
-                history: 0,
-                max_publishers: 1,
-                max_subscribers: 4,
-                max_loaned: 2,
-                max_borrowed: 4,
-            },
-            // Every task publishes its own timing.
-            topic::TELEMETRY => ServiceOptions {
-                subscriber_buffer: 256,
-                max_publishers: 16,
-                ..ServiceOptions::DEFAULT
-            },
-            _ => ServiceOptions::DEFAULT,
-        }
     }
 }
 
@@ -466,12 +402,12 @@ impl Bus {
     /// A publisher on `T`'s own topic ([`Message::TOPIC`]) with its built-in sizing: for
     /// tools and tests. Tasks get theirs from [`Ports`], wired by the runtime's graph.
     pub fn publisher<T: Message>(&self) -> Result<Publisher<T>, BusError> {
-        self.publisher_on(&Edge::builtin(T::TOPIC))
+        self.publisher_on(&Edge::of::<T>(T::TOPIC))
     }
 
     /// A subscriber on `T`'s own topic with its built-in sizing (see [`Bus::publisher`]).
     pub fn subscriber<T: Message>(&self) -> Result<Subscriber<T>, BusError> {
-        self.subscriber_on(&Edge::builtin(T::TOPIC))
+        self.subscriber_on(&Edge::of::<T>(T::TOPIC))
     }
 
     /// A publisher for `T` on `edge`.
@@ -856,9 +792,9 @@ mod tests {
     fn big_edge() -> Edge {
         Edge {
             topic: "big".into(),
-            options: ServiceOptions {
+            options: Sizing {
                 max_loaned: 3,
-                ..ServiceOptions::DEFAULT
+                ..Sizing::DEFAULT
             },
         }
     }
@@ -1006,7 +942,7 @@ mod tests {
         let mut p = bus.publisher::<Small>().unwrap();
         let run = latency::Latencies::default();
         let mut s = bus
-            .subscriber_filed::<Small>(&Edge::builtin(Small::TOPIC), "consumer", &run)
+            .subscriber_filed::<Small>(&Edge::of::<Small>(Small::TOPIC), "consumer", &run)
             .unwrap();
         doggy_sched::clock::set_virtual_now(Some(1_000_000));
         p.publish(&Small { a: 1, b: 0 }).unwrap();
@@ -1034,7 +970,7 @@ mod tests {
         let mut p = bus.publisher::<Small>().unwrap();
         let run = latency::Latencies::default();
         let mut s = bus
-            .subscriber_filed::<Small>(&Edge::builtin(Small::TOPIC), "", &run)
+            .subscriber_filed::<Small>(&Edge::of::<Small>(Small::TOPIC), "", &run)
             .unwrap();
         for (t, a) in [(100, 1), (200, 2), (300, 3)] {
             doggy_sched::clock::set_virtual_now(Some(t));
@@ -1057,7 +993,7 @@ mod tests {
         let mut p = bus.publisher::<Small>().unwrap();
         let run = latency::Latencies::default();
         let mut s = bus
-            .subscriber_filed::<Small>(&Edge::builtin(Small::TOPIC), "", &run)
+            .subscriber_filed::<Small>(&Edge::of::<Small>(Small::TOPIC), "", &run)
             .unwrap()
             .checked(|m: &Small| m.b == 0);
         for (a, b) in [(1, 0), (2, 7), (3, 0), (4, 9)] {

@@ -8,7 +8,7 @@
 
 use doggy_contract::Message;
 
-use crate::{Bus, BusError, Publisher, ServiceOptions, Subscriber};
+use crate::{Bus, BusError, Publisher, Sizing, Subscriber};
 
 /// One declared port: its name (unique among the task's inputs, and among its outputs) and
 /// the contract type it carries.
@@ -18,9 +18,9 @@ pub struct PortDecl {
     pub name: &'static str,
     /// [`Message::TYPE_NAME`] of its payload.
     pub type_name: &'static str,
-    /// [`Message::TOPIC`] of its payload: the sizing of any topic it is wired to is that
-    /// topic's ([`ServiceOptions::for_topic`]), whatever the topic is called.
-    pub type_topic: &'static str,
+    /// [`Message::SIZING`] of its payload: the built-in sizing of any topic it is wired to,
+    /// whatever the topic is called.
+    pub sizing: Sizing,
 }
 
 impl PortDecl {
@@ -29,7 +29,7 @@ impl PortDecl {
         Self {
             name,
             type_name: T::TYPE_NAME,
-            type_topic: T::TOPIC,
+            sizing: T::SIZING,
         }
     }
 }
@@ -67,23 +67,15 @@ pub struct Edge {
     /// Topic; the service is `<instance>/<topic>`.
     pub topic: String,
     /// Sizing; every opener of a service must ask for the same (or less).
-    pub options: ServiceOptions,
+    pub options: Sizing,
 }
 
 impl Edge {
-    /// `topic` with its built-in sizing ([`ServiceOptions::for_topic`]).
-    pub fn builtin(topic: &str) -> Self {
-        Self {
-            topic: topic.to_string(),
-            options: ServiceOptions::for_topic(topic),
-        }
-    }
-
     /// `topic` carrying `T`, sized as `T`'s own topic is.
     pub fn of<T: Message>(topic: &str) -> Self {
         Self {
             topic: topic.to_string(),
-            options: ServiceOptions::for_topic(T::TOPIC),
+            options: T::SIZING,
         }
     }
 }

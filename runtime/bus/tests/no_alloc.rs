@@ -23,7 +23,7 @@ fn publish_loan_send_and_receive_do_not_allocate() {
     let mut p = bus.publisher::<Msg>().unwrap();
     let run = doggy_bus::latency::Latencies::default();
     let mut s = bus
-        .subscriber_filed::<Msg>(&doggy_bus::Edge::builtin("msg"), "", &run)
+        .subscriber_filed::<Msg>(&doggy_bus::Edge::of::<Msg>("msg"), "", &run)
         .unwrap();
     let mut m = Msg::default();
     for _ in 0..100 {

@@ -423,7 +423,7 @@ fn perception_kill_run() -> &'static PerceptionKill {
             |s| s.joint_targets.iter().filter(|j| j.2 != 0).count() >= 25,
         );
         let (files, node_pids) = instance_files(&inst);
-        let lock = doggy_app::instance_lock::lock_path(&inst).unwrap();
+        let lock = doggy_bus::instance_lock::lock_path(&inst).unwrap();
         let lock_mode = std::fs::metadata(lock).unwrap().permissions().mode() & 0o777;
         let pid = rt.task_pid("perception");
         kill9(pid);

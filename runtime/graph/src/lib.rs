@@ -8,8 +8,8 @@
 //! admits subscribers — and the result is what the runtime connects
 //! ([`Graph::ports`]), what `doggy-rt graph` prints ([`Graph::render`]) and what
 //! `docs/architecture.md` shows. Unwired, a port is on the topic of its own name: the
-//! built-in graph is an empty `[graph]` section. An edge is sized as its payload type's own
-//! topic is ([`ServiceOptions::for_topic`]); `[graph.edges]` may enlarge that, never shrink
+//! built-in graph states only each slot's kind. An edge is sized as its payload type says
+//! ([`doggy_contract::Message::SIZING`]); `[graph.edges]` may enlarge that, never shrink
 //! it (tools attach with the built-in sizing).
 //!
 //! ```
@@ -42,7 +42,7 @@
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
-use doggy_bus::{BusError, Direction, Edge, PortDecl, Ports, ServiceOptions, TaskPorts};
+use doggy_bus::{BusError, Direction, Edge, PortDecl, Ports, Sizing, TaskPorts};
 use serde::Deserialize;
 
 /// The `[graph]` section of the configuration: rewiring and sizing on top of the built-in
@@ -94,7 +94,7 @@ pub struct EdgeSizing {
 }
 
 impl EdgeSizing {
-    fn apply(&self, mut o: ServiceOptions) -> ServiceOptions {
+    fn apply(&self, mut o: Sizing) -> Sizing {
         o.subscriber_buffer = self.subscriber_buffer.unwrap_or(o.subscriber_buffer);
         o.history = self.history.unwrap_or(o.history);
         o.max_publishers = self.max_publishers.unwrap_or(o.max_publishers);
@@ -150,7 +150,7 @@ pub struct GraphEdge {
     /// Contract type name it carries.
     pub type_name: &'static str,
     /// Service sizing.
-    pub options: ServiceOptions,
+    pub options: Sizing,
     /// (task, port) of every writer.
     pub writers: Vec<(String, &'static str)>,
     /// (task, port) of every reader.
@@ -337,7 +337,7 @@ impl Graph {
         let mut resolved = Vec::new();
         let mut edges: BTreeMap<String, GraphEdge> = BTreeMap::new();
         // Each edge's payload type's own topic: an edge is sized as that topic is.
-        let mut type_topics: BTreeMap<String, &'static str> = BTreeMap::new();
+        let mut type_sizing: BTreeMap<String, Sizing> = BTreeMap::new();
         for node in tasks {
             let wiring = config.tasks.get(&node.name);
             let mut side = |decls: &'static [PortDecl],
@@ -380,7 +380,7 @@ impl Graph {
                         return Err(GraphError::BadTopic(topic));
                     }
                     let here = format!("{}.{}", node.name, d.name);
-                    type_topics.entry(topic.clone()).or_insert(d.type_topic);
+                    type_sizing.entry(topic.clone()).or_insert(d.sizing);
                     let edge = edges.entry(topic.clone()).or_insert_with(|| GraphEdge {
                         topic: topic.clone(),
                         type_name: d.type_name,
@@ -389,7 +389,7 @@ impl Graph {
                             .get(&topic)
                             .copied()
                             .unwrap_or_default()
-                            .apply(ServiceOptions::for_topic(d.type_topic)),
+                            .apply(d.sizing),
                         writers: Vec::new(),
                         readers: Vec::new(),
                     });
@@ -430,8 +430,12 @@ impl Graph {
             });
         }
         for (topic, sizing) in &config.edges {
-            let sized_as = type_topics.get(topic).copied().unwrap_or(topic);
-            check_sizing(topic, sizing, ServiceOptions::for_topic(sized_as))?;
+            let builtin = type_sizing
+                .get(topic)
+                .copied()
+                .or_else(|| doggy_contract::sizing_of_topic(topic))
+                .unwrap_or(Sizing::DEFAULT);
+            check_sizing(topic, sizing, builtin)?;
         }
         Ok(Graph {
             tasks: resolved,
@@ -501,7 +505,10 @@ impl Graph {
                 options: e.options,
             },
             None => {
-                let mut edge = Edge::builtin(topic);
+                let mut edge = Edge {
+                    topic: topic.to_string(),
+                    options: doggy_contract::sizing_of_topic(topic).unwrap_or(Sizing::DEFAULT),
+                };
                 if let Some(s) = self.sizing.get(topic) {
                     edge.options = s.apply(edge.options);
                 }
@@ -621,7 +628,7 @@ impl Graph {
 
 /// `[graph.edges.X]` may only enlarge the built-in sizing `b` of the edge (its payload
 /// type's, for a topic the config made up).
-fn check_sizing(topic: &str, sizing: &EdgeSizing, b: ServiceOptions) -> Result<(), GraphError> {
+fn check_sizing(topic: &str, sizing: &EdgeSizing, b: Sizing) -> Result<(), GraphError> {
     for (field, value, builtin) in [
         (
             "subscriber_buffer",
@@ -684,7 +691,7 @@ fn mermaid_id(name: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use doggy_contract::{topic, CameraFrame, JointTargets, LowState, Target};
+    use doggy_contract::{topic, CameraFrame, JointTargets, LowState, Message, Target};
 
     const PD: TaskPorts = TaskPorts {
         inputs: &[PortDecl::of::<JointTargets>(topic::JOINT_TARGETS)],
@@ -717,14 +724,14 @@ mod tests {
         )
         .unwrap();
         let e = g.edge("low_state").unwrap();
-        let builtin = ServiceOptions::for_topic("low_state");
+        let builtin = doggy_contract::LowState::SIZING;
         assert_eq!(e.options.subscriber_buffer, 128);
         assert_eq!(e.options.max_publishers, builtin.max_publishers);
         // The ports the graph hands out carry it.
         assert_eq!(g.bus_edge("low_state").options.subscriber_buffer, 128);
         assert_eq!(
             g.bus_edge("telemetry").options,
-            ServiceOptions::for_topic("telemetry"),
+            doggy_contract::TaskTiming::SIZING,
             "a topic outside the graph keeps its built-in sizing"
         );
     }
@@ -804,7 +811,7 @@ mod tests {
             inputs: &[PortDecl::of::<Target>(topic::TARGET)],
             outputs: &[],
         };
-        let max = ServiceOptions::for_topic(topic::TARGET).max_subscribers;
+        let max = doggy_contract::Target::SIZING.max_subscribers;
         let mut n = nodes();
         for i in 0..max {
             n.push(TaskNode::new(&format!("reader{i}"), "reader", READER));
@@ -837,7 +844,7 @@ mod tests {
             TaskNode::new("detector", "detector", DETECTOR),
         ];
         let wiring = "[tasks.camera.outputs]\ncamera_frame = \"frames_raw\"\n[tasks.detector.inputs]\ncamera_frame = \"frames_raw\"\n";
-        let frame = ServiceOptions::for_topic(topic::CAMERA_FRAME);
+        let frame = doggy_contract::CameraFrame::SIZING;
         // Above a frame's 4 subscribers, below the default's 8: an enlargement.
         let g = Graph::resolve(
             &config(&format!(
@@ -877,7 +884,7 @@ mod tests {
         .unwrap();
         assert_eq!(
             g.edge("state_raw").unwrap().options,
-            ServiceOptions::for_topic("low_state")
+            doggy_contract::LowState::SIZING
         );
     }
 

@@ -45,7 +45,9 @@ mod stats;
 mod task;
 
 pub mod clock;
+pub mod drift;
 pub mod lockstep;
+pub mod memory;
 pub mod realtime;
 
 pub use schedule::{Schedule, ScheduleError, TaskConfig, TaskSpec};

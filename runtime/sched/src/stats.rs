@@ -6,6 +6,12 @@ use hdrhistogram::Histogram;
 /// still counted.
 const HIST_MAX_NS: u64 = 10_000_000_000;
 
+/// An empty histogram of ns latencies, 1 ns to 10 s at 3 significant digits (the bounds of
+/// every timing figure of a run).
+pub(crate) fn latency_histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, HIST_MAX_NS, 3).expect("static histogram bounds are valid")
+}
+
 /// Wakeup-latency samples kept as a time series per task (for spike plots); later ticks are
 /// only in the histograms.
 pub const LATENCY_SERIES_MAX: usize = 100_000;
@@ -46,10 +52,7 @@ pub struct TaskStats {
 impl TaskStats {
     /// Empty statistics of a task (no ticks yet), its histograms pre-sized.
     pub fn new(name: &str, period_ns: u64, core: usize) -> Self {
-        let hist = || {
-            Histogram::new_with_bounds(1, HIST_MAX_NS, 3)
-                .expect("static histogram bounds are valid")
-        };
+        let hist = latency_histogram;
         Self {
             name: name.to_string(),
             period_ns,

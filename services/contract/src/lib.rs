@@ -557,39 +557,109 @@ pub struct SafetyReset {
     pub stamp_ns: u64,
 }
 
+/// How many samples of a payload a transport keeps, and for how many ends: part of the
+/// contract because it follows from how the payload is used (a 25 Hz reader of a 500 Hz
+/// stream must be able to lag 20 samples; a 1.5 MB frame must not be buffered 64 deep).
+/// Every opener of one topic must ask for the same or less; a graph may only enlarge it
+/// (tools attach with the payload's own).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Sizing {
+    /// Samples a subscriber can hold unread before the oldest is dropped.
+    pub subscriber_buffer: usize,
+    /// Samples delivered to a late-joining subscriber.
+    pub history: usize,
+    /// Publishers allowed at once.
+    pub max_publishers: usize,
+    /// Subscribers allowed at once.
+    pub max_subscribers: usize,
+    /// Samples a publisher may hold loaned before sending (in-flight frames, say).
+    pub max_loaned: usize,
+    /// Samples a subscriber may hold received at once.
+    pub max_borrowed: usize,
+}
+
+impl Sizing {
+    /// Small messages: a few of each, a short buffer.
+    pub const DEFAULT: Self = Self {
+        subscriber_buffer: 4,
+        history: 1,
+        max_publishers: 4,
+        max_subscribers: 8,
+        max_loaned: 2,
+        max_borrowed: 2,
+    };
+    /// A stream written at the PD or perception rate: readers that drain at 25 Hz (monitor,
+    /// recorder) must not lose samples of a 500 Hz writer.
+    pub const STREAM: Self = Self {
+        subscriber_buffer: 64,
+        ..Self::DEFAULT
+    };
+    /// Camera frames (1.5 MB): one writer, few readers, short buffers; a reader may hold up to
+    /// 4 frames received but not yet ready (their modelled latency has not elapsed).
+    pub const FRAMES: Self = Self {
+        subscriber_buffer: 2,
+        history: 0,
+        max_publishers: 1,
+        max_subscribers: 4,
+        max_loaned: 2,
+        max_borrowed: 4,
+    };
+    /// Telemetry: every task publishes its own timing.
+    pub const TELEMETRY: Self = Self {
+        subscriber_buffer: 256,
+        max_publishers: 16,
+        ..Self::DEFAULT
+    };
+}
+
 /// A payload type of the contract.
 ///
 /// [`Message::TYPE_NAME`] identifies the layout across processes and languages (a transport
 /// refuses to connect two ends that disagree); [`Message::TOPIC`] is the topic the built-in
 /// graph carries it on (a graph may wire a port to another topic, say a filter between
-/// perception and the policy, but the payload stays the same).
+/// perception and the policy, but the payload stays the same, and so does its
+/// [`Message::SIZING`]).
 pub trait Message: Pod + std::fmt::Debug + 'static {
     /// Cross-process type name, `doggy::<Type>`.
     const TYPE_NAME: &'static str;
     /// Default topic (see [`topic`]).
     const TOPIC: &'static str;
+    /// How a transport sizes any topic that carries it.
+    const SIZING: Sizing = Sizing::DEFAULT;
     /// Contract version the type belongs to; a transport refuses peers of another.
     const VERSION: u32 = CONTRACT_VERSION;
 }
 
-macro_rules! message {
-    ($ty:ident, $topic:expr) => {
-        impl Message for $ty {
+macro_rules! messages {
+    ($($ty:ident on $topic:expr, sized $sizing:expr;)*) => {
+        $(impl Message for $ty {
             const TYPE_NAME: &'static str = concat!("doggy::", stringify!($ty));
             const TOPIC: &'static str = $topic;
+            const SIZING: Sizing = $sizing;
+        })*
+
+        /// The sizing of the payload a contract topic carries by default ([`Message::TOPIC`]);
+        /// `None` for a topic of no contract type.
+        pub fn sizing_of_topic(topic: &str) -> Option<Sizing> {
+            $(if topic == $topic {
+                return Some($sizing);
+            })*
+            None
         }
     };
 }
 
-message!(LowState, topic::LOW_STATE);
-message!(JointTargets, topic::JOINT_TARGETS);
-message!(CameraFrame, topic::CAMERA_FRAME);
-message!(Target, topic::TARGET);
-message!(Command, topic::COMMAND);
-message!(TaskTiming, topic::TELEMETRY);
-message!(GroundTruth, topic::GROUND_TRUTH);
-message!(SafetyStatus, topic::SAFETY_STATUS);
-message!(SafetyReset, topic::SAFETY_RESET);
+messages! {
+    LowState on topic::LOW_STATE, sized Sizing::STREAM;
+    JointTargets on topic::JOINT_TARGETS, sized Sizing::DEFAULT;
+    CameraFrame on topic::CAMERA_FRAME, sized Sizing::FRAMES;
+    Target on topic::TARGET, sized Sizing::STREAM;
+    Command on topic::COMMAND, sized Sizing::DEFAULT;
+    TaskTiming on topic::TELEMETRY, sized Sizing::TELEMETRY;
+    GroundTruth on topic::GROUND_TRUTH, sized Sizing::STREAM;
+    SafetyStatus on topic::SAFETY_STATUS, sized Sizing::STREAM;
+    SafetyReset on topic::SAFETY_RESET, sized Sizing::DEFAULT;
+}
 
 #[cfg(test)]
 mod tests {

@@ -3,8 +3,9 @@
 //! every HAL (MuJoCo, Go2, the fake): the PD law, the torque clamp, the linear pose ramp and
 //! the IMU quaternion geometry (projected gravity, tilt).
 //!
-//! Pure functions: no bus, no allocation, no dependency but glam, so a HAL can use them as
-//! well as a service. Quaternions are the contract's `[w, x, y, z]`.
+//! Pure functions: no bus, no allocation, nothing but glam and the contract's joint order, so
+//! a HAL can use them as well as a service. The stand pose and its ramp ([`stand`]) are here
+//! for the same reason: the stand task, a learned policy's start-up and the trainer share it. Quaternions are the contract's `[w, x, y, z]`.
 //!
 //! The operand order of each function is part of its definition: the lockstep trace hashes
 //! are bit-for-bit, and a reordered sum rounds differently. Change one only together with
@@ -27,6 +28,8 @@
 //! assert_eq!(projected_gravity([1.0, 0.0, 0.0, 0.0]), [0.0, 0.0, -1.0]);
 //! assert_eq!(tilt_deg([2.0, 0.0, 0.0, 0.0]), 0.0);
 //! ```
+
+pub mod stand;
 
 use std::ops::{Add, Mul, Sub};
 

@@ -10,7 +10,7 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use doggy_contract::{joint_index, JOINT_NAMES, NUM_JOINTS};
-use doggy_stand::StandConfig;
+use doggy_control::stand::StandConfig;
 use serde::de::{self, Deserializer, MapAccess, SeqAccess, Visitor};
 use serde::Deserialize;
 

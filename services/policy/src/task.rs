@@ -2,9 +2,9 @@
 
 use doggy_bus::{PortDecl, Ports, Publisher, Subscriber, TaskPorts, Trace, Traced};
 use doggy_contract::{topic, Command, CommandMode, JointTargets, LowState, Target, NUM_JOINTS};
+use doggy_control::stand::stand_targets;
 use doggy_safety::wire;
 use doggy_sched::{Task, TaskError, TickContext};
-use doggy_stand::stand_targets;
 
 use crate::{Inputs, Policy, PolicySpec};
 

@@ -10,8 +10,8 @@ use doggy_sched::{Mode, RunLimit, RunStats, Schedule, StopFlag};
 
 use crate::config::RuntimeConfig;
 use crate::kinds::{RecordPlan, RunParts};
-use crate::monitor::MonitorReport;
 use crate::wiring::{resolve_graph, RunWiring};
+use doggy_monitor::MonitorReport;
 
 mod options;
 
@@ -111,7 +111,7 @@ fn amend(opts: &StartOptions) -> Result<(RuntimeConfig, Option<doggy_policy::Pol
         enable(&mut config, "recorder");
     }
     if opts.record.is_some() {
-        enable(&mut config, crate::record::TASK);
+        enable(&mut config, crate::mcap::TASK);
     }
     if opts.backend == Backend::Go2 {
         enable(&mut config, "remote");
@@ -161,7 +161,7 @@ fn plan(opts: &StartOptions) -> Result<Plan> {
     let graph = resolve_graph(&config, &schedule, &opts.kinds)
         .with_context(|| format!("graph in {source}"))?;
     if opts.record.is_some() {
-        crate::record::check_taps(&graph).with_context(|| format!("graph in {source}"))?;
+        crate::mcap::check_taps(&graph).with_context(|| format!("graph in {source}"))?;
     }
     Ok(Plan {
         config,
@@ -226,7 +226,7 @@ fn open_backend(
                 .map_or(58.0, |c| model.cam_fovy()[c]);
             camera_fovy_deg = Some(fovy);
             parts.camera_fov = Some(camera_fov(fovy, cfg));
-            parts.chase = Some(crate::recorder::ChaseParts {
+            parts.chase = Some(crate::video::recorder::ChaseParts {
                 model: backend.model(),
                 snapshots: backend.snapshots(),
                 camera: backend.camera_name().to_string(),
@@ -246,7 +246,7 @@ fn open_backend(
             if opts.lockstep {
                 bail!("--lockstep needs a simulator (--backend mujoco): the go2 backend runs in real time (for a robot to talk to, run `doggy-rt go2-sim`)");
             }
-            let go2 = crate::go2_sim::connect(cfg, summaries.clone())?;
+            let go2 = crate::go2::connect(cfg, summaries.clone())?;
             parts.go2_remote = Some(go2.remote);
             parts.hal = Some(go2.hal);
         }
@@ -255,9 +255,9 @@ fn open_backend(
 }
 
 /// One live runtime per instance; then remove what crashed runs left in shared memory.
-fn claim_instance(instance: &str) -> Result<crate::instance_lock::InstanceLock> {
+fn claim_instance(instance: &str) -> Result<doggy_bus::instance_lock::InstanceLock> {
     doggy_bus::check_instance(instance)?;
-    let lock = crate::instance_lock::InstanceLock::acquire(instance)?;
+    let lock = doggy_bus::instance_lock::InstanceLock::acquire(instance)?;
     let cleaned = doggy_bus::cleanup_dead_nodes();
     if cleaned.cleaned > 0 || cleaned.failed > 0 {
         tracing::warn!(
@@ -399,7 +399,7 @@ fn start_impl(
     let limit = opts
         .duration_s
         .map_or(RunLimit::until_stopped(), RunLimit::duration_s);
-    let rss = crate::soak::RssSampler::start(std::time::Duration::from_secs(1));
+    let rss = doggy_sched::memory::RssSampler::start(std::time::Duration::from_secs(1));
     let progress = crate::progress::Watcher::start(
         opts.duration_s,
         run_label(opts.lockstep),
@@ -432,7 +432,7 @@ fn start_impl(
 struct Finished {
     stats: RunStats,
     failure: Option<doggy_sched::TaskFailure>,
-    memory: crate::soak::MemorySummary,
+    memory: doggy_sched::memory::MemorySummary,
     wiring: RunWiring,
     supervisor: Option<crate::supervisor::Supervisor>,
     operator_stopped: bool,
@@ -454,7 +454,7 @@ fn collect(f: Finished) -> RunOutcome {
     let summaries = &wiring.summaries;
     let mut traces: Vec<(String, doggy_bus::Trace)> =
         summaries.take(crate::wiring::TRACES).unwrap_or_default();
-    let mut drift: Vec<(String, crate::soak::DriftSummary)> =
+    let mut drift: Vec<(String, doggy_sched::drift::DriftSummary)> =
         summaries.take(crate::wiring::DRIFT).unwrap_or_default();
     drift.sort_by(|a, b| a.0.cmp(&b.0));
     let mut restarts = std::collections::BTreeMap::new();
@@ -481,7 +481,7 @@ fn collect(f: Finished) -> RunOutcome {
         perception,
         safety,
         series: robot_series,
-    } = summaries.take(crate::monitor::SUMMARY).unwrap_or_default();
+    } = summaries.take(doggy_monitor::SUMMARY).unwrap_or_default();
     RunOutcome {
         stats,
         robot,

@@ -2,11 +2,8 @@
 
 use std::path::PathBuf;
 
-use doggy_bus::Trace;
-use doggy_sched::{RunStats, Schedule};
-
 use crate::config::RuntimeConfig;
-use crate::monitor::RobotSummary;
+pub use doggy_report::RunOutcome;
 
 /// Robot backends (`mujoco`, `go2`: [`Backend::NAMES`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -78,6 +75,22 @@ pub struct StartOptions {
     pub kinds: crate::kinds::Registry,
 }
 
+impl StartOptions {
+    /// What the report says of how this run was started.
+    pub fn meta(&self) -> doggy_report::RunMeta {
+        doggy_report::RunMeta {
+            backend: self.backend.as_str().to_string(),
+            seed: self.seed,
+            instance: self.instance.clone(),
+            config_source: self.config_source.clone(),
+            camera_latency_s: (
+                self.config.camera.latency_min_s,
+                self.config.camera.latency_max_s,
+            ),
+        }
+    }
+}
+
 /// What produces the `Target` topic (`camera`, `truth`: [`PerceptionMode::NAMES`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum PerceptionMode {
@@ -113,43 +126,4 @@ impl PerceptionMode {
             PerceptionMode::Truth => "truth",
         }
     }
-}
-
-/// The outcome of a run.
-#[derive(Debug, Clone)]
-pub struct RunOutcome {
-    /// Executor statistics.
-    pub stats: RunStats,
-    /// Robot summary from the monitor.
-    pub robot: RobotSummary,
-    /// Perception scored against ground truth.
-    pub perception: doggy_perception::evaluate::PerceptionSummary,
-    /// Safety trips from the PD loop's supervisor.
-    pub safety: crate::monitor::SafetySummary,
-    /// Every publisher's trace, by topic.
-    pub traces: Vec<(String, Trace)>,
-    /// Hash over all traces.
-    pub trace_hash: u64,
-    /// The schedule that ran.
-    pub schedule: Schedule,
-    /// `--isolate`: restarts per isolated task (empty without it).
-    pub restarts: std::collections::BTreeMap<String, u64>,
-    /// Go2 backend statistics (LowCmd rate, round trip, CRC drops, phases).
-    pub go2: Option<doggy_go2::Go2Stats>,
-    /// Send → receive latency of every sample per service and receiving task, and the PD
-    /// loop's end-to-end probes (`<instance>/e2e/…`), from the bus.
-    pub latencies: Vec<doggy_bus::latency::Latency>,
-    /// Resident memory sampled during the run (soak figures).
-    pub memory: crate::soak::MemorySummary,
-    /// Release-schedule drift per task (soak figures).
-    pub drift: Vec<(String, crate::soak::DriftSummary)>,
-    /// `--record`: what the MCAP recording wrote and lost.
-    pub record: Option<doggy_record::RecordSummary>,
-    /// The robot's time series (height, tilt, velocity, …) for the report's plots.
-    pub robot_series: crate::track::RobotSeries,
-    /// The task whose error or panic stopped the run (the statistics above run to the stop).
-    pub failure: Option<doggy_sched::TaskFailure>,
-    /// MuJoCo backend: wall time spent inside MuJoCo's step functions, ns (the physics floor
-    /// of this run's own trajectory).
-    pub physics_wall_ns: Option<u64>,
 }

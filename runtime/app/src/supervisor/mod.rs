@@ -143,7 +143,7 @@ impl Supervisor {
         restart.validate()?;
         // In the user's private runtime directory, itself private: a child's stats file is
         // never written through a symlink another user planted.
-        let stats_dir = crate::instance_lock::lock_dir()?.join(format!("{instance}.children"));
+        let stats_dir = doggy_bus::instance_lock::lock_dir()?.join(format!("{instance}.children"));
         doggy_bus::runtime_dir::private_dir(&stats_dir)?;
         let launcher = Launcher {
             exe: iso.exe.clone(),

@@ -27,7 +27,7 @@ pub struct Args {
 
 /// `doggy-rt command`.
 pub fn run(args: Args) -> Result<()> {
-    doggy_app::operator::send(
+    doggy_tools::operator::send(
         &args.instance,
         &args.mode,
         [args.vx, args.vy, args.yaw],

@@ -32,8 +32,8 @@ pub fn run(args: Args) -> Result<()> {
     let (config, _) = load_config(args.config.as_deref())?;
     let stop = stop_on_ctrl_c()?;
     let instance = &args.instance;
-    let summary = doggy_app::record::record(instance, &args.out, args.duration, &config, &stop)
+    let summary = doggy_app::mcap::record(instance, &args.out, args.duration, &config, &stop)
         .with_context(|| format!("record of instance `{instance}`"))?;
-    println!("{}", doggy_app::record::summary_line(&summary));
+    println!("{}", doggy_app::mcap::summary_line(&summary));
     Ok(())
 }

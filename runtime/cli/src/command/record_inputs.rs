@@ -26,7 +26,7 @@ pub struct Args {
 /// `doggy-rt record-inputs`.
 pub fn run(args: Args) -> Result<()> {
     let stop = stop_on_ctrl_c()?;
-    let n = doggy_app::record_inputs::record_inputs(
+    let n = doggy_tools::record_inputs::record_inputs(
         &args.instance,
         args.duration,
         args.rate,

@@ -23,7 +23,7 @@ pub fn run(args: Args) -> Result<()> {
     if !(tolerance.is_finite() && tolerance >= 0.0) {
         bail!("--tolerance must be a non-negative number of radians, got {tolerance}");
     }
-    let report = doggy_app::replay::replay(&args.path, &args.policy)
+    let report = doggy_tools::replay::replay(&args.path, &args.policy)
         .with_context(|| format!("replay of {}", args.path.display()))?;
     println!("{report}");
     if report.compared == 0 {

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use doggy_app::report::{Report, Saved};
+use doggy_report::{Report, Saved};
 
 /// `doggy-rt report` arguments.
 #[derive(clap::Args)]

@@ -20,8 +20,9 @@ pub fn run(args: Args) -> Result<()> {
         anyhow::bail!("--timeout must be in (0, 3600] seconds, got {timeout_s}");
     }
     let instance = &args.instance;
-    let outcome = doggy_app::reset::reset(instance, std::time::Duration::from_secs_f64(timeout_s))
-        .with_context(|| format!("reset of instance `{instance}`"))?;
+    let outcome =
+        doggy_tools::reset::reset(instance, std::time::Duration::from_secs_f64(timeout_s))
+            .with_context(|| format!("reset of instance `{instance}`"))?;
     println!("{outcome}");
     Ok(())
 }

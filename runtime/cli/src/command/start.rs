@@ -4,8 +4,8 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use doggy_app::report::Saved;
 use doggy_app::run::{self, Backend, PerceptionMode, StartOptions};
+use doggy_report::Saved;
 
 use super::{load_config, mujoco_flags, one_of, refuse_overwrite, stop_on_ctrl_c};
 
@@ -146,17 +146,17 @@ pub fn run(args: Args) -> Result<()> {
     } else {
         run::start(&opts, &stop)?
     };
-    let saved = Saved::from_run(&opts, &outcome);
+    let saved = Saved::from_run(&opts.meta(), &outcome);
     print!("{}", saved.report.table());
     if let Some(r) = &outcome.record {
-        println!("{}", doggy_app::record::summary_line(r));
+        println!("{}", doggy_app::mcap::summary_line(r));
     }
     if let Some(dir) = &opts.report_dir {
         let path = saved.write(dir)?;
         println!(
             "report: {} (and {} beside it)",
             path.display(),
-            doggy_app::report::REPORT_HTML
+            doggy_report::REPORT_HTML
         );
     }
     // No silent task death: a task that failed mid-run fails the command.

@@ -20,5 +20,5 @@ pub struct Args {
 
 /// `doggy-rt teleop`.
 pub fn run(args: Args) -> Result<()> {
-    doggy_app::operator::teleop(&args.instance, args.gamepad, args.no_gamepad)
+    doggy_tools::operator::teleop(&args.instance, args.gamepad, args.no_gamepad)
 }

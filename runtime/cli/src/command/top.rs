@@ -27,16 +27,16 @@ pub fn run(args: Args) -> Result<()> {
     doggy_bus::check_instance(instance)?;
     if !args.once {
         let stop = stop_on_ctrl_c()?;
-        return doggy_app::top::live(instance, window, &stop);
+        return doggy_tools::top::live(instance, window, &stop);
     }
-    match doggy_app::top::once(instance, window)? {
+    match doggy_tools::top::once(instance, window)? {
         Some(s) => {
             print!("{}", s.text());
             Ok(())
         }
         None => {
             // One line on standard output, exit status 1: what scripts polling for a run read.
-            println!("{}", doggy_app::top::nothing_running(instance));
+            println!("{}", doggy_tools::top::nothing_running(instance));
             std::process::exit(1);
         }
     }

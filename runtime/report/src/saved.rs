@@ -12,14 +12,14 @@ pub struct Saved {
     /// `wakeup_series.json`.
     pub series: Series,
     /// `robot_series.json` (empty for a run without ground truth, or an older report).
-    pub robot_series: crate::track::RobotSeries,
+    pub robot_series: doggy_monitor::track::RobotSeries,
 }
 
 impl Saved {
     /// Everything of a finished run.
-    pub fn from_run(opts: &StartOptions, run: &RunOutcome) -> Self {
+    pub fn from_run(meta: &RunMeta, run: &RunOutcome) -> Self {
         Self {
-            report: Report::new(opts, run),
+            report: Report::new(meta, run),
             histograms: histograms(run),
             series: series(run),
             robot_series: run.robot_series.clone(),
@@ -49,7 +49,7 @@ impl Saved {
         let robot_series = match std::fs::read_to_string(&robot_path) {
             Ok(t) => serde_json::from_str(&t)
                 .with_context(|| format!("{} is malformed", robot_path.display()))?,
-            Err(_) => crate::track::RobotSeries::default(),
+            Err(_) => doggy_monitor::track::RobotSeries::default(),
         };
         Ok(Self {
             report,

@@ -1,11 +1,28 @@
-//! The run report: a terminal table, `report.json`, the raw HDR histograms
-//! (`latency.hlog`, an HdrHistogram interval log), the wakeup time series
-//! (`wakeup_series.json`) and `report.html` rendered from those files.
+//! The run report, made from one plain record of a finished run ([`RunOutcome`] and its
+//! [`RunMeta`]): a terminal table, `report.json`, the raw HDR histograms (`latency.hlog`, an
+//! HdrHistogram interval log), the wakeup time series (`wakeup_series.json`), the robot's
+//! series and `report.html` rendered from those files. It runs nothing: the application fills
+//! the record, this crate renders and reads it back.
 //!
 //! [`Saved::load`] reads a report directory back, so `doggy-rt report DIR` re-renders it and
 //! `doggy-rt report A B` compares two runs. The report and its figures are here; the
 //! terminal table and the comparison in `text`, the saved directory and its HDR log in
-//! `saved`.
+//! `saved`, the HTML page in `html` and `robot_html`.
+//!
+//! ```
+//! use doggy_report::{Report, RunMeta, RunOutcome, Saved};
+//! // What `doggy-rt start --report-dir DIR` does with a finished run.
+//! fn save(meta: &RunMeta, run: &RunOutcome, dir: &std::path::Path) -> anyhow::Result<String> {
+//!     let saved = Saved::from_run(meta, run);
+//!     saved.write(dir)?;
+//!     Ok(saved.report.table())
+//! }
+//! // And `doggy-rt report A B`.
+//! fn compare(a: &std::path::Path, b: &std::path::Path) -> anyhow::Result<String> {
+//!     let (a, b) = (Saved::load(a)?, Saved::load(b)?);
+//!     Ok(Report::compare(&a.report, &b.report, "A", "B"))
+//! }
+//! ```
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -15,14 +32,72 @@ use doggy_sched::TaskStats;
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
 
-use crate::monitor::RobotSummary;
-use crate::run::{RunOutcome, StartOptions};
-use crate::soak::{DriftSummary, MemorySummary};
+use doggy_monitor::RobotSummary;
+use doggy_sched::drift::DriftSummary;
+use doggy_sched::memory::MemorySummary;
 
+mod chart;
+pub mod html;
+mod robot_html;
 mod saved;
 mod text;
 
 pub use saved::{read_hdr_log, write_hdr_log, Saved};
+
+/// What a report says of the run beside its outcome: how it was started.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RunMeta {
+    /// Backend name (`mujoco`, `go2`).
+    pub backend: String,
+    /// The run's seed.
+    pub seed: u64,
+    /// Instance name.
+    pub instance: String,
+    /// Where the configuration came from (a path, or the built-in default).
+    pub config_source: String,
+    /// The simulated camera's latency range, s (min, max), shown beside the end-to-end
+    /// figures of a run with a camera.
+    pub camera_latency_s: (f64, f64),
+}
+
+/// Everything a finished run measured: the plain record the report is made from.
+#[derive(Debug, Clone)]
+pub struct RunOutcome {
+    /// Executor statistics.
+    pub stats: doggy_sched::RunStats,
+    /// Robot summary from the monitor.
+    pub robot: RobotSummary,
+    /// Perception scored against ground truth.
+    pub perception: doggy_perception::evaluate::PerceptionSummary,
+    /// Safety trips from the PD loop's supervisor.
+    pub safety: doggy_monitor::SafetySummary,
+    /// Every publisher's trace, by topic.
+    pub traces: Vec<(String, doggy_bus::Trace)>,
+    /// Hash over all traces.
+    pub trace_hash: u64,
+    /// The schedule that ran.
+    pub schedule: doggy_sched::Schedule,
+    /// `--isolate`: restarts per isolated task (empty without it).
+    pub restarts: BTreeMap<String, u64>,
+    /// Go2 backend statistics (LowCmd rate, round trip, CRC drops, phases).
+    pub go2: Option<doggy_go2::Go2Stats>,
+    /// Send → receive latency of every sample per service and receiving task, and the PD
+    /// loop's end-to-end probes (`<instance>/e2e/…`), from the bus.
+    pub latencies: Vec<doggy_bus::latency::Latency>,
+    /// Resident memory sampled during the run (soak figures).
+    pub memory: MemorySummary,
+    /// Release-schedule drift per task (soak figures).
+    pub drift: Vec<(String, DriftSummary)>,
+    /// `--record`: what the MCAP recording wrote and lost.
+    pub record: Option<doggy_record::RecordSummary>,
+    /// The robot's time series (height, tilt, velocity, …) for the report's plots.
+    pub robot_series: doggy_monitor::track::RobotSeries,
+    /// The task whose error or panic stopped the run (the statistics above run to the stop).
+    pub failure: Option<doggy_sched::TaskFailure>,
+    /// MuJoCo backend: wall time spent inside MuJoCo's step functions, ns (the physics floor
+    /// of this run's own trajectory).
+    pub physics_wall_ns: Option<u64>,
+}
 
 /// File names inside a report directory.
 pub const REPORT_JSON: &str = "report.json";
@@ -222,7 +297,7 @@ pub struct Report {
     pub go2: Option<doggy_go2::Go2Stats>,
     /// Safety supervisor: trips with their causes and values, holds, resets.
     #[serde(default)]
-    pub safety: crate::monitor::SafetySummary,
+    pub safety: doggy_monitor::SafetySummary,
     /// `--record`: the MCAP file, messages per channel, what was lost.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub record: Option<doggy_record::RecordSummary>,
@@ -406,7 +481,7 @@ fn e2e_from(hists: &Histograms, clock: &str, camera: Option<LatencyRange>) -> En
 
 impl Report {
     /// Build from a run.
-    pub fn new(opts: &StartOptions, run: &RunOutcome) -> Self {
+    pub fn new(meta: &RunMeta, run: &RunOutcome) -> Self {
         let hists = histograms(run);
         let clock = if run.stats.mode == doggy_sched::Mode::Lockstep {
             "virtual"
@@ -415,17 +490,17 @@ impl Report {
         };
         let has_camera = run.stats.task("camera").is_some();
         let camera = has_camera.then_some(LatencyRange {
-            min: opts.config.camera.latency_min_s * 1e3,
-            max: opts.config.camera.latency_max_s * 1e3,
+            min: meta.camera_latency_s.0 * 1e3,
+            max: meta.camera_latency_s.1 * 1e3,
         });
         Self {
-            backend: opts.backend.as_str().to_string(),
+            backend: meta.backend.clone(),
             mode: run.stats.mode.as_str().to_string(),
             duration_s: run.stats.duration_ns as f64 * 1e-9,
             wall_time_s: run.stats.wall_ns as f64 * 1e-9,
-            seed: opts.seed,
-            instance: opts.instance.clone(),
-            config: opts.config_source.clone(),
+            seed: meta.seed,
+            instance: meta.instance.clone(),
+            config: meta.config_source.clone(),
             stopped_early: run.stats.stopped_early,
             trace_hash: format!("{:016x}", run.trace_hash),
             tasks: run

@@ -213,7 +213,7 @@ impl Report {
             f(r.pitch_max_deg, "°"),
             if r.fell { "YES" } else { "no" }
         );
-        if let Some(line) = crate::track::summary_line(&r.track) {
+        if let Some(line) = doggy_monitor::track::summary_line(&r.track) {
             let _ = writeln!(s, "{line}");
         }
         if !self.restarts.is_empty() {

@@ -3,7 +3,7 @@
 //! Two runtimes on one instance would share the PD's services (two PD loops writing one
 //! robot's `LowState`, two policies writing its targets): the second is refused instead. The
 //! lock is `flock(2)` on `<runtime dir>/<instance>.lock` — the user's private directory of
-//! [`doggy_bus::runtime_dir`], the same whatever `$TMPDIR` or the working directory, beside
+//! [`crate::runtime_dir`], the same whatever `$TMPDIR` or the working directory, beside
 //! the bus's own iceoryx2 root — so a second start from any shell meets the first one's lock.
 //! The kernel drops the lock when the process dies in any way (`kill -9` included), so a
 //! crash never leaves a held lock behind; the file holds the owner's pid for the error
@@ -15,7 +15,7 @@ use std::io::{Read, Seek, SeekFrom, Write};
 use std::os::unix::fs::MetadataExt;
 use std::path::{Path, PathBuf};
 
-use doggy_bus::runtime_dir::{self, RuntimeDirError};
+use crate::runtime_dir::{self, RuntimeDirError};
 
 /// Why the instance could not be claimed.
 #[derive(Debug, thiserror::Error)]
@@ -53,7 +53,7 @@ pub struct InstanceLock {
     path: PathBuf,
 }
 
-/// Directory of the lock files of this user (see [`doggy_bus::runtime_dir`]).
+/// Directory of the lock files of this user (see [`crate::runtime_dir`]).
 pub fn lock_dir() -> Result<PathBuf, RuntimeDirError> {
     runtime_dir::path()
 }

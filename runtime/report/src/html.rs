@@ -17,7 +17,7 @@
 //! ```
 //! let mut h = doggy_bus::latency::histogram();
 //! for v in [20_000u64, 25_000, 30_000, 900_000] { h.record(v).unwrap(); }
-//! let svg = doggy_app::html::histogram_svg("pd wakeup", &h);
+//! let svg = doggy_report::html::histogram_svg("pd wakeup", &h);
 //! assert!(svg.starts_with("<svg") && svg.contains("p99.9"));
 //! ```
 
@@ -28,7 +28,7 @@ use plotters::prelude::*;
 
 use anyhow::Context as _;
 
-use crate::report::Saved;
+use crate::Saved;
 
 const W: u32 = 640;
 const H: u32 = 300;
@@ -364,11 +364,11 @@ impl Saved {
     /// Write report.json, latency.hlog, wakeup_series.json and report.html into `dir`.
     pub fn write(&self, dir: &std::path::Path) -> anyhow::Result<std::path::PathBuf> {
         let path = self.report.write(dir)?;
-        crate::report::write_hdr_log(&dir.join(crate::report::HDR_LOG), &self.histograms)?;
-        let series = dir.join(crate::report::WAKEUP_SERIES);
+        crate::write_hdr_log(&dir.join(crate::HDR_LOG), &self.histograms)?;
+        let series = dir.join(crate::WAKEUP_SERIES);
         std::fs::write(&series, serde_json::to_string(&self.series)?)
             .with_context(|| format!("cannot write {}", series.display()))?;
-        let robot = dir.join(crate::report::ROBOT_SERIES);
+        let robot = dir.join(crate::ROBOT_SERIES);
         std::fs::write(&robot, serde_json::to_string(&self.robot_series)?)
             .with_context(|| format!("cannot write {}", robot.display()))?;
         self.write_html(dir)?;
@@ -377,7 +377,7 @@ impl Saved {
 
     /// (Re-)render `dir/report.html`.
     pub fn write_html(&self, dir: &std::path::Path) -> anyhow::Result<std::path::PathBuf> {
-        let html = dir.join(crate::report::REPORT_HTML);
+        let html = dir.join(crate::REPORT_HTML);
         std::fs::write(&html, render(self))
             .with_context(|| format!("cannot write {}", html.display()))?;
         Ok(html)

@@ -1,5 +1,12 @@
-//! The monitor task: watches simulation ground truth for the run's robot summary, and scores
-//! perception's targets against it.
+//! The monitor task: watches simulation ground truth for the run's robot summary (height,
+//! tilt, falls, catches, the path and its velocity tracking: [`track`]), scores perception's
+//! targets against it, and keeps the latched safety trips. It only reads topics; when the run
+//! ends it files its [`MonitorReport`] under [`SUMMARY`].
+//!
+//! ```
+//! let watch = doggy_monitor::RobotWatch::default();
+//! assert!(watch.fell_height_m < 0.2 && watch.settle_s > 0.0);
+//! ```
 
 use doggy_bus::{PortDecl, Ports, Subscriber, TaskPorts, Trace, Traced};
 use doggy_contract::{topic, CameraFrame, Command, GroundTruth, SafetyCause, SafetyStatus, Target};
@@ -7,8 +14,31 @@ use doggy_perception::evaluate::{PerceptionSummary, Scorer};
 use doggy_sched::{Task, TaskError, TickContext};
 use serde::Serialize;
 
-use crate::config::RobotWatch;
-use crate::track::{RobotSeries, Tracker};
+pub mod track;
+
+use track::{RobotSeries, Tracker};
+
+/// Robot watch settings (`[robot]`): what counts as a fall.
+#[derive(Debug, Clone, serde::Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotWatch {
+    /// Time from start after which the robot must be standing, s.
+    pub settle_s: f64,
+    /// A base lower than this after settling is a fall, m.
+    pub fell_height_m: f64,
+    /// A base tilted more than this after settling is a fall, degrees.
+    pub fell_tilt_deg: f64,
+}
+
+impl Default for RobotWatch {
+    fn default() -> Self {
+        Self {
+            settle_s: 2.5,
+            fell_height_m: 0.15,
+            fell_tilt_deg: 45.0,
+        }
+    }
+}
 
 /// What the robot did during the run (simulation: from ground truth).
 #[derive(Debug, Clone, Default, Serialize, serde::Deserialize, PartialEq)]
@@ -29,7 +59,7 @@ pub struct RobotSummary {
     pub caught_s: f64,
     /// Where it went: path, final pose, velocity tracking, catches.
     #[serde(flatten)]
-    pub track: crate::track::TrackSummary,
+    pub track: track::TrackSummary,
 }
 
 /// One latched safety trip, as the PD loop published it.

@@ -7,8 +7,8 @@ use std::fmt::Write as _;
 
 use plotters::prelude::*;
 
-use crate::report::Saved;
-use crate::track::RobotSeries;
+use crate::Saved;
+use doggy_monitor::track::RobotSeries;
 
 const W: u32 = 640;
 const H: u32 = 300;
@@ -143,7 +143,7 @@ pub fn section(page: &mut String, saved: &Saved) {
         return;
     }
     let r = &saved.report.robot;
-    if let Some(line) = crate::track::summary_line(&r.track) {
+    if let Some(line) = doggy_monitor::track::summary_line(&r.track) {
         let _ = writeln!(
             page,
             "<p>{}</p>",

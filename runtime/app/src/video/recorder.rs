@@ -10,7 +10,7 @@ use doggy_contract::{topic, CameraFrame, Command, GroundTruth};
 use doggy_mujoco_render::{VideoOptions, VideoRecorder};
 use doggy_sched::{Task, TaskError, TickContext};
 
-use crate::video::{ChaseView, OverlayState, View};
+use super::{ChaseView, OverlayState, View};
 
 /// Where the chase view comes from (MuJoCo backend only).
 pub struct ChaseParts {
@@ -52,7 +52,7 @@ impl RecorderTask {
     pub fn new(
         ports: &Ports,
         path: &Path,
-        config: &crate::video::VideoConfig,
+        config: &super::VideoConfig,
         chase: Option<ChaseParts>,
     ) -> Result<Self, TaskError> {
         let chase = match (config.view, chase) {
@@ -143,7 +143,7 @@ impl Task for RecorderTask {
                 }
                 if let Some(inset) = &self.inset {
                     if inset.header.width > 0 {
-                        crate::video::picture_in_picture(chase.frame_mut(), inset);
+                        super::picture_in_picture(chase.frame_mut(), inset);
                     }
                 }
                 if let Some(video) = self.video.as_mut() {

@@ -4,6 +4,8 @@
 //! recorder task's releases — simulated 30 fps in lockstep at any speed — from the physics
 //! snapshot, on the recorder's own thread and GL context (never the PD thread).
 
+pub mod recorder;
+
 use std::sync::Arc;
 
 use doggy_contract::{CameraFrame, Command, CommandMode};

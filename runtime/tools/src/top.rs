@@ -273,7 +273,7 @@ impl Monitor {
             ),
             _ => (None, None),
         };
-        let pid = crate::instance_lock::holder_pid(&self.instance);
+        let pid = doggy_bus::instance_lock::holder_pid(&self.instance);
         Snapshot {
             instance: self.instance.clone(),
             window_s: self.window_ns as f64 * 1e-9,

@@ -147,7 +147,7 @@ pub fn record(
     let mut s = LowState::default();
     let mut g = GroundTruth::default();
     let mut has_truth = false;
-    crate::attach::wait_for(instance, Some(stop), || {
+    doggy_tools::attach::wait_for(instance, Some(stop), || {
         has_truth |= truth.latest_into(&mut g)?;
         let up = states.latest_into(&mut s)?;
         has_truth |= up && truth.latest_into(&mut g)?;
@@ -195,7 +195,7 @@ pub fn record(
         } else if now - last_state > 2_000_000_000 {
             // A fault (a lost robot state stops LowState) is when a recording matters most:
             // only a runtime that is gone ends it.
-            if crate::instance_lock::holder_pid(instance).is_none() {
+            if doggy_bus::instance_lock::holder_pid(instance).is_none() {
                 eprintln!("doggy-rt record: instance `{instance}` has stopped (its runtime is gone); stopping");
                 break;
             }
@@ -245,7 +245,7 @@ mod tests {
 
     #[test]
     fn an_extra_edge_is_tapped_only_with_room_for_one_more_subscriber() {
-        let max = doggy_bus::ServiceOptions::for_topic(topic::TARGET).max_subscribers;
+        let max = <doggy_contract::Target as doggy_bus::Message>::SIZING.max_subscribers;
         let g = graph(max - 1, "");
         assert_eq!(
             extra_topics(&g)

@@ -1,0 +1,21 @@
+//! The tools that join a running doggy-rt instance from a process of their own, beside the
+//! runtime and never on its real-time path: `top` (rates, latencies and the robot in a
+//! terminal), `teleop` and `order` ([`operator`]), `reset` (clear a latched safety stop),
+//! `record-inputs` (what the policy is fed, for `doggy-rt check --inputs`) and `replay` (a
+//! policy run on a recording's inputs). Each joins through [`attach`], so "nothing answers"
+//! is one message with one timeout for all of them.
+//!
+//! ```no_run
+//! // What `doggy-rt top --once` prints for an instance, or why nothing is there.
+//! match doggy_tools::top::once("doggy", 2.0).unwrap() {
+//!     Some(screen) => print!("{}", screen.text()),
+//!     None => println!("{}", doggy_tools::top::nothing_running("doggy")),
+//! }
+//! ```
+
+pub mod attach;
+pub mod operator;
+pub mod record_inputs;
+pub mod replay;
+pub mod reset;
+pub mod top;
