@@ -2,18 +2,20 @@
 //! slots turned on), [`plan`] the schedule, commands and graph, claim the instance, open the
 //! backend (the robot and the simulator's parts), start the `--isolate` children, build
 //! every task of the graph through the kind registry ([`crate::wiring::factories`]), run the
-//! executor, [`collect`] the outcome.
+//! executor, [`collect`] the outcome (`collect.rs`).
 
 use anyhow::{bail, Context, Result};
 use doggy_graph::Graph;
-use doggy_sched::{Mode, RunLimit, RunStats, Schedule, StopFlag};
+use doggy_sched::{Mode, RunLimit, Schedule, StopFlag};
 
 use crate::config::RuntimeConfig;
 use crate::kinds::{RecordPlan, RunParts};
 use crate::wiring::{resolve_graph, RunWiring};
-use doggy_monitor::MonitorReport;
 
+mod collect;
 mod options;
+
+use collect::{collect, Finished};
 
 pub use options::{Backend, PerceptionMode, RunOutcome, StartOptions};
 
@@ -426,82 +428,6 @@ fn start_impl(
         operator_stopped: stop.is_raised(),
         schedule: full_schedule,
     }))
-}
-
-/// What a finished run leaves to collect its outcome from.
-struct Finished {
-    stats: RunStats,
-    failure: Option<doggy_sched::TaskFailure>,
-    memory: doggy_sched::memory::MemorySummary,
-    wiring: RunWiring,
-    supervisor: Option<crate::supervisor::Supervisor>,
-    operator_stopped: bool,
-    schedule: Schedule,
-}
-
-/// The outcome of a finished run: the executor's statistics with the isolated children's,
-/// every trace, latency and summary the tasks handed over as they ended.
-fn collect(f: Finished) -> RunOutcome {
-    let Finished {
-        mut stats,
-        failure,
-        memory,
-        wiring,
-        supervisor,
-        operator_stopped,
-        schedule,
-    } = f;
-    let summaries = &wiring.summaries;
-    let mut traces: Vec<(String, doggy_bus::Trace)> =
-        summaries.take(crate::wiring::TRACES).unwrap_or_default();
-    let mut drift: Vec<(String, doggy_sched::drift::DriftSummary)> =
-        summaries.take(crate::wiring::DRIFT).unwrap_or_default();
-    drift.sort_by(|a, b| a.0.cmp(&b.0));
-    let mut restarts = std::collections::BTreeMap::new();
-    let mut child_latencies = Vec::new();
-    if let Some(sup) = supervisor {
-        let iso = sup.finish();
-        stats.tasks.extend(iso.tasks);
-        traces.extend(iso.traces);
-        child_latencies = iso.latencies;
-        restarts = iso.restarts;
-        // An operator stop reached the executor through the supervisor.
-        stats.stopped_early |= operator_stopped;
-    }
-    // Every in-process task (and so every subscriber) has been dropped: their latencies are
-    // collected. Isolated tasks' subscribers measured in their own processes (same
-    // CLOCK_MONOTONIC) and sent theirs in their stats files.
-    let mut latencies = wiring.latencies.take();
-    latencies.extend(child_latencies);
-    latencies.sort_by(|a, b| (&a.service, &a.owner).cmp(&(&b.service, &b.owner)));
-    let trace_hash = doggy_bus::combine_traces(&traces);
-    let record = summaries.take(doggy_record::SUMMARY);
-    let MonitorReport {
-        robot,
-        perception,
-        safety,
-        series: robot_series,
-    } = summaries.take(doggy_monitor::SUMMARY).unwrap_or_default();
-    RunOutcome {
-        stats,
-        robot,
-        perception,
-        safety,
-        traces,
-        trace_hash,
-        schedule,
-        restarts,
-        // The Go2 HAL hands its statistics over when dropped (after its exit damping),
-        // which the executor has done by now.
-        go2: summaries.take(doggy_go2::STATS_SUMMARY),
-        physics_wall_ns: summaries.take(doggy_mujoco::PHYSICS_WALL_SUMMARY),
-        latencies,
-        memory,
-        drift,
-        record,
-        robot_series,
-        failure,
-    }
 }
 
 fn run_label(lockstep: bool) -> &'static str {
