@@ -22,6 +22,7 @@ use doggy_bus::{PortDecl, Ports, Publisher, Sample, Subscriber, TaskPorts, Trace
 use doggy_contract::{topic, CameraFrame, Target};
 use doggy_sched::{Task, TaskError, TickContext};
 
+pub mod calibrate;
 pub mod config;
 pub mod detector;
 mod error;

@@ -188,3 +188,56 @@ fn default_camera_to_gripper_transform_is_the_models() {
         assert!(dist(*axis, w) < 1e-4, "optical axis {j}: {axis:?} vs {w:?}");
     }
 }
+
+#[test]
+fn calibration_on_rendered_frames_recovers_a_perturbed_camera_pose() {
+    // The configured pose is off by 3 cm and a few degrees; the ball is placed at known
+    // mouth-frame points, the detector (with the wrong pose) finds it in each rendered frame,
+    // its camera-frame position is read back through the configured pose, as
+    // `doggy-rt calibrate-camera` does, and the solve must land on the model's true pose.
+    use doggy_perception::calibrate::{solve, Correspondence};
+    let truth = PerceptionConfig::default()
+        .camera_to_gripper
+        .transform()
+        .unwrap();
+    let mut wrong = PerceptionConfig::default();
+    wrong.camera_to_gripper.translation_m = [-0.37, 0.015, 0.13];
+    wrong.camera_to_gripper.rpy_deg = [2.0, 11.0, -3.0];
+    let configured = wrong.camera_to_gripper.transform().unwrap();
+    let mut rig = Rig::new();
+    let mut points = Vec::new();
+    for (k, x) in [0.5, 0.8, 1.1].into_iter().enumerate() {
+        for (l, (y, z)) in [(0.0, 0.0), (0.2, 0.05), (-0.2, 0.05), (0.0, 0.2)]
+            .into_iter()
+            .enumerate()
+        {
+            let mouth = [x, y * x, z];
+            let n = (k * 4 + l) as u64;
+            let t = 1_000_000_000 * (n + 1);
+            rig.shoot(mouth, t, n + 1);
+            let mut p = Pipeline::new(&wrong).unwrap();
+            let out = p.process(&rig.frame, t);
+            assert!(out.detected(), "ball at {mouth:?} not found");
+            points.push(Correspondence {
+                camera_m: configured.inverse().apply(out.position),
+                mouth_m: mouth,
+            });
+        }
+    }
+    let fit = solve(&points).unwrap();
+    let dt = dist(fit.transform.translation, truth.translation);
+    let da = fit.rotation_error_deg(&truth.rotation);
+    let before =
+        doggy_perception::calibrate::angle_between_deg(&configured.rotation, &truth.rotation);
+    println!(
+        "{} points: RMS {:.1} mm; translation error {:.1} mm, rotation error {:.3}° (configured: {:.1} mm, {:.2}°)",
+        points.len(),
+        fit.rms_m * 1e3,
+        dt * 1e3,
+        da,
+        dist(configured.translation, truth.translation) * 1e3,
+        before
+    );
+    assert!(dt < 0.005, "translation off by {:.1} mm", dt * 1e3);
+    assert!(da < 0.5, "rotation off by {da:.2}°");
+}

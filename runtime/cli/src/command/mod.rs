@@ -10,6 +10,7 @@ use clap::builder::{PossibleValuesParser, TypedValueParser};
 use doggy_app::config::RuntimeConfig;
 use doggy_sched::StopFlag;
 
+pub mod calibrate_camera;
 pub mod check;
 pub mod default_config;
 pub mod eval;
@@ -73,6 +74,9 @@ pub enum Command {
     /// Print a saved report (`--report DIR` of `start`) and re-render its report.html from the
     /// saved files; with two directories, compare the runs side by side.
     Report(report::Args),
+    /// The camera's pose in the mouth frame from the ball at known points: per-point
+    /// residuals, the RMS, and the `[perception.camera_to_gripper]` block to paste.
+    CalibrateCamera(calibrate_camera::Args),
 }
 
 impl Command {
@@ -94,6 +98,7 @@ impl Command {
             Command::Replay(a) => replay::run(a),
             Command::Top(a) => top::run(a),
             Command::Report(a) => report::run(a),
+            Command::CalibrateCamera(a) => calibrate_camera::run(a),
         }
     }
 }
