@@ -29,6 +29,7 @@ fn options(tag: &str, config: RuntimeConfig, lockstep: bool, duration_s: f64) ->
         report_dir: None,
         record: None,
         record_video: None,
+        foxglove: None,
         policy: None,
         perception: doggy_app::run::PerceptionMode::Camera,
         command: None,

@@ -180,6 +180,7 @@ pub fn run_trial(
         report_dir: None,
         record: None,
         record_video: None,
+        foxglove: None,
         policy: opts.policy.clone(),
         perception: opts.perception,
         command: Some(doggy_operator::OperatorCommand {

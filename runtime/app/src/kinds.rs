@@ -43,10 +43,10 @@ pub type CameraParts = (
     String,
 );
 
-/// What `--record` asks of the `mcap` kind.
+/// What `--record` asks of the `mcap` kind, and `--foxglove` of the `foxglove` kind.
 pub struct RecordPlan {
-    /// The MCAP file.
-    pub path: PathBuf,
+    /// The MCAP file, or the live view's address.
+    pub to: doggy_record::Destination,
     /// Backend name, for the file's metadata.
     pub backend: &'static str,
     /// The simulator's ground truth is on the bus (transforms from it).
@@ -79,6 +79,8 @@ pub struct RunParts {
     pub video: Option<PathBuf>,
     /// `--record`: the MCAP recording.
     pub record: Option<RecordPlan>,
+    /// `--foxglove`: the live view.
+    pub live: Option<RecordPlan>,
 }
 
 /// What a kind's build may read and take.
@@ -223,8 +225,24 @@ impl Registry {
         });
         r.insert(crate::mcap::TASK, doggy_record::RecordTask::PORTS, |cx| {
             let plan = need(cx.slot, cx.parts.record.take(), "an MCAP file (--record)")?;
-            Ok(crate::mcap::job(plan, cx.config, cx.core, cx.graph))
+            Ok(crate::mcap::job(
+                plan, cx.slot, cx.config, cx.core, cx.graph,
+            ))
         });
+        r.insert(
+            crate::mcap::LIVE_TASK,
+            doggy_record::RecordTask::PORTS,
+            |cx| {
+                let plan = need(
+                    cx.slot,
+                    cx.parts.live.take(),
+                    "a live-view address (--foxglove)",
+                )?;
+                Ok(crate::mcap::job(
+                    plan, cx.slot, cx.config, cx.core, cx.graph,
+                ))
+            },
+        );
         r.register(
             doggy_target_filter::KIND,
             doggy_target_filter::TargetFilterTask::PORTS,

@@ -21,6 +21,7 @@
 //!     report_dir: None,
 //!     record: None,
 //!     record_video: None,
+//!     foxglove: None,
 //!     policy: None,
 //!     perception: doggy_app::run::PerceptionMode::Camera,
 //!     command: None,

@@ -1,16 +1,16 @@
 //! MCAP recording of a run: `start --record PATH.mcap` (the `mcap` task, lowest priority) and
-//! `doggy-rt record` (the same task in a process of its own, beside a running instance).
-//! What is recorded and how is `doggy-record`'s business; this wires it to the schedule and
-//! the command line.
+//! `doggy-rt record` (the same task in a process of its own, beside a running instance); and
+//! the live view, the same task serving Foxglove instead of writing a file: `start --foxglove
+//! [ADDR]` (the `foxglove` task) and `doggy-rt view`. What is recorded and how is
+//! `doggy-record`'s business; this wires it to the schedule and the command line.
 
 use std::collections::BTreeMap;
-use std::path::Path;
 
 use anyhow::{bail, Context, Result};
 use doggy_bus::{Bus, Edge};
 use doggy_contract::{GroundTruth, LowState};
 use doggy_graph::Graph;
-use doggy_record::{foxglove::CameraMount, RecordOptions, RecordSummary, RecordTask};
+use doggy_record::{foxglove::CameraMount, Destination, RecordOptions, RecordSummary, RecordTask};
 use doggy_sched::realtime::{monotonic_ns, sleep_until_ns};
 use doggy_sched::{StopFlag, TaskError};
 
@@ -19,13 +19,24 @@ use crate::kinds::{Job, RecordPlan};
 
 /// The name of the MCAP recording's kind and schedule slot.
 pub const TASK: &str = "mcap";
+/// The name of the live view's kind and schedule slot.
+pub const LIVE_TASK: &str = "foxglove";
+/// Where the live view serves unless told otherwise: this machine only (anyone who can reach
+/// the port sees the robot; pass another address to serve the lab network).
+pub const LIVE_DEFAULT_ADDR: &str = "127.0.0.1:8765";
 
 /// The recording task of `start --record` (`plan`): its metadata names the run's backend,
 /// frame transforms come from the simulator's ground truth when there is one, a lockstep run
 /// is recorded losslessly (the writer is waited for); its writer thread goes on `core`.
-pub(crate) fn job(plan: RecordPlan, cfg: &RuntimeConfig, core: usize, graph: &Graph) -> Job {
+pub(crate) fn job(
+    plan: RecordPlan,
+    slot: &str,
+    cfg: &RuntimeConfig,
+    core: usize,
+    graph: &Graph,
+) -> Job {
     let RecordPlan {
-        path,
+        to,
         backend,
         truth,
         lockstep,
@@ -52,19 +63,35 @@ pub(crate) fn job(plan: RecordPlan, cfg: &RuntimeConfig, core: usize, graph: &Gr
         lossless: lockstep,
         core: Some(core),
         metadata,
-        extra: extra_topics(graph),
+        extra: extra_topics(graph, slot),
     };
     Box::new(move |ports| {
-        let task = RecordTask::new(ports, &path, &options)
-            .map_err(|e| TaskError::new(format!("--record {}: {e}", path.display())))?;
+        let task = open(ports, &to, &options).map_err(|e| TaskError::new(e.to_string()))?;
         Ok(Box::new(task) as Box<dyn crate::wiring::UserTask>)
     })
 }
 
+/// The recording task for `to`; a live view says where it serves.
+fn open(ports: &doggy_bus::Ports, to: &Destination, options: &RecordOptions) -> Result<RecordTask> {
+    match to {
+        Destination::File(path) => RecordTask::new(ports, path, options)
+            .with_context(|| format!("--record {}", path.display())),
+        Destination::Live(addr) => {
+            let task = RecordTask::live(ports, *addr, options)
+                .with_context(|| format!("--foxglove {addr}"))?;
+            eprintln!(
+                "live view on {} (Foxglove: Open connection → Foxglove WebSocket; layout docs/foxglove-layout.json)",
+                task.destination()
+            );
+            Ok(task)
+        }
+    }
+}
+
 /// Edges of `graph` that the recorder's own ports do not read — a user filter's output, a
 /// rewired state — of a type it can record: each becomes a channel of its own.
-fn extra_topics(graph: &Graph) -> Vec<(Edge, &'static str)> {
-    let own: Vec<&str> = match graph.task(TASK) {
+fn extra_topics(graph: &Graph, slot: &str) -> Vec<(Edge, &'static str)> {
+    let own: Vec<&str> = match graph.task(slot) {
         Some(t) => t.inputs.iter().map(|(_, topic)| topic.as_str()).collect(),
         None => RecordTask::PORTS.inputs.iter().map(|p| p.name).collect(),
     };
@@ -76,14 +103,19 @@ fn extra_topics(graph: &Graph) -> Vec<(Edge, &'static str)> {
         .collect()
 }
 
-/// The recorder taps every extra edge ([`extra_topics`]): one subscriber beyond the graph's
-/// readers. Refuse, before anything starts, an edge with no room left for it.
-pub(crate) fn check_taps(graph: &Graph) -> Result<()> {
-    for (edge, _) in extra_topics(graph) {
+/// The recorder in `slot` taps every extra edge ([`extra_topics`]): one subscriber beyond
+/// the graph's readers. Refuse, before anything starts, an edge with no room left for it.
+pub(crate) fn check_taps(graph: &Graph, slot: &str) -> Result<()> {
+    for (edge, _) in extra_topics(graph, slot) {
         let readers = graph.edge(&edge.topic).map_or(0, |e| e.readers.len());
         if readers >= edge.options.max_subscribers {
+            let flag = if slot == LIVE_TASK {
+                "--foxglove"
+            } else {
+                "--record"
+            };
             bail!(
-                "--record: topic `{}` has {readers} readers, all its max_subscribers, and the recorder needs one more: raise [graph.edges.{}] max_subscribers",
+                "{flag}: topic `{}` has {readers} readers, all its max_subscribers, and the {slot} task needs one more: raise [graph.edges.{}] max_subscribers",
                 edge.topic,
                 edge.topic
             );
@@ -107,11 +139,21 @@ fn found_topics(instance: &str) -> Result<Vec<(Edge, &'static str)>> {
 pub fn summary_line(s: &RecordSummary) -> String {
     let messages: u64 = s.messages.values().sum();
     let lost = s.total_lost();
+    let what = if s.path.starts_with("ws://") {
+        format!(
+            "served {messages} messages ({} images) on {}",
+            s.images, s.path
+        )
+    } else {
+        format!(
+            "recorded {messages} messages ({} images) to {} ({:.1} MB)",
+            s.images,
+            s.path,
+            s.bytes as f64 / 1e6
+        )
+    };
     format!(
-        "recorded {messages} messages ({} images) to {} ({:.1} MB); lost {lost}{}",
-        s.images,
-        s.path,
-        s.bytes as f64 / 1e6,
+        "{what}; lost {lost}{}",
         if lost == 0 {
             String::new()
         } else {
@@ -124,11 +166,11 @@ pub fn summary_line(s: &RecordSummary) -> String {
     )
 }
 
-/// `doggy-rt record`: record `instance` into `out` until `duration_s` (or Ctrl-C, or the
-/// instance going quiet for 2 s).
+/// `doggy-rt record` (to a file) and `doggy-rt view` (live): record `instance` to `to` until
+/// `duration_s` (or Ctrl-C, or the instance going quiet for 2 s).
 pub fn record(
     instance: &str,
-    out: &Path,
+    to: &Destination,
     duration_s: Option<f64>,
     config: &RuntimeConfig,
     stop: &StopFlag,
@@ -173,8 +215,7 @@ pub fn record(
         // Outside a run there is no graph to ask: what the instance has on the bus.
         extra: found_topics(instance)?,
     };
-    let mut task = RecordTask::new(&doggy_bus::Ports::open(instance)?, out, &options)
-        .with_context(|| format!("recording to {}", out.display()))?;
+    let mut task = open(&doggy_bus::Ports::open(instance)?, to, &options)?;
     let mut quiet = bus.subscriber::<LowState>()?;
     let period = (1e9 / rate_hz) as u64;
     let start = monotonic_ns();
@@ -248,19 +289,19 @@ mod tests {
         let max = <doggy_contract::Target as doggy_bus::Message>::SIZING.max_subscribers;
         let g = graph(max - 1, "");
         assert_eq!(
-            extra_topics(&g)
+            extra_topics(&g, TASK)
                 .iter()
                 .map(|(e, t)| (e.topic.as_str(), *t))
                 .collect::<Vec<_>>(),
             [("target_raw", "doggy::Target")]
         );
-        check_taps(&g).expect("room for the tap");
-        let e = check_taps(&graph(max, "")).unwrap_err().to_string();
+        check_taps(&g, TASK).expect("room for the tap");
+        let e = check_taps(&graph(max, ""), TASK).unwrap_err().to_string();
         assert!(
             e.contains("`target_raw`") && e.contains("max_subscribers"),
             "{e}"
         );
         let enlarged = format!("[edges.target_raw]\nmax_subscribers = {}\n", max + 1);
-        check_taps(&graph(max, &enlarged)).expect("enlarged");
+        check_taps(&graph(max, &enlarged), TASK).expect("enlarged");
     }
 }

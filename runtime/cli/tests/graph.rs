@@ -90,6 +90,7 @@ fn a_filter_task_added_by_config_sits_between_perception_and_the_policy() {
         report_dir: None,
         record: Some(mcap.clone()),
         record_video: None,
+        foxglove: None,
         policy: None,
         perception: PerceptionMode::Camera,
         command: None,

@@ -55,6 +55,7 @@
 
 pub mod foxglove;
 pub mod json;
+mod live;
 pub mod read;
 mod task;
 mod writer;
@@ -64,8 +65,11 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
+pub use live::CLIENT_BACKLOG;
 pub use task::{recordable, tap_edge, RecordOptions, RecordTask};
-pub use writer::{channel_topic, TransformSource, CALIBRATION_TOPIC, IMAGE_TOPIC, TF_TOPIC};
+pub use writer::{
+    channel_topic, Destination, TransformSource, CALIBRATION_TOPIC, IMAGE_TOPIC, TF_TOPIC,
+};
 
 /// `[record]` in the runtime configuration: what a recording samples.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -143,13 +147,13 @@ impl RecordConfig {
 /// What a recording wrote and what it lost (`report.json` `record`).
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 pub struct RecordSummary {
-    /// The MCAP file.
+    /// The MCAP file (`ws://ADDR` for the live view).
     pub path: String,
-    /// Its size, bytes.
+    /// Its size, bytes (0 for the live view).
     pub bytes: u64,
     /// Samples taken from the bus, per topic.
     pub received: BTreeMap<String, u64>,
-    /// Messages written, per MCAP channel.
+    /// Messages written, per MCAP channel (the live view: sent to subscribed clients).
     pub messages: BTreeMap<String, u64>,
     /// Samples that never reached the recorder (its subscriber buffer overflowed), per topic,
     /// from gaps in their sequence numbers.
@@ -175,6 +179,8 @@ impl RecordSummary {
 
 /// The name of a recording's [`RecordSummary`] in the run's summaries.
 pub const SUMMARY: &str = "record";
+/// The name of the live view's [`RecordSummary`] in the run's summaries.
+pub const LIVE_SUMMARY: &str = "live_view";
 
 /// Why recording or reading a recording failed.
 #[derive(Debug, thiserror::Error)]

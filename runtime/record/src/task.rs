@@ -14,8 +14,8 @@ use doggy_contract::{
 use doggy_sched::{Task, TaskError, TickContext};
 
 use crate::foxglove::CameraMount;
-use crate::writer::{Item, Payload, Sink, SinkOptions, TransformSource};
-use crate::{RecordConfig, RecordError, RecordSummary, SUMMARY};
+use crate::writer::{Destination, Item, Payload, Sink, SinkOptions, TransformSource};
+use crate::{RecordConfig, RecordError, RecordSummary, LIVE_SUMMARY, SUMMARY};
 
 /// How early a frame may be and still count for the image due at a grid instant, ns.
 const IMAGE_SLACK_NS: u64 = 1_000_000;
@@ -153,7 +153,7 @@ impl Tap {
     }
 }
 
-/// Records every topic of an instance to an MCAP file.
+/// Records every topic of an instance to an MCAP file, or serves it live to Foxglove.
 pub struct RecordTask {
     low_state: Subscriber<LowState>,
     joint_targets: Subscriber<JointTargets>,
@@ -175,6 +175,8 @@ pub struct RecordTask {
     frames_refused: u64,
     writer_stopped: bool,
     summary: RecordSummary,
+    /// The name its summary is filed under ([`SUMMARY`], [`LIVE_SUMMARY`]).
+    summary_name: &'static str,
     /// What the finished recording wrote and lost, for [`Task::report`].
     finished: Option<RecordSummary>,
 }
@@ -199,6 +201,30 @@ impl RecordTask {
     /// Subscribe to every topic ([`RecordTask::PORTS`]) and start writing `path`. When the
     /// task finishes, its summary goes to the run's summaries as [`SUMMARY`] ([`Task::report`]).
     pub fn new(ports: &Ports, path: &Path, options: &RecordOptions) -> Result<Self, RecordError> {
+        Self::open(ports, &Destination::File(path.to_path_buf()), options)
+    }
+
+    /// Subscribe to every topic and serve them to Foxglove on `addr` (the live view), with
+    /// the recording's channels and schemas; only what a client subscribes to is encoded.
+    /// Its summary is filed as [`LIVE_SUMMARY`] (`messages`: what was sent to clients).
+    pub fn live(
+        ports: &Ports,
+        addr: std::net::SocketAddr,
+        options: &RecordOptions,
+    ) -> Result<Self, RecordError> {
+        Self::open(ports, &Destination::Live(addr), options)
+    }
+
+    /// Where it writes: the file, or the live view's address (with the port it got).
+    pub fn destination(&self) -> &Destination {
+        self.sink.destination()
+    }
+
+    fn open(
+        ports: &Ports,
+        destination: &Destination,
+        options: &RecordOptions,
+    ) -> Result<Self, RecordError> {
         options.config.validate()?;
         let scale = options.config.image_downscale.max(1) as usize;
         let (w, h) = (CAMERA_WIDTH / scale, CAMERA_HEIGHT / scale);
@@ -209,7 +235,7 @@ impl RecordTask {
             doggy_contract::CONTRACT_VERSION.to_string(),
         );
         let sink = Sink::start(SinkOptions {
-            path,
+            destination,
             config: &options.config,
             mount: options.mount,
             tf_source: options.tf_source,
@@ -218,6 +244,7 @@ impl RecordTask {
             metadata,
             image_bytes: w * h * 3,
         })?;
+        let served = sink.destination().clone();
         let taps = options
             .extra
             .iter()
@@ -249,8 +276,12 @@ impl RecordTask {
             frames_refused: 0,
             writer_stopped: false,
             summary: RecordSummary {
-                path: path.display().to_string(),
+                path: served.to_string(),
                 ..RecordSummary::default()
+            },
+            summary_name: match destination {
+                Destination::File(_) => SUMMARY,
+                Destination::Live(_) => LIVE_SUMMARY,
             },
             finished: None,
         })
@@ -466,7 +497,7 @@ impl Task for RecordTask {
 
     fn report(&mut self, out: &doggy_observe::Summaries) {
         if let Some(summary) = self.finished.take() {
-            out.put(SUMMARY, summary);
+            out.put(self.summary_name, summary);
         }
     }
 }

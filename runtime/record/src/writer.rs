@@ -1,5 +1,6 @@
 //! The writing side: a thread of its own (ordinary scheduling, pinned where asked) that turns
-//! copied samples into JSON, images into JPEG, and both into MCAP records. The recording task
+//! copied samples into JSON, images into JPEG, and both into MCAP records — or into the live
+//! view's WebSocket messages ([`Destination::Live`]), the same channels and schemas. The recording task
 //! only copies samples into a bounded queue; in real time a full queue drops (and counts) a
 //! sample instead of waiting, in lockstep it waits, so a lockstep recording is complete.
 
@@ -60,6 +61,86 @@ pub(crate) enum Item {
     },
 }
 
+/// Where a recording goes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Destination {
+    /// An MCAP file.
+    File(PathBuf),
+    /// A Foxglove WebSocket server on this address: the live view (port 0: any free port).
+    Live(std::net::SocketAddr),
+}
+
+impl std::fmt::Display for Destination {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Destination::File(p) => write!(f, "{}", p.display()),
+            Destination::Live(a) => write!(f, "ws://{a}"),
+        }
+    }
+}
+
+/// The encoded messages' way out.
+enum Out {
+    Mcap(Box<mcap::Writer<BufWriter<File>>>),
+    Live(crate::live::LiveServer),
+}
+
+impl Out {
+    fn add_channel(
+        &mut self,
+        topic: &str,
+        schema: &str,
+        text: Vec<u8>,
+    ) -> Result<u16, RecordError> {
+        match self {
+            Out::Mcap(out) => {
+                let sid = out.add_schema(schema, "jsonschema", &text)?;
+                Ok(out.add_channel(sid, topic, "json", &BTreeMap::new())?)
+            }
+            Out::Live(live) => live.add_channel(topic, schema, text),
+        }
+    }
+
+    /// Whether a message on channel `id` goes anywhere (a file takes all; the live view only
+    /// what a client subscribed to, so nothing else is encoded).
+    fn wants(&self, id: u16) -> bool {
+        match self {
+            Out::Mcap(_) => true,
+            Out::Live(live) => live.wants(id),
+        }
+    }
+
+    fn write(&mut self, header: &MessageHeader, data: &[u8]) -> Result<(), RecordError> {
+        match self {
+            Out::Mcap(out) => Ok(out.write_to_known_channel(header, data)?),
+            Out::Live(live) => {
+                live.log(header.channel_id, header.log_time, data);
+                Ok(())
+            }
+        }
+    }
+
+    fn flush(&mut self) -> Result<(), RecordError> {
+        match self {
+            Out::Mcap(out) => Ok(out.flush()?),
+            Out::Live(_) => Ok(()),
+        }
+    }
+
+    fn finish(&mut self) -> Result<(), RecordError> {
+        match self {
+            Out::Mcap(out) => {
+                out.finish()?;
+                Ok(())
+            }
+            Out::Live(live) => {
+                live.finish();
+                Ok(())
+            }
+        }
+    }
+}
+
 /// Where the frame transforms come from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TransformSource {
@@ -87,7 +168,7 @@ struct Channels {
 }
 
 struct Encoder {
-    out: mcap::Writer<BufWriter<File>>,
+    out: Out,
     channels: Channels,
     mount: CameraMount,
     tf_source: TransformSource,
@@ -100,17 +181,24 @@ struct Encoder {
 }
 
 impl Encoder {
-    fn channel(&mut self, topic: &str, schema: &str, doc: &Value) -> Result<u16, RecordError> {
+    /// The channel of `topic`, advertised with its schema the first time.
+    fn channel(
+        &mut self,
+        topic: &str,
+        schema: &str,
+        doc: fn() -> Value,
+    ) -> Result<u16, RecordError> {
         if let Some(id) = self.channels.ids.get(topic) {
             return Ok(*id);
         }
-        let text = serde_json::to_vec(doc).map_err(|e| RecordError::Encode(e.to_string()))?;
-        let sid = self.out.add_schema(schema, "jsonschema", &text)?;
-        let id = self.out.add_channel(sid, topic, "json", &BTreeMap::new())?;
+        let text = serde_json::to_vec(&doc()).map_err(|e| RecordError::Encode(e.to_string()))?;
+        let id = self.out.add_channel(topic, schema, text)?;
         self.channels.ids.insert(topic.to_string(), id);
         Ok(id)
     }
 
+    /// Write `msg()` on `topic`; `msg` is only called (encoded) when the message goes
+    /// somewhere.
     fn write(
         &mut self,
         topic: &str,
@@ -118,15 +206,15 @@ impl Encoder {
         doc: fn() -> Value,
         log_ns: u64,
         publish_ns: u64,
-        msg: &Value,
+        msg: impl FnOnce() -> Value,
     ) -> Result<(), RecordError> {
-        let id = match self.channels.ids.get(topic) {
-            Some(id) => *id,
-            None => self.channel(topic, schema, &doc())?,
-        };
-        let data = serde_json::to_vec(msg).map_err(|e| RecordError::Encode(e.to_string()))?;
+        let id = self.channel(topic, schema, doc)?;
+        if !self.out.wants(id) {
+            return Ok(());
+        }
+        let data = serde_json::to_vec(&msg()).map_err(|e| RecordError::Encode(e.to_string()))?;
         self.seq = self.seq.wrapping_add(1);
-        self.out.write_to_known_channel(
+        self.out.write(
             &MessageHeader {
                 channel_id: id,
                 sequence: self.seq,
@@ -155,11 +243,16 @@ impl Encoder {
             M::json_schema,
             sent_ns,
             stamp,
-            &m.record_json(),
+            || m.record_json(),
         )
     }
 
-    fn transforms(&mut self, sent_ns: u64, stamp_ns: u64, doc: Value) -> Result<(), RecordError> {
+    fn transforms(
+        &mut self,
+        sent_ns: u64,
+        stamp_ns: u64,
+        doc: impl FnOnce() -> Value,
+    ) -> Result<(), RecordError> {
         self.tf_seen += 1;
         if !(self.tf_seen - 1).is_multiple_of(self.tf_every) {
             return Ok(());
@@ -170,7 +263,7 @@ impl Encoder {
             foxglove::frame_transforms_schema,
             sent_ns,
             stamp_ns,
-            &doc,
+            doc,
         )
     }
 
@@ -187,15 +280,19 @@ impl Encoder {
                     Payload::LowState(m) => {
                         self.record(topic, t, m)?;
                         if !tapped && transforms == TransformSource::LowState {
-                            let doc = foxglove::transforms_from_state(m.stamp_ns, m, &self.mount);
-                            self.transforms(t, m.stamp_ns, doc)?;
+                            let mount = self.mount;
+                            self.transforms(t, m.stamp_ns, || {
+                                foxglove::transforms_from_state(m.stamp_ns, m, &mount)
+                            })?;
                         }
                     }
                     Payload::GroundTruth(m) => {
                         self.record(topic, t, m)?;
                         if !tapped && transforms == TransformSource::GroundTruth {
-                            let doc = foxglove::transforms_from_truth(m.stamp_ns, m, &self.mount);
-                            self.transforms(t, m.stamp_ns, doc)?;
+                            let mount = self.mount;
+                            self.transforms(t, m.stamp_ns, || {
+                                foxglove::transforms_from_truth(m.stamp_ns, m, &mount)
+                            })?;
                         }
                     }
                     Payload::JointTargets(m) => self.record(topic, t, m)?,
@@ -214,6 +311,19 @@ impl Encoder {
                 height,
                 bgr,
             } => {
+                let image = self.channel(
+                    IMAGE_TOPIC,
+                    foxglove::COMPRESSED_IMAGE,
+                    foxglove::compressed_image_schema,
+                )?;
+                let calibration = self.channel(
+                    CALIBRATION_TOPIC,
+                    foxglove::CAMERA_CALIBRATION,
+                    foxglove::camera_calibration_schema,
+                )?;
+                if !self.out.wants(image) && !self.out.wants(calibration) {
+                    return Ok(());
+                }
                 self.jpeg.clear();
                 jpeg_encoder::Encoder::new(&mut self.jpeg, self.quality)
                     .encode(
@@ -224,10 +334,11 @@ impl Encoder {
                     )
                     .map_err(|e| RecordError::Encode(format!("jpeg: {e}")))?;
                 let ns = header.capture_ns;
+                let jpeg = &self.jpeg;
                 let msg = serde_json::json!({
                     "timestamp": foxglove::time(ns),
                     "frame_id": "camera",
-                    "data": base64::engine::general_purpose::STANDARD.encode(&self.jpeg),
+                    "data": base64::engine::general_purpose::STANDARD.encode(jpeg),
                     "format": "jpeg",
                 });
                 self.write(
@@ -236,16 +347,16 @@ impl Encoder {
                     foxglove::compressed_image_schema,
                     *sent_ns,
                     ns,
-                    &msg,
+                    || msg,
                 )?;
-                let cal = foxglove::camera_calibration(ns, header, self.scale);
+                let scale = self.scale;
                 self.write(
                     CALIBRATION_TOPIC,
                     foxglove::CAMERA_CALIBRATION,
                     foxglove::camera_calibration_schema,
                     *sent_ns,
                     ns,
-                    &cal,
+                    || foxglove::camera_calibration(ns, header, scale),
                 )?;
             }
         }
@@ -260,7 +371,7 @@ pub(crate) struct Sink {
     lossless: bool,
     pub(crate) queue_drops: u64,
     thread: Option<std::thread::JoinHandle<Result<WriterOutcome, RecordError>>>,
-    path: PathBuf,
+    destination: Destination,
 }
 
 pub(crate) struct WriterOutcome {
@@ -270,7 +381,7 @@ pub(crate) struct WriterOutcome {
 
 /// Everything the writer thread needs.
 pub(crate) struct SinkOptions<'a> {
-    pub(crate) path: &'a Path,
+    pub(crate) destination: &'a Destination,
     pub(crate) config: &'a RecordConfig,
     pub(crate) mount: CameraMount,
     pub(crate) tf_source: TransformSource,
@@ -282,23 +393,17 @@ pub(crate) struct SinkOptions<'a> {
 
 impl Sink {
     pub(crate) fn start(o: SinkOptions<'_>) -> Result<Self, RecordError> {
-        let file = File::create(o.path).map_err(|e| RecordError::Io {
-            path: o.path.to_path_buf(),
-            reason: e.to_string(),
-        })?;
-        let compression = o.config.zstd.then_some(mcap::Compression::Zstd);
-        let mut out = mcap::WriteOptions::new()
-            .compression(compression)
-            // One thread: the writer's own (zstd would otherwise start one per core, the
-            // PD loop's included).
-            .compression_threads(0)
-            .profile("")
-            .library(concat!("doggy-record ", env!("CARGO_PKG_VERSION")))
-            .create(BufWriter::with_capacity(1 << 20, file))?;
-        out.write_metadata(&mcap::records::Metadata {
-            name: "doggy-rt".into(),
-            metadata: o.metadata,
-        })?;
+        let (out, destination) = match o.destination {
+            Destination::File(path) => {
+                let mcap = open_mcap(path, o.config, o.metadata)?;
+                (Out::Mcap(Box::new(mcap)), o.destination.clone())
+            }
+            Destination::Live(addr) => {
+                let live = crate::live::LiveServer::start(*addr, o.core)?;
+                let bound = Destination::Live(live.addr());
+                (Out::Live(live), bound)
+            }
+        };
         let (tx, rx) = mpsc::sync_channel::<Item>(o.config.queue);
         let (pool_tx, pool) = mpsc::channel::<Vec<u8>>();
         for _ in 0..o.config.image_buffers {
@@ -333,8 +438,13 @@ impl Sink {
             lossless: o.lossless,
             queue_drops: 0,
             thread: Some(thread),
-            path: o.path.to_path_buf(),
+            destination,
         })
+    }
+
+    /// Where it writes (a live view's address with the port it got).
+    pub(crate) fn destination(&self) -> &Destination {
+        &self.destination
     }
 
     /// Queue an item; in real time a full queue drops it (counted), in lockstep it waits.
@@ -371,12 +481,40 @@ impl Sink {
             .take()
             .ok_or_else(|| RecordError::Encode("recording already finished".into()))?;
         let outcome = thread.join().map_err(|_| RecordError::Io {
-            path: self.path.clone(),
+            path: self.destination.to_string().into(),
             reason: "the MCAP writer thread panicked".into(),
         })??;
-        let bytes = std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0);
+        let bytes = match &self.destination {
+            Destination::File(path) => std::fs::metadata(path).map(|m| m.len()).unwrap_or(0),
+            Destination::Live(_) => 0,
+        };
         Ok((outcome, bytes))
     }
+}
+
+fn open_mcap(
+    path: &Path,
+    config: &RecordConfig,
+    metadata: BTreeMap<String, String>,
+) -> Result<mcap::Writer<BufWriter<File>>, RecordError> {
+    let file = File::create(path).map_err(|e| RecordError::Io {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    })?;
+    let compression = config.zstd.then_some(mcap::Compression::Zstd);
+    let mut out = mcap::WriteOptions::new()
+        .compression(compression)
+        // One thread: the writer's own (zstd would otherwise start one per core, the PD
+        // loop's included).
+        .compression_threads(0)
+        .profile("")
+        .library(concat!("doggy-record ", env!("CARGO_PKG_VERSION")))
+        .create(BufWriter::with_capacity(1 << 20, file))?;
+    out.write_metadata(&mcap::records::Metadata {
+        name: "doggy-rt".into(),
+        metadata,
+    })?;
+    Ok(out)
 }
 
 /// How often the writer closes its chunk and flushes the file.
@@ -420,7 +558,7 @@ fn writer_loop(
         // loses at most that much of its recording (the reader stops at the last complete
         // record of a file that was never closed).
         if result.is_ok() && flushed.elapsed() >= FLUSH_EVERY {
-            result = enc.out.flush().map_err(RecordError::from);
+            result = enc.out.flush();
             flushed = Instant::now();
         }
         if result.is_err() {

@@ -90,6 +90,8 @@ pub struct RunOutcome {
     pub drift: Vec<(String, DriftSummary)>,
     /// `--record`: what the MCAP recording wrote and lost.
     pub record: Option<doggy_record::RecordSummary>,
+    /// `--foxglove`: what the live view sent and lost.
+    pub live_view: Option<doggy_record::RecordSummary>,
     /// The robot's time series (height, tilt, velocity, …) for the report's plots.
     pub robot_series: doggy_monitor::track::RobotSeries,
     /// The task whose error or panic stopped the run (the statistics above run to the stop).
@@ -301,6 +303,9 @@ pub struct Report {
     /// `--record`: the MCAP file, messages per channel, what was lost.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub record: Option<doggy_record::RecordSummary>,
+    /// `--foxglove`: the live view's address, messages sent per channel, what was lost.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub live_view: Option<doggy_record::RecordSummary>,
     /// The task whose error or panic stopped the run (`None`: no task failed).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub failure: Option<FailureReport>,
@@ -532,6 +537,7 @@ impl Report {
             go2: run.go2.clone(),
             safety: run.safety.clone(),
             record: run.record.clone(),
+            live_view: run.live_view.clone(),
             failure: run
                 .failure
                 .as_ref()

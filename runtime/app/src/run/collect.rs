@@ -55,6 +55,7 @@ pub(super) fn collect(f: Finished) -> RunOutcome {
     latencies.sort_by(|a, b| (&a.service, &a.owner).cmp(&(&b.service, &b.owner)));
     let trace_hash = doggy_bus::combine_traces(&traces);
     let record = summaries.take(doggy_record::SUMMARY);
+    let live_view = summaries.take(doggy_record::LIVE_SUMMARY);
     let MonitorReport {
         robot,
         perception,
@@ -78,6 +79,7 @@ pub(super) fn collect(f: Finished) -> RunOutcome {
         memory,
         drift,
         record,
+        live_view,
         robot_series,
         failure,
     }

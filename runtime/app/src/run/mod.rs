@@ -115,6 +115,9 @@ fn amend(opts: &StartOptions) -> Result<(RuntimeConfig, Option<doggy_policy::Pol
     if opts.record.is_some() {
         enable(&mut config, crate::mcap::TASK);
     }
+    if opts.foxglove.is_some() {
+        enable(&mut config, crate::mcap::LIVE_TASK);
+    }
     if opts.backend == Backend::Go2 {
         enable(&mut config, "remote");
     }
@@ -162,8 +165,13 @@ fn plan(opts: &StartOptions) -> Result<Plan> {
     }
     let graph = resolve_graph(&config, &schedule, &opts.kinds)
         .with_context(|| format!("graph in {source}"))?;
-    if opts.record.is_some() {
-        crate::mcap::check_taps(&graph).with_context(|| format!("graph in {source}"))?;
+    for (on, slot) in [
+        (opts.record.is_some(), crate::mcap::TASK),
+        (opts.foxglove.is_some(), crate::mcap::LIVE_TASK),
+    ] {
+        if on {
+            crate::mcap::check_taps(&graph, slot).with_context(|| format!("graph in {source}"))?;
+        }
     }
     Ok(Plan {
         config,
@@ -341,7 +349,13 @@ fn options_parts(
         commands: Some(commands),
         video: opts.record_video.clone(),
         record: opts.record.clone().map(|path| RecordPlan {
-            path,
+            to: doggy_record::Destination::File(path),
+            backend: opts.backend.as_str(),
+            truth: opts.backend == Backend::Mujoco,
+            lockstep: opts.lockstep,
+        }),
+        live: opts.foxglove.map(|addr| RecordPlan {
+            to: doggy_record::Destination::Live(addr),
             backend: opts.backend.as_str(),
             truth: opts.backend == Backend::Mujoco,
             lockstep: opts.lockstep,

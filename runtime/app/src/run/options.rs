@@ -63,6 +63,8 @@ pub struct StartOptions {
     pub record: Option<PathBuf>,
     /// Write the camera's frames to this video file.
     pub record_video: Option<PathBuf>,
+    /// Serve every topic live to Foxglove on this address (`--foxglove`).
+    pub foxglove: Option<std::net::SocketAddr>,
     /// Policy spec (TOML beside its ONNX file); `None` runs the stand policy.
     pub policy: Option<PathBuf>,
     /// What fills the perception slot: the camera detector or the ground-truth perception.

@@ -54,6 +54,7 @@ pub fn run(args: Args) -> Result<()> {
         report_dir: None,
         record: None,
         record_video: None,
+        foxglove: None,
         policy: args.policy,
         perception: args.perception,
         command: None,

@@ -26,6 +26,7 @@ pub mod start;
 pub mod task;
 pub mod teleop;
 pub mod top;
+pub mod view;
 
 /// The subcommands of `doggy-rt`.
 #[derive(clap::Subcommand)]
@@ -71,6 +72,9 @@ pub enum Command {
     Replay(replay::Args),
     /// Live monitor of a running instance: task rates, wakeup latency, misses, safety, robot.
     Top(top::Args),
+    /// Serve a running instance live to Foxglove (WebSocket: transforms, camera image,
+    /// detections, joint states, torques, commands, safety), beside it.
+    View(view::Args),
     /// Print a saved report (`--report DIR` of `start`) and re-render its report.html from the
     /// saved files; with two directories, compare the runs side by side.
     Report(report::Args),
@@ -97,6 +101,7 @@ impl Command {
             Command::Record(a) => record::run(a),
             Command::Replay(a) => replay::run(a),
             Command::Top(a) => top::run(a),
+            Command::View(a) => view::run(a),
             Command::Report(a) => report::run(a),
             Command::CalibrateCamera(a) => calibrate_camera::run(a),
         }

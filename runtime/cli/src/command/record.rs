@@ -32,7 +32,8 @@ pub fn run(args: Args) -> Result<()> {
     let (config, _) = load_config(args.config.as_deref())?;
     let stop = stop_on_ctrl_c()?;
     let instance = &args.instance;
-    let summary = doggy_app::mcap::record(instance, &args.out, args.duration, &config, &stop)
+    let to = doggy_record::Destination::File(args.out.clone());
+    let summary = doggy_app::mcap::record(instance, &to, args.duration, &config, &stop)
         .with_context(|| format!("record of instance `{instance}`"))?;
     println!("{}", doggy_app::mcap::summary_line(&summary));
     Ok(())

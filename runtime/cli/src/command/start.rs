@@ -53,6 +53,10 @@ pub struct Args {
     /// Record every topic to an MCAP file (Foxglove), off the real-time path.
     #[arg(long, value_name = "PATH")]
     record: Option<PathBuf>,
+    /// Serve every topic live to Foxglove (WebSocket, the recording's channels) on ADDR;
+    /// without a value 127.0.0.1:8765 (this machine only). Port 0 picks a free port.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = doggy_app::mcap::LIVE_DEFAULT_ADDR)]
+    foxglove: Option<std::net::SocketAddr>,
     /// Overwrite the `--record` file if it exists (refused otherwise).
     #[arg(long, requires = "record")]
     force: bool,
@@ -121,6 +125,7 @@ pub fn run(args: Args) -> Result<()> {
         report_dir: args.report,
         record: args.record,
         record_video: args.record_video,
+        foxglove: args.foxglove,
         policy: args.policy,
         perception: args.perception,
         command: args.command,
@@ -148,7 +153,7 @@ pub fn run(args: Args) -> Result<()> {
     };
     let saved = Saved::from_run(&opts.meta(), &outcome);
     print!("{}", saved.report.table());
-    if let Some(r) = &outcome.record {
+    for r in outcome.record.iter().chain(&outcome.live_view) {
         println!("{}", doggy_app::mcap::summary_line(r));
     }
     if let Some(dir) = &opts.report_dir {
