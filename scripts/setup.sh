@@ -52,5 +52,16 @@ if ! "$mcap_venv/bin/python" -c "import mcap, zstandard" 2>/dev/null; then
   "$mcap_venv/bin/pip" install --quiet --only-binary=:all: mcap==1.6.0 zstandard==0.26.0 lz4==4.4.5
 fi
 
+# Intel's RealSense SDK for `doggy-rt camera --source realsense` (DoggyBot's D435i): not in
+# Debian; the official pyrealsense2 wheel ships librealsense2, which doggy-rt loads at run
+# time from this venv (x86_64 and aarch64 wheels). Pinned.
+realsense_venv=${DOGGY_REALSENSE_VENV:-/var/cache/doggy-rt/venv-realsense}
+if ! ls "$realsense_venv"/lib/python3*/site-packages/pyrealsense2/librealsense2.so* >/dev/null 2>&1; then
+  echo "setup: making $realsense_venv with pyrealsense2 2.59.1.11053 (librealsense2)"
+  mkdir -p "$(dirname "$realsense_venv")"
+  python3 -m venv "$realsense_venv"
+  "$realsense_venv/bin/pip" install --quiet --only-binary=:all: pyrealsense2==2.59.1.11053
+fi
+
 command -v cargo >/dev/null || { echo "setup: cargo not found: install a Rust toolchain (rustup, Rust >= 1.89)" >&2; exit 1; }
 echo "setup: all packages present"

@@ -164,17 +164,9 @@ impl CameraConfig {
 /// A zeroed [`CameraFrame`] on the heap (1.5 MB: never on the stack), for tests and tools;
 /// the runtime writes into shared-memory samples instead.
 pub fn new_boxed_frame() -> Box<CameraFrame> {
-    let layout = std::alloc::Layout::new::<CameraFrame>();
-    // SAFETY: CameraFrame is `repr(C)` plain integers, for which all-zero bytes are a valid
-    // value; the allocation has CameraFrame's layout and is handed to Box, which frees it
-    // with the same layout.
-    unsafe {
-        let p = std::alloc::alloc_zeroed(layout) as *mut CameraFrame;
-        if p.is_null() {
-            std::alloc::handle_alloc_error(layout);
-        }
-        Box::from_raw(p)
-    }
+    // Zeroed on the heap directly: `Box::new(CameraFrame::zeroed())` would build it on the
+    // stack first.
+    bytemuck::zeroed_box()
 }
 
 /// Converts an OpenGL window depth `d` in [0, 1] into metric distance along the optical axis

@@ -68,7 +68,8 @@ use serde::{Deserialize, Serialize};
 pub use live::CLIENT_BACKLOG;
 pub use task::{recordable, tap_edge, RecordOptions, RecordTask};
 pub use writer::{
-    channel_topic, Destination, TransformSource, CALIBRATION_TOPIC, IMAGE_TOPIC, TF_TOPIC,
+    channel_topic, Destination, TransformSource, CALIBRATION_TOPIC, IMAGE_TOPIC, RGBD_ENCODING,
+    RGBD_TOPIC, TF_TOPIC,
 };
 
 /// `[record]` in the runtime configuration: what a recording samples.
@@ -90,6 +91,11 @@ pub struct RecordConfig {
     pub image_buffers: usize,
     /// zstd-compress the MCAP chunks.
     pub zstd: bool,
+    /// Also record every camera frame whole — colour, depth, intrinsics, stamps: the
+    /// contract's `CameraFrame` bytes, 1.5 MB a frame — on [`RGBD_TOPIC`], so a recording can
+    /// be played back as a camera (`doggy-rt camera --source mcap:FILE`). Files only (the
+    /// live view never sends them).
+    pub rgbd: bool,
 }
 
 impl Default for RecordConfig {
@@ -102,6 +108,7 @@ impl Default for RecordConfig {
             queue: 16_384,
             image_buffers: 4,
             zstd: true,
+            rgbd: false,
         }
     }
 }

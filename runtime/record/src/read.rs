@@ -149,6 +149,40 @@ impl Recording {
         Ok(out)
     }
 
+    /// Call `f` on every whole camera frame ([`crate::RGBD_TOPIC`], `[record] rgbd`) in file
+    /// order, with its log time, until it returns `false`; the number of frames seen.
+    /// Frames are decoded one at a time into `scratch` (1.5 MB each: a recording's frames
+    /// are never all in memory at once).
+    pub fn each_frame(
+        &self,
+        scratch: &mut doggy_contract::CameraFrame,
+        mut f: impl FnMut(u64, &doggy_contract::CameraFrame) -> Result<bool, RecordError>,
+    ) -> Result<u64, RecordError> {
+        let mut n = 0;
+        let mut more = true;
+        self.each(|m| {
+            if !more || m.channel.topic != crate::RGBD_TOPIC {
+                return Ok(());
+            }
+            if m.channel.message_encoding != crate::RGBD_ENCODING
+                || m.data.len() != std::mem::size_of::<doggy_contract::CameraFrame>()
+            {
+                return Err(RecordError::Encode(format!(
+                    "{}: a {} message is not a doggy.CameraFrame of this contract ({} bytes, encoding {})",
+                    self.path.display(),
+                    crate::RGBD_TOPIC,
+                    m.data.len(),
+                    m.channel.message_encoding
+                )));
+            }
+            bytemuck::bytes_of_mut(scratch).copy_from_slice(&m.data);
+            n += 1;
+            more = f(m.log_time, scratch)?;
+            Ok(())
+        })?;
+        Ok(n)
+    }
+
     /// Every message on `topic`, decoded.
     pub fn messages<T: JsonRecord>(&self, topic: &str) -> Result<Vec<T>, RecordError> {
         Ok(self.stamped(topic)?.into_iter().map(|s| s.msg).collect())

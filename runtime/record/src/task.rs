@@ -173,6 +173,8 @@ pub struct RecordTask {
     scale: usize,
     image_skips: u64,
     frames_refused: u64,
+    /// `[record] rgbd` on a file: every frame whole.
+    rgbd: bool,
     writer_stopped: bool,
     summary: RecordSummary,
     /// The name its summary is filed under ([`SUMMARY`], [`LIVE_SUMMARY`]).
@@ -242,7 +244,12 @@ impl RecordTask {
             lossless: options.lossless,
             core: options.core,
             metadata,
-            image_bytes: w * h * 3,
+            // With whole frames recorded, one pool of buffers big enough for either.
+            image_bytes: if options.config.rgbd {
+                (w * h * 3).max(std::mem::size_of::<CameraFrame>())
+            } else {
+                w * h * 3
+            },
         })?;
         let served = sink.destination().clone();
         let taps = options
@@ -274,6 +281,7 @@ impl RecordTask {
             scale,
             image_skips: 0,
             frames_refused: 0,
+            rgbd: options.config.rgbd && matches!(destination, Destination::File(_)),
             writer_stopped: false,
             summary: RecordSummary {
                 path: served.to_string(),
@@ -402,10 +410,26 @@ impl RecordTask {
                 self.frames_refused += 1;
                 continue;
             }
+            if self.rgbd {
+                match self.sink.image_buffer() {
+                    Some(mut bytes) => {
+                        let raw = bytemuck::bytes_of(f);
+                        bytes.clear();
+                        bytes.extend_from_slice(raw);
+                        self.push(Item::Frame {
+                            sent_ns,
+                            capture_ns: header.capture_ns,
+                            bytes,
+                        });
+                    }
+                    None => self.image_skips += 1,
+                }
+            }
             if self.image_period_ns != u64::MAX && due >= self.next_image_ns {
                 match self.sink.image_buffer() {
                     Some(mut bgr) => {
                         let (w, h) = downscale(f, self.scale, &mut bgr);
+                        bgr.truncate(w as usize * h as usize * 3);
                         if self.next_image_ns == 0 {
                             self.next_image_ns = header.capture_ns;
                         }

@@ -51,6 +51,12 @@ pub(crate) enum Item {
         topic: Arc<str>,
         tapped: bool,
     },
+    /// A whole camera frame's bytes (a pooled buffer, returned after writing).
+    Frame {
+        sent_ns: u64,
+        capture_ns: u64,
+        bytes: Vec<u8>,
+    },
     /// A downscaled BGR image (a pooled buffer, returned after encoding).
     Image {
         sent_ns: u64,
@@ -86,6 +92,19 @@ enum Out {
 }
 
 impl Out {
+    /// A channel of raw contract bytes (no schema), files only.
+    fn add_raw_channel(&mut self, topic: &str, encoding: &str) -> Result<Option<u16>, RecordError> {
+        match self {
+            Out::Mcap(out) => Ok(Some(out.add_channel(
+                0,
+                topic,
+                encoding,
+                &BTreeMap::new(),
+            )?)),
+            Out::Live(_) => Ok(None),
+        }
+    }
+
     fn add_channel(
         &mut self,
         topic: &str,
@@ -156,6 +175,11 @@ pub const TF_TOPIC: &str = "/tf";
 pub const IMAGE_TOPIC: &str = "/camera/image";
 /// Camera intrinsics beside each image.
 pub const CALIBRATION_TOPIC: &str = "/camera/calibration";
+/// Whole camera frames (`[record] rgbd`).
+pub const RGBD_TOPIC: &str = "/camera/rgbd";
+/// Their message encoding: the contract's `CameraFrame`, its bytes as they are in shared
+/// memory (`#[repr(C)]`, little-endian), one message per frame; no schema.
+pub const RGBD_ENCODING: &str = "doggy.CameraFrame";
 
 /// The topic of a contract message in the file.
 pub fn channel_topic(t: &str) -> String {
@@ -269,6 +293,37 @@ impl Encoder {
 
     fn item(&mut self, item: &Item) -> Result<(), RecordError> {
         match item {
+            Item::Frame {
+                sent_ns,
+                capture_ns,
+                bytes,
+            } => {
+                let id = match self.channels.ids.get(RGBD_TOPIC) {
+                    Some(id) => *id,
+                    None => match self.out.add_raw_channel(RGBD_TOPIC, RGBD_ENCODING)? {
+                        Some(id) => {
+                            self.channels.ids.insert(RGBD_TOPIC.to_string(), id);
+                            id
+                        }
+                        None => return Ok(()),
+                    },
+                };
+                self.seq = self.seq.wrapping_add(1);
+                self.out.write(
+                    &MessageHeader {
+                        channel_id: id,
+                        sequence: self.seq,
+                        log_time: *sent_ns,
+                        publish_time: *capture_ns,
+                    },
+                    bytes,
+                )?;
+                *self
+                    .channels
+                    .counts
+                    .entry(RGBD_TOPIC.to_string())
+                    .or_default() += 1;
+            }
             Item::Sample {
                 sent_ns,
                 payload,
@@ -549,9 +604,15 @@ fn writer_loop(
             if result.is_ok() {
                 result = enc.item(&item);
             }
-            if let Item::Image { bgr, .. } = item {
-                images += 1;
-                let _ = pool.send(bgr);
+            match item {
+                Item::Image { bgr, .. } => {
+                    images += 1;
+                    let _ = pool.send(bgr);
+                }
+                Item::Frame { bytes, .. } => {
+                    let _ = pool.send(bytes);
+                }
+                Item::Sample { .. } => {}
             }
         }
         // Close the chunk and hand it to the OS every FLUSH_EVERY: a run that is killed

@@ -2,7 +2,7 @@
 //! runtime and never on its real-time path: `top` (rates, latencies and the robot in a
 //! terminal), `teleop` and `order` ([`operator`]), `reset` (clear a latched safety stop),
 //! `record-inputs` (what the policy is fed, for `doggy-rt check --inputs`) and `replay` (a
-//! policy run on a recording's inputs), and `calibrate-camera` (the camera's pose from the
+//! policy run on a recording's inputs), `camera` (a camera driver publishing frames into an instance), and `calibrate-camera` (the camera's pose from the
 //! ball at known points, from a recording or a running instance). Each joins through [`attach`], so "nothing answers"
 //! is one message with one timeout for all of them.
 //!
@@ -16,6 +16,7 @@
 
 pub mod attach;
 pub mod calibrate;
+pub mod camera;
 pub mod operator;
 pub mod record_inputs;
 pub mod replay;

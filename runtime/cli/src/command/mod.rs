@@ -11,6 +11,7 @@ use doggy_app::config::RuntimeConfig;
 use doggy_sched::StopFlag;
 
 pub mod calibrate_camera;
+pub mod camera;
 pub mod check;
 pub mod default_config;
 pub mod eval;
@@ -81,6 +82,9 @@ pub enum Command {
     /// The camera's pose in the mouth frame from the ball at known points: per-point
     /// residuals, the RMS, and the `[perception.camera_to_gripper]` block to paste.
     CalibrateCamera(calibrate_camera::Args),
+    /// A camera driver: publish RGB-D frames (a RealSense, a V4L2 camera, or a recording
+    /// played as if live) into a running instance, for its perception.
+    Camera(camera::Args),
 }
 
 impl Command {
@@ -104,6 +108,7 @@ impl Command {
             Command::View(a) => view::run(a),
             Command::Report(a) => report::run(a),
             Command::CalibrateCamera(a) => calibrate_camera::run(a),
+            Command::Camera(a) => camera::run(a),
         }
     }
 }
