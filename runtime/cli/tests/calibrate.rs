@@ -19,26 +19,19 @@ fn calibrate_camera_recovers_the_true_pose_from_a_recording_made_with_a_wrong_on
     .unwrap();
     let mcap = dir.path().join("run.mcap");
     let inst = format!("calib-{}", std::process::id());
-    let out = doggy()
-        .args([
-            "start",
-            "--backend",
-            "mujoco",
-            "--lockstep",
-            "--duration",
-            "8",
-        ])
-        .args(["--scenario", "swing", "--seed", "5", "--instance", &inst])
-        .arg("--config")
-        .arg(&wrong)
-        .arg("--record")
-        .arg(&mcap)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    support::lockstep(
+        &inst,
+        "8",
+        &[
+            "--scenario",
+            "swing",
+            "--seed",
+            "5",
+            "--config",
+            wrong.to_str().unwrap(),
+            "--record",
+            mcap.to_str().unwrap(),
+        ],
     );
 
     // The known points: where the simulator had the ball (mouth frame) when the camera

@@ -18,26 +18,19 @@ fn a_recorded_rgbd_stream_played_into_an_instance_reproduces_its_detections() {
     std::fs::write(&config, "[record]\nrgbd = true\n").unwrap();
     let original = dir.path().join("original.mcap");
     let a = format!("cam-a-{}", std::process::id());
-    let out = doggy()
-        .args([
-            "start",
-            "--backend",
-            "mujoco",
-            "--lockstep",
-            "--duration",
-            "4",
-        ])
-        .args(["--scenario", "swing", "--seed", "9", "--instance", &a])
-        .arg("--config")
-        .arg(&config)
-        .arg("--record")
-        .arg(&original)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    support::lockstep(
+        &a,
+        "4",
+        &[
+            "--scenario",
+            "swing",
+            "--seed",
+            "9",
+            "--config",
+            config.to_str().unwrap(),
+            "--record",
+            original.to_str().unwrap(),
+        ],
     );
 
     // A second instance with no camera of its own: its perception sees only the played frames.

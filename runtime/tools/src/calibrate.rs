@@ -70,6 +70,16 @@ impl PointsFile {
     }
 }
 
+impl KnownPoint {
+    /// The correspondence of a point whose camera-frame position the file gives.
+    fn measured(&self) -> Option<Correspondence> {
+        self.camera_m.map(|c| Correspondence {
+            camera_m: c,
+            mouth_m: self.mouth_m,
+        })
+    }
+}
+
 fn mean(positions: &[[f64; 3]]) -> Option<[f64; 3]> {
     if positions.is_empty() {
         return None;
@@ -88,11 +98,8 @@ pub fn from_file(points: &PointsFile) -> Result<Vec<Correspondence>> {
         .point
         .iter()
         .enumerate()
-        .map(|(i, p)| match p.camera_m {
-            Some(c) => Ok(Correspondence {
-                camera_m: c,
-                mouth_m: p.mouth_m,
-            }),
+        .map(|(i, p)| match p.measured() {
+            Some(c) => Ok(c),
             None => bail!(
                 "point {} has no camera_m: give --recording or --instance to see the ball there",
                 i + 1
@@ -125,11 +132,8 @@ pub fn from_recording(
         .iter()
         .enumerate()
         .map(|(i, p)| {
-            if let Some(c) = p.camera_m {
-                return Ok(Correspondence {
-                    camera_m: c,
-                    mouth_m: p.mouth_m,
-                });
+            if let Some(c) = p.measured() {
+                return Ok(c);
             }
             let (Some(from), Some(to)) = (p.from_s, p.to_s) else {
                 bail!(
@@ -179,11 +183,8 @@ pub fn from_instance(
     let back = configured.inverse();
     let mut out = Vec::new();
     for (i, p) in points.point.iter().enumerate() {
-        if let Some(c) = p.camera_m {
-            out.push(Correspondence {
-                camera_m: c,
-                mouth_m: p.mouth_m,
-            });
+        if let Some(c) = p.measured() {
+            out.push(c);
             continue;
         }
         eprint!(

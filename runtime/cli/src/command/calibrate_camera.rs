@@ -64,11 +64,11 @@ pub fn run(args: Args) -> Result<()> {
         }
         (None, None) => doggy_tools::calibrate::from_file(&points)?,
     };
-    let (_, text) = doggy_tools::calibrate::report(&pairs)?;
+    let (fit, text) = doggy_tools::calibrate::report(&pairs)?;
     print!("{text}");
     if let Some(out) = &args.out {
-        let block = &text[text.find("# doggy-rt calibrate-camera").unwrap_or(0)..];
-        std::fs::write(out, block).with_context(|| format!("cannot write {}", out.display()))?;
+        std::fs::write(out, fit.config_block())
+            .with_context(|| format!("cannot write {}", out.display()))?;
     }
     Ok(())
 }
