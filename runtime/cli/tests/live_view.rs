@@ -33,6 +33,10 @@ struct Viewer {
     subscriptions: BTreeMap<u32, u64>,
     counts: BTreeMap<String, u64>,
     last: BTreeMap<String, Value>,
+    /// What the server answered with an error status (a refused subscription).
+    errors: Vec<String>,
+    /// The topics of the first advertisement (what existed when the viewer joined).
+    first_advertised: Vec<String>,
 }
 
 impl Viewer {
@@ -55,6 +59,8 @@ impl Viewer {
             subscriptions: BTreeMap::new(),
             counts: BTreeMap::new(),
             last: BTreeMap::new(),
+            errors: Vec::new(),
+            first_advertised: Vec::new(),
         }
     }
 
@@ -78,9 +84,15 @@ impl Viewer {
 
     fn control(&mut self, text: &str) {
         let v: Value = serde_json::from_str(text).unwrap();
+        // Status level 2 is an error (0 info, 1 warning).
+        if v["op"] == "status" && v["level"] == 2 {
+            self.errors
+                .push(v["message"].as_str().unwrap_or("").to_string());
+        }
         if v["op"] != "advertise" {
             return;
         }
+        let first = self.first_advertised.is_empty();
         let mut subscribe = Vec::new();
         for c in v["channels"].as_array().unwrap() {
             let id = c["id"].as_u64().unwrap();
@@ -94,6 +106,10 @@ impl Viewer {
                     schema: c["schema"].as_str().unwrap_or("").into(),
                 },
             );
+            if first {
+                self.first_advertised
+                    .push(c["topic"].as_str().unwrap().into());
+            }
             let sub = self.subscriptions.len() as u32 + 1;
             self.subscriptions.insert(sub, id);
             subscribe.push(json!({"id": sub, "channelId": id}));
@@ -198,6 +214,22 @@ fn a_viewer_sees_every_channel_of_a_lockstep_run_as_the_report_counts_them() {
     assert!(child.wait().unwrap().success());
     let r = report(dir.path());
     let sent = r["live_view"]["messages"].as_object().unwrap();
+    // Every subscription was taken: a channel advertised while the viewer was joining once
+    // came back "unknown" and its messages never came.
+    assert_eq!(viewer.errors, Vec::<String>::new());
+    for topic in [
+        "/camera/image",
+        "/camera/calibration",
+        "/tf",
+        "/low_state",
+        "/target",
+    ] {
+        assert!(
+            viewer.first_advertised.iter().any(|t| t == topic),
+            "{topic} was advertised when the viewer joined: {:?}",
+            viewer.first_advertised
+        );
+    }
     check_channels(&viewer);
     assert_eq!(
         viewer.schema_of("/target"),
@@ -225,7 +257,11 @@ fn a_viewer_sees_every_channel_of_a_lockstep_run_as_the_report_counts_them() {
     }
     assert!(viewer.counts["/low_state"] > 5_000, "{:?}", viewer.counts);
     layout_shows_what_is_served(&viewer);
-    assert!(viewer.counts["/camera/image"] > 100, "{:?}", viewer.counts);
+    assert!(
+        viewer.counts.get("/camera/image").copied().unwrap_or(0) > 100,
+        "{:?}",
+        viewer.counts
+    );
     // The last transform world → base is where the report says the robot ended.
     let tf = &viewer.last["/tf"]["transforms"][0];
     assert_eq!(

@@ -30,6 +30,12 @@ pub(crate) struct LiveServer {
     addr: SocketAddr,
 }
 
+// Why channels are advertised before the server listens: the SDK (0.30) sends a channel's
+// advertisement to a connected client before it records the channel as advertised to that
+// client, so a client that subscribes at once may be told "unknown channel" and never get
+// its messages (seen in CI on a loaded machine: no image reached the viewer). Channels that
+// exist when a client connects are advertised before the SDK reads anything from it.
+
 fn io(addr: SocketAddr, reason: impl std::fmt::Display) -> RecordError {
     RecordError::Io {
         path: format!("ws://{addr}").into(),
@@ -38,8 +44,9 @@ fn io(addr: SocketAddr, reason: impl std::fmt::Display) -> RecordError {
 }
 
 impl LiveServer {
-    /// Serve on `addr` (port 0: any free port; [`LiveServer::addr`] tells which).
-    pub(crate) fn start(addr: SocketAddr, core: Option<usize>) -> Result<Self, RecordError> {
+    /// Prepare to serve on `addr`: the runtime and the channels' context; nothing listens
+    /// until [`LiveServer::listen`].
+    pub(crate) fn new(addr: SocketAddr, core: Option<usize>) -> Result<Self, RecordError> {
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(1)
             .max_blocking_threads(1)
@@ -56,8 +63,24 @@ impl LiveServer {
             })
             .build()
             .map_err(|e| io(addr, format!("cannot start the live view's runtime: {e}")))?;
-        let context = Context::new();
-        let server = context
+        Ok(Self {
+            channels: Vec::new(),
+            server: None,
+            context: Context::new(),
+            runtime: Some(runtime),
+            addr,
+        })
+    }
+
+    /// Start accepting clients (port 0: any free port; [`LiveServer::addr`] tells which).
+    pub(crate) fn listen(&mut self) -> Result<(), RecordError> {
+        let addr = self.addr;
+        let runtime = self
+            .runtime
+            .as_ref()
+            .ok_or_else(|| io(addr, "the live view has finished"))?;
+        let server = self
+            .context
             .websocket_server()
             .name("doggy-rt")
             .bind(addr.ip().to_string(), addr.port())
@@ -65,17 +88,12 @@ impl LiveServer {
             .tokio_runtime(runtime.handle())
             .start_blocking()
             .map_err(|e| io(addr, format!("cannot serve the live view: {e}")))?;
-        let addr = SocketAddr::new(addr.ip(), server.port());
-        Ok(Self {
-            channels: Vec::new(),
-            server: Some(server),
-            context,
-            runtime: Some(runtime),
-            addr,
-        })
+        self.addr = SocketAddr::new(addr.ip(), server.port());
+        self.server = Some(server);
+        Ok(())
     }
 
-    /// The address it serves on.
+    /// The address it serves on (after [`LiveServer::listen`], with the port it got).
     pub(crate) fn addr(&self) -> SocketAddr {
         self.addr
     }

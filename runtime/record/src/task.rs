@@ -8,13 +8,13 @@ use std::sync::Arc;
 
 use doggy_bus::{BusError, Edge, Message, PortDecl, Ports, Subscriber, TaskPorts, Trace, Traced};
 use doggy_contract::{
-    topic, CameraFrame, Command, GroundTruth, JointTargets, LowState, SafetyReset, SafetyStatus,
-    Target, TaskTiming, CAMERA_HEIGHT, CAMERA_WIDTH,
+    topic, CameraFrame, CameraHeader, Command, GroundTruth, JointTargets, LowState, SafetyReset,
+    SafetyStatus, Target, TaskTiming, CAMERA_HEIGHT, CAMERA_WIDTH,
 };
 use doggy_sched::{Task, TaskError, TickContext};
 
 use crate::foxglove::CameraMount;
-use crate::writer::{Destination, Item, Payload, Sink, SinkOptions, TransformSource};
+use crate::writer::{ChannelDecl, Destination, Item, Payload, Sink, SinkOptions, TransformSource};
 use crate::{RecordConfig, RecordError, RecordSummary, LIVE_SUMMARY, SUMMARY};
 
 /// How early a frame may be and still count for the image due at a grid instant, ns.
@@ -123,6 +123,19 @@ enum Tap {
 }
 
 impl Tap {
+    /// The channel its messages are written to.
+    fn channel(&self) -> ChannelDecl {
+        match self {
+            Tap::LowState(s) => ChannelDecl::of::<LowState>(s.topic()),
+            Tap::JointTargets(s) => ChannelDecl::of::<JointTargets>(s.topic()),
+            Tap::Target(s) => ChannelDecl::of::<Target>(s.topic()),
+            Tap::Command(s) => ChannelDecl::of::<Command>(s.topic()),
+            Tap::GroundTruth(s) => ChannelDecl::of::<GroundTruth>(s.topic()),
+            Tap::SafetyStatus(s) => ChannelDecl::of::<SafetyStatus>(s.topic()),
+            Tap::SafetyReset(s) => ChannelDecl::of::<SafetyReset>(s.topic()),
+        }
+    }
+
     fn open(ports: &Ports, edge: &Edge, type_name: &str) -> Result<Self, RecordError> {
         // `/<topic>` must not land on a channel the recorder writes itself (`/tf`).
         let channel = crate::channel_topic(&edge.topic);
@@ -236,6 +249,33 @@ impl RecordTask {
             "contract_version".into(),
             doggy_contract::CONTRACT_VERSION.to_string(),
         );
+        let taps = options
+            .extra
+            .iter()
+            .map(|(edge, type_name)| Tap::open(ports, edge, type_name))
+            .collect::<Result<Vec<_>, _>>()?;
+        let low_state = ports.subscriber(topic::LOW_STATE)?;
+        let joint_targets = ports.subscriber(topic::JOINT_TARGETS)?;
+        let target = ports.subscriber(topic::TARGET)?;
+        let command = ports.subscriber(topic::COMMAND)?;
+        let telemetry = ports.subscriber(topic::TELEMETRY)?;
+        let ground_truth = ports.subscriber(topic::GROUND_TRUTH)?;
+        let safety_status = ports.subscriber(topic::SAFETY_STATUS)?;
+        let safety_reset = ports.subscriber(topic::SAFETY_RESET)?;
+        let frames = ports.subscriber(topic::CAMERA_FRAME)?;
+        let mut channels = vec![
+            ChannelDecl::of::<LowState>(low_state.topic()),
+            ChannelDecl::of::<JointTargets>(joint_targets.topic()),
+            ChannelDecl::of::<Target>(target.topic()),
+            ChannelDecl::of::<Command>(command.topic()),
+            ChannelDecl::of::<TaskTiming>(telemetry.topic()),
+            ChannelDecl::of::<GroundTruth>(ground_truth.topic()),
+            ChannelDecl::of::<SafetyStatus>(safety_status.topic()),
+            ChannelDecl::of::<SafetyReset>(safety_reset.topic()),
+            ChannelDecl::of::<CameraHeader>(frames.topic()),
+        ];
+        channels.extend(taps.iter().map(Tap::channel));
+        channels.extend(ChannelDecl::own(options.config.image_hz > 0.0));
         let sink = Sink::start(SinkOptions {
             destination,
             config: &options.config,
@@ -250,28 +290,24 @@ impl RecordTask {
             } else {
                 w * h * 3
             },
+            channels,
         })?;
         let served = sink.destination().clone();
-        let taps = options
-            .extra
-            .iter()
-            .map(|(edge, type_name)| Tap::open(ports, edge, type_name))
-            .collect::<Result<Vec<_>, _>>()?;
         let image_period_ns = if options.config.image_hz > 0.0 {
             (1e9 / options.config.image_hz) as u64
         } else {
             u64::MAX
         };
         Ok(Self {
-            low_state: ports.subscriber(topic::LOW_STATE)?,
-            joint_targets: ports.subscriber(topic::JOINT_TARGETS)?,
-            target: ports.subscriber(topic::TARGET)?,
-            command: ports.subscriber(topic::COMMAND)?,
-            telemetry: ports.subscriber(topic::TELEMETRY)?,
-            ground_truth: ports.subscriber(topic::GROUND_TRUTH)?,
-            safety_status: ports.subscriber(topic::SAFETY_STATUS)?,
-            safety_reset: ports.subscriber(topic::SAFETY_RESET)?,
-            frames: ports.subscriber(topic::CAMERA_FRAME)?,
+            low_state,
+            joint_targets,
+            target,
+            command,
+            telemetry,
+            ground_truth,
+            safety_status,
+            safety_reset,
+            frames,
             taps,
             sink,
             gaps: BTreeMap::new(),

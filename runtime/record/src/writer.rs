@@ -434,6 +434,48 @@ pub(crate) struct WriterOutcome {
     pub(crate) images: u64,
 }
 
+/// A channel known before the first message: the live view advertises these before it
+/// accepts a client (a file adds its channels as messages come).
+pub(crate) struct ChannelDecl {
+    topic: String,
+    schema: &'static str,
+    doc: fn() -> Value,
+}
+
+impl ChannelDecl {
+    /// The channel contract messages of type `M` on `topic` are written to.
+    pub(crate) fn of<M: JsonRecord>(topic: &str) -> Self {
+        Self {
+            topic: channel_topic(topic),
+            schema: M::SCHEMA_NAME,
+            doc: M::json_schema,
+        }
+    }
+
+    /// The channels the writer makes up itself: transforms, and the camera image with its
+    /// intrinsics when images are written.
+    pub(crate) fn own(images: bool) -> Vec<Self> {
+        let mut own = vec![Self {
+            topic: TF_TOPIC.into(),
+            schema: foxglove::FRAME_TRANSFORMS,
+            doc: foxglove::frame_transforms_schema,
+        }];
+        if images {
+            own.push(Self {
+                topic: IMAGE_TOPIC.into(),
+                schema: foxglove::COMPRESSED_IMAGE,
+                doc: foxglove::compressed_image_schema,
+            });
+            own.push(Self {
+                topic: CALIBRATION_TOPIC.into(),
+                schema: foxglove::CAMERA_CALIBRATION,
+                doc: foxglove::camera_calibration_schema,
+            });
+        }
+        own
+    }
+}
+
 /// Everything the writer thread needs.
 pub(crate) struct SinkOptions<'a> {
     pub(crate) destination: &'a Destination,
@@ -444,27 +486,22 @@ pub(crate) struct SinkOptions<'a> {
     pub(crate) core: Option<usize>,
     pub(crate) metadata: BTreeMap<String, String>,
     pub(crate) image_bytes: usize,
+    /// The channels the live view advertises before it listens.
+    pub(crate) channels: Vec<ChannelDecl>,
 }
 
 impl Sink {
     pub(crate) fn start(o: SinkOptions<'_>) -> Result<Self, RecordError> {
-        let (out, destination) = match o.destination {
-            Destination::File(path) => {
-                let mcap = open_mcap(path, o.config, o.metadata)?;
-                (Out::Mcap(Box::new(mcap)), o.destination.clone())
-            }
-            Destination::Live(addr) => {
-                let live = crate::live::LiveServer::start(*addr, o.core)?;
-                let bound = Destination::Live(live.addr());
-                (Out::Live(live), bound)
-            }
+        let out = match o.destination {
+            Destination::File(path) => Out::Mcap(Box::new(open_mcap(path, o.config, o.metadata)?)),
+            Destination::Live(addr) => Out::Live(crate::live::LiveServer::new(*addr, o.core)?),
         };
         let (tx, rx) = mpsc::sync_channel::<Item>(o.config.queue);
         let (pool_tx, pool) = mpsc::channel::<Vec<u8>>();
         for _ in 0..o.config.image_buffers {
             let _ = pool_tx.send(vec![0u8; o.image_bytes]);
         }
-        let enc = Encoder {
+        let mut enc = Encoder {
             out,
             channels: Channels {
                 ids: BTreeMap::new(),
@@ -479,6 +516,16 @@ impl Sink {
             jpeg: Vec::with_capacity(256 << 10),
             seq: 0,
         };
+        let mut destination = o.destination.clone();
+        if let Out::Live(_) = enc.out {
+            for c in &o.channels {
+                enc.channel(&c.topic, c.schema, c.doc)?;
+            }
+        }
+        if let Out::Live(live) = &mut enc.out {
+            live.listen()?;
+            destination = Destination::Live(live.addr());
+        }
         let core = o.core;
         let thread = std::thread::Builder::new()
             .name("mcap-writer".into())
