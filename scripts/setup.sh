@@ -56,11 +56,13 @@ fi
 # Debian; the official pyrealsense2 wheel ships librealsense2, which doggy-rt loads at run
 # time from this venv (x86_64 and aarch64 wheels). Pinned.
 realsense_venv=${DOGGY_REALSENSE_VENV:-/var/cache/doggy-rt/venv-realsense}
-if ! ls "$realsense_venv"/lib/python3*/site-packages/pyrealsense2/librealsense2.so* >/dev/null 2>&1; then
-  echo "setup: making $realsense_venv with pyrealsense2 2.59.1.11053 (librealsense2)"
+# numpy: the tests write a RealSense recording of a known scene with the SDK's own
+# software device and recorder (runtime/cli/tests/fixtures/realsense_recording.py).
+if ! "$realsense_venv/bin/python" -c "import pyrealsense2, numpy" >/dev/null 2>&1; then
+  echo "setup: making $realsense_venv with pyrealsense2 2.59.1.11053 (librealsense2) and numpy"
   mkdir -p "$(dirname "$realsense_venv")"
   python3 -m venv "$realsense_venv"
-  "$realsense_venv/bin/pip" install --quiet --only-binary=:all: pyrealsense2==2.59.1.11053
+  "$realsense_venv/bin/pip" install --quiet --only-binary=:all: pyrealsense2==2.59.1.11053 numpy==2.4.6
 fi
 
 command -v cargo >/dev/null || { echo "setup: cargo not found: install a Rust toolchain (rustup, Rust >= 1.89)" >&2; exit 1; }

@@ -33,6 +33,9 @@ pub struct RuntimeConfig {
     /// Simulated camera.
     #[serde(default)]
     pub camera: doggy_mujoco_render::CameraConfig,
+    /// The RealSense of `doggy-rt camera --source realsense` (size, rate, fixed exposure).
+    #[serde(default)]
+    pub realsense: doggy_camera_drivers::realsense::RealSenseConfig,
     /// Ball detector and camera→gripper transform.
     #[serde(default)]
     pub perception: doggy_perception::PerceptionConfig,

@@ -1,6 +1,8 @@
 //! `doggy-rt camera`: a recording's whole RGB-D frames played into another running instance
 //! feed its perception through the real pipeline and give the recorded run's detections; a
-//! RealSense that is not there is one line and a failure.
+//! RealSense recording of a known scene, played through librealsense2's own pipeline and
+//! alignment, gives the ball where it was; a RealSense that is not there is one line and a
+//! failure.
 
 use std::collections::BTreeMap;
 use std::time::Duration;
@@ -145,5 +147,149 @@ fn a_realsense_that_is_not_there_is_one_line_and_a_failure() {
     assert!(
         err.contains("no RealSense device found") || err.contains("librealsense2 not found"),
         "{err}"
+    );
+}
+
+/// The venv `./scripts/setup.sh` makes with Intel's pyrealsense2 (and numpy).
+fn realsense_python() -> std::path::PathBuf {
+    let venv = std::env::var("DOGGY_REALSENSE_VENV")
+        .unwrap_or_else(|_| "/var/cache/doggy-rt/venv-realsense".into());
+    let python = std::path::Path::new(&venv).join("bin/python");
+    assert!(
+        python.exists(),
+        "{} missing: run ./scripts/setup.sh (it installs pyrealsense2)",
+        python.display()
+    );
+    python
+}
+
+#[test]
+fn a_realsense_recording_of_a_known_scene_puts_the_ball_where_it_was() {
+    let dir = tempfile::tempdir().unwrap();
+    let (bag, truth) = (dir.path().join("ball.db3"), dir.path().join("truth.json"));
+    let made = std::process::Command::new(realsense_python())
+        .arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/tests/fixtures/realsense_recording.py"
+        ))
+        .args([&bag, &truth])
+        .output()
+        .unwrap();
+    assert!(
+        made.status.success(),
+        "{}",
+        String::from_utf8_lossy(&made.stderr)
+    );
+    let truth: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(&truth).unwrap()).unwrap();
+
+    let b = format!("rs-{}", std::process::id());
+    let recorded = dir.path().join("run.mcap");
+    let mut run = doggy()
+        .args([
+            "start",
+            "--backend",
+            "mujoco",
+            "--no-camera",
+            "--duration",
+            "8",
+        ])
+        .args(["--instance", &b, "--record"])
+        .arg(&recorded)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    support::wait_until_up(&b, Duration::from_secs(20));
+    let played = doggy()
+        .args(["camera", "--instance", &b, "--source"])
+        .arg(format!("realsense:{}", bag.display()))
+        .output()
+        .unwrap();
+    assert!(
+        played.status.success(),
+        "{}",
+        String::from_utf8_lossy(&played.stderr)
+    );
+    let said = String::from_utf8_lossy(&played.stdout);
+    let count = |what: &str| -> usize {
+        let at = said
+            .find(what)
+            .unwrap_or_else(|| panic!("{what} in {said}"))
+            + what.len();
+        said[at..]
+            .split(|c: char| !c.is_ascii_digit())
+            .find(|s| !s.is_empty())
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    let (published, lost) = (count("published "), count("lost by the camera "));
+    // One frame per colour frame, each with the depth of its instant. Playing at the
+    // recorded rate, the SDK drops a frame the driver was too busy to take (a loaded
+    // machine): a gap after the first is counted as lost.
+    assert_eq!(count("dropped "), 0, "{said}");
+    assert!(published + lost <= truth.len() && published >= 80, "{said}");
+    assert!(run.wait().unwrap().success());
+
+    // Where the default camera pose puts each true centre in the gripper frame.
+    let to_gripper = doggy_perception::config::CameraToGripper::default()
+        .transform()
+        .unwrap();
+    let targets: BTreeMap<u64, Target> = doggy_record::read::Recording::open(&recorded)
+        .unwrap()
+        .messages::<Target>("/target")
+        .unwrap()
+        .into_iter()
+        // Measurements only: a frame perception skipped (older than `max_frame_age_s` on a
+        // loaded machine) is published as a prediction, with a lower confidence.
+        .filter(|t| t.frame_seq > 0 && t.detected == 1 && t.confidence == 1.0)
+        .map(|t| (t.frame_seq, t))
+        .collect();
+    let mut worst = 0.0f64;
+    for t in targets.values() {
+        // The camera's frame counter from 1: frame number k is seq k + 1.
+        let c = &truth[(t.frame_seq - 1) as usize]["center_m"];
+        let want = to_gripper.apply([0, 1, 2].map(|i| c[i].as_f64().unwrap()));
+        let d = (0..3)
+            .map(|i| (f64::from(t.position[i]) - want[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        worst = worst.max(d);
+    }
+    // Capture times come from the device's stamps (33.3 ms apart as recorded), not from
+    // when each frame happened to arrive.
+    let stamps: Vec<(u64, u64)> = targets
+        .values()
+        .map(|t| (t.frame_seq, t.capture_ns))
+        .collect();
+    let mut spacing: Vec<f64> = stamps
+        .windows(2)
+        .filter(|w| w[1].0 == w[0].0 + 1)
+        .map(|w| (w[1].1 - w[0].1) as f64 / 1e6)
+        .collect();
+    spacing.sort_by(f64::total_cmp);
+    println!(
+        "{} of {} frames measured; worst centre error {:.2} mm; capture spacing {:.3}..{:.3} ms",
+        targets.len(),
+        truth.len(),
+        worst * 1e3,
+        spacing[0],
+        spacing[spacing.len() - 1]
+    );
+    // Perception takes the newest ready frame each 30 Hz release and skips one too old: on a
+    // loaded machine (two cores, a trainer beside the tests) some go; most must be measured.
+    assert!(
+        targets.len() * 3 >= published * 2,
+        "{} of {published}",
+        targets.len()
+    );
+    // The intrinsics, the alignment (depth 15 mm beside colour, its own intrinsics) and the
+    // 0.25 mm depth units all went through: a wrong one is centimetres off.
+    assert!(worst < 0.005, "worst centre error {:.1} mm", worst * 1e3);
+    let median = spacing[spacing.len() / 2];
+    assert!(
+        (median - 1000.0 / 30.0).abs() < 0.5,
+        "median spacing {median} ms"
     );
 }

@@ -1,0 +1,27 @@
+//! Real cameras for doggy-rt: the hardware side of the contract's `CameraFrame`, as the
+//! MuJoCo renderer is the simulated side. A driver writes colour, depth aligned to colour,
+//! the device's intrinsics and depth scale and its stamps (capture on the runtime clock,
+//! arrival) into a frame the caller owns — a loaned shared-memory sample, so the SDK's
+//! buffer is copied once, into the bus. Drivers know nothing of the bus or the schedule:
+//! `doggy-rt camera` (`doggy_tools::camera`) publishes what they give.
+//!
+//! - [`realsense`]: an Intel RealSense (DoggyBot's D435i) or a RealSense recording, through
+//!   librealsense2 loaded at run time.
+//! - [`clock`]: device time onto the runtime clock.
+//!
+//! ```no_run
+//! use doggy_camera_drivers::realsense::{Next, RealSense, RealSenseConfig};
+//! # fn now_ns() -> u64 { 0 }
+//! let mut camera = RealSense::open(&RealSenseConfig::default(), None, now_ns)?;
+//! let mut frame: Box<doggy_contract::CameraFrame> = bytemuck::zeroed_box();
+//! while camera.next_into(&mut frame, std::time::Duration::from_millis(500))? != Next::Ended {
+//!     // publish it
+//! }
+//! # Ok::<(), doggy_camera_drivers::CameraError>(())
+//! ```
+
+pub mod clock;
+mod error;
+pub mod realsense;
+
+pub use error::CameraError;
