@@ -13,7 +13,8 @@ use std::ffi::{c_char, c_void, CStr, CString};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use doggy_contract::{CameraFrame, CAMERA_HEIGHT, CAMERA_WIDTH};
+use doggy_contract::{CameraFrame, CameraHeader, CAMERA_HEIGHT, CAMERA_WIDTH};
+use doggy_hal::{CameraHal, HalError};
 use serde::Deserialize;
 
 use crate::clock::ClockMap;
@@ -25,6 +26,9 @@ use crate::error::CameraError;
 pub struct RealSenseConfig {
     /// Serial number of the camera to use (none: the first one found).
     pub serial: Option<String>,
+    /// A RealSense recording (`.bag`, `.db3`) to play instead of a device, at its recorded
+    /// rate (a run's camera kind `realsense` without the robot's camera).
+    pub recording: Option<PathBuf>,
     /// Colour and depth width, pixels (at most the contract's 640).
     pub width: u32,
     /// Colour and depth height, pixels (at most 480).
@@ -50,6 +54,7 @@ impl Default for RealSenseConfig {
     fn default() -> Self {
         Self {
             serial: None,
+            recording: None,
             width: 640,
             height: 480,
             fps: 30,
@@ -395,6 +400,12 @@ pub struct RealSense {
     now_ns: fn() -> u64,
     last_number: Option<u64>,
     lost: u64,
+    /// The last frame's geometry (time fields zero).
+    geometry: CameraHeader,
+    /// A frame set waiting for `take_into` (null: none), its colour number and arrival.
+    held: Ptr,
+    held_number: u64,
+    held_arrival_ns: u64,
     description: String,
 }
 
@@ -438,6 +449,10 @@ impl RealSense {
             now_ns,
             last_number: None,
             lost: 0,
+            geometry: CameraHeader::default(),
+            held: std::ptr::null_mut(),
+            held_number: 0,
+            held_arrival_ns: 0,
             description: String::new(),
             api,
         };
@@ -583,47 +598,91 @@ impl RealSense {
     /// Wait up to `timeout` for the next frame and write it into `frame`: colour, depth
     /// aligned to colour (the SDK's `align`, in the device's depth units), the colour
     /// stream's intrinsics, `seq` the camera's frame counter plus one (it counts from 0 when
-    /// streaming starts; a gap is a frame lost), `capture_ns` the device stamp on the runtime clock, `ready_ns` the
-    /// arrival. `publish_ns` is the caller's.
+    /// streaming starts; a gap is a frame lost), `capture_ns` the device stamp on the
+    /// runtime clock, `ready_ns` the arrival. `publish_ns` is the caller's.
     pub fn next_into(
         &mut self,
         frame: &mut CameraFrame,
         timeout: Duration,
     ) -> Result<Next, CameraError> {
-        let api = &self.api;
-        let mut set: Ptr = std::ptr::null_mut();
-        let ms = timeout.as_millis().min(u128::from(u32::MAX)) as u32;
-        let got = call!(
-            api,
-            rs2_pipeline_try_wait_for_frames(self.pipeline, &mut set, ms)
-        )?;
-        if got == 0 || set.is_null() {
-            if self.playback
-                && call!(api, rs2_playback_device_get_current_status(self.device))?
-                    == PLAYBACK_STOPPED
-            {
-                return Ok(Next::Ended);
+        match self.wait(timeout, false)? {
+            Next::Frame => {
+                self.take_into(frame)?;
+                Ok(Next::Frame)
             }
-            return Ok(Next::Pending);
+            other => Ok(other),
         }
-        let arrival_ns = (self.now_ns)();
-        // The SDK hands out a set each time either stream delivers, pairing the new frame
-        // with the other stream's newest: take a colour frame once, with the depth frame of
-        // its own instant (within half a frame period).
-        let fresh = self.extract(set).and_then(|pair| {
-            let r = self.is_fresh_pair(&pair);
-            // SAFETY: both came from rs2_extract_frame and are released once.
-            unsafe {
-                (self.api.rs2_release_frame)(pair.depth);
-                (self.api.rs2_release_frame)(pair.color);
+    }
+
+    /// Wait up to `timeout` for a new frame and hold it (unaligned, not copied) for
+    /// [`RealSense::take_into`]; with `newest`, every frame already queued is taken and
+    /// only the newest kept. `Frame` when one is held.
+    pub fn wait(&mut self, timeout: Duration, newest: bool) -> Result<Next, CameraError> {
+        let mut ms = timeout.as_millis().min(u128::from(u32::MAX)) as u32;
+        loop {
+            if !self.held.is_null() && !newest {
+                return Ok(Next::Frame);
             }
-            r
-        });
-        if !matches!(fresh, Ok(true)) {
-            // SAFETY: `set` came from the pipeline and is released once.
-            unsafe { (self.api.rs2_release_frame)(set) };
-            return fresh.map(|_| Next::Pending);
+            let api = &self.api;
+            let mut set: Ptr = std::ptr::null_mut();
+            let got = call!(
+                api,
+                rs2_pipeline_try_wait_for_frames(self.pipeline, &mut set, ms)
+            )?;
+            if got == 0 || set.is_null() {
+                if !self.held.is_null() {
+                    return Ok(Next::Frame);
+                }
+                if self.playback
+                    && call!(api, rs2_playback_device_get_current_status(self.device))?
+                        == PLAYBACK_STOPPED
+                {
+                    return Ok(Next::Ended);
+                }
+                return Ok(Next::Pending);
+            }
+            let arrival_ns = (self.now_ns)();
+            // The SDK hands out a set each time either stream delivers, pairing the new
+            // frame with the other stream's newest: take a colour frame once, with the depth
+            // frame of its own instant (within half a frame period).
+            let after = if self.held.is_null() {
+                self.last_number
+            } else {
+                Some(self.held_number)
+            };
+            let fresh = self.extract(set).and_then(|pair| {
+                let r = self.fresh_number(&pair, after);
+                // SAFETY: both came from rs2_extract_frame and are released once.
+                unsafe {
+                    (self.api.rs2_release_frame)(pair.depth);
+                    (self.api.rs2_release_frame)(pair.color);
+                }
+                r
+            });
+            match fresh {
+                Ok(Some(number)) => {
+                    self.release_held();
+                    (self.held, self.held_number, self.held_arrival_ns) = (set, number, arrival_ns);
+                    // Drain what is already queued, waiting no longer.
+                    ms = 0;
+                }
+                other => {
+                    // SAFETY: `set` came from the pipeline and is released once.
+                    unsafe { (self.api.rs2_release_frame)(set) };
+                    other?;
+                }
+            }
         }
+    }
+
+    /// Write the held frame into `frame` (see [`RealSense::next_into`]); false when none
+    /// is held.
+    pub fn take_into(&mut self, frame: &mut CameraFrame) -> Result<bool, CameraError> {
+        if self.held.is_null() {
+            return Ok(false);
+        }
+        let (set, arrival_ns) = (self.held, self.held_arrival_ns);
+        self.held = std::ptr::null_mut();
         let api = &self.api;
         // The frame set goes to the align block (which takes it) and comes back aligned.
         call!(api, rs2_process_frame(self.align, set))?;
@@ -644,15 +703,24 @@ impl RealSense {
         });
         // SAFETY: `aligned` came from the frame queue and is released once.
         unsafe { (self.api.rs2_release_frame)(aligned) };
-        result.map(|()| Next::Frame)
+        result.map(|()| true)
     }
 
-    /// Whether a set holds a colour frame not delivered yet and the depth frame taken with it.
-    fn is_fresh_pair(&self, pair: &Pair) -> Result<bool, CameraError> {
+    fn release_held(&mut self) {
+        if !self.held.is_null() {
+            // SAFETY: the held set came from the pipeline and is released once.
+            unsafe { (self.api.rs2_release_frame)(self.held) };
+            self.held = std::ptr::null_mut();
+        }
+    }
+
+    /// The colour frame number of a set that holds a colour frame numbered after `after`
+    /// and the depth frame taken with it.
+    fn fresh_number(&self, pair: &Pair, after: Option<u64>) -> Result<Option<u64>, CameraError> {
         let api = &self.api;
         let number = call!(api, rs2_get_frame_number(pair.color))?;
-        if self.last_number.is_some_and(|last| number <= last) {
-            return Ok(false);
+        if after.is_some_and(|last| number <= last) {
+            return Ok(None);
         }
         let profile = call!(api, rs2_get_frame_stream_profile(pair.color))?;
         let (mut stream, mut format, mut index, mut uid, mut fps) = (0, 0, 0, 0, 0);
@@ -670,7 +738,7 @@ impl RealSense {
         let half_period_ms = 500.0 / f64::from(fps.max(1));
         let color_ms = call!(api, rs2_get_frame_timestamp(pair.color))?;
         let depth_ms = call!(api, rs2_get_frame_timestamp(pair.depth))?;
-        Ok((color_ms - depth_ms).abs() < half_period_ms)
+        Ok(((color_ms - depth_ms).abs() < half_period_ms).then_some(number))
     }
 
     /// The colour and depth frames of a set (each to be released).
@@ -806,6 +874,13 @@ impl RealSense {
         h_.cx = intr.ppx;
         h_.cy = intr.ppy;
         h_.depth_scale = self.depth_scale;
+        self.geometry = *h_;
+        (
+            self.geometry.seq,
+            self.geometry.capture_ns,
+            self.geometry.ready_ns,
+            self.geometry.publish_ns,
+        ) = (0, 0, 0, 0);
         Ok(())
     }
 
@@ -859,6 +934,7 @@ fn c_string(s: &str) -> Result<CString, CameraError> {
 
 impl Drop for RealSense {
     fn drop(&mut self) {
+        self.release_held();
         let api = &self.api;
         // SAFETY: every handle came from its creating function and is deleted once, in the
         // reverse order of creation; a null one was never created.
@@ -884,6 +960,55 @@ impl Drop for RealSense {
                 }
             }
         }
+    }
+}
+
+// SAFETY: the SDK's handles are used only through `&mut self`, so from one thread at a time;
+// librealsense2's pipeline, device and processing blocks may be used from any thread.
+unsafe impl Send for RealSense {}
+
+/// How long a run's camera waits at start-up for its first frame.
+const FIRST_FRAME_WAIT: Duration = Duration::from_secs(5);
+
+fn hal_error(e: CameraError) -> HalError {
+    HalError::Camera(e.to_string())
+}
+
+/// The run's camera (kind `realsense`): each tick takes the newest frame, if a new one came.
+impl CameraHal for RealSense {
+    fn header(&self) -> CameraHeader {
+        self.geometry
+    }
+
+    fn warm_up(&mut self) -> Result<(), HalError> {
+        match self.wait(FIRST_FRAME_WAIT, false).map_err(hal_error)? {
+            Next::Frame => Ok(()),
+            Next::Pending => Err(HalError::Camera(format!(
+                "{}: no frame within {} s",
+                self.description,
+                FIRST_FRAME_WAIT.as_secs()
+            ))),
+            Next::Ended => Err(HalError::Camera(format!(
+                "{}: the recording holds no colour and depth frames",
+                self.description
+            ))),
+        }
+    }
+
+    fn frame_ready(&mut self) -> Result<bool, HalError> {
+        Ok(self.wait(Duration::ZERO, true).map_err(hal_error)? == Next::Frame)
+    }
+
+    fn capture(&mut self, frame: &mut CameraFrame) -> Result<Option<u64>, HalError> {
+        if !self.take_into(frame).map_err(hal_error)? {
+            return Err(HalError::Camera("no new frame to capture".into()));
+        }
+        Ok(Some(frame.header.capture_ns))
+    }
+
+    fn modelled_ready_ns(&mut self, _capture_ns: u64) -> u64 {
+        // The real arrival of the frame just taken, not a model.
+        self.held_arrival_ns
     }
 }
 

@@ -189,6 +189,13 @@ pub trait CameraHal: Send {
     /// caller (a real camera's exposure time), else `None`.
     fn capture(&mut self, frame: &mut CameraFrame) -> Result<Option<u64>, HalError>;
 
+    /// Whether a frame is there to capture this tick: a simulator renders one whenever asked;
+    /// a real camera has one only when a new frame has arrived since the last capture (the
+    /// camera task then skips the tick rather than send the old one again).
+    fn frame_ready(&mut self) -> Result<bool, HalError> {
+        Ok(true)
+    }
+
     /// When the frame just captured at `capture_ns` may be delivered (capture plus the
     /// modelled transport and processing latency), ns on the executor clock. Ready times
     /// never decrease from one frame to the next: a camera pipeline delivers frames in order.

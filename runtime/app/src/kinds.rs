@@ -194,6 +194,20 @@ impl Registry {
                 doggy_camera::CameraTask::new(p, Box::new(camera))
             }))
         });
+        // A RealSense as the run's camera (`[graph.tasks.camera] kind = "realsense"`): the
+        // robot's D435i, or `[realsense] recording`, on the camera slot's schedule.
+        r.insert("realsense", doggy_camera::CameraTask::PORTS, |cx| {
+            let cfg = cx.config.realsense.clone();
+            Ok(job(move |p| {
+                let camera = doggy_camera_drivers::realsense::RealSense::open(
+                    &cfg,
+                    cfg.recording.as_deref(),
+                    doggy_sched::realtime::monotonic_ns,
+                )
+                .map_err(|e| TaskError::new(format!("camera: {e}")))?;
+                doggy_camera::CameraTask::new(p, Box::new(camera))
+            }))
+        });
         r.insert(
             "command_schedule",
             doggy_operator::CommandTask::PORTS,

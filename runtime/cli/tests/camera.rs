@@ -163,80 +163,44 @@ fn realsense_python() -> std::path::PathBuf {
     python
 }
 
-#[test]
-fn a_realsense_recording_of_a_known_scene_puts_the_ball_where_it_was() {
-    let dir = tempfile::tempdir().unwrap();
-    let (bag, truth) = (dir.path().join("ball.db3"), dir.path().join("truth.json"));
-    let made = std::process::Command::new(realsense_python())
-        .arg(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/tests/fixtures/realsense_recording.py"
-        ))
-        .args([&bag, &truth])
-        .output()
-        .unwrap();
-    assert!(
-        made.status.success(),
-        "{}",
-        String::from_utf8_lossy(&made.stderr)
-    );
-    let truth: Vec<serde_json::Value> =
-        serde_json::from_str(&std::fs::read_to_string(&truth).unwrap()).unwrap();
+/// A RealSense recording of a known scene (`tests/fixtures/realsense_recording.py`, written
+/// once per test run with the SDK's software device and recorder) and its truth.
+fn realsense_recording() -> (&'static std::path::Path, &'static [serde_json::Value]) {
+    static MADE: std::sync::OnceLock<(std::path::PathBuf, Vec<serde_json::Value>)> =
+        std::sync::OnceLock::new();
+    let (bag, truth) = MADE.get_or_init(|| {
+        let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("realsense-fixture");
+        std::fs::create_dir_all(&dir).unwrap();
+        let (bag, truth) = (dir.join("ball.db3"), dir.join("truth.json"));
+        // The recorder refuses to overwrite.
+        let _ = std::fs::remove_file(&bag);
+        let made = std::process::Command::new(realsense_python())
+            .arg(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/tests/fixtures/realsense_recording.py"
+            ))
+            .args([&bag, &truth])
+            .output()
+            .unwrap();
+        assert!(
+            made.status.success(),
+            "{}",
+            String::from_utf8_lossy(&made.stderr)
+        );
+        let truth = serde_json::from_str(&std::fs::read_to_string(&truth).unwrap()).unwrap();
+        (bag, truth)
+    });
+    (bag.as_path(), truth.as_slice())
+}
 
-    let b = format!("rs-{}", std::process::id());
-    let recorded = dir.path().join("run.mcap");
-    let mut run = doggy()
-        .args([
-            "start",
-            "--backend",
-            "mujoco",
-            "--no-camera",
-            "--duration",
-            "8",
-        ])
-        .args(["--instance", &b, "--record"])
-        .arg(&recorded)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    support::wait_until_up(&b, Duration::from_secs(20));
-    let played = doggy()
-        .args(["camera", "--instance", &b, "--source"])
-        .arg(format!("realsense:{}", bag.display()))
-        .output()
-        .unwrap();
-    assert!(
-        played.status.success(),
-        "{}",
-        String::from_utf8_lossy(&played.stderr)
-    );
-    let said = String::from_utf8_lossy(&played.stdout);
-    let count = |what: &str| -> usize {
-        let at = said
-            .find(what)
-            .unwrap_or_else(|| panic!("{what} in {said}"))
-            + what.len();
-        said[at..]
-            .split(|c: char| !c.is_ascii_digit())
-            .find(|s| !s.is_empty())
-            .unwrap()
-            .parse()
-            .unwrap()
-    };
-    let (published, lost) = (count("published "), count("lost by the camera "));
-    // One frame per colour frame, each with the depth of its instant. Playing at the
-    // recorded rate, the SDK drops a frame the driver was too busy to take (a loaded
-    // machine): a gap after the first is counted as lost.
-    assert_eq!(count("dropped "), 0, "{said}");
-    assert!(published + lost <= truth.len() && published >= 80, "{said}");
-    assert!(run.wait().unwrap().success());
-
+/// Every measured target of `recorded` against the recording's truth: the worst centre
+/// error, and the capture stamps' spacing; `published` frames went in.
+fn check_against_truth(recorded: &std::path::Path, truth: &[serde_json::Value], published: usize) {
     // Where the default camera pose puts each true centre in the gripper frame.
     let to_gripper = doggy_perception::config::CameraToGripper::default()
         .transform()
         .unwrap();
-    let targets: BTreeMap<u64, Target> = doggy_record::read::Recording::open(&recorded)
+    let targets: BTreeMap<u64, Target> = doggy_record::read::Recording::open(recorded)
         .unwrap()
         .messages::<Target>("/target")
         .unwrap()
@@ -292,4 +256,106 @@ fn a_realsense_recording_of_a_known_scene_puts_the_ball_where_it_was() {
         (median - 1000.0 / 30.0).abs() < 0.5,
         "median spacing {median} ms"
     );
+}
+
+#[test]
+fn a_realsense_recording_of_a_known_scene_puts_the_ball_where_it_was() {
+    let (bag, truth) = realsense_recording();
+    let dir = tempfile::tempdir().unwrap();
+    let b = format!("rs-{}", std::process::id());
+    let recorded = dir.path().join("run.mcap");
+    let mut run = doggy()
+        .args([
+            "start",
+            "--backend",
+            "mujoco",
+            "--no-camera",
+            "--duration",
+            "8",
+        ])
+        .args(["--instance", &b, "--record"])
+        .arg(&recorded)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    support::wait_until_up(&b, Duration::from_secs(20));
+    let played = doggy()
+        .args(["camera", "--instance", &b, "--source"])
+        .arg(format!("realsense:{}", bag.display()))
+        .output()
+        .unwrap();
+    assert!(
+        played.status.success(),
+        "{}",
+        String::from_utf8_lossy(&played.stderr)
+    );
+    let said = String::from_utf8_lossy(&played.stdout);
+    let count = |what: &str| -> usize {
+        let at = said
+            .find(what)
+            .unwrap_or_else(|| panic!("{what} in {said}"))
+            + what.len();
+        said[at..]
+            .split(|c: char| !c.is_ascii_digit())
+            .find(|s| !s.is_empty())
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    let (published, lost) = (count("published "), count("lost by the camera "));
+    // One frame per colour frame, each with the depth of its instant. Playing at the
+    // recorded rate, the SDK drops a frame the driver was too busy to take (a loaded
+    // machine): a gap after the first is counted as lost.
+    assert_eq!(count("dropped "), 0, "{said}");
+    assert!(published + lost <= truth.len() && published >= 80, "{said}");
+    assert!(run.wait().unwrap().success());
+
+    check_against_truth(&recorded, truth, published);
+}
+
+#[test]
+fn a_realsense_as_the_runs_own_camera_feeds_its_perception() {
+    // `[graph.tasks.camera] kind = "realsense"`: the camera slot runs the driver on its own
+    // schedule (each tick takes the newest frame, if a new one came) — here on a recording.
+    let (bag, truth) = realsense_recording();
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("realsense.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[graph.tasks.camera]\nkind = \"realsense\"\n\n[realsense]\nrecording = {:?}\n",
+            bag.display().to_string()
+        ),
+    )
+    .unwrap();
+    let recorded = dir.path().join("run.mcap");
+    let out = doggy()
+        .args(["start", "--backend", "mujoco", "--duration", "5"])
+        .args(["--instance", &format!("rs-own-{}", std::process::id())])
+        .arg("--config")
+        .arg(&config)
+        .arg("--record")
+        .arg(&recorded)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let frames = doggy_record::read::Recording::open(&recorded)
+        .unwrap()
+        .counts()
+        .unwrap()
+        .get("/camera_frame")
+        .copied()
+        .unwrap_or(0) as usize;
+    // The recording starts playing when the camera task is built, before the schedule runs.
+    assert!(
+        (60..=truth.len()).contains(&frames),
+        "{frames} of the recording's {} frames sent, each once",
+        truth.len()
+    );
+    check_against_truth(&recorded, truth, frames);
 }

@@ -55,11 +55,16 @@ impl CameraTask {
 
 impl Task for CameraTask {
     fn tick(&mut self, ctx: &TickContext) -> Result<(), TaskError> {
+        if !self.camera.frame_ready()? {
+            return Ok(());
+        }
         let mut loan = self.frames_out.loan_zeroed()?;
         let frame = loan.payload_mut();
         let capture_ns = self.camera.capture(frame)?.unwrap_or(ctx.now_ns);
         let ready_ns = self.camera.modelled_ready_ns(capture_ns);
-        self.seq += 1;
+        // A real camera numbers its frames (a gap is a frame it lost); a simulator leaves it
+        // to the task. Either way the numbers only rise.
+        self.seq = frame.header.seq.max(self.seq + 1);
         let publish_ns = ctx.clock_ns();
         let h = &mut frame.header;
         h.seq = self.seq;

@@ -158,7 +158,11 @@ fn plan(opts: &StartOptions) -> Result<Plan> {
                 p.type_name == <doggy_contract::CameraFrame as doggy_contract::Message>::TYPE_NAME
             })
         });
-    if (opts.no_camera || !reads_frames || opts.backend == Backend::Go2)
+    // The simulator's camera has no scene to render on a robot; a real one (kind
+    // `realsense`) runs on either backend.
+    let simulated_camera =
+        crate::wiring::slot_kind(&config, "camera").is_ok_and(|kind| kind == "camera");
+    if (opts.no_camera || !reads_frames || (opts.backend == Backend::Go2 && simulated_camera))
         && schedule.task("camera").is_some()
     {
         schedule = schedule.without("camera")?;
