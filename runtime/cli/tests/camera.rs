@@ -130,6 +130,24 @@ fn a_recorded_rgbd_stream_played_into_an_instance_reproduces_its_detections() {
 }
 
 #[test]
+fn the_camera_driver_refuses_the_pd_loops_core() {
+    let out = doggy()
+        .args([
+            "camera",
+            "--source",
+            "realsense",
+            "--instance",
+            "nobody-cam",
+        ])
+        .args(["--core", "1"]) // [schedule.pd] core in the default configuration
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("is the PD loop's core"), "{err}");
+}
+
+#[test]
 fn a_realsense_that_is_not_there_is_one_line_and_a_failure() {
     let out = doggy()
         .args([

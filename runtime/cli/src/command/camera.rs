@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 
 use super::{load_config, stop_on_ctrl_c};
 
@@ -20,6 +20,10 @@ pub struct Args {
     /// TOML configuration for `[realsense]` (size, rate, fixed exposure, serial).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Core to pin the driver (and the SDK's threads) to; default: the `[schedule.camera]`
+    /// slot's. Never the PD loop's.
+    #[arg(long)]
+    core: Option<usize>,
 }
 
 /// `doggy-rt camera`.
@@ -30,6 +34,21 @@ pub fn run(args: Args) -> Result<()> {
         .realsense
         .validate()
         .context("the configuration's [realsense]")?;
+    let core = args
+        .core
+        .or_else(|| config.schedule.get("camera").map(|t| t.core));
+    let pd_core = config.schedule.get("pd").map(|t| t.core);
+    if let Some(core) = core {
+        if Some(core) == pd_core {
+            bail!("--core {core} is the PD loop's core: the camera driver runs beside it, never on it");
+        }
+        if !core_affinity::set_for_current(core_affinity::CoreId { id: core }) {
+            bail!(
+                "cannot pin the camera driver to core {core} (this machine has {} cores)",
+                std::thread::available_parallelism().map_or(0, |n| n.get())
+            );
+        }
+    }
     let stop = stop_on_ctrl_c()?;
     let summary = doggy_tools::camera::run(&args.instance, &args.source, &config.realsense, &stop)
         .with_context(|| format!("camera into instance `{}`", args.instance))?;
