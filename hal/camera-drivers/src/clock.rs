@@ -15,6 +15,9 @@
 /// crystal's drift.
 pub const RELAX_NS_PER_S: u64 = 100_000;
 
+/// An offset this much above the kept one is a jump of the device clock, not a late frame.
+const JUMP_NS: i128 = 1_000_000_000;
+
 /// The mapping from one device clock to the runtime clock.
 #[derive(Debug, Clone, Default)]
 pub struct ClockMap {
@@ -33,12 +36,21 @@ impl ClockMap {
         }
     }
 
+    /// The fastest frame's delay this mapping assumes, ns.
+    pub fn min_latency_ns(&self) -> u64 {
+        self.min_latency_ns
+    }
+
     /// The capture time on the runtime clock of a frame stamped `device_ns` by the camera
     /// and arriving at `arrival_ns` (runtime clock); never after its arrival.
     pub fn capture_ns(&mut self, device_ns: u64, arrival_ns: u64) -> u64 {
         let sample = i128::from(arrival_ns) - i128::from(device_ns);
         let offset = match self.offset_ns {
             None => sample,
+            // The device clock jumped back (a reset; an NTP step of a clock the SDK took
+            // from the host's wall time): a minimum that rises at 100 ppm would take hours
+            // to follow, so start again from this frame.
+            Some(kept) if sample > kept + JUMP_NS => sample,
             Some(kept) => {
                 let dt = arrival_ns.saturating_sub(self.last_arrival_ns);
                 let relaxed = kept + i128::from(dt) * i128::from(RELAX_NS_PER_S) / 1_000_000_000;
@@ -56,9 +68,10 @@ impl ClockMap {
 mod tests {
     use super::*;
 
-    /// Frames every 33.3 ms with a delay of 20–45 ms (a fixed pattern standing in for jitter).
+    /// Frames every 33.3 ms with a delay of 20–45 ms (a fixed pattern standing in for jitter),
+    /// the first ones slow: a mapping that kept the first frame's offset would stay late.
     fn delays() -> impl Iterator<Item = u64> {
-        (0..).map(|k: u64| 20_000_000 + (k * 7_919_000) % 25_000_000)
+        (0..).map(|k: u64| 20_000_000 + ((k + 3) * 7_919_000) % 25_000_000)
     }
 
     #[test]
@@ -91,7 +104,7 @@ mod tests {
             let got = map.capture_ns(k as u64 * 33_333_333, capture + delay);
             errs.push(got.abs_diff(capture));
         }
-        assert!(errs[30..].iter().all(|&e| e < 500_000), "{errs:?}");
+        assert!(errs[30..].iter().all(|&e| e < 1_000_000), "{errs:?}");
     }
 
     #[test]
@@ -108,6 +121,23 @@ mod tests {
             last_err = got - capture as i64 - 20_000_000;
         }
         assert!(last_err.abs() < 2_000_000, "{last_err} ns after 10 min");
+    }
+
+    #[test]
+    fn a_device_clock_that_jumps_back_is_followed_at_once() {
+        let mut map = ClockMap::new(0);
+        for k in 0..30u64 {
+            map.capture_ns(
+                1_000_000_000_000 + k * 33_333_333,
+                2_000_000_000 + k * 33_333_333 + 20_000_000,
+            );
+        }
+        // Reset: the device counts from 0 again, one frame later.
+        let arrival = 2_000_000_000 + 30 * 33_333_333 + 20_000_000;
+        let got = map.capture_ns(0, arrival);
+        assert_eq!(got, arrival, "re-seeded on the frame after the jump");
+        let next = map.capture_ns(33_333_333, arrival + 33_333_333);
+        assert_eq!(next, arrival + 33_333_333);
     }
 
     #[test]

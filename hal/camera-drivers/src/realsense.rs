@@ -33,7 +33,7 @@ pub struct RealSenseConfig {
     pub width: u32,
     /// Colour and depth height, pixels (at most 480).
     pub height: u32,
-    /// Frames per second (the D435i streams 640×480 at 6, 15, 30 or 60).
+    /// Frames per second (the D435i streams 640×480 at 6, 15, 30, 60 or 90).
     pub fps: u32,
     /// Leave the colour camera's auto-exposure on (it shifts the ball's hue and value, so
     /// the HSV thresholds measured under a fixed exposure stop holding: off by default).
@@ -134,6 +134,7 @@ const EXTENSION_PLAYBACK: i32 = 16;
 const EXTENSION_COLOR_SENSOR: i32 = 42;
 const PLAYBACK_STOPPED: i32 = 3;
 const CAMERA_INFO_NAME: i32 = 0;
+const METADATA_TIME_OF_ARRIVAL: i32 = 7;
 
 type Ptr = *mut c_void;
 type Err = *mut Ptr;
@@ -244,6 +245,10 @@ api! {
     rs2_get_frame_stride_in_bytes: fn(Ptr, Err) -> i32;
     rs2_get_frame_timestamp: fn(Ptr, Err) -> f64;
     rs2_get_frame_number: fn(Ptr, Err) -> u64;
+    rs2_supports_frame_metadata: fn(Ptr, i32, Err) -> i32;
+    rs2_get_frame_metadata: fn(Ptr, i32, Err) -> i64;
+    rs2_playback_device_pause: fn(Ptr, Err);
+    rs2_playback_device_resume: fn(Ptr, Err);
 }
 
 /// Where a pip-installed `pyrealsense2` (which ships the library) or Intel's packages put
@@ -406,6 +411,8 @@ pub struct RealSense {
     held: Ptr,
     held_number: u64,
     held_arrival_ns: u64,
+    /// A recording paused after its first frame until frames are asked for again.
+    paused: bool,
     description: String,
 }
 
@@ -453,6 +460,7 @@ impl RealSense {
             held: std::ptr::null_mut(),
             held_number: 0,
             held_arrival_ns: 0,
+            paused: false,
             description: String::new(),
             api,
         };
@@ -618,11 +626,20 @@ impl RealSense {
     /// [`RealSense::take_into`]; with `newest`, every frame already queued is taken and
     /// only the newest kept. `Frame` when one is held.
     pub fn wait(&mut self, timeout: Duration, newest: bool) -> Result<Next, CameraError> {
-        let mut ms = timeout.as_millis().min(u128::from(u32::MAX)) as u32;
+        if self.paused {
+            self.paused = false;
+            call!(self.api, rs2_playback_device_resume(self.device))?;
+        }
+        // One deadline for the whole call, however many sets are turned away.
+        let deadline = std::time::Instant::now() + timeout;
         loop {
             if !self.held.is_null() && !newest {
                 return Ok(Next::Frame);
             }
+            let ms = deadline
+                .saturating_duration_since(std::time::Instant::now())
+                .as_millis()
+                .min(u128::from(u32::MAX)) as u32;
             let api = &self.api;
             let mut set: Ptr = std::ptr::null_mut();
             let got = call!(
@@ -641,17 +658,9 @@ impl RealSense {
                 }
                 return Ok(Next::Pending);
             }
-            let arrival_ns = (self.now_ns)();
-            // The SDK hands out a set each time either stream delivers, pairing the new
-            // frame with the other stream's newest: take a colour frame once, with the depth
-            // frame of its own instant (within half a frame period).
-            let after = if self.held.is_null() {
-                self.last_number
-            } else {
-                Some(self.held_number)
-            };
-            let fresh = self.extract(set).and_then(|pair| {
-                let r = self.fresh_number(&pair, after);
+            let polled_ns = (self.now_ns)();
+            let seen = self.extract(set).and_then(|pair| {
+                let r = self.pairing(&pair, polled_ns);
                 // SAFETY: both came from rs2_extract_frame and are released once.
                 unsafe {
                     (self.api.rs2_release_frame)(pair.depth);
@@ -659,19 +668,38 @@ impl RealSense {
                 }
                 r
             });
-            match fresh {
-                Ok(Some(number)) => {
-                    self.release_held();
-                    (self.held, self.held_number, self.held_arrival_ns) = (set, number, arrival_ns);
-                    // Drain what is already queued, waiting no longer.
-                    ms = 0;
-                }
-                other => {
+            let (number, paired, arrival_ns) = match seen {
+                Ok(seen) => seen,
+                Err(e) => {
                     // SAFETY: `set` came from the pipeline and is released once.
                     unsafe { (self.api.rs2_release_frame)(set) };
-                    other?;
+                    return Err(e);
                 }
+            };
+            let after = if self.held.is_null() {
+                self.last_number
+            } else {
+                Some(self.held_number)
+            };
+            if after.is_some_and(|last| number < last) {
+                // The counter went back: the SDK restarted the stream (a reconnect, a
+                // hardware reset). Start over, clock mapping included.
+                self.release_held();
+                self.last_number = None;
+                self.clock = ClockMap::new(self.clock.min_latency_ns());
+            } else if after.is_some_and(|last| number == last) {
+                // The same colour frame again, paired with a newer depth frame.
+                // SAFETY: `set` came from the pipeline and is released once.
+                unsafe { (self.api.rs2_release_frame)(set) };
+                continue;
             }
+            if !paired {
+                // SAFETY: `set` came from the pipeline and is released once.
+                unsafe { (self.api.rs2_release_frame)(set) };
+                continue;
+            }
+            self.release_held();
+            (self.held, self.held_number, self.held_arrival_ns) = (set, number, arrival_ns);
         }
     }
 
@@ -714,14 +742,13 @@ impl RealSense {
         }
     }
 
-    /// The colour frame number of a set that holds a colour frame numbered after `after`
-    /// and the depth frame taken with it.
-    fn fresh_number(&self, pair: &Pair, after: Option<u64>) -> Result<Option<u64>, CameraError> {
+    /// A set's colour frame number, whether its depth frame is of the same instant (within
+    /// half a frame period: the SDK hands out a set each time either stream delivers, the new
+    /// frame with the other stream's newest), and the colour frame's arrival on the runtime
+    /// clock (the SDK's time of arrival when it records one, else `polled_ns`).
+    fn pairing(&self, pair: &Pair, polled_ns: u64) -> Result<(u64, bool, u64), CameraError> {
         let api = &self.api;
         let number = call!(api, rs2_get_frame_number(pair.color))?;
-        if after.is_some_and(|last| number <= last) {
-            return Ok(None);
-        }
         let profile = call!(api, rs2_get_frame_stream_profile(pair.color))?;
         let (mut stream, mut format, mut index, mut uid, mut fps) = (0, 0, 0, 0, 0);
         call!(
@@ -738,45 +765,84 @@ impl RealSense {
         let half_period_ms = 500.0 / f64::from(fps.max(1));
         let color_ms = call!(api, rs2_get_frame_timestamp(pair.color))?;
         let depth_ms = call!(api, rs2_get_frame_timestamp(pair.depth))?;
-        Ok(((color_ms - depth_ms).abs() < half_period_ms).then_some(number))
+        let arrival_ns = if call!(
+            api,
+            rs2_supports_frame_metadata(pair.color, METADATA_TIME_OF_ARRIVAL)
+        )? != 0
+        {
+            // Wall-clock ms when the SDK received the frame, onto the runtime clock.
+            let toa_ms = call!(
+                api,
+                rs2_get_frame_metadata(pair.color, METADATA_TIME_OF_ARRIVAL)
+            )?;
+            let wall_now_ns = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos() as i128);
+            let since = wall_now_ns - i128::from(toa_ms) * 1_000_000;
+            // A wall clock stepped back or forth: the poll time is the better guess.
+            if (0..1_000_000_000).contains(&since) {
+                (i128::from(polled_ns) - since) as u64
+            } else {
+                polled_ns
+            }
+        } else {
+            polled_ns
+        };
+        Ok((
+            number,
+            (color_ms - depth_ms).abs() < half_period_ms,
+            arrival_ns,
+        ))
     }
 
     /// The colour and depth frames of a set (each to be released).
     fn extract(&self, set: Ptr) -> Result<Pair, CameraError> {
         let api = &self.api;
+        let release = |frames: &[Ptr]| {
+            for &f in frames {
+                if !f.is_null() {
+                    // SAFETY: each came from rs2_extract_frame and is released once.
+                    unsafe { (api.rs2_release_frame)(f) };
+                }
+            }
+        };
         let n = call!(api, rs2_embedded_frames_count(set))?;
         let (mut depth, mut color): (Ptr, Ptr) = (std::ptr::null_mut(), std::ptr::null_mut());
         for i in 0..n {
-            let f = call!(api, rs2_extract_frame(set, i))?;
-            let profile = call!(api, rs2_get_frame_stream_profile(f))?;
-            let (mut stream, mut format, mut index, mut uid, mut fps) = (0, 0, 0, 0, 0);
-            call!(
-                api,
-                rs2_get_stream_profile_data(
-                    profile,
-                    &mut stream,
-                    &mut format,
-                    &mut index,
-                    &mut uid,
-                    &mut fps
+            let f = match call!(api, rs2_extract_frame(set, i)) {
+                Ok(f) => f,
+                Err(e) => {
+                    release(&[depth, color]);
+                    return Err(e);
+                }
+            };
+            let kind = call!(api, rs2_get_frame_stream_profile(f)).and_then(|profile| {
+                let (mut stream, mut format, mut index, mut uid, mut fps) = (0, 0, 0, 0, 0);
+                call!(
+                    api,
+                    rs2_get_stream_profile_data(
+                        profile,
+                        &mut stream,
+                        &mut format,
+                        &mut index,
+                        &mut uid,
+                        &mut fps
+                    )
                 )
-            )?;
-            match (stream, format) {
-                (STREAM_DEPTH, FORMAT_Z16) if depth.is_null() => depth = f,
-                (STREAM_COLOR, FORMAT_BGR8 | FORMAT_RGB8) if color.is_null() => color = f,
-                // SAFETY: an extracted frame this driver does not use, released once.
-                _ => unsafe { (api.rs2_release_frame)(f) },
+                .map(|()| (stream, format))
+            });
+            match kind {
+                Ok((STREAM_DEPTH, FORMAT_Z16)) if depth.is_null() => depth = f,
+                Ok((STREAM_COLOR, FORMAT_BGR8 | FORMAT_RGB8)) if color.is_null() => color = f,
+                Ok(_) => release(&[f]),
+                Err(e) => {
+                    release(&[f, depth, color]);
+                    return Err(e);
+                }
             }
         }
         if depth.is_null() || color.is_null() {
-            // SAFETY: whichever was extracted is released once.
-            unsafe {
-                for f in [depth, color] {
-                    if !f.is_null() {
-                        (api.rs2_release_frame)(f);
-                    }
-                }
-            }
+            release(&[depth, color]);
             return Err(CameraError::Unsupported(
                 "a frame set without both colour (BGR8/RGB8) and depth (Z16)".into(),
             ));
@@ -891,14 +957,11 @@ impl RealSense {
 }
 
 fn set_color_options(api: &Api, sensor: Ptr, config: &RealSenseConfig) -> Result<(), CameraError> {
-    let name = call!(api, rs2_get_sensor_info(sensor, CAMERA_INFO_NAME)).map(|p| {
-        if p.is_null() {
-            "colour sensor".to_string()
-        } else {
-            // SAFETY: a NUL-terminated string the SDK owns for the sensor's life, copied here.
-            unsafe { CStr::from_ptr(p) }.to_string_lossy().into_owned()
-        }
-    })?;
+    let name = match call!(api, rs2_get_sensor_info(sensor, CAMERA_INFO_NAME)) {
+        // SAFETY: a NUL-terminated string the SDK owns for the sensor's life, copied here.
+        Ok(p) if !p.is_null() => unsafe { CStr::from_ptr(p) }.to_string_lossy().into_owned(),
+        _ => "colour sensor".to_string(),
+    };
     let set = |option: i32, label: &str, value: f32| -> Result<(), CameraError> {
         if call!(api, rs2_supports_option(sensor, option))? == 0 {
             return Err(CameraError::Unsupported(format!(
@@ -982,7 +1045,15 @@ impl CameraHal for RealSense {
 
     fn warm_up(&mut self) -> Result<(), HalError> {
         match self.wait(FIRST_FRAME_WAIT, false).map_err(hal_error)? {
-            Next::Frame => Ok(()),
+            Next::Frame => {
+                // A recording plays in real time from its start: hold it at the first frame
+                // until the schedule asks, so start-up does not eat its frames.
+                if self.playback {
+                    call!(self.api, rs2_playback_device_pause(self.device)).map_err(hal_error)?;
+                    self.paused = true;
+                }
+                Ok(())
+            }
             Next::Pending => Err(HalError::Camera(format!(
                 "{}: no frame within {} s",
                 self.description,

@@ -250,12 +250,24 @@ fn check_against_truth(recorded: &std::path::Path, truth: &[serde_json::Value], 
         .filter(|w| w[1].0 == w[0].0 + 1)
         .map(|w| (w[1].1 - w[0].1) as f64 / 1e6)
         .collect();
+    assert!(
+        spacing.len() >= 20,
+        "{} consecutive frames measured",
+        spacing.len()
+    );
+    // Stamped by the device, consecutive frames are 33.333 ms apart to the µs; stamped by
+    // their arrival they would scatter by the machine's scheduling (milliseconds here).
+    let exact = spacing
+        .iter()
+        .filter(|&&d| (d - 1000.0 / 30.0).abs() < 0.05)
+        .count();
     spacing.sort_by(f64::total_cmp);
     println!(
-        "{} of {} frames measured; worst centre error {:.2} mm; capture spacing {:.3}..{:.3} ms",
+        "{} of {} frames measured; worst centre error {:.2} mm; {exact} of {} spacings within 50 µs of 33.333 ms ({:.3}..{:.3} ms)",
         targets.len(),
         truth.len(),
         worst * 1e3,
+        spacing.len(),
         spacing[0],
         spacing[spacing.len() - 1]
     );
@@ -269,11 +281,35 @@ fn check_against_truth(recorded: &std::path::Path, truth: &[serde_json::Value], 
     // The intrinsics, the alignment (depth 15 mm beside colour, its own intrinsics) and the
     // 0.25 mm depth units all went through: a wrong one is centimetres off.
     assert!(worst < 0.005, "worst centre error {:.1} mm", worst * 1e3);
-    let median = spacing[spacing.len() / 2];
+    // The mapping moves only when a faster frame comes (early on): most spacings are exact.
     assert!(
-        (median - 1000.0 / 30.0).abs() < 0.5,
-        "median spacing {median} ms"
+        exact * 10 >= spacing.len() * 8,
+        "{exact} of {}",
+        spacing.len()
     );
+}
+
+#[test]
+fn a_realsense_camera_slot_is_refused_under_lockstep() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("realsense.toml");
+    std::fs::write(&config, "[graph.tasks.camera]\nkind = \"realsense\"\n").unwrap();
+    let out = doggy()
+        .args([
+            "start",
+            "--backend",
+            "mujoco",
+            "--lockstep",
+            "--duration",
+            "1",
+        ])
+        .arg("--config")
+        .arg(&config)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("delivers frames in real time"), "{err}");
 }
 
 #[test]
