@@ -749,19 +749,7 @@ impl RealSense {
     fn pairing(&self, pair: &Pair, polled_ns: u64) -> Result<(u64, bool, u64), CameraError> {
         let api = &self.api;
         let number = call!(api, rs2_get_frame_number(pair.color))?;
-        let profile = call!(api, rs2_get_frame_stream_profile(pair.color))?;
-        let (mut stream, mut format, mut index, mut uid, mut fps) = (0, 0, 0, 0, 0);
-        call!(
-            api,
-            rs2_get_stream_profile_data(
-                profile,
-                &mut stream,
-                &mut format,
-                &mut index,
-                &mut uid,
-                &mut fps
-            )
-        )?;
+        let (_, _, fps) = self.stream_of(pair.color)?;
         let half_period_ms = 500.0 / f64::from(fps.max(1));
         let color_ms = call!(api, rs2_get_frame_timestamp(pair.color))?;
         let depth_ms = call!(api, rs2_get_frame_timestamp(pair.depth))?;
@@ -795,6 +783,25 @@ impl RealSense {
         ))
     }
 
+    /// A frame's stream, format and rate.
+    fn stream_of(&self, frame: Ptr) -> Result<(i32, i32, i32), CameraError> {
+        let api = &self.api;
+        let profile = call!(api, rs2_get_frame_stream_profile(frame))?;
+        let (mut stream, mut format, mut index, mut uid, mut fps) = (0, 0, 0, 0, 0);
+        call!(
+            api,
+            rs2_get_stream_profile_data(
+                profile,
+                &mut stream,
+                &mut format,
+                &mut index,
+                &mut uid,
+                &mut fps
+            )
+        )?;
+        Ok((stream, format, fps))
+    }
+
     /// The colour and depth frames of a set (each to be released).
     fn extract(&self, set: Ptr) -> Result<Pair, CameraError> {
         let api = &self.api;
@@ -816,22 +823,10 @@ impl RealSense {
                     return Err(e);
                 }
             };
-            let kind = call!(api, rs2_get_frame_stream_profile(f)).and_then(|profile| {
-                let (mut stream, mut format, mut index, mut uid, mut fps) = (0, 0, 0, 0, 0);
-                call!(
-                    api,
-                    rs2_get_stream_profile_data(
-                        profile,
-                        &mut stream,
-                        &mut format,
-                        &mut index,
-                        &mut uid,
-                        &mut fps
-                    )
-                )
-                .map(|()| (stream, format))
-            });
-            match kind {
+            match self
+                .stream_of(f)
+                .map(|(stream, format, _)| (stream, format))
+            {
                 Ok((STREAM_DEPTH, FORMAT_Z16)) if depth.is_null() => depth = f,
                 Ok((STREAM_COLOR, FORMAT_BGR8 | FORMAT_RGB8)) if color.is_null() => color = f,
                 Ok(_) => release(&[f]),

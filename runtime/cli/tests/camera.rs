@@ -5,6 +5,7 @@
 //! failure.
 
 use std::collections::BTreeMap;
+use std::path::Path;
 use std::time::Duration;
 
 use doggy_contract::Target;
@@ -12,6 +13,40 @@ use doggy_contract::Target;
 mod support;
 
 use support::doggy;
+
+/// Start an instance with no camera of its own, recording to `record`, for `seconds`; play
+/// `source` into it with `doggy-rt camera` once it is up; wait for both. What the driver
+/// printed on success.
+fn play_into_fresh_instance(name: &str, seconds: &str, source: &str, record: &Path) -> String {
+    let instance = format!("{name}-{}", std::process::id());
+    let mut run = doggy()
+        .args([
+            "start",
+            "--backend",
+            "mujoco",
+            "--no-camera",
+            "--duration",
+            seconds,
+        ])
+        .args(["--instance", &instance, "--record"])
+        .arg(record)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    support::wait_until_up(&instance, Duration::from_secs(20));
+    let played = doggy()
+        .args(["camera", "--instance", &instance, "--source", source])
+        .output()
+        .unwrap();
+    assert!(
+        played.status.success(),
+        "{}",
+        String::from_utf8_lossy(&played.stderr)
+    );
+    assert!(run.wait().unwrap().success());
+    String::from_utf8_lossy(&played.stdout).into_owned()
+}
 
 #[test]
 fn a_recorded_rgbd_stream_played_into_an_instance_reproduces_its_detections() {
@@ -36,35 +71,13 @@ fn a_recorded_rgbd_stream_played_into_an_instance_reproduces_its_detections() {
     );
 
     // A second instance with no camera of its own: its perception sees only the played frames.
-    let b = format!("cam-b-{}", std::process::id());
     let replayed = dir.path().join("replayed.mcap");
-    let mut run = doggy()
-        .args([
-            "start",
-            "--backend",
-            "mujoco",
-            "--no-camera",
-            "--duration",
-            "9",
-        ])
-        .args(["--instance", &b, "--record"])
-        .arg(&replayed)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    support::wait_until_up(&b, Duration::from_secs(20));
-    let played = doggy()
-        .args(["camera", "--instance", &b, "--source"])
-        .arg(format!("mcap:{}", original.display()))
-        .output()
-        .unwrap();
-    assert!(
-        played.status.success(),
-        "{}",
-        String::from_utf8_lossy(&played.stderr)
+    let said = play_into_fresh_instance(
+        "cam-b",
+        "9",
+        &format!("mcap:{}", original.display()),
+        &replayed,
     );
-    let said = String::from_utf8_lossy(&played.stdout);
     let recorded = doggy_record::read::Recording::open(&original)
         .unwrap()
         .counts()
@@ -77,7 +90,6 @@ fn a_recorded_rgbd_stream_played_into_an_instance_reproduces_its_detections() {
         said.contains(&format!("published {recorded} frames, dropped 0")),
         "{said}"
     );
-    assert!(run.wait().unwrap().success());
 
     let targets = |path: &std::path::Path| -> BTreeMap<u64, Target> {
         doggy_record::read::Recording::open(path)
@@ -316,35 +328,13 @@ fn a_realsense_camera_slot_is_refused_under_lockstep() {
 fn a_realsense_recording_of_a_known_scene_puts_the_ball_where_it_was() {
     let (bag, truth) = realsense_recording();
     let dir = tempfile::tempdir().unwrap();
-    let b = format!("rs-{}", std::process::id());
     let recorded = dir.path().join("run.mcap");
-    let mut run = doggy()
-        .args([
-            "start",
-            "--backend",
-            "mujoco",
-            "--no-camera",
-            "--duration",
-            "8",
-        ])
-        .args(["--instance", &b, "--record"])
-        .arg(&recorded)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    support::wait_until_up(&b, Duration::from_secs(20));
-    let played = doggy()
-        .args(["camera", "--instance", &b, "--source"])
-        .arg(format!("realsense:{}", bag.display()))
-        .output()
-        .unwrap();
-    assert!(
-        played.status.success(),
-        "{}",
-        String::from_utf8_lossy(&played.stderr)
+    let said = play_into_fresh_instance(
+        "rs",
+        "8",
+        &format!("realsense:{}", bag.display()),
+        &recorded,
     );
-    let said = String::from_utf8_lossy(&played.stdout);
     let count = |what: &str| -> usize {
         let at = said
             .find(what)
@@ -363,7 +353,6 @@ fn a_realsense_recording_of_a_known_scene_puts_the_ball_where_it_was() {
     // machine): a gap after the first is counted as lost.
     assert_eq!(count("dropped "), 0, "{said}");
     assert!(published + lost <= truth.len() && published >= 80, "{said}");
-    assert!(run.wait().unwrap().success());
 
     check_against_truth(&recorded, truth, published);
 }
