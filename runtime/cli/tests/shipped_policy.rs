@@ -51,9 +51,9 @@ fn successes(height: &str, trials: &str, seed: &str, out: &Path) -> (u64, Value)
 #[test]
 fn the_shipped_catch_policy_keeps_its_measured_success_rate() {
     // Measured when the policy was shipped (policies/README.md): 10 trials, seed 1, truth
-    // perception, at the height it catches best (0.4 m). The margin (2 of 10) covers another
+    // perception, 0.4 m: 9/10 (0.90 of 100 at seed 0). The margin (2 of 10) covers another
     // MuJoCo build's rounding, not a worse policy: the stand policy scores 0 here.
-    const MEASURED_AT_0_4: u64 = 10;
+    const MEASURED_AT_0_4: u64 = 9;
     const MARGIN: u64 = 2;
     let dir = tempfile::tempdir().expect("tmp");
     let (ok, h) = successes("0.4", "10", "1", &dir.path().join("e"));
@@ -67,8 +67,8 @@ fn the_shipped_catch_policy_keeps_its_measured_success_rate() {
 #[test]
 fn the_shipped_catch_policy_catches_at_the_papers_lowest_height() {
     // Measured when the policy was shipped (policies/README.md): 10 trials, seed 1, truth
-    // perception, 0.5 m: 6/10 (0.65 of 100 at seed 0). The stand policy scores 0 here.
-    const MEASURED_AT_0_5: u64 = 6;
+    // perception, 0.5 m: 10/10 (0.91 of 100 at seed 0). The stand policy scores 0 here.
+    const MEASURED_AT_0_5: u64 = 10;
     const MARGIN: u64 = 2;
     let dir = tempfile::tempdir().expect("tmp");
     let (ok, h) = successes("0.5", "10", "1", &dir.path().join("e"));
@@ -82,7 +82,7 @@ fn the_shipped_catch_policy_catches_at_the_papers_lowest_height() {
 #[test]
 fn the_shipped_policy_walks_on_command() {
     // 10 s at a 0.5 m/s command (3 s of them the spec's stand ramp and hold), in lockstep on
-    // the runtime's default contacts: 2.8 m when shipped.
+    // the runtime's default contacts: 2.99 m when shipped.
     let report = support::lockstep(
         &instance("walk"),
         "10",
@@ -94,7 +94,8 @@ fn the_shipped_policy_walks_on_command() {
     assert_eq!(robot["fell"], false, "{robot}");
 }
 
-/// The ball hung 1 m ahead at 0.4 m, the height the shipped policy catches best.
+/// The ball hung 1 m ahead at 0.4 m: the shipped policy catches it about a second after its
+/// stand phase (4.0–4.3 s into the run, seeds 1–4 in lockstep).
 const BALL_AHEAD: &str = r#"
 [mujoco]
 scenario = "ahead"
