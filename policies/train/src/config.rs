@@ -361,6 +361,10 @@ pub struct CurriculumConfig {
     pub replay_prob: f64,
     /// Random extra height within a level, ± m.
     pub height_jitter_m: f64,
+    /// An episode without a catch moves its environment down only if the mouth never came
+    /// this close to the ball, m (the authors demote only when it spent ≤ 0.05 s within
+    /// 3 cm); 0: every miss moves down.
+    pub demote_beyond_m: f64,
 }
 
 impl Default for CurriculumConfig {
@@ -372,6 +376,7 @@ impl Default for CurriculumConfig {
             start_max_level: 2,
             replay_prob: 0.25,
             height_jitter_m: 0.025,
+            demote_beyond_m: 0.0,
         }
     }
 }
@@ -573,6 +578,9 @@ impl TrainConfig {
         }
         if !(c.replay_prob.is_finite() && (0.0..=1.0).contains(&c.replay_prob)) {
             return Err("curriculum.replay_prob must be in [0, 1]".into());
+        }
+        if !(c.demote_beyond_m.is_finite() && c.demote_beyond_m >= 0.0) {
+            return Err("curriculum.demote_beyond_m must be a finite distance >= 0".into());
         }
         let v = &self.eval;
         if v.every > 0

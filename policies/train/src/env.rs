@@ -84,6 +84,8 @@ pub struct EpisodeInfo {
     pub steps: u32,
     /// Time of the first catch from the episode start, s.
     pub catch_time_s: Option<f64>,
+    /// Catch: the mouth's closest approach to the ball, m (infinite in Walk).
+    pub closest_m: f64,
     /// Walk: RMS error of the body-frame forward speed against the command, m/s.
     pub vx_rmse: f64,
     /// Walk: mean commanded forward speed, m/s.
@@ -303,6 +305,7 @@ pub struct CatchEnv {
     foot_contact: [bool; NUM_FEET],
     torque_sq: f64,
     ret: f64,
+    closest_m: f64,
     vx_err_sq: f64,
     sum_cmd_vx: f64,
     sum_vx: f64,
@@ -430,6 +433,7 @@ impl CatchEnv {
             foot_contact: [true; NUM_FEET],
             torque_sq: 0.0,
             ret: 0.0,
+            closest_m: f64::INFINITY,
             vx_err_sq: 0.0,
             sum_cmd_vx: 0.0,
             sum_vx: 0.0,
@@ -639,6 +643,7 @@ impl CatchEnv {
         self.foot_air_s = [0.0; NUM_FEET];
         self.foot_contact = [true; NUM_FEET];
         self.ret = 0.0;
+        self.closest_m = f64::INFINITY;
         self.vx_err_sq = 0.0;
         self.sum_cmd_vx = 0.0;
         self.sum_vx = 0.0;
@@ -860,6 +865,7 @@ impl CatchEnv {
                 ret: self.ret,
                 steps: self.steps,
                 catch_time_s: self.caught_at.map(|t| t as f64 * 1e-9),
+                closest_m: self.closest_m,
                 vx_rmse: (self.vx_err_sq / n).sqrt(),
                 mean_cmd_vx: self.sum_cmd_vx / n,
                 mean_vx: self.sum_vx / n,
@@ -962,6 +968,7 @@ impl CatchEnv {
                 let mouth = self.sim.mouth_pos();
                 let d = [ball[0] - mouth[0], ball[1] - mouth[1], ball[2] - mouth[2]];
                 let dist = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                self.closest_m = self.closest_m.min(dist);
                 let dxy = (d[0] * d[0] + d[1] * d[1]).sqrt();
                 let near = dxy <= r.near_m;
                 if near {

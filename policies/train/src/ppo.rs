@@ -208,7 +208,7 @@ fn next_level(cfg: &crate::config::CurriculumConfig, e: &EpisodeInfo, level: u32
     }
     if e.success() {
         (level + 1).min(cfg.max_level)
-    } else if !e.caught {
+    } else if !e.caught && e.closest_m > cfg.demote_beyond_m {
         level.saturating_sub(1)
     } else {
         level
@@ -925,6 +925,42 @@ struct Minibatch {
 mod tests {
     use super::*;
     use candle_core::Var;
+
+    fn catch_episode(caught: bool, fell: bool, closest_m: f64) -> EpisodeInfo {
+        EpisodeInfo {
+            mode: EpisodeMode::Catch,
+            level: 4,
+            replayed: false,
+            ball_height_m: 0.5,
+            caught,
+            fell,
+            ret: 0.0,
+            steps: 100,
+            catch_time_s: caught.then_some(1.0),
+            closest_m,
+            vx_rmse: 0.0,
+            mean_cmd_vx: 0.0,
+            mean_vx: 0.0,
+            end: crate::env::EndCause::TimeOut,
+        }
+    }
+
+    #[test]
+    fn a_near_miss_keeps_its_level_and_only_a_clear_miss_moves_down() {
+        let cfg = crate::config::CurriculumConfig {
+            demote_beyond_m: 0.05,
+            ..Default::default()
+        };
+        assert_eq!(next_level(&cfg, &catch_episode(true, false, 0.0), 4), 5);
+        // Within 5 cm of the ball without holding it: the height is being learned, stay.
+        assert_eq!(next_level(&cfg, &catch_episode(false, false, 0.03), 4), 4);
+        assert_eq!(next_level(&cfg, &catch_episode(false, false, 0.30), 4), 3);
+        // Caught but fell: not a success, not a miss.
+        assert_eq!(next_level(&cfg, &catch_episode(true, true, 0.0), 4), 4);
+        // The default keeps the old rule: every miss moves down.
+        let old = crate::config::CurriculumConfig::default();
+        assert_eq!(next_level(&old, &catch_episode(false, false, 0.03), 4), 3);
+    }
 
     #[test]
     fn the_log_density_pulls_sigma_down_through_its_normaliser() {
