@@ -13,9 +13,10 @@ pub const DEFAULT_STAND_POSE: [f64; 12] = [
     0.1, 0.8, -1.5, -0.1, 0.8, -1.5, 0.1, 1.0, -1.5, -0.1, 1.0, -1.5,
 ];
 
-/// Names of the built-in scenarios.
+/// Names of the built-in scenarios: `hanging` (0.45 m, 0.8 m ahead), `paper` (hanging at the
+/// paper's lowest Table I height, 0.5 m, 0.8 m ahead: the demo's), `swing` (moving at 3 m/s).
 pub fn scenario_names() -> &'static [&'static str] {
-    &["hanging", "swing"]
+    &["hanging", "paper", "swing"]
 }
 
 /// Configuration of the MuJoCo backend (`[mujoco]` in the runtime's TOML file). Every field
@@ -148,6 +149,10 @@ impl MujocoConfig {
         }
         match name {
             "hanging" => Ok(ScenarioConfig::default()),
+            "paper" => Ok(ScenarioConfig {
+                height_m: 0.5,
+                ..ScenarioConfig::default()
+            }),
             "swing" => Ok(ScenarioConfig {
                 kind: ScenarioKind::Swing,
                 height_m: 0.45,

@@ -324,7 +324,7 @@ fn bad_input_gets_one_clear_error() {
     );
     run_with(
         &["--backend", "mujoco", "--scenario", "juggle"],
-        &["juggle", "hanging", "swing"],
+        &["juggle", "hanging", "paper", "swing"],
     );
     run_with(
         &["--backend", "mujoco", "--instance", "a/b"],

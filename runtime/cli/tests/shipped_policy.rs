@@ -80,6 +80,30 @@ fn the_shipped_catch_policy_catches_at_the_papers_lowest_height() {
 }
 
 #[test]
+fn the_shipped_policy_catches_the_demos_ball() {
+    // scripts/demo.sh: the ball hanging at 0.5 m (scenario `paper`), the camera's perception,
+    // Catch from the start. In lockstep, seed 1: first catch at 5.47 s when shipped.
+    let report = support::lockstep(
+        &instance("demo"),
+        "10",
+        &[
+            "--policy",
+            SPEC,
+            "--command",
+            "catch",
+            "--scenario",
+            "paper",
+            "--seed",
+            "1",
+        ],
+    );
+    let robot = &report["robot"];
+    let catches = robot["catches"].as_array().map_or(0, Vec::len);
+    assert!(catches >= 1, "the demo's ball was caught: {robot}");
+    assert_eq!(robot["fell"], false, "{robot}");
+}
+
+#[test]
 fn the_shipped_policy_walks_on_command() {
     // 10 s at a 0.5 m/s command (3 s of them the spec's stand ramp and hold), in lockstep on
     // the runtime's default contacts: 2.99 m when shipped.

@@ -43,7 +43,8 @@ pub struct Args {
     /// `[mujoco] physics`.
     #[arg(long, value_name = "PROFILE")]
     physics: Option<doggy_mujoco::PhysicsProfile>,
-    /// Scenario (MuJoCo backend): hanging, swing, or one defined in the config.
+    /// Scenario (MuJoCo backend): hanging (0.45 m), paper (0.5 m, the demo's), swing, or one
+    /// defined in the config.
     #[arg(long)]
     scenario: Option<String>,
     /// Write a video (needs ffmpeg): a chase camera following the robot by default, see
