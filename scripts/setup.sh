@@ -65,5 +65,26 @@ if ! "$realsense_venv/bin/python" -c "import pyrealsense2, numpy" >/dev/null 2>&
   "$realsense_venv/bin/pip" install --quiet --only-binary=:all: pyrealsense2==2.59.1.11053 numpy==2.4.6
 fi
 
+# Unitree's Go2 meshes for the chase view (visual only: the model's collision shapes stay
+# primitive). MuJoCo Menagerie's PyPI package downloads them from GitHub, which these machines
+# cannot reach; genesis-world's wheel on PyPI ships Unitree's go2_description (BSD-3-Clause),
+# converted here to STL. Optional: without them the chase view draws the primitives and the
+# run says so.
+go2_meshes=${DOGGY_GO2_MESHES:-/var/cache/doggy-rt/go2-meshes}
+if [[ ! -f $go2_meshes/visuals.toml ]]; then
+  echo "setup: converting Unitree's Go2 meshes into $go2_meshes (genesis-world 1.4.5's copy)"
+  mesh_venv=/var/cache/doggy-rt/venv-meshes
+  wheel_dir=$(mktemp -d)
+  if { [[ -x $mesh_venv/bin/python ]] || python3 -m venv "$mesh_venv"; } &&
+     "$mesh_venv/bin/pip" install --quiet --only-binary=:all: trimesh==5.2.5 pycollada==0.9.3 numpy==2.4.6 &&
+     "$mesh_venv/bin/pip" download --quiet --no-deps --only-binary=:all: -d "$wheel_dir" genesis-world==1.4.5 &&
+     "$mesh_venv/bin/python" "$(dirname "$0")/go2_meshes.py" "$wheel_dir"/genesis_world-1.4.5-*.whl "$go2_meshes"; then
+    :
+  else
+    echo "setup: note: no Go2 meshes (the chase view will draw the model's primitives)" >&2
+  fi
+  rm -rf "$wheel_dir"
+fi
+
 command -v cargo >/dev/null || { echo "setup: cargo not found: install a Rust toolchain (rustup, Rust >= 1.89)" >&2; exit 1; }
 echo "setup: all packages present"

@@ -237,6 +237,8 @@ pub struct Renderer {
     free: Option<chase::FreeCamera>,
     /// Text drawn over the image: (grid position, left column, right column).
     overlay: Vec<(i32, CString, CString)>,
+    /// The model carries mesh visuals (`[mujoco] visual_meshes`).
+    dressed: bool,
 }
 
 // SAFETY: the model and data pointers are owned exclusively by the renderer (never shared),
@@ -301,6 +303,12 @@ impl Renderer {
             frame_start: None,
             free: None,
             overlay: Vec::new(),
+            dressed: false,
+        };
+        // SAFETY: `m` is a valid model we own exclusively; geom_group holds ngeom entries.
+        r.dressed = unsafe {
+            std::slice::from_raw_parts((*m).geom_group, (*m).ngeom as usize)
+                .contains(&(doggy_mujoco::MESH_VISUAL_GROUP as i32))
         };
         // SAFETY: `m` is a valid model we own exclusively; the name is NUL-terminated.
         let cam_id = unsafe { mj::mj_name2id(m, mj::mjtObj::mjOBJ_CAMERA as i32, cname.as_ptr()) };
@@ -588,6 +596,14 @@ impl Renderer {
                 mj::mjtRndFlag::mjRND_FOG,
             ] {
                 gl.scene.flags[f as usize] = 0;
+            }
+            // The robot's mesh visuals (a dressed model) in the chase view only, the
+            // primitives under them hidden there: the robot's own camera sees what it always
+            // saw.
+            if self.dressed {
+                let chase = self.free.is_some();
+                gl.opt.geomgroup[doggy_mujoco::MESH_VISUAL_GROUP] = u8::from(chase);
+                gl.opt.geomgroup[doggy_mujoco::DRESSED_PRIMITIVE_GROUP] = u8::from(!chase);
             }
             match &self.free {
                 Some(c) => {

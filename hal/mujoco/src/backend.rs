@@ -243,7 +243,7 @@ fn check_robot_names(model: &Model, cfg: &MujocoConfig, origin: &str) -> Result<
 static BUILT_IN: std::sync::Mutex<Option<(String, Model)>> = std::sync::Mutex::new(None);
 
 fn load_model(cfg: &MujocoConfig) -> Result<(Model, Additions), MujocoError> {
-    if cfg.mjcf.is_some() {
+    if cfg.mjcf.is_some() || cfg.visual_meshes.is_some() {
         return compile_model(cfg);
     }
     let names = format!("{:?}", cfg.names);
@@ -258,10 +258,41 @@ fn load_model(cfg: &MujocoConfig) -> Result<(Model, Additions), MujocoError> {
     Ok((model, add))
 }
 
+/// The primitives of the bodies a mesh dresses (but DoggyBot's gripper and camera post) to
+/// [`mjcf::DRESSED_PRIMITIVE_GROUP`], so the chase view can hide them under the meshes.
+fn regroup_dressed_primitives(m: &mut Model, bodies: &[String]) {
+    let dressed: Vec<i32> = bodies
+        .iter()
+        .filter_map(|b| m.body_id(b))
+        .map(|b| b as i32)
+        .collect();
+    let keep: Vec<usize> = mjcf::UNDRESSED_GEOMS
+        .iter()
+        .filter_map(|g| m.geom_id(g))
+        .collect();
+    for g in 0..m.ngeom() {
+        let group = m.geom_group()[g];
+        if dressed.contains(&m.geom_bodyid()[g])
+            && group < mjcf::DRESSED_PRIMITIVE_GROUP as i32
+            && !keep.contains(&g)
+        {
+            m.set_geom_group(g, mjcf::DRESSED_PRIMITIVE_GROUP as i32);
+        }
+    }
+}
+
 fn compile_model(cfg: &MujocoConfig) -> Result<(Model, Additions), MujocoError> {
     match &cfg.mjcf {
         None => {
-            let m = Model::from_xml_string(mjcf::GO2_DOGGYBOT_XML, None)?;
+            let m = match &cfg.visual_meshes {
+                None => Model::from_xml_string(mjcf::GO2_DOGGYBOT_XML, None)?,
+                Some(dir) => {
+                    let (xml, bodies) = mjcf::with_mesh_visuals(mjcf::GO2_DOGGYBOT_XML, dir)?;
+                    let mut m = Model::from_xml_string(&xml, None)?;
+                    regroup_dressed_primitives(&mut m, &bodies);
+                    m
+                }
+            };
             check_robot_names(&m, cfg, "built-in go2_doggybot.xml")?;
             let add = missing_additions(&m, cfg);
             if !add.is_empty() {

@@ -41,6 +41,12 @@ pub struct MujocoConfig {
     /// lacks (floor, ball, mouth gripper and site, camera, IMU site and sensors) is added by
     /// the backend, which edits the MJCF text and recompiles it in the file's directory.
     pub mjcf: Option<PathBuf>,
+    /// A directory of robot meshes with their `visuals.toml` (`./scripts/setup.sh` converts
+    /// Unitree's Go2 meshes into /var/cache/doggy-rt/go2-meshes): drawn on the built-in
+    /// model's bodies in the chase view only. They neither collide nor weigh anything and the
+    /// robot's camera does not draw them, so physics and perception are unchanged.
+    /// `doggy-rt start --record-video` uses that directory when it exists.
+    pub visual_meshes: Option<PathBuf>,
     /// Simulation torque cap, N·m: each joint is clamped to min(motor limit, cap). The paper
     /// uses 30 N·m to keep jumps realistic.
     pub torque_cap_nm: f64,
@@ -114,6 +120,7 @@ impl Default for MujocoConfig {
     fn default() -> Self {
         Self {
             mjcf: None,
+            visual_meshes: None,
             torque_cap_nm: 30.0,
             torque_via: TorqueVia::Auto,
             names: NameMap::default(),
@@ -169,6 +176,11 @@ impl MujocoConfig {
     /// Check values that serde cannot (finite, positive, ordered).
     pub fn validate(&self) -> Result<(), MujocoError> {
         let bad = |what: &str| Err(MujocoError::Config(what.to_string()));
+        if self.mjcf.is_some() && self.visual_meshes.is_some() {
+            return bad(
+                "visual_meshes dresses the built-in model; a user mjcf brings its own meshes",
+            );
+        }
         if !(self.torque_cap_nm.is_finite() && self.torque_cap_nm > 0.0) {
             return bad("torque_cap_nm must be a positive number");
         }

@@ -332,6 +332,15 @@ impl Model {
         Ok(Model { ptr })
     }
 
+    /// Move geom `g` to visibility group `group`: what a renderer draws, nothing the
+    /// physics reads.
+    pub(crate) fn set_geom_group(&mut self, g: usize, group: i32) {
+        assert!(g < self.ngeom(), "geom {g} of {}", self.ngeom());
+        // SAFETY: ptr is a valid model owned by self (`&mut self`: no other reference), and
+        // geom_group holds ngeom entries.
+        unsafe { *(*self.ptr).geom_group.add(g) = group };
+    }
+
     /// The raw pointer, for other doggy-rt crates that call MuJoCo directly (rendering).
     /// The model stays valid as long as `self` lives; do not mutate it.
     pub fn as_ptr(&self) -> *const sys::mjModel {
@@ -444,6 +453,8 @@ impl Model {
         geom_bodyid: c_int = ngeom * 1,
         /// Geom type (`mjtGeom`).
         geom_type: c_int = ngeom * 1,
+        /// Geom visibility group (0–5; drawing only).
+        geom_group: c_int = ngeom * 1,
         /// Geom sizes (3 per geom).
         geom_size: f64 = ngeom * 3,
         /// Vertical field of view of each camera, degrees.

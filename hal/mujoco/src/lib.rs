@@ -42,7 +42,7 @@ pub use config::{
     ScenarioKind, TorqueVia, DEFAULT_STAND_POSE,
 };
 pub use ffi::{init, Data, Model, ObjType, REQUIRED_MUJOCO_VERSION};
-pub use mjcf::GO2_DOGGYBOT_XML;
+pub use mjcf::{DRESSED_PRIMITIVE_GROUP, GO2_DOGGYBOT_XML, MESH_VISUAL_GROUP};
 pub use snapshot::{Snapshot, SnapshotReader};
 
 /// Errors of this crate.

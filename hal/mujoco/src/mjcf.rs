@@ -330,3 +330,126 @@ mod tests {
         assert!(xml.contains("<keyx qpos=\"1\"/>"), "only <key> tags: {xml}");
     }
 }
+
+/// The geom group the robot's mesh visuals are drawn in: hidden by MuJoCo's default visual
+/// options (groups 0–2 are shown), so the robot's own camera sees what it always saw; the chase
+/// view turns it on.
+pub const MESH_VISUAL_GROUP: usize = 3;
+
+/// The group the primitives a mesh dresses move to (shown by default, so the robot's camera
+/// still draws them; the chase view hides it when it draws the meshes, which would otherwise
+/// show the boxes through them).
+pub const DRESSED_PRIMITIVE_GROUP: usize = 2;
+
+/// Geoms of the dressed bodies that no Go2 mesh depicts: DoggyBot's gripper and camera post.
+pub const UNDRESSED_GEOMS: [&str; 6] = [
+    "mouth_back",
+    "mouth_top",
+    "mouth_bottom",
+    "mouth_left",
+    "mouth_right",
+    "camera_post",
+];
+
+/// `visuals.toml` of a mesh directory (`scripts/go2_meshes.py`).
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MeshVisuals {
+    visual: Vec<MeshVisual>,
+}
+
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MeshVisual {
+    body: String,
+    mesh: String,
+    xyz: [f64; 3],
+    rpy: [f64; 3],
+}
+
+/// The quaternion (w, x, y, z) of URDF roll-pitch-yaw (about the fixed x, then y, then z).
+fn rpy_quat([r, p, y]: [f64; 3]) -> [f64; 4] {
+    let (cr, sr) = ((r / 2.0).cos(), (r / 2.0).sin());
+    let (cp, sp) = ((p / 2.0).cos(), (p / 2.0).sin());
+    let (cy, sy) = ((y / 2.0).cos(), (y / 2.0).sin());
+    [
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ]
+}
+
+/// `xml` with the mesh visuals of `dir` (its `visuals.toml`): each mesh an asset, each visual
+/// a mesh geom in its body that neither collides (contype/conaffinity 0) nor weighs anything
+/// (mass 0; the built-in bodies carry explicit inertials), in [`MESH_VISUAL_GROUP`]. Returns
+/// the edited text and the bodies dressed.
+pub fn with_mesh_visuals(
+    xml: &str,
+    dir: &std::path::Path,
+) -> Result<(String, Vec<String>), MujocoError> {
+    let bad =
+        |what: String| MujocoError::Config(format!("mesh visuals in {}: {what}", dir.display()));
+    let list = dir.join("visuals.toml");
+    let text =
+        std::fs::read_to_string(&list).map_err(|e| bad(format!("{}: {e}", list.display())))?;
+    let visuals: MeshVisuals = toml::from_str(&text).map_err(|e| bad(e.to_string()))?;
+    let mut assets = String::from("\n  <asset>\n");
+    let mut meshes: Vec<&str> = Vec::new();
+    for v in &visuals.visual {
+        if v.mesh.contains(['"', '<', '>', '&', '/']) || v.body.contains(['"', '<', '>', '&']) {
+            return Err(bad(format!(
+                "`{}` / `{}` is not a plain name",
+                v.body, v.mesh
+            )));
+        }
+        if !v.xyz.iter().chain(&v.rpy).all(|x| x.is_finite()) {
+            return Err(bad(format!("{}: a non-finite origin", v.body)));
+        }
+        if !meshes.contains(&v.mesh.as_str()) {
+            let file = dir.join(&v.mesh);
+            if !file.is_file() {
+                return Err(bad(format!("{} is missing", file.display())));
+            }
+            let path = file.canonicalize().map_err(|e| bad(e.to_string()))?;
+            let path = path
+                .to_str()
+                .ok_or_else(|| bad("a path that is not UTF-8".into()))?;
+            if path.contains(['"', '<', '>', '&']) {
+                return Err(bad(format!("{path}: a path MJCF cannot quote")));
+            }
+            assets.push_str(&format!(
+                "    <mesh name=\"visual_{}\" file=\"{path}\"/>\n",
+                meshes.len()
+            ));
+            meshes.push(&v.mesh);
+        }
+    }
+    assets.push_str("  </asset>\n");
+    let mut out = xml.to_string();
+    for v in &visuals.visual {
+        let open = format!("<body name=\"{}\"", v.body);
+        let at = out
+            .find(&open)
+            .ok_or_else(|| bad(format!("the model has no body `{}`", v.body)))?;
+        let end = at
+            + out[at..]
+                .find('>')
+                .ok_or_else(|| bad("an unclosed body tag".into()))?
+            + 1;
+        let index = meshes.iter().position(|m| *m == v.mesh).unwrap_or(0);
+        let q = rpy_quat(v.rpy);
+        let geom = format!(
+            "\n<geom type=\"mesh\" mesh=\"visual_{index}\" pos=\"{} {} {}\" quat=\"{} {} {} {}\" contype=\"0\" conaffinity=\"0\" mass=\"0\" group=\"{MESH_VISUAL_GROUP}\" rgba=\"0.22 0.22 0.24 1\"/>",
+            v.xyz[0], v.xyz[1], v.xyz[2], q[0], q[1], q[2], q[3]
+        );
+        out.insert_str(end, &geom);
+    }
+    let world = out
+        .find("<worldbody>")
+        .ok_or_else(|| bad("the model has no <worldbody>".into()))?;
+    out.insert_str(world, &assets);
+    let mut bodies: Vec<String> = visuals.visual.into_iter().map(|v| v.body).collect();
+    bodies.dedup();
+    Ok((out, bodies))
+}

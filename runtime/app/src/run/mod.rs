@@ -4,6 +4,8 @@
 //! every task of the graph through the kind registry ([`crate::wiring::factories`]), run the
 //! executor, [`collect`] the outcome (`collect.rs`).
 
+use std::path::PathBuf;
+
 use anyhow::{bail, Context, Result};
 use doggy_graph::Graph;
 use doggy_sched::{Mode, RunLimit, Schedule, StopFlag};
@@ -111,6 +113,7 @@ fn amend(opts: &StartOptions) -> Result<(RuntimeConfig, Option<doggy_policy::Pol
             bail!("--record-video with [video] view = robot or pip needs the camera; drop --no-camera");
         }
         enable(&mut config, "recorder");
+        dress_the_chase_view(&mut config);
     }
     if opts.record.is_some() {
         enable(&mut config, crate::mcap::TASK);
@@ -190,6 +193,34 @@ fn plan(opts: &StartOptions) -> Result<Plan> {
         commands,
         graph,
     })
+}
+
+/// Where `./scripts/setup.sh` puts Unitree's Go2 meshes (`DOGGY_GO2_MESHES` to move it).
+fn go2_meshes_dir() -> PathBuf {
+    std::env::var_os("DOGGY_GO2_MESHES").map_or_else(
+        || PathBuf::from("/var/cache/doggy-rt/go2-meshes"),
+        PathBuf::from,
+    )
+}
+
+/// A chase view draws the Go2's meshes on the built-in model when they are installed, and says
+/// so when they are not.
+fn dress_the_chase_view(config: &mut RuntimeConfig) {
+    if config.video.view == crate::video::View::Robot
+        || config.mujoco.mjcf.is_some()
+        || config.mujoco.visual_meshes.is_some()
+    {
+        return;
+    }
+    let dir = go2_meshes_dir();
+    if dir.join("visuals.toml").is_file() {
+        config.mujoco.visual_meshes = Some(dir);
+    } else {
+        eprintln!(
+            "note: the chase view draws the model's primitives: no Go2 meshes in {} (./scripts/setup.sh converts Unitree's)",
+            dir.display()
+        );
+    }
 }
 
 /// The task graph `doggy-rt start` would run with `opts` (on the MuJoCo backend with its
