@@ -55,3 +55,26 @@ pub fn pitch_roll(q: [f64; 4]) -> (f64, f64) {
     let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
     (pitch, roll)
 }
+
+/// A binary STL tetrahedron (what a Menagerie mesh asset is to the loader).
+pub fn tetra_stl() -> Vec<u8> {
+    let v = [
+        [0.0f32, 0.0, 0.0],
+        [0.05, 0.0, 0.0],
+        [0.0, 0.05, 0.0],
+        [0.0, 0.0, 0.05],
+    ];
+    let faces = [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]];
+    let mut b = vec![0u8; 80];
+    b.extend_from_slice(&(faces.len() as u32).to_le_bytes());
+    for f in faces {
+        b.extend_from_slice(&[0u8; 12]); // normal: the loader computes it
+        for i in f {
+            for c in v[i] {
+                b.extend_from_slice(&c.to_le_bytes());
+            }
+        }
+        b.extend_from_slice(&[0, 0]);
+    }
+    b
+}

@@ -4,42 +4,15 @@
 
 mod common;
 
-use std::io::Write;
 use std::path::Path;
 
 use doggy_contract::LowState;
 use doggy_hal::RobotHal;
 use doggy_mujoco::{MujocoBackend, MujocoConfig, DRESSED_PRIMITIVE_GROUP, MESH_VISUAL_GROUP};
 
-/// A closed tetrahedron (outward faces) as a binary STL.
-fn write_tetrahedron(path: &Path) {
-    let v = [
-        [0.0f32, 0.0, 0.0],
-        [0.05, 0.0, 0.0],
-        [0.0, 0.05, 0.0],
-        [0.0, 0.0, 0.05],
-    ];
-    let faces = [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]];
-    let mut out = vec![0u8; 80];
-    out.extend_from_slice(&(faces.len() as u32).to_le_bytes());
-    for f in faces {
-        out.extend_from_slice(&[0u8; 12]); // normal: recomputed by MuJoCo
-        for i in f {
-            for x in v[i] {
-                out.extend_from_slice(&x.to_le_bytes());
-            }
-        }
-        out.extend_from_slice(&[0u8; 2]);
-    }
-    std::fs::File::create(path)
-        .unwrap()
-        .write_all(&out)
-        .unwrap();
-}
-
 fn mesh_dir() -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
-    write_tetrahedron(&dir.path().join("part.stl"));
+    std::fs::write(dir.path().join("part.stl"), common::tetra_stl()).unwrap();
     std::fs::write(
         dir.path().join("visuals.toml"),
         r#"

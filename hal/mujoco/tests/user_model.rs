@@ -189,29 +189,6 @@ fn completed_user_model_still_resolves_relative_includes() {
     assert!(sim.model().site_id("from_include").is_some());
 }
 
-/// A binary STL tetrahedron (what a Menagerie mesh asset is to the loader).
-fn tetra_stl() -> Vec<u8> {
-    let v = [
-        [0.0f32, 0.0, 0.0],
-        [0.05, 0.0, 0.0],
-        [0.0, 0.05, 0.0],
-        [0.0, 0.0, 0.05],
-    ];
-    let faces = [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]];
-    let mut b = vec![0u8; 80];
-    b.extend_from_slice(&(faces.len() as u32).to_le_bytes());
-    for f in faces {
-        b.extend_from_slice(&[0u8; 12]); // normal: the loader computes it
-        for i in f {
-            for c in v[i] {
-                b.extend_from_slice(&c.to_le_bytes());
-            }
-        }
-        b.extend_from_slice(&[0, 0]);
-    }
-    b
-}
-
 /// An MJCF with the structure of MuJoCo Menagerie's `unitree_go2/go2.xml`: `meshdir`, nested
 /// default classes with `childclass`, mesh visuals, motors listed in SDK order, an `imu` site,
 /// no floor, no sensors, and a `home` keyframe sized for the robot alone.
@@ -317,7 +294,7 @@ fn menagerie_like_go2() -> String {
 fn a_menagerie_structured_go2_loads_with_its_keyframe_and_meshes() {
     let dir = tempfile::tempdir().expect("tmp");
     std::fs::create_dir_all(dir.path().join("assets")).expect("assets");
-    std::fs::write(dir.path().join("assets/part.stl"), tetra_stl()).expect("mesh");
+    std::fs::write(dir.path().join("assets/part.stl"), common::tetra_stl()).expect("mesh");
     let path = dir.path().join("go2.xml");
     std::fs::write(&path, menagerie_like_go2()).expect("model");
     let cfg = MujocoConfig {
@@ -369,7 +346,7 @@ fn a_menagerie_structured_go2_loads_with_its_keyframe_and_meshes() {
 fn a_model_without_the_robots_joints_names_what_is_missing() {
     let dir = tempfile::tempdir().expect("tmp");
     std::fs::create_dir_all(dir.path().join("assets")).expect("assets");
-    std::fs::write(dir.path().join("assets/part.stl"), tetra_stl()).expect("mesh");
+    std::fs::write(dir.path().join("assets/part.stl"), common::tetra_stl()).expect("mesh");
     let path = dir.path().join("go2.xml");
     let text = menagerie_like_go2().replace("RR_calf_joint", "RR_knee");
     std::fs::write(&path, text).expect("model");
