@@ -305,11 +305,13 @@ impl Renderer {
             overlay: Vec::new(),
             dressed: false,
         };
-        // SAFETY: `m` is a valid model we own exclusively; geom_group holds ngeom entries.
-        r.dressed = unsafe {
-            std::slice::from_raw_parts((*m).geom_group, (*m).ngeom as usize)
-                .contains(&(doggy_mujoco::MESH_VISUAL_GROUP as i32))
-        };
+        // Dressed by doggy-mujoco (its mesh assets), not a model whose own meshes use the
+        // groups (Menagerie's: visuals 2, collision 3).
+        let first = CString::new(format!("{}0", doggy_mujoco::MESH_VISUAL_PREFIX))
+            .map_err(|_| RenderError::Model("mesh prefix".into()))?;
+        // SAFETY: `m` is a valid model we own exclusively; the name is NUL-terminated.
+        r.dressed =
+            unsafe { mj::mj_name2id(m, mj::mjtObj::mjOBJ_MESH as i32, first.as_ptr()) } >= 0;
         // SAFETY: `m` is a valid model we own exclusively; the name is NUL-terminated.
         let cam_id = unsafe { mj::mj_name2id(m, mj::mjtObj::mjOBJ_CAMERA as i32, cname.as_ptr()) };
         if cam_id < 0 {

@@ -56,7 +56,7 @@ pub struct MujocoConfig {
     pub names: NameMap,
     /// Grasp ("catch PD") and ball-return parameters.
     pub catch: CatchConfig,
-    /// Scenario to run: `hanging`, `swing`, or a key of `scenarios`.
+    /// Scenario to run: `hanging`, `paper`, `swing`, or a key of `scenarios`.
     pub scenario: String,
     /// Extra named scenarios (or overrides of the built-in ones).
     pub scenarios: BTreeMap<String, ScenarioConfig>,

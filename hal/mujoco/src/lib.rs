@@ -8,7 +8,7 @@
 //!   ([`Model`], [`Data`], [`init`]), with MuJoCo's stdin-waiting error handler replaced;
 //! - [`MujocoBackend`]: model loading (the built-in [`GO2_DOGGYBOT_XML`] or a user MJCF mapped by
 //!   name), torque / PD actuation with clamping, state reading, the paper's catch PD (Eq. 3),
-//!   the ball-return "string", and seeded scenarios (`hanging`, `swing`, user-defined);
+//!   the ball-return "string", and seeded scenarios (`hanging`, `paper`, `swing`, user-defined);
 //! - [`SnapshotReader`]: lock-free state snapshots for the renderer (written at 500 Hz by the PD
 //!   thread without blocking or allocating).
 //!
@@ -42,7 +42,7 @@ pub use config::{
     ScenarioKind, TorqueVia, DEFAULT_STAND_POSE,
 };
 pub use ffi::{init, Data, Model, ObjType, REQUIRED_MUJOCO_VERSION};
-pub use mjcf::{DRESSED_PRIMITIVE_GROUP, GO2_DOGGYBOT_XML, MESH_VISUAL_GROUP};
+pub use mjcf::{DRESSED_PRIMITIVE_GROUP, GO2_DOGGYBOT_XML, MESH_VISUAL_GROUP, MESH_VISUAL_PREFIX};
 pub use snapshot::{Snapshot, SnapshotReader};
 
 /// Errors of this crate.

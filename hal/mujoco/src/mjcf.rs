@@ -336,6 +336,10 @@ mod tests {
 /// view turns it on.
 pub const MESH_VISUAL_GROUP: usize = 3;
 
+/// The name prefix of the mesh assets [`with_mesh_visuals`] adds (`doggy_visual_0`, …): how a
+/// renderer tells a dressed model from one whose own meshes use group 3.
+pub const MESH_VISUAL_PREFIX: &str = "doggy_visual_";
+
 /// The group the primitives a mesh dresses move to (shown by default, so the robot's camera
 /// still draws them; the chase view hides it when it draws the meshes, which would otherwise
 /// show the boxes through them).
@@ -419,13 +423,15 @@ pub fn with_mesh_visuals(
                 return Err(bad(format!("{path}: a path MJCF cannot quote")));
             }
             assets.push_str(&format!(
-                "    <mesh name=\"visual_{}\" file=\"{path}\"/>\n",
+                "    <mesh name=\"{MESH_VISUAL_PREFIX}{}\" file=\"{path}\"/>\n",
                 meshes.len()
             ));
             meshes.push(&v.mesh);
         }
     }
     assets.push_str("  </asset>\n");
+    // Plain text edits: the input is the built-in model, whose bodies are written
+    // `<body name="X" …>` once each, never self-closing, never in a comment.
     let mut out = xml.to_string();
     for v in &visuals.visual {
         let open = format!("<body name=\"{}\"", v.body);
@@ -440,7 +446,7 @@ pub fn with_mesh_visuals(
         let index = meshes.iter().position(|m| *m == v.mesh).unwrap_or(0);
         let q = rpy_quat(v.rpy);
         let geom = format!(
-            "\n<geom type=\"mesh\" mesh=\"visual_{index}\" pos=\"{} {} {}\" quat=\"{} {} {} {}\" contype=\"0\" conaffinity=\"0\" mass=\"0\" group=\"{MESH_VISUAL_GROUP}\" rgba=\"0.22 0.22 0.24 1\"/>",
+            "\n<geom type=\"mesh\" mesh=\"{MESH_VISUAL_PREFIX}{index}\" pos=\"{} {} {}\" quat=\"{} {} {} {}\" contype=\"0\" conaffinity=\"0\" mass=\"0\" group=\"{MESH_VISUAL_GROUP}\" rgba=\"0.22 0.22 0.24 1\"/>",
             v.xyz[0], v.xyz[1], v.xyz[2], q[0], q[1], q[2], q[3]
         );
         out.insert_str(end, &geom);
@@ -452,4 +458,24 @@ pub fn with_mesh_visuals(
     let mut bodies: Vec<String> = visuals.visual.into_iter().map(|v| v.body).collect();
     bodies.dedup();
     Ok((out, bodies))
+}
+
+#[cfg(test)]
+mod rpy_tests {
+    use super::rpy_quat;
+
+    fn close(a: [f64; 4], b: [f64; 4]) -> bool {
+        a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-12)
+    }
+
+    #[test]
+    fn urdf_roll_pitch_yaw_become_mujocos_w_x_y_z_quaternion() {
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let q = std::f64::consts::FRAC_PI_2;
+        assert!(close(rpy_quat([q, 0.0, 0.0]), [h, h, 0.0, 0.0]));
+        assert!(close(rpy_quat([0.0, q, 0.0]), [h, 0.0, h, 0.0]));
+        assert!(close(rpy_quat([0.0, 0.0, q]), [h, 0.0, 0.0, h]));
+        // Roll then pitch about the fixed axes: Ry(π/2)·Rx(π/2) = q_y ⊗ q_x.
+        assert!(close(rpy_quat([q, q, 0.0]), [0.5, 0.5, 0.5, -0.5]));
+    }
 }

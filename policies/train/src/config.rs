@@ -361,8 +361,8 @@ pub struct CurriculumConfig {
     pub replay_prob: f64,
     /// Random extra height within a level, ± m.
     pub height_jitter_m: f64,
-    /// An episode without a catch moves its environment down only if the mouth never came
-    /// this close to the ball, m (the authors demote only when it spent ≤ 0.05 s within
+    /// An episode without a catch moves its environment down only if the mouth site never
+    /// came this close to the ball's centre, m (sampled each policy step) (the authors demote only when it spent ≤ 0.05 s within
     /// 3 cm); 0: every miss moves down.
     pub demote_beyond_m: f64,
 }
