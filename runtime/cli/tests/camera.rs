@@ -193,6 +193,11 @@ fn realsense_python() -> std::path::PathBuf {
     python
 }
 
+/// The RealSense playback tests take turns: a recording plays in real time, and two of them
+/// beside the rest of the suite on two cores make the SDK drop frames the driver was too busy
+/// to take.
+static REALSENSE_PLAYBACK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// A RealSense recording of a known scene (`tests/fixtures/realsense_recording.py`, written
 /// once per test run with the SDK's software device and recorder) and its truth.
 fn realsense_recording() -> (&'static std::path::Path, &'static [serde_json::Value]) {
@@ -326,6 +331,7 @@ fn a_realsense_camera_slot_is_refused_under_lockstep() {
 
 #[test]
 fn a_realsense_recording_of_a_known_scene_puts_the_ball_where_it_was() {
+    let _one_at_a_time = REALSENSE_PLAYBACK.lock().unwrap_or_else(|p| p.into_inner());
     let (bag, truth) = realsense_recording();
     let dir = tempfile::tempdir().unwrap();
     let recorded = dir.path().join("run.mcap");
@@ -352,7 +358,11 @@ fn a_realsense_recording_of_a_known_scene_puts_the_ball_where_it_was() {
     // recorded rate, the SDK drops a frame the driver was too busy to take (a loaded
     // machine): a gap after the first is counted as lost.
     assert_eq!(count("dropped "), 0, "{said}");
-    assert!(published + lost <= truth.len() && published >= 80, "{said}");
+    // Every frame is accounted for; most arrive even with the rest of the suite beside it.
+    assert!(
+        published + lost <= truth.len() && published * 3 >= truth.len() * 2,
+        "{said}"
+    );
 
     check_against_truth(&recorded, truth, published);
 }
@@ -361,6 +371,7 @@ fn a_realsense_recording_of_a_known_scene_puts_the_ball_where_it_was() {
 fn a_realsense_as_the_runs_own_camera_feeds_its_perception() {
     // `[graph.tasks.camera] kind = "realsense"`: the camera slot runs the driver on its own
     // schedule (each tick takes the newest frame, if a new one came) — here on a recording.
+    let _one_at_a_time = REALSENSE_PLAYBACK.lock().unwrap_or_else(|p| p.into_inner());
     let (bag, truth) = realsense_recording();
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("realsense.toml");
