@@ -852,21 +852,10 @@ impl RealSense {
         arrival_ns: u64,
     ) -> Result<(), CameraError> {
         let api = &self.api;
+        let (_, format, _) = self.stream_of(pair.color)?;
         let profile = call!(api, rs2_get_frame_stream_profile(pair.color))?;
         let mut intr = Intrinsics::default();
         call!(api, rs2_get_video_stream_intrinsics(profile, &mut intr))?;
-        let (mut stream, mut format, mut index, mut uid, mut fps) = (0, 0, 0, 0, 0);
-        call!(
-            api,
-            rs2_get_stream_profile_data(
-                profile,
-                &mut stream,
-                &mut format,
-                &mut index,
-                &mut uid,
-                &mut fps
-            )
-        )?;
         let w = call!(api, rs2_get_frame_width(pair.color))?;
         let h = call!(api, rs2_get_frame_height(pair.color))?;
         let (dw, dh) = (
