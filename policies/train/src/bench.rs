@@ -3,6 +3,11 @@
 //! worker thread (random PD targets at the policy rate, nothing else), and the trainer's own
 //! rate over a few PPO iterations with where its time goes.
 //!
+//! A config that trains a share of its environments on the accurate contacts
+//! (`env.accurate_fraction`) trains on a mix, and its floor is the mix's: both profiles are
+//! measured and combined by the share of steps each takes (the time per step adds, so the
+//! rates combine harmonically). The fast profile's own floor is printed beside it.
+//!
 //! ```no_run
 //! let cfg = doggy_train::config::TrainConfig::load("policies/train/configs/catch_mlp.toml".as_ref())?;
 //! let r = doggy_train::bench::run(&cfg, 3, 5.0)?;
@@ -14,7 +19,7 @@ use std::time::{Duration, Instant};
 
 use doggy_contract::{JointTargets, LowState, NUM_JOINTS};
 use doggy_hal::{Actuation, RobotHal};
-use doggy_mujoco::MujocoBackend;
+use doggy_mujoco::{MujocoBackend, MujocoConfig, PhysicsProfile};
 use doggy_rng::SplitMix64;
 use serde::Serialize;
 
@@ -30,7 +35,8 @@ pub struct Split {
     pub physics: f64,
     /// The rollout's actor and critic forward passes.
     pub forward: f64,
-    /// The PPO update.
+    /// The PPO update (overlapped: the time it ran beside the rollout, so the shares can
+    /// sum past 1 and `other` is what is left, if anything).
     pub update: f64,
     /// Everything else: observations, rewards, resets, the supervisor, bookkeeping.
     pub other: f64,
@@ -47,18 +53,36 @@ pub struct BenchReport {
     pub decimation: u32,
     /// Worker threads (the floor runs one model per thread).
     pub threads: usize,
-    /// Bare physics, all threads: policy steps per second.
+    /// Bare physics of the config's contact profile (`env.physics`), all threads: policy
+    /// steps per second.
     pub floor_policy_steps_per_s: f64,
-    /// Bare physics: mean wall time of one `mj_step`, µs (per thread).
+    /// Bare physics: mean wall time of one `mj_step` of that profile, µs (per thread).
     pub floor_us_per_physics_step: f64,
+    /// Share of the environments on the accurate contacts (`env.accurate_fraction`).
+    pub accurate_fraction: f64,
+    /// Bare physics of the accurate contacts at the training step, all threads (0 when no
+    /// environment trains on them: not measured).
+    pub floor_accurate_policy_steps_per_s: f64,
+    /// The floor of what the trainer steps: the two profiles mixed by `accurate_fraction`.
+    pub floor_mix_policy_steps_per_s: f64,
     /// Environments of the trainer.
     pub num_envs: usize,
     /// Timed trainer iterations.
     pub iterations: u64,
     /// The trainer, rollout and update: environment (policy) steps per second.
     pub trainer_env_steps_per_s: f64,
-    /// `trainer_env_steps_per_s / floor_policy_steps_per_s`.
+    /// `trainer_env_steps_per_s / floor_mix_policy_steps_per_s`: the trainer against the
+    /// physics it actually steps.
     pub trainer_to_floor: f64,
+    /// Whether the config runs the update beside the next rollout (`ppo.overlap_update`);
+    /// `trainer_env_steps_per_s` and the split are that mode's.
+    pub overlap_update: bool,
+    /// The trainer with the update after the rollout.
+    pub sequential_env_steps_per_s: f64,
+    /// The trainer with the update beside the next rollout.
+    pub overlapped_env_steps_per_s: f64,
+    /// Cores the trainer kept busy over its iterations (process CPU time ÷ wall time).
+    pub cores_busy: f64,
     /// Where the trainer's time goes.
     pub split: Split,
 }
@@ -78,10 +102,34 @@ impl std::fmt::Display for BenchReport {
             "floor:   {:>8.0} policy steps/s ({:.1} µs per mj_step)",
             self.floor_policy_steps_per_s, self.floor_us_per_physics_step
         )?;
+        if self.accurate_fraction > 0.0 {
+            writeln!(
+                f,
+                "         {:>8.0} policy steps/s on the accurate contacts; {:.0} % of the envs \
+                 on them: {:.0} policy steps/s",
+                self.floor_accurate_policy_steps_per_s,
+                self.accurate_fraction * 100.0,
+                self.floor_mix_policy_steps_per_s
+            )?;
+        }
         writeln!(
             f,
             "trainer: {:>8.0} env steps/s = {:.2}× the floor ({} envs, {} iterations)",
             self.trainer_env_steps_per_s, self.trainer_to_floor, self.num_envs, self.iterations
+        )?;
+        writeln!(
+            f,
+            "         update after the rollout {:.0}, beside the next one {:.0} env steps/s \
+             (config: {}); {:.2} of {} cores busy",
+            self.sequential_env_steps_per_s,
+            self.overlapped_env_steps_per_s,
+            if self.overlap_update {
+                "beside"
+            } else {
+                "after"
+            },
+            self.cores_busy,
+            self.threads
         )?;
         let s = &self.split;
         write!(
@@ -101,10 +149,14 @@ impl std::fmt::Display for BenchReport {
 fn physics_floor_one(
     cfg: &TrainConfig,
     shared: &EnvShared,
+    physics: PhysicsProfile,
     seed: u64,
     dur: Duration,
 ) -> Result<(u64, u64, Duration), TrainError> {
-    let mcfg = training_mujoco_config(&cfg.env);
+    let mcfg = MujocoConfig {
+        physics,
+        ..training_mujoco_config(&cfg.env)
+    };
     let mut sim = MujocoBackend::open(&mcfg, seed).map_err(|e| TrainError::Sim(e.to_string()))?;
     let mut rng = SplitMix64::new(seed);
     let mut state = LowState::default();
@@ -140,17 +192,19 @@ fn physics_floor_one(
     ))
 }
 
-/// Measure the floor (`physics_s` seconds on every thread at once), then the trainer
-/// (one warm-up iteration, then `iterations` timed ones).
-pub fn run(cfg: &TrainConfig, iterations: u64, physics_s: f64) -> Result<BenchReport, TrainError> {
-    let shared = EnvShared::from_config(cfg)?;
-    let threads = rayon::current_num_threads().max(1);
-    let dur = Duration::from_secs_f64(physics_s.clamp(0.1, 600.0));
+/// Bare physics of one contact profile on every thread at once for `dur`: (policy steps
+/// per second summed over the threads, mean µs per `mj_step`).
+fn physics_floor(
+    cfg: &TrainConfig,
+    shared: &EnvShared,
+    physics: PhysicsProfile,
+    threads: usize,
+    dur: Duration,
+) -> Result<(f64, f64), TrainError> {
     let per_thread = std::thread::scope(|s| {
         let handles: Vec<_> = (0..threads)
             .map(|i| {
-                let shared = &shared;
-                s.spawn(move || physics_floor_one(cfg, shared, cfg.seed + i as u64, dur))
+                s.spawn(move || physics_floor_one(cfg, shared, physics, cfg.seed + i as u64, dur))
             })
             .collect();
         handles
@@ -161,7 +215,7 @@ pub fn run(cfg: &TrainConfig, iterations: u64, physics_s: f64) -> Result<BenchRe
             })
             .collect::<Result<Vec<_>, _>>()
     })?;
-    let floor: f64 = per_thread
+    let rate: f64 = per_thread
         .iter()
         .map(|(p, _, t)| *p as f64 / t.as_secs_f64())
         .sum();
@@ -170,20 +224,40 @@ pub fn run(cfg: &TrainConfig, iterations: u64, physics_s: f64) -> Result<BenchRe
         .map(|(_, n, t)| t.as_secs_f64() * 1e6 / (*n).max(1) as f64)
         .sum::<f64>()
         / per_thread.len() as f64;
+    Ok((rate, us_per_step))
+}
 
-    let mut t = Trainer::new(cfg.clone())?;
-    t.iterate()?;
-    let (mut steps, mut wall, mut physics, mut forward, mut update) = (0u64, 0.0, 0.0, 0.0, 0.0);
-    for _ in 0..iterations.max(1) {
-        let s = t.iterate()?;
-        steps += (cfg.ppo.rollout_steps * cfg.env.num_envs) as u64;
-        wall += s.iter_s;
-        physics += s.physics_cpu_s / threads as f64;
-        forward += s.forward_s;
-        update += s.update_s;
+/// The rate of environments of which a share `accurate_fraction` steps at `accurate` and
+/// the rest at `fast` (each step's time adds).
+pub fn mixed_rate(fast: f64, accurate: f64, accurate_fraction: f64) -> f64 {
+    if accurate_fraction <= 0.0 {
+        return fast;
     }
-    let wall = wall.max(1e-9);
-    let trainer = steps as f64 / wall;
+    1.0 / ((1.0 - accurate_fraction) / fast.max(1e-9) + accurate_fraction / accurate.max(1e-9))
+}
+
+/// Measure the floor (`physics_s` seconds on every thread at once, per contact profile the
+/// config trains on), then the trainer (one warm-up iteration, then `iterations` timed ones).
+pub fn run(cfg: &TrainConfig, iterations: u64, physics_s: f64) -> Result<BenchReport, TrainError> {
+    let shared = EnvShared::from_config(cfg)?;
+    let threads = rayon::current_num_threads().max(1);
+    let dur = Duration::from_secs_f64(physics_s.clamp(0.1, 600.0));
+    let (floor, us_per_step) = physics_floor(cfg, &shared, cfg.env.physics, threads, dur)?;
+    let accurate_fraction = cfg.env.accurate_fraction;
+    let floor_accurate = if accurate_fraction > 0.0 {
+        physics_floor(cfg, &shared, PhysicsProfile::Accurate, threads, dur)?.0
+    } else {
+        0.0
+    };
+    let floor_mix = mixed_rate(floor, floor_accurate, accurate_fraction);
+
+    let sequential = measure_trainer(cfg, false, iterations, threads)?;
+    let overlapped = measure_trainer(cfg, true, iterations, threads)?;
+    let mine = if cfg.ppo.overlap_update {
+        &overlapped
+    } else {
+        &sequential
+    };
     Ok(BenchReport {
         physics: cfg.env.physics.name(),
         physics_dt_s: cfg.env.physics_dt_s,
@@ -191,10 +265,55 @@ pub fn run(cfg: &TrainConfig, iterations: u64, physics_s: f64) -> Result<BenchRe
         threads,
         floor_policy_steps_per_s: floor,
         floor_us_per_physics_step: us_per_step,
+        accurate_fraction,
+        floor_accurate_policy_steps_per_s: floor_accurate,
+        floor_mix_policy_steps_per_s: floor_mix,
         num_envs: cfg.env.num_envs,
         iterations: iterations.max(1),
-        trainer_env_steps_per_s: trainer,
-        trainer_to_floor: trainer / floor.max(1e-9),
+        overlap_update: cfg.ppo.overlap_update,
+        trainer_env_steps_per_s: mine.rate,
+        trainer_to_floor: mine.rate / floor_mix.max(1e-9),
+        sequential_env_steps_per_s: sequential.rate,
+        overlapped_env_steps_per_s: overlapped.rate,
+        cores_busy: mine.cores_busy,
+        split: mine.split.clone(),
+    })
+}
+
+/// The trainer's rate in one mode (update after the rollout, or beside the next one).
+struct TrainerMeasure {
+    rate: f64,
+    cores_busy: f64,
+    split: Split,
+}
+
+/// Build a trainer of `cfg` in the given mode, run one warm-up iteration (in the overlapped
+/// mode it collects the first batch), then time `iterations`.
+fn measure_trainer(
+    cfg: &TrainConfig,
+    overlap: bool,
+    iterations: u64,
+    threads: usize,
+) -> Result<TrainerMeasure, TrainError> {
+    let mut cfg = cfg.clone();
+    cfg.ppo.overlap_update = overlap;
+    let mut t = Trainer::new(cfg.clone())?;
+    t.iterate()?;
+    let (mut steps, mut wall, mut physics, mut forward, mut update) = (0u64, 0.0, 0.0, 0.0, 0.0);
+    let mut cpu = 0.0;
+    for _ in 0..iterations.max(1) {
+        let s = t.iterate()?;
+        cpu += s.rollout_cpu_s + s.update_cpu_s;
+        steps += (cfg.ppo.rollout_steps * cfg.env.num_envs) as u64;
+        wall += s.iter_s;
+        physics += s.physics_cpu_s / threads as f64;
+        forward += s.forward_s;
+        update += s.update_s;
+    }
+    let wall = f64::max(wall, 1e-9);
+    Ok(TrainerMeasure {
+        rate: steps as f64 / wall,
+        cores_busy: cpu / wall,
         split: Split {
             physics: physics / wall,
             forward: forward / wall,
@@ -202,4 +321,22 @@ pub fn run(cfg: &TrainConfig, iterations: u64, physics_s: f64) -> Result<BenchRe
             other: ((wall - physics - forward - update) / wall).max(0.0),
         },
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::mixed_rate;
+
+    #[test]
+    fn a_mix_of_profiles_runs_at_the_harmonic_rate_of_its_shares() {
+        // A quarter of the steps at a third of the speed: each step costs 0.75 × 1 + 0.25 × 3
+        // = 1.5 fast steps.
+        assert!((mixed_rate(9000.0, 3000.0, 0.25) - 6000.0).abs() < 1e-6);
+        assert_eq!(
+            mixed_rate(9000.0, 0.0, 0.0),
+            9000.0,
+            "no accurate envs: the fast floor"
+        );
+        assert!((mixed_rate(9000.0, 3000.0, 1.0) - 3000.0).abs() < 1e-6);
+    }
 }

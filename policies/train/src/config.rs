@@ -232,6 +232,9 @@ pub struct PpoConfig {
     pub min_learning_rate: f64,
     /// … nor above this.
     pub max_learning_rate: f64,
+    /// Run the update beside the next rollout (one iteration of policy lag) instead of after
+    /// it, so the core each leaves idle does the other's work ([`crate::ppo::Trainer::iterate_overlapped`]).
+    pub overlap_update: bool,
 }
 
 impl Default for PpoConfig {
@@ -251,6 +254,7 @@ impl Default for PpoConfig {
             max_grad_norm: 1.0,
             min_learning_rate: 1e-4,
             max_learning_rate: 1e-2,
+            overlap_update: false,
         }
     }
 }

@@ -414,6 +414,32 @@ impl ActorCritic {
         Ok(m)
     }
 
+    /// Make these networks (parameters and normaliser statistics) a copy of `other`'s, which
+    /// has the same shape. Copies the values: training `other` afterwards leaves these alone.
+    pub fn copy_from(&mut self, other: &ActorCritic) -> CResult<()> {
+        let (mine, theirs) = (self.named_vars(), other.named_vars());
+        if mine.len() != theirs.len() {
+            return Err(candle_core::Error::Msg(format!(
+                "copying {} parameters into {}",
+                theirs.len(),
+                mine.len()
+            )));
+        }
+        for ((name, dst), (_, src)) in mine.iter().zip(&theirs) {
+            if dst.dims() != src.dims() {
+                return Err(candle_core::Error::Msg(format!(
+                    "{name}: copying {:?} into {:?}",
+                    src.dims(),
+                    dst.dims()
+                )));
+            }
+            dst.set(src.as_tensor())?;
+        }
+        self.obs_norm.clone_from(&other.obs_norm);
+        self.critic_norm.clone_from(&other.critic_norm);
+        Ok(())
+    }
+
     /// Load what [`ActorCritic::state_tensors`] saved into networks of the same shape.
     pub fn load_state(&mut self, m: &HashMap<String, Tensor>) -> CResult<()> {
         for (name, var) in self.named_vars() {

@@ -112,6 +112,11 @@ pub struct IterStats {
     pub forward_s: f64,
     /// Wall time of the PPO update, s.
     pub update_s: f64,
+    /// CPU time of the whole process during the rollout, s (all threads; ÷ its wall time
+    /// = the cores it kept busy).
+    pub rollout_cpu_s: f64,
+    /// CPU time of the whole process during the update, s.
+    pub update_cpu_s: f64,
     /// Episodes that ended in this iteration.
     pub episodes: u32,
     /// … of which by a fall or a safety trip.
@@ -187,6 +192,11 @@ pub struct Trainer {
     /// Highest curriculum level any environment reached.
     pub max_level_reached: u32,
     forward_s: f64,
+    /// `ppo.overlap_update`: the rollout collected beside the last update, to be learnt
+    /// from by the next one (lost on a save: a resumed session collects afresh).
+    pending: Option<Batch>,
+    /// The networks the overlapped rollout acts with (a copy, reused between iterations).
+    behaviour: Option<ActorCritic>,
 }
 
 struct Batch {
@@ -251,6 +261,8 @@ impl Trainer {
             env_steps: 0,
             wall_before_s: 0.0,
             forward_s: 0.0,
+            pending: None,
+            behaviour: None,
             cfg,
         };
         t.observe_all();
@@ -315,16 +327,24 @@ impl Trainer {
         mu.flatten_all()?.to_vec1::<f32>()
     }
 
-    /// One PPO iteration: collect a rollout, update, return what it measured.
+    /// One PPO iteration: collect a rollout, update, return what it measured. With
+    /// `ppo.overlap_update` the update learns from the rollout collected during the previous
+    /// iteration while the next one is collected beside it ([`Self::iterate_overlapped`]).
     pub fn iterate(&mut self) -> Result<IterStats, TrainError> {
+        if self.cfg.ppo.overlap_update {
+            return self.iterate_overlapped();
+        }
         let started = std::time::Instant::now();
+        let cpu_start = process_cpu_ns();
         let physics_before = self.physics_ns();
         self.forward_s = 0.0;
         let (batch, infos) = self.rollout()?;
         let rollout_s = started.elapsed().as_secs_f64();
+        let cpu_rollout_end = process_cpu_ns();
         let physics_cpu_s = (self.physics_ns() - physics_before) as f64 * 1e-9;
         let (policy_loss, value_loss, kl) = self.update(&batch)?;
         let update_s = started.elapsed().as_secs_f64() - rollout_s;
+        let cpu_update_end = process_cpu_ns();
         // Statistics move after the update, so rollout and update saw the same ones.
         self.ac.obs_norm.update(&batch.obs);
         self.ac.critic_norm.update(&batch.critic);
@@ -345,6 +365,89 @@ impl Trainer {
         s.physics_cpu_s = physics_cpu_s;
         s.forward_s = self.forward_s;
         s.update_s = update_s;
+        s.rollout_cpu_s = cpu_rollout_end.saturating_sub(cpu_start) as f64 * 1e-9;
+        s.update_cpu_s = cpu_update_end.saturating_sub(cpu_rollout_end) as f64 * 1e-9;
+        Ok(s)
+    }
+
+    /// One iteration with the update beside the rollout. On two cores neither keeps both
+    /// busy alone: the rollout idles a core in its serial parts (forward passes, sampling,
+    /// bookkeeping between physics steps), the update in its small matrix products. The
+    /// update of θ_k learns from the batch collected by θ_(k−1) — one iteration of policy lag,
+    /// which PPO's ratio to the stored behaviour log-probabilities (and its clip) accounts
+    /// for — while a copy of θ_k collects the next batch. The first iteration of a session
+    /// collects one batch first. Returns the statistics of the batch collected beside the
+    /// update; `update_s` is the update's own wall time (it ran inside `iter_s`).
+    pub fn iterate_overlapped(&mut self) -> Result<IterStats, TrainError> {
+        let started = std::time::Instant::now();
+        let per_rollout = (self.cfg.ppo.rollout_steps * self.cfg.env.num_envs) as u64;
+        let mut steps = 0;
+        let mut infos = Vec::new();
+        let batch = match self.pending.take() {
+            Some(b) => b,
+            None => {
+                steps += per_rollout;
+                let (b, first) = self.rollout()?;
+                infos = first;
+                b
+            }
+        };
+        let mut behaviour = match self.behaviour.take() {
+            Some(b) => b,
+            None => ActorCritic::new(
+                &self.cfg.network,
+                self.shared.obs_len(),
+                self.shared.critic_len(),
+                NUM_JOINTS,
+                self.cfg.seed,
+            )?,
+        };
+        behaviour.copy_from(&self.ac)?;
+        let mut learner = std::mem::replace(&mut self.ac, behaviour);
+        let mut opt = std::mem::replace(&mut self.opt, Adam::new(Vec::new(), 0.0)?);
+        let cfg = self.cfg.clone();
+        let mut rng = update_rng(cfg.seed, self.iteration);
+        let rollout_started = std::time::Instant::now();
+        let cpu_start = process_cpu_ns();
+        let physics_before = self.physics_ns();
+        self.forward_s = 0.0;
+        let (updated, collected) = std::thread::scope(|s| {
+            let update = s.spawn(|| {
+                let t0 = std::time::Instant::now();
+                // The update's matrix products and its actor/critic split run in a pool of
+                // their own: in the shared pool the rollout's forward passes queued behind
+                // them (forward 10 % → 31 % of the iteration, measured).
+                let r = update_pool()
+                    .install(|| ppo_update(&mut learner, &mut opt, &cfg, &batch, &mut rng));
+                (r, t0.elapsed().as_secs_f64())
+            });
+            let collected = self.rollout();
+            (update.join(), collected)
+        });
+        let both_s = rollout_started.elapsed().as_secs_f64();
+        let cpu_s = process_cpu_ns().saturating_sub(cpu_start) as f64 * 1e-9;
+        let physics_cpu_s = (self.physics_ns() - physics_before) as f64 * 1e-9;
+        // The learner comes back whatever happened, so an error leaves the trainer whole.
+        self.behaviour = Some(std::mem::replace(&mut self.ac, learner));
+        self.opt = opt;
+        let (updated, update_s) =
+            updated.map_err(|_| TrainError::Sim("the PPO update panicked".into()))?;
+        let (policy_loss, value_loss, kl) = updated?;
+        let (next, collected_infos) = collected?;
+        infos.extend(collected_infos);
+        self.ac.obs_norm.update(&batch.obs);
+        self.ac.critic_norm.update(&batch.critic);
+        self.pending = Some(next);
+        steps += per_rollout;
+        self.iteration += 1;
+        self.env_steps += steps;
+        let iter_s = started.elapsed().as_secs_f64();
+        self.wall_before_s += iter_s;
+        let mut s = self.stats(&infos, steps, iter_s, both_s, policy_loss, value_loss, kl);
+        s.physics_cpu_s = physics_cpu_s;
+        s.forward_s = self.forward_s;
+        s.update_s = update_s;
+        s.rollout_cpu_s = cpu_s;
         Ok(s)
     }
 
@@ -403,6 +506,8 @@ impl Trainer {
             physics_cpu_s: 0.0,
             forward_s: 0.0,
             update_s: 0.0,
+            rollout_cpu_s: 0.0,
+            update_cpu_s: 0.0,
             episodes: infos.len() as u32,
             falls: infos.iter().filter(|e| e.fell).count() as u32,
             mean_return: infos.iter().map(|e| e.ret).sum::<f64>() / n,
@@ -550,225 +655,9 @@ impl Trainer {
         Ok((b, infos))
     }
 
-    fn advantages(&self, b: &Batch) -> (Vec<f32>, Vec<f32>) {
-        let n = self.cfg.env.num_envs;
-        let t_len = self.cfg.ppo.rollout_steps;
-        let (g, l) = (self.cfg.ppo.gamma as f32, self.cfg.ppo.lambda as f32);
-        let mut adv = vec![0.0f32; t_len * n];
-        let mut ret = vec![0.0f32; t_len * n];
-        for i in 0..n {
-            let mut next_adv = 0.0;
-            for t in (0..t_len).rev() {
-                let k = t * n + i;
-                let not_done = 1.0 - b.dones[k];
-                let next_v = b.values[(t + 1) * n + i];
-                let delta = b.rewards[k] + g * next_v * not_done - b.values[k];
-                next_adv = delta + g * l * not_done * next_adv;
-                adv[k] = next_adv;
-                ret[k] = next_adv + b.values[k];
-            }
-        }
-        let mean = adv.iter().map(|&a| f64::from(a)).sum::<f64>() / adv.len() as f64;
-        let var = adv
-            .iter()
-            .map(|&a| (f64::from(a) - mean).powi(2))
-            .sum::<f64>()
-            / adv.len() as f64;
-        let sd = var.sqrt().max(1e-8);
-        for a in &mut adv {
-            *a = ((f64::from(*a) - mean) / sd) as f32;
-        }
-        (adv, ret)
-    }
-
     fn update(&mut self, b: &Batch) -> Result<(f64, f64, f64), TrainError> {
-        let (adv, ret) = self.advantages(b);
-        let n = self.cfg.env.num_envs;
-        let t_len = self.cfg.ppo.rollout_steps;
-        let (ol, cl) = (self.shared.obs_len(), self.shared.critic_len());
-        let p = self.cfg.ppo.clone();
-        let total = n * t_len;
-        let values: Vec<f32> = b.values[..total].to_vec();
-        let full = FullBatch {
-            obs: Tensor::from_slice(&b.obs, (t_len, n, ol), &DEV)?,
-            critic: Tensor::from_slice(&b.critic, (t_len, n, cl), &DEV)?,
-            actions: Tensor::from_slice(&b.actions, (t_len, n, NUM_JOINTS), &DEV)?,
-            mu: Tensor::from_slice(&b.mu, (t_len, n, NUM_JOINTS), &DEV)?,
-            logp: Tensor::from_slice(&b.logp, (t_len, n), &DEV)?,
-            values: Tensor::from_slice(&values, (t_len, n), &DEV)?,
-            adv: Tensor::from_slice(&adv, (t_len, n), &DEV)?,
-            returns: Tensor::from_slice(&ret, (t_len, n), &DEV)?,
-            dones: Tensor::from_slice(&b.dones, (t_len, n), &DEV)?,
-        };
-        let sigma_old = Tensor::from_slice(&b.sigma, NUM_JOINTS, &DEV)?;
-        let hs = self.ac.hidden();
-        let (mut pl_sum, mut vl_sum, mut kl_last, mut count) = (0.0, 0.0, 0.0, 0usize);
-        for epoch in 0..p.epochs {
-            let mut kl_epoch = 0.0;
-            let mut kl_n = 0;
-            for mb in self.minibatches(&full, b, hs)? {
-                // Actor and critic share no parameter: their losses and gradients are
-                // computed at once on the two cores (the gradients are those of the summed
-                // loss), then one optimiser step takes both.
-                let ac = &self.ac;
-                let (actor, critic) = rayon::join(
-                    || -> CResult<_> {
-                        let mu = match hs {
-                            None => ac.actor_step(&ac.norm_obs(&mb.obs)?, None)?.0,
-                            Some(_) => gru_means(ac, &mb)?,
-                        };
-                        let (pl, ent, kl) = actor_losses(ac, &p, &mu, &mb, &sigma_old)?;
-                        let grads = (&pl - (&ent * p.entropy_coef)?)?.backward()?;
-                        Ok((pl, kl, grads))
-                    },
-                    || -> CResult<_> {
-                        let vl = value_loss(ac, &p, &mb)?;
-                        let grads = (&vl * p.value_coef)?.backward()?;
-                        Ok((vl, grads))
-                    },
-                );
-                let ((pl, kl, actor_grads), (vl, critic_grads)) = (actor?, critic?);
-                let kl_v = f64::from(kl.to_scalar::<f32>()?);
-                if std::env::var_os("DOGGY_TRAIN_DEBUG").is_some() {
-                    eprintln!(
-                        "epoch {epoch} kl {kl_v:.5} lr {:.2e} pl {:.4} vl {:.4}",
-                        self.opt.lr,
-                        pl.to_scalar::<f32>()?,
-                        vl.to_scalar::<f32>()?
-                    );
-                }
-                if p.desired_kl > 0.0 {
-                    if kl_v > 2.0 * p.desired_kl {
-                        self.opt.lr = (self.opt.lr / 1.5).max(p.min_learning_rate);
-                    } else if kl_v < 0.5 * p.desired_kl && kl_v > 0.0 {
-                        self.opt.lr = (self.opt.lr * 1.5).min(p.max_learning_rate);
-                    }
-                }
-                self.opt
-                    .step(&[&actor_grads, &critic_grads], p.max_grad_norm)?;
-                self.ac.clamp_log_std()?;
-                pl_sum += f64::from(pl.to_scalar::<f32>()?);
-                vl_sum += f64::from(vl.to_scalar::<f32>()?);
-                count += 1;
-                kl_epoch += kl_v;
-                kl_n += 1;
-            }
-            if epoch + 1 == p.epochs {
-                kl_last = kl_epoch / kl_n.max(1) as f64;
-            }
-        }
-        let c = count.max(1) as f64;
-        Ok((pl_sum / c, vl_sum / c, kl_last))
-    }
-
-    fn minibatches(
-        &mut self,
-        full: &FullBatch,
-        b: &Batch,
-        hidden: Option<usize>,
-    ) -> CResult<Vec<Minibatch>> {
-        let n = self.cfg.env.num_envs;
-        let t_len = self.cfg.ppo.rollout_steps;
-        let m = self.cfg.ppo.minibatches;
-        let mut out = Vec::with_capacity(m);
-        match hidden {
-            None => {
-                // Samples shuffled across time and environments.
-                let total = n * t_len;
-                let perm = self.permutation(total);
-                let flat = |t: &Tensor| -> CResult<Tensor> {
-                    let dims = t.dims();
-                    let rest: usize = dims[2..].iter().product();
-                    if dims.len() > 2 {
-                        t.reshape((total, rest))
-                    } else {
-                        t.reshape(total)
-                    }
-                };
-                let (obs, critic, actions, mu) = (
-                    flat(&full.obs)?,
-                    flat(&full.critic)?,
-                    flat(&full.actions)?,
-                    flat(&full.mu)?,
-                );
-                let (logp, values, adv, returns) = (
-                    flat(&full.logp)?,
-                    flat(&full.values)?,
-                    flat(&full.adv)?,
-                    flat(&full.returns)?,
-                );
-                let size = total / m;
-                for k in 0..m {
-                    let idx: Vec<u32> = perm[k * size..(k + 1) * size].to_vec();
-                    let idx = Tensor::from_vec(idx, size, &DEV)?;
-                    let sel = |t: &Tensor| t.index_select(&idx, 0);
-                    out.push(Minibatch {
-                        obs: sel(&obs)?,
-                        critic: sel(&critic)?,
-                        actions: sel(&actions)?,
-                        mu: sel(&mu)?,
-                        logp: sel(&logp)?,
-                        values: sel(&values)?,
-                        adv: sel(&adv)?,
-                        returns: sel(&returns)?,
-                        seq: None,
-                    });
-                }
-            }
-            Some(hs) => {
-                // Whole sequences of a subset of environments, time-major.
-                let perm = self.permutation(n);
-                let size = n / m;
-                for k in 0..m {
-                    let envs: Vec<u32> = perm[k * size..(k + 1) * size].to_vec();
-                    let h0: Vec<f32> = envs
-                        .iter()
-                        .flat_map(|&e| {
-                            b.hidden0[e as usize * hs..(e as usize + 1) * hs]
-                                .iter()
-                                .copied()
-                        })
-                        .collect();
-                    let idx = Tensor::from_vec(envs, size, &DEV)?;
-                    let rows = t_len * size;
-                    let sel = |t: &Tensor| t.index_select(&idx, 1);
-                    let flat2 = |t: Tensor| -> CResult<Tensor> {
-                        let d = t.dims().to_vec();
-                        if d.len() == 3 {
-                            t.reshape((rows, d[2]))
-                        } else {
-                            t.reshape(rows)
-                        }
-                    };
-                    let obs_seq = sel(&full.obs)?;
-                    out.push(Minibatch {
-                        obs: flat2(obs_seq.clone())?,
-                        critic: flat2(sel(&full.critic)?)?,
-                        actions: flat2(sel(&full.actions)?)?,
-                        mu: flat2(sel(&full.mu)?)?,
-                        logp: flat2(sel(&full.logp)?)?,
-                        values: flat2(sel(&full.values)?)?,
-                        adv: flat2(sel(&full.adv)?)?,
-                        returns: flat2(sel(&full.returns)?)?,
-                        seq: Some(Sequences {
-                            obs: obs_seq,
-                            dones: sel(&full.dones)?,
-                            h0: Tensor::from_vec(h0, (size, hs), &DEV)?,
-                        }),
-                    });
-                }
-            }
-        }
-        Ok(out)
-    }
-
-    fn permutation(&mut self, n: usize) -> Vec<u32> {
-        let mut p: Vec<u32> = (0..n as u32).collect();
-        for i in (1..n).rev() {
-            let j = self.rng.up_to(i as u64) as usize;
-            p.swap(i, j);
-        }
-        p
+        let mut rng = update_rng(self.cfg.seed, self.iteration);
+        ppo_update(&mut self.ac, &mut self.opt, &self.cfg, b, &mut rng)
     }
 
     /// Collect observations from the running environments (for the export check): `steps`
@@ -919,6 +808,273 @@ struct Minibatch {
     adv: Tensor,
     returns: Tensor,
     seq: Option<Sequences>,
+}
+
+/// The one-thread pool the overlapped update runs in (built on first use, kept for the run).
+fn update_pool() -> &'static rayon::ThreadPool {
+    static POOL: std::sync::OnceLock<rayon::ThreadPool> = std::sync::OnceLock::new();
+    POOL.get_or_init(|| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .thread_name(|_| "ppo-update".into())
+            .build()
+            .unwrap_or_else(|e| panic!("cannot start the update's thread: {e}"))
+    })
+}
+
+/// The random stream of update `iteration`'s minibatches: derived from the seed and the
+/// iteration, so it needs no state of its own in a checkpoint and the update can run on a
+/// thread of its own.
+fn update_rng(seed: u64, iteration: u64) -> SplitMix64 {
+    SplitMix64::new(seed ^ 0x0B5A_7C4E ^ (iteration + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+}
+
+/// GAE advantages (normalised over the batch) and returns.
+fn advantages(cfg: &TrainConfig, b: &Batch) -> (Vec<f32>, Vec<f32>) {
+    let n = cfg.env.num_envs;
+    let t_len = cfg.ppo.rollout_steps;
+    let (g, l) = (cfg.ppo.gamma as f32, cfg.ppo.lambda as f32);
+    let mut adv = vec![0.0f32; t_len * n];
+    let mut ret = vec![0.0f32; t_len * n];
+    for i in 0..n {
+        let mut next_adv = 0.0;
+        for t in (0..t_len).rev() {
+            let k = t * n + i;
+            let not_done = 1.0 - b.dones[k];
+            let next_v = b.values[(t + 1) * n + i];
+            let delta = b.rewards[k] + g * next_v * not_done - b.values[k];
+            next_adv = delta + g * l * not_done * next_adv;
+            adv[k] = next_adv;
+            ret[k] = next_adv + b.values[k];
+        }
+    }
+    let mean = adv.iter().map(|&a| f64::from(a)).sum::<f64>() / adv.len() as f64;
+    let var = adv
+        .iter()
+        .map(|&a| (f64::from(a) - mean).powi(2))
+        .sum::<f64>()
+        / adv.len() as f64;
+    let sd = var.sqrt().max(1e-8);
+    for a in &mut adv {
+        *a = ((f64::from(*a) - mean) / sd) as f32;
+    }
+    (adv, ret)
+}
+
+/// The PPO update of `ac` (and `opt`) on one batch: `ppo.epochs` passes over
+/// `ppo.minibatches` minibatches drawn with `rng`. Returns (mean surrogate loss, mean value
+/// loss, mean KL of the last pass).
+fn ppo_update(
+    ac: &mut ActorCritic,
+    opt: &mut Adam,
+    cfg: &TrainConfig,
+    b: &Batch,
+    rng: &mut SplitMix64,
+) -> Result<(f64, f64, f64), TrainError> {
+    let (adv, ret) = advantages(cfg, b);
+    let n = cfg.env.num_envs;
+    let t_len = cfg.ppo.rollout_steps;
+    // One actor and one critic row per sample.
+    let (ol, cl) = (b.obs.len() / b.logp.len(), b.critic.len() / b.logp.len());
+    let p = cfg.ppo.clone();
+    let total = n * t_len;
+    let values: Vec<f32> = b.values[..total].to_vec();
+    let full = FullBatch {
+        obs: Tensor::from_slice(&b.obs, (t_len, n, ol), &DEV)?,
+        critic: Tensor::from_slice(&b.critic, (t_len, n, cl), &DEV)?,
+        actions: Tensor::from_slice(&b.actions, (t_len, n, NUM_JOINTS), &DEV)?,
+        mu: Tensor::from_slice(&b.mu, (t_len, n, NUM_JOINTS), &DEV)?,
+        logp: Tensor::from_slice(&b.logp, (t_len, n), &DEV)?,
+        values: Tensor::from_slice(&values, (t_len, n), &DEV)?,
+        adv: Tensor::from_slice(&adv, (t_len, n), &DEV)?,
+        returns: Tensor::from_slice(&ret, (t_len, n), &DEV)?,
+        dones: Tensor::from_slice(&b.dones, (t_len, n), &DEV)?,
+    };
+    let sigma_old = Tensor::from_slice(&b.sigma, NUM_JOINTS, &DEV)?;
+    let hs = ac.hidden();
+    let (mut pl_sum, mut vl_sum, mut kl_last, mut count) = (0.0, 0.0, 0.0, 0usize);
+    for epoch in 0..p.epochs {
+        let mut kl_epoch = 0.0;
+        let mut kl_n = 0;
+        for mb in minibatches(cfg, rng, &full, b, hs)? {
+            // Actor and critic share no parameter: their losses and gradients are
+            // computed at once on the two cores (the gradients are those of the summed
+            // loss), then one optimiser step takes both.
+            let ac = &*ac;
+            let (actor, critic) = rayon::join(
+                || -> CResult<_> {
+                    let mu = match hs {
+                        None => ac.actor_step(&ac.norm_obs(&mb.obs)?, None)?.0,
+                        Some(_) => gru_means(ac, &mb)?,
+                    };
+                    let (pl, ent, kl) = actor_losses(ac, &p, &mu, &mb, &sigma_old)?;
+                    let grads = (&pl - (&ent * p.entropy_coef)?)?.backward()?;
+                    Ok((pl, kl, grads))
+                },
+                || -> CResult<_> {
+                    let vl = value_loss(ac, &p, &mb)?;
+                    let grads = (&vl * p.value_coef)?.backward()?;
+                    Ok((vl, grads))
+                },
+            );
+            let ((pl, kl, actor_grads), (vl, critic_grads)) = (actor?, critic?);
+            let kl_v = f64::from(kl.to_scalar::<f32>()?);
+            if std::env::var_os("DOGGY_TRAIN_DEBUG").is_some() {
+                eprintln!(
+                    "epoch {epoch} kl {kl_v:.5} lr {:.2e} pl {:.4} vl {:.4}",
+                    opt.lr,
+                    pl.to_scalar::<f32>()?,
+                    vl.to_scalar::<f32>()?
+                );
+            }
+            if p.desired_kl > 0.0 {
+                if kl_v > 2.0 * p.desired_kl {
+                    opt.lr = (opt.lr / 1.5).max(p.min_learning_rate);
+                } else if kl_v < 0.5 * p.desired_kl && kl_v > 0.0 {
+                    opt.lr = (opt.lr * 1.5).min(p.max_learning_rate);
+                }
+            }
+            opt.step(&[&actor_grads, &critic_grads], p.max_grad_norm)?;
+            ac.clamp_log_std()?;
+            pl_sum += f64::from(pl.to_scalar::<f32>()?);
+            vl_sum += f64::from(vl.to_scalar::<f32>()?);
+            count += 1;
+            kl_epoch += kl_v;
+            kl_n += 1;
+        }
+        if epoch + 1 == p.epochs {
+            kl_last = kl_epoch / kl_n.max(1) as f64;
+        }
+    }
+    let c = count.max(1) as f64;
+    Ok((pl_sum / c, vl_sum / c, kl_last))
+}
+
+/// The batch cut into `ppo.minibatches` random minibatches.
+fn minibatches(
+    cfg: &TrainConfig,
+    rng: &mut SplitMix64,
+    full: &FullBatch,
+    b: &Batch,
+    hidden: Option<usize>,
+) -> CResult<Vec<Minibatch>> {
+    let n = cfg.env.num_envs;
+    let t_len = cfg.ppo.rollout_steps;
+    let m = cfg.ppo.minibatches;
+    let mut out = Vec::with_capacity(m);
+    match hidden {
+        None => {
+            // Samples shuffled across time and environments.
+            let total = n * t_len;
+            let perm = permutation(rng, total);
+            let flat = |t: &Tensor| -> CResult<Tensor> {
+                let dims = t.dims();
+                let rest: usize = dims[2..].iter().product();
+                if dims.len() > 2 {
+                    t.reshape((total, rest))
+                } else {
+                    t.reshape(total)
+                }
+            };
+            let (obs, critic, actions, mu) = (
+                flat(&full.obs)?,
+                flat(&full.critic)?,
+                flat(&full.actions)?,
+                flat(&full.mu)?,
+            );
+            let (logp, values, adv, returns) = (
+                flat(&full.logp)?,
+                flat(&full.values)?,
+                flat(&full.adv)?,
+                flat(&full.returns)?,
+            );
+            let size = total / m;
+            for k in 0..m {
+                let idx: Vec<u32> = perm[k * size..(k + 1) * size].to_vec();
+                let idx = Tensor::from_vec(idx, size, &DEV)?;
+                let sel = |t: &Tensor| t.index_select(&idx, 0);
+                out.push(Minibatch {
+                    obs: sel(&obs)?,
+                    critic: sel(&critic)?,
+                    actions: sel(&actions)?,
+                    mu: sel(&mu)?,
+                    logp: sel(&logp)?,
+                    values: sel(&values)?,
+                    adv: sel(&adv)?,
+                    returns: sel(&returns)?,
+                    seq: None,
+                });
+            }
+        }
+        Some(hs) => {
+            // Whole sequences of a subset of environments, time-major.
+            let perm = permutation(rng, n);
+            let size = n / m;
+            for k in 0..m {
+                let envs: Vec<u32> = perm[k * size..(k + 1) * size].to_vec();
+                let h0: Vec<f32> = envs
+                    .iter()
+                    .flat_map(|&e| {
+                        b.hidden0[e as usize * hs..(e as usize + 1) * hs]
+                            .iter()
+                            .copied()
+                    })
+                    .collect();
+                let idx = Tensor::from_vec(envs, size, &DEV)?;
+                let rows = t_len * size;
+                let sel = |t: &Tensor| t.index_select(&idx, 1);
+                let flat2 = |t: Tensor| -> CResult<Tensor> {
+                    let d = t.dims().to_vec();
+                    if d.len() == 3 {
+                        t.reshape((rows, d[2]))
+                    } else {
+                        t.reshape(rows)
+                    }
+                };
+                let obs_seq = sel(&full.obs)?;
+                out.push(Minibatch {
+                    obs: flat2(obs_seq.clone())?,
+                    critic: flat2(sel(&full.critic)?)?,
+                    actions: flat2(sel(&full.actions)?)?,
+                    mu: flat2(sel(&full.mu)?)?,
+                    logp: flat2(sel(&full.logp)?)?,
+                    values: flat2(sel(&full.values)?)?,
+                    adv: flat2(sel(&full.adv)?)?,
+                    returns: flat2(sel(&full.returns)?)?,
+                    seq: Some(Sequences {
+                        obs: obs_seq,
+                        dones: sel(&full.dones)?,
+                        h0: Tensor::from_vec(h0, (size, hs), &DEV)?,
+                    }),
+                });
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// A uniformly random permutation of 0..n (Fisher–Yates).
+fn permutation(rng: &mut SplitMix64, n: usize) -> Vec<u32> {
+    let mut p: Vec<u32> = (0..n as u32).collect();
+    for i in (1..n).rev() {
+        let j = rng.up_to(i as u64) as usize;
+        p.swap(i, j);
+    }
+    p
+}
+
+/// On-CPU time of every thread of this process so far, ns (the first field of each
+/// `/proc/self/task/*/schedstat`; threads that ended are not counted, and the rayon pool's
+/// live for the whole run). 0 where the kernel does not expose it.
+pub fn process_cpu_ns() -> u64 {
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return 0;
+    };
+    tasks
+        .flatten()
+        .filter_map(|t| std::fs::read_to_string(t.path().join("schedstat")).ok())
+        .filter_map(|s| s.split_whitespace().next()?.parse::<u64>().ok())
+        .sum()
 }
 
 #[cfg(test)]

@@ -111,11 +111,10 @@ fn a_resumed_run_continues_where_it_stopped() {
     assert_eq!(iters, ["1", "2", "3"]);
 }
 
-#[test]
-fn a_short_run_learns_to_keep_the_robot_up() {
-    // Standing still under a zero command: the random start falls (σ = 1 makes the joints
-    // jerk), a few thousand samples later the robot stays up longer. Measured on episode
-    // length, the quantity the falls cut short.
+/// Standing still under a zero command: the random start falls (σ = 1 makes the joints
+/// jerk), a few thousand samples later the robot stays up longer. Measured on episode length,
+/// the quantity the falls cut short.
+fn learns_to_keep_the_robot_up(overlap_update: bool) {
     let mut c = tiny(Backbone::Mlp);
     c.seed = 5;
     c.env.num_envs = 32;
@@ -129,21 +128,67 @@ fn a_short_run_learns_to_keep_the_robot_up() {
     c.ppo.rollout_steps = 16;
     c.ppo.minibatches = 4;
     c.ppo.epochs = 5;
+    c.ppo.overlap_update = overlap_update;
     let mut t = Trainer::new(c).expect("trainer");
     // Falls per thousand environment steps, per iteration (not per ended episode: early on
     // only falls end episodes, which would make any average over ended episodes rise).
-    let mut rate = Vec::new();
+    let (mut rate, mut steps_before) = (Vec::new(), 0);
     for _ in 0..60 {
         let s = t.iterate().expect("iterate");
-        rate.push(1000.0 * f64::from(s.falls) / (32.0 * 16.0));
+        rate.push(1000.0 * f64::from(s.falls) / (s.env_steps - steps_before) as f64);
+        steps_before = s.env_steps;
     }
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     let (early, late) = (mean(&rate[3..9]), mean(&rate[50..]));
-    println!("falls per 1000 steps: {early:.2} → {late:.2} ({rate:?})");
+    println!("overlap {overlap_update}: falls per 1000 steps: {early:.2} → {late:.2} ({rate:?})");
     assert!(early > 2.0, "the untrained policy falls: {early:.2}");
     assert!(
         late < 0.7 * early,
         "falls became rarer: {early:.2} → {late:.2} ({rate:?})"
+    );
+}
+
+#[test]
+fn a_short_run_learns_to_keep_the_robot_up() {
+    learns_to_keep_the_robot_up(false);
+}
+
+#[test]
+fn a_short_run_with_the_update_beside_the_rollout_learns_too() {
+    // One iteration of policy lag: each update learns from the batch the previous
+    // networks collected while it ran.
+    learns_to_keep_the_robot_up(true);
+}
+
+#[test]
+fn the_overlapped_update_learns_from_each_batch_once_and_counts_every_step() {
+    let mut c = tiny(Backbone::Mlp);
+    c.ppo.overlap_update = true;
+    let per_rollout = (c.ppo.rollout_steps * c.env.num_envs) as u64;
+    let steps_per_update = (c.ppo.epochs * c.ppo.minibatches) as u64;
+    let mut t = Trainer::new(c).expect("trainer");
+    let probe = t.sample_observations(1, 2).expect("obs").concat();
+    let before = t.act_mean(&probe, &mut []).expect("act");
+    // The first iteration collects a batch, then learns from it while collecting the next.
+    let s = t.iterate().expect("iterate");
+    assert_eq!(
+        (t.iteration, t.env_steps, t.opt.t),
+        (1, 2 * per_rollout, steps_per_update)
+    );
+    assert_eq!(s.env_steps, 2 * per_rollout);
+    let after = t.act_mean(&probe, &mut []).expect("act");
+    assert_ne!(after, before, "the update changed the trainer's networks");
+    // Every later one learns from one batch and collects one.
+    t.iterate().expect("iterate");
+    assert_eq!(
+        (t.iteration, t.env_steps, t.opt.t),
+        (2, 3 * per_rollout, 2 * steps_per_update)
+    );
+    assert!(
+        s.update_s > 0.0 && s.update_s <= s.iter_s,
+        "the update ran inside the iteration: {} of {} s",
+        s.update_s,
+        s.iter_s
     );
 }
 
@@ -331,4 +376,34 @@ fn a_fraction_of_the_environments_trains_on_the_accurate_contacts_and_stands_at_
     };
     assert!(!info.fell, "{info:?}");
     assert_eq!(info.steps, shared.max_catch_steps, "{info:?}");
+}
+
+#[test]
+fn the_bench_measures_the_floor_of_the_contact_mix_the_trainer_steps() {
+    let mut c = tiny(Backbone::Mlp);
+    c.env.accurate_fraction = 0.5;
+    let r = doggy_train::bench::run(&c, 1, 0.3).expect("bench");
+    // The accurate contacts cost more per step than the fast ones, and a run that steps
+    // half of its environments on them is held to the floor of that mix.
+    assert!(
+        r.floor_accurate_policy_steps_per_s < r.floor_policy_steps_per_s,
+        "{r}"
+    );
+    assert!(
+        r.floor_mix_policy_steps_per_s > r.floor_accurate_policy_steps_per_s
+            && r.floor_mix_policy_steps_per_s < r.floor_policy_steps_per_s,
+        "{r}"
+    );
+    let ratio = r.trainer_env_steps_per_s / r.floor_mix_policy_steps_per_s;
+    assert!((r.trainer_to_floor - ratio).abs() < 1e-9, "{r}");
+    assert!(r.sequential_env_steps_per_s > 0.0 && r.overlapped_env_steps_per_s > 0.0);
+    let json = serde_json::to_value(&r).expect("json");
+    for key in [
+        "floor_policy_steps_per_s",
+        "floor_mix_policy_steps_per_s",
+        "trainer_env_steps_per_s",
+        "trainer_to_floor",
+    ] {
+        assert!(json[key].as_f64().is_some_and(|v| v > 0.0), "{key}: {json}");
+    }
 }
