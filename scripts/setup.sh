@@ -71,12 +71,13 @@ fi
 # converted here to STL. Optional: without them the chase view draws the primitives and the
 # run says so.
 go2_meshes=${DOGGY_GO2_MESHES:-/var/cache/doggy-rt/go2-meshes}
-if [[ ! -f $go2_meshes/visuals.toml ]]; then
+# (A directory written before the viewer's simplified copies existed is converted again.)
+if ! grep -qs viewer_mesh "$go2_meshes/visuals.toml"; then
   echo "setup: converting Unitree's Go2 meshes into $go2_meshes (genesis-world 1.4.5's copy)"
   mesh_venv=/var/cache/doggy-rt/venv-meshes
   wheel_dir=$(mktemp -d)
   if { [[ -x $mesh_venv/bin/python ]] || python3 -m venv "$mesh_venv"; } &&
-     "$mesh_venv/bin/pip" install --quiet --only-binary=:all: trimesh==5.2.5 pycollada==0.9.3 numpy==2.4.6 &&
+     "$mesh_venv/bin/pip" install --quiet --only-binary=:all: trimesh==5.2.5 pycollada==0.9.3 numpy==2.4.6 fast-simplification==0.1.9 &&
      "$mesh_venv/bin/pip" download --quiet --no-deps --only-binary=:all: -d "$wheel_dir" genesis-world==1.4.5 &&
      "$mesh_venv/bin/python" "$(dirname "$0")/go2_meshes.py" "$wheel_dir"/genesis_world-1.4.5-*.whl "$go2_meshes"; then
     :

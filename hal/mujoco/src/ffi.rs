@@ -360,6 +360,22 @@ impl Model {
         (id >= 0).then_some(id as usize)
     }
 
+    /// Name of object `id` of `kind` (`None` if out of range or unnamed).
+    pub fn name_of(&self, kind: ObjType, id: usize) -> Option<String> {
+        let id = c_int::try_from(id).ok()?;
+        // SAFETY: valid model; MuJoCo returns NULL for a bad id, else a NUL-terminated
+        // string inside the model, copied before `self` can go.
+        let p = unsafe { sys::mj_id2name(self.ptr, kind.raw(), id) };
+        if p.is_null() {
+            return None;
+        }
+        // SAFETY: non-null, NUL-terminated (above).
+        let name = unsafe { std::ffi::CStr::from_ptr(p) }
+            .to_string_lossy()
+            .into_owned();
+        (!name.is_empty()).then_some(name)
+    }
+
     /// Joint id by name.
     pub fn joint_id(&self, name: &str) -> Option<usize> {
         self.name_to_id(ObjType::Joint, name)
@@ -449,6 +465,14 @@ impl Model {
         body_mass: f64 = nbody * 1,
         /// Parent of each body.
         body_parentid: c_int = nbody * 1,
+        /// Position of each body's frame in its parent's.
+        body_pos: f64 = nbody * 3,
+        /// Orientation (w, x, y, z) of each body's frame in its parent's.
+        body_quat: f64 = nbody * 4,
+        /// Joint axis in its body's frame.
+        jnt_axis: f64 = njnt * 3,
+        /// Joint anchor in its body's frame.
+        jnt_pos: f64 = njnt * 3,
         /// Body of each geom.
         geom_bodyid: c_int = ngeom * 1,
         /// Geom type (`mjtGeom`).

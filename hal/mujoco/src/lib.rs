@@ -9,6 +9,7 @@
 //! - [`MujocoBackend`]: model loading (the built-in [`GO2_DOGGYBOT_XML`] or a user MJCF mapped by
 //!   name), torque / PD actuation with clamping, state reading, the paper's catch PD (Eq. 3),
 //!   the ball-return "string", and seeded scenarios (`hanging`, `paper`, `swing`, user-defined);
+//! - [`viewer`]: the robot's joint frames and meshes as a 3-D viewer draws them;
 //! - [`SnapshotReader`]: lock-free state snapshots for the renderer (written at 500 Hz by the PD
 //!   thread without blocking or allocating).
 //!
@@ -35,6 +36,7 @@ pub mod ffi;
 pub mod mjcf;
 pub mod scenario;
 pub mod snapshot;
+pub mod viewer;
 
 pub use backend::{MotorDrive, MujocoBackend, PHYSICS_WALL_SUMMARY};
 pub use config::{
@@ -42,7 +44,9 @@ pub use config::{
     ScenarioKind, TorqueVia, DEFAULT_STAND_POSE,
 };
 pub use ffi::{init, Data, Model, ObjType, REQUIRED_MUJOCO_VERSION};
-pub use mjcf::{DRESSED_PRIMITIVE_GROUP, GO2_DOGGYBOT_XML, MESH_VISUAL_GROUP, MESH_VISUAL_PREFIX};
+pub use mjcf::{
+    PlacedMesh, DRESSED_PRIMITIVE_GROUP, GO2_DOGGYBOT_XML, MESH_VISUAL_GROUP, MESH_VISUAL_PREFIX,
+};
 pub use snapshot::{Snapshot, SnapshotReader};
 
 /// Errors of this crate.

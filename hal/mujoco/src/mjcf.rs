@@ -367,8 +367,59 @@ struct MeshVisuals {
 struct MeshVisual {
     body: String,
     mesh: String,
+    /// A simplified copy for viewers that get the mesh in a message (absent in directories
+    /// written before it existed: the full mesh is used).
+    #[serde(default)]
+    viewer_mesh: Option<String>,
     xyz: [f64; 3],
     rpy: [f64; 3],
+}
+
+/// One mesh of a mesh directory placed on the robot, for a viewer.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlacedMesh {
+    /// The body it is drawn in.
+    pub body: String,
+    /// Its binary STL file (the simplified copy where there is one).
+    pub file: std::path::PathBuf,
+    /// Origin in the body.
+    pub position: [f64; 3],
+    /// Orientation in the body (w, x, y, z).
+    pub quat: [f64; 4],
+}
+
+/// The meshes of `dir` (its `visuals.toml`, [`with_mesh_visuals`]'s input) as a viewer
+/// places them: the simplified copies, each file checked to exist.
+pub fn placed_meshes(dir: &std::path::Path) -> Result<Vec<PlacedMesh>, MujocoError> {
+    let bad =
+        |what: String| MujocoError::Config(format!("mesh visuals in {}: {what}", dir.display()));
+    let list = dir.join("visuals.toml");
+    let text =
+        std::fs::read_to_string(&list).map_err(|e| bad(format!("{}: {e}", list.display())))?;
+    let visuals: MeshVisuals = toml::from_str(&text).map_err(|e| bad(e.to_string()))?;
+    visuals
+        .visual
+        .into_iter()
+        .map(|v| {
+            if !v.xyz.iter().chain(&v.rpy).all(|x| x.is_finite()) {
+                return Err(bad(format!("{}: a non-finite origin", v.body)));
+            }
+            let name = v.viewer_mesh.as_deref().unwrap_or(&v.mesh);
+            if name.contains('/') {
+                return Err(bad(format!("`{name}` is not a file beside visuals.toml")));
+            }
+            let file = dir.join(name);
+            if !file.is_file() {
+                return Err(bad(format!("{} is missing", file.display())));
+            }
+            Ok(PlacedMesh {
+                quat: rpy_quat(v.rpy),
+                body: v.body,
+                file,
+                position: v.xyz,
+            })
+        })
+        .collect()
 }
 
 /// The quaternion (w, x, y, z) of URDF roll-pitch-yaw (about the fixed x, then y, then z).

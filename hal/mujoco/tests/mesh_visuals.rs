@@ -160,3 +160,93 @@ fn a_mesh_directory_that_does_not_fit_is_one_clear_error() {
         open(other.path())
     );
 }
+
+/// Hamilton product of (w, x, y, z) quaternions.
+fn qmul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+    [
+        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
+    ]
+}
+
+fn qrot(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
+    let r = qmul(
+        qmul(q, [0.0, v[0], v[1], v[2]]),
+        [q[0], -q[1], -q[2], -q[3]],
+    );
+    [r[1], r[2], r[3]]
+}
+
+#[test]
+fn the_viewers_joint_frames_put_every_link_where_the_simulator_has_it() {
+    use doggy_mujoco::viewer::viewer_robot;
+    let dir = mesh_dir();
+    let cfg = MujocoConfig {
+        visual_meshes: Some(dir.path().to_path_buf()),
+        initial_joint_noise_rad: 0.4,
+        ..MujocoConfig::default()
+    };
+    let robot = viewer_robot(&cfg).expect("viewer tree");
+    assert_eq!(robot.joints.len(), 12);
+    assert_eq!(robot.meshes.len(), 3, "the directory's three visuals");
+    assert_eq!(robot.meshes[1].body, "FR_thigh");
+    let (sim, s) = run(&cfg);
+    let model = sim.model();
+    // Body frames of the published state (a step leaves them one integration behind qpos).
+    let mut data = doggy_mujoco::Data::new(&model).expect("data");
+    data.qpos_mut().copy_from_slice(sim.data().qpos());
+    data.forward();
+    // Compose the viewer's transforms from the base's pose and the published joint angles,
+    // as Foxglove does, and compare with MuJoCo's own body frames.
+    let body = |name: &str| model.body_id(name).expect("body");
+    let pose_of = |b: usize| {
+        let p = &data.xpos()[3 * b..3 * b + 3];
+        let q = &data.xquat()[4 * b..4 * b + 4];
+        ([p[0], p[1], p[2]], [q[0], q[1], q[2], q[3]])
+    };
+    let mut poses = std::collections::HashMap::new();
+    poses.insert(robot.base.clone(), pose_of(body(&robot.base)));
+    let mut worst = 0.0f64;
+    for j in &robot.joints {
+        let (pp, pq) = poses[&j.parent];
+        let angle = f64::from(s.q[j.joint]);
+        let (h, c) = ((angle / 2.0).sin(), (angle / 2.0).cos());
+        let turn = [c, h * j.axis[0], h * j.axis[1], h * j.axis[2]];
+        // Turning about an axis through `anchor`: x ↦ anchor + R(x − anchor).
+        let ra = qrot(turn, j.anchor);
+        let local: [f64; 3] = std::array::from_fn(|k| j.anchor[k] - ra[k]);
+        let shift = qrot(j.rest, local);
+        let offset: [f64; 3] = std::array::from_fn(|k| j.offset[k] + shift[k]);
+        let w = qrot(pq, offset);
+        let pos: [f64; 3] = std::array::from_fn(|k| pp[k] + w[k]);
+        let quat = qmul(pq, qmul(j.rest, turn));
+        let (tp, tq) = pose_of(body(&j.child));
+        let dp = (0..3).map(|k| (pos[k] - tp[k]).abs()).fold(0.0, f64::max);
+        let dot = (0..4).map(|k| quat[k] * tq[k]).sum::<f64>().abs();
+        worst = worst.max(dp);
+        assert!(dp < 1e-5, "{}: {pos:?} vs {tp:?}", j.child);
+        assert!(dot > 1.0 - 1e-9, "{}: {quat:?} vs {tq:?}", j.child);
+        poses.insert(j.child.clone(), (pos, quat));
+    }
+    assert!(worst < 1e-5, "worst link position error {worst} m");
+    // The legs moved (the check compares bent joints, not the zero pose).
+    assert!(s.q.iter().any(|q| q.abs() > 0.3), "{:?}", s.q);
+}
+
+#[test]
+fn a_viewer_mesh_on_a_body_no_joint_moves_is_refused_by_name() {
+    let dir = mesh_dir();
+    std::fs::write(
+        dir.path().join("visuals.toml"),
+        "[[visual]]\nbody = \"ball\"\nmesh = \"part.stl\"\nxyz = [0.0, 0.0, 0.0]\nrpy = [0.0, 0.0, 0.0]\n",
+    )
+    .unwrap();
+    let cfg = MujocoConfig {
+        visual_meshes: Some(dir.path().to_path_buf()),
+        ..MujocoConfig::default()
+    };
+    let e = doggy_mujoco::viewer::viewer_robot(&cfg).expect_err("refused");
+    assert!(e.to_string().contains("`ball`"), "{e}");
+}

@@ -42,4 +42,5 @@ pub mod run;
 pub mod supervisor;
 pub mod task;
 pub mod video;
+mod viewer;
 pub mod wiring;

@@ -64,6 +64,7 @@ pub(crate) fn job(
         core: Some(core),
         metadata,
         extra: extra_topics(graph, slot),
+        robot: crate::viewer::robot_model(cfg),
     };
     Box::new(move |ports| {
         let task = open(ports, &to, &options).map_err(|e| TaskError::new(e.to_string()))?;
@@ -214,6 +215,7 @@ pub fn record(
         metadata,
         // Outside a run there is no graph to ask: what the instance has on the bus.
         extra: found_topics(instance)?,
+        robot: crate::viewer::robot_model(config),
     };
     let mut task = open(&doggy_bus::Ports::open(instance)?, to, &options)?;
     let mut quiet = bus.subscriber::<LowState>()?;

@@ -37,6 +37,8 @@ struct Viewer {
     errors: Vec<String>,
     /// The topics of the first advertisement (what existed when the viewer joined).
     first_advertised: Vec<String>,
+    /// Joint angles of every robot state received, by its stamp.
+    states: BTreeMap<u64, Vec<f64>>,
 }
 
 impl Viewer {
@@ -61,6 +63,7 @@ impl Viewer {
             last: BTreeMap::new(),
             errors: Vec::new(),
             first_advertised: Vec::new(),
+            states: BTreeMap::new(),
         }
     }
 
@@ -124,9 +127,20 @@ impl Viewer {
         let sub = u32::from_le_bytes(data[1..5].try_into().unwrap());
         let topic = self.channels[&self.subscriptions[&sub]].topic.clone();
         *self.counts.entry(topic.clone()).or_default() += 1;
-        if topic == "/tf" || topic == "/low_state" {
-            self.last
-                .insert(topic, serde_json::from_slice(&data[13..]).unwrap());
+        if topic == "/low_state" || topic == "/robot" {
+            let v: Value = serde_json::from_slice(&data[13..]).unwrap();
+            if let (Some(ns), Some(q)) = (v["stamp_ns"].as_u64(), v["q"].as_array()) {
+                let q = q.iter().map(|x| x.as_f64().unwrap()).collect();
+                self.states.insert(ns, q);
+            }
+            self.last.insert(topic.clone(), v);
+        }
+        if topic == "/tf" {
+            // Kept per first child frame: the base's frames and the legs' come in messages
+            // of their own.
+            let v: Value = serde_json::from_slice(&data[13..]).unwrap();
+            let child = v["transforms"][0]["child_frame_id"].as_str().unwrap_or("");
+            self.last.insert(format!("/tf {child}"), v);
         }
     }
 
@@ -262,8 +276,9 @@ fn a_viewer_sees_every_channel_of_a_lockstep_run_as_the_report_counts_them() {
         "{:?}",
         viewer.counts
     );
+    robot_is_drawn(&viewer);
     // The last transform world → base is where the report says the robot ended.
-    let tf = &viewer.last["/tf"]["transforms"][0];
+    let tf = &viewer.last["/tf base"]["transforms"][0];
     assert_eq!(
         (
             tf["parent_frame_id"].as_str(),
@@ -315,6 +330,59 @@ fn a_viewer_joins_a_real_time_run_while_it_runs() {
     );
 }
 
+/// The robot in the 3-D panel: Unitree's meshes (installed by ./scripts/setup.sh) sent to the
+/// viewer once as it subscribed, in frames the legs' transforms move: every mesh's frame is
+/// the base or a link of the transforms, and the last transforms turn each joint by the last
+/// state's angle.
+fn robot_is_drawn(viewer: &Viewer) {
+    assert_eq!(
+        viewer.schema_of("/robot"),
+        ("foxglove.SceneUpdate", "json", "jsonschema")
+    );
+    assert_eq!(viewer.counts.get("/robot"), Some(&1), "{:?}", viewer.counts);
+    let legs = &viewer.last["/tf FL_hip"]["transforms"];
+    let links: Vec<&str> = legs
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["child_frame_id"].as_str().unwrap())
+        .collect();
+    assert_eq!(links.len(), 12, "{links:?}");
+    let entities = viewer.last["/robot"]["entities"].as_array().unwrap();
+    let meshes: usize = entities
+        .iter()
+        .map(|e| e["models"].as_array().unwrap().len())
+        .sum();
+    // The converted set: a base, and hip, thigh, calf and foot on each leg.
+    assert_eq!(meshes, 17, "{entities:?}");
+    for e in entities {
+        let frame = e["frame_id"].as_str().unwrap();
+        assert!(frame == "base" || links.contains(&frame), "{frame}");
+        let m = &e["models"][0];
+        assert_eq!(m["media_type"], "model/stl");
+        assert!(m["data"].as_str().unwrap().len() > 1000);
+    }
+    // Each joint turned by its angle in the state of the same instant (hinges about one axis).
+    let t = &legs[0]["timestamp"];
+    let ns = t["sec"].as_u64().unwrap() * 1_000_000_000 + t["nsec"].as_u64().unwrap();
+    let q = &viewer.states[&ns];
+    let order = [
+        "FL_hip", "FL_thigh", "FL_calf", "FR_hip", "FR_thigh", "FR_calf", "RL_hip", "RL_thigh",
+        "RL_calf", "RR_hip", "RR_thigh", "RR_calf",
+    ];
+    for t in legs.as_array().unwrap() {
+        let child = t["child_frame_id"].as_str().unwrap();
+        let j = order.iter().position(|n| *n == child).unwrap();
+        let w = t["rotation"]["w"].as_f64().unwrap();
+        let angle = 2.0 * w.clamp(-1.0, 1.0).acos();
+        let want = q[j].abs();
+        assert!(
+            (angle - want).abs() < 1e-4,
+            "{child}: turned {angle}, q {want}"
+        );
+    }
+}
+
 /// Every topic and field the saved layout (docs/foxglove-layout.json) plots or shows is one
 /// the live view serves: the layout opens onto data, not onto empty panels.
 fn layout_shows_what_is_served(viewer: &Viewer) {
@@ -329,6 +397,13 @@ fn layout_shows_what_is_served(viewer: &Viewer) {
             refs.push(p["value"].as_str().unwrap().to_string());
         }
         refs.extend(panel["topicPath"].as_str().map(String::from));
+        // The 3-D panel's topics (the transforms, the robot's meshes).
+        refs.extend(
+            panel["topics"]
+                .as_object()
+                .into_iter()
+                .flat_map(|t| t.keys().cloned()),
+        );
         for key in ["imageTopic", "calibrationTopic"] {
             refs.extend(panel["imageMode"][key].as_str().map(String::from));
         }

@@ -143,7 +143,10 @@ fn a_10_s_run_recorded_to_mcap_reads_back_in_the_mcap_python_library() {
         50.0,
         "/camera/calibration (5 Hz)",
     );
-    within(count("/tf"), 1250.0, "/tf (every 4th PD tick)");
+    // Every 4th PD tick the base's frames (from the ground truth) and the legs' (from the
+    // state's joint angles), each a message.
+    within(count("/tf"), 2500.0, "/tf (every 4th PD tick, twice)");
+    assert_eq!(count("/robot"), 1, "the robot's meshes, once: {ch}");
     // Every task's telemetry: pd 500 + policy 50 + perception 30 + camera 30 + monitor 25
     // + mcap 25 Hz.
     within(count("/telemetry"), 6600.0, "/telemetry");
@@ -156,17 +159,24 @@ fn a_10_s_run_recorded_to_mcap_reads_back_in_the_mcap_python_library() {
         ("/tf", "foxglove.FrameTransforms"),
         ("/camera/image", "foxglove.CompressedImage"),
         ("/camera/calibration", "foxglove.CameraCalibration"),
+        ("/robot", "foxglove.SceneUpdate"),
     ] {
         assert_eq!(ch[topic]["schema"], schema, "{topic}: {ch}");
         assert_eq!(ch[topic]["schema_encoding"], "jsonschema", "{topic}");
         assert_eq!(ch[topic]["encoding"], "json", "{topic}");
         assert!(ch[topic]["schema_bytes"].as_u64().unwrap() > 50, "{topic}");
     }
-    assert_eq!(seen["tf_with_base"].as_u64(), Some(count("/tf")));
-    assert_eq!(
-        seen["tf_frames"],
-        serde_json::json!(["ball", "base", "camera", "mouth"])
-    );
+    assert_eq!(seen["tf_with_base"].as_u64(), Some(count("/tf") / 2));
+    let mut frames: Vec<String> = ["ball", "base", "camera", "mouth"]
+        .map(String::from)
+        .to_vec();
+    for leg in ["FL", "FR", "RL", "RR"] {
+        for link in ["hip", "thigh", "calf"] {
+            frames.push(format!("{leg}_{link}"));
+        }
+    }
+    frames.sort();
+    assert_eq!(seen["tf_frames"], serde_json::json!(frames));
     assert_eq!(seen["backwards"], 0, "log times run forward per channel");
     // Every sample every publisher sent is in the file: lockstep waits for the writer.
     let report: Value =

@@ -4,8 +4,11 @@
 //!
 //! Frames: `world` → `base` (the robot's pose), `base` → `camera` (the RGB-D camera's optical
 //! frame: x right, y down, z forward, as Foxglove and [`CameraHeader`] expect), `base` →
-//! `mouth` (the gripper's opening), `world` → `ball`.
+//! `mouth` (the gripper's opening), `world` → `ball`; with a [`RobotModel`], each link of the
+//! legs from its joint angle (`base` → `FL_hip` → `FL_thigh` → …) and a
+//! `foxglove.SceneUpdate` that draws the robot's meshes in those frames.
 
+use base64::Engine as _;
 use doggy_contract::{CameraHeader, GroundTruth, LowState};
 use glam::{DMat3, DQuat, DVec3};
 use serde_json::{json, Value};
@@ -16,6 +19,10 @@ pub const FRAME_TRANSFORMS: &str = "foxglove.FrameTransforms";
 pub const COMPRESSED_IMAGE: &str = "foxglove.CompressedImage";
 /// Schema name of camera calibrations.
 pub const CAMERA_CALIBRATION: &str = "foxglove.CameraCalibration";
+/// Schema name of 3-D scene updates.
+pub const SCENE_UPDATE: &str = "foxglove.SceneUpdate";
+/// Media type of the robot's meshes.
+pub const STL: &str = "model/stl";
 
 fn time_schema() -> Value {
     json!({
@@ -195,6 +202,178 @@ pub fn camera_calibration(ns: u64, h: &CameraHeader, scale: u32) -> Value {
     })
 }
 
+/// The robot a 3-D panel draws: its legs' joints as frames and its meshes in them. Frame
+/// names are the model's body names, the floating base's called `base`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotModel {
+    /// Actuated joints, parents before children.
+    pub joints: Vec<ModelJoint>,
+    /// Meshes, each in a frame of `joints` (or `base`).
+    pub meshes: Vec<ModelMesh>,
+}
+
+/// One joint: the transform parent → child at angle q is the child's offset, its rest
+/// orientation, then the turn by q about `axis` through `anchor` (both in the child's frame).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelJoint {
+    /// Index of its angle in `LowState::q`.
+    pub joint: usize,
+    /// Parent frame.
+    pub parent: String,
+    /// Child frame (the link it moves).
+    pub child: String,
+    /// Child origin in the parent at zero angle, m.
+    pub offset: DVec3,
+    /// Child orientation in the parent at zero angle.
+    pub rest: DQuat,
+    /// Hinge axis (unit).
+    pub axis: DVec3,
+    /// A point on the hinge axis.
+    pub anchor: DVec3,
+}
+
+/// One mesh (binary STL) placed in a frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelMesh {
+    /// The frame it is drawn in.
+    pub frame: String,
+    /// Origin in the frame.
+    pub position: DVec3,
+    /// Orientation in the frame.
+    pub rotation: DQuat,
+    /// The mesh, binary STL.
+    pub stl: Vec<u8>,
+}
+
+impl ModelJoint {
+    /// The transform parent → child at angle `q` (rad): (translation, rotation).
+    pub fn at(&self, q: f64) -> (DVec3, DQuat) {
+        let turn = DQuat::from_axis_angle(self.axis.normalize_or_zero(), q);
+        // Turning about an axis through the anchor: x ↦ anchor + R(x − anchor).
+        let shift = self.anchor - turn * self.anchor;
+        (self.offset + self.rest * shift, self.rest * turn)
+    }
+}
+
+/// The legs' frames at joint angles `q` (contract order).
+pub fn joint_transforms(ns: u64, q: &[f32], robot: &RobotModel) -> Value {
+    let transforms: Vec<Value> = robot
+        .joints
+        .iter()
+        .map(|j| {
+            let angle = q.get(j.joint).copied().unwrap_or(0.0) as f64;
+            let (t, r) = j.at(angle);
+            transform(ns, &j.parent, &j.child, t, r)
+        })
+        .collect();
+    json!({ "transforms": transforms })
+}
+
+fn pose(p: DVec3, q: DQuat) -> Value {
+    json!({
+        "position": { "x": p.x, "y": p.y, "z": p.z },
+        "orientation": { "x": q.x, "y": q.y, "z": q.z, "w": q.w }
+    })
+}
+
+/// The robot's meshes as one `foxglove.SceneUpdate`: an entity per frame (`robot/<frame>`),
+/// locked to it, lasting until replaced; the meshes grey, as in the chase view.
+pub fn robot_scene(ns: u64, robot: &RobotModel) -> Value {
+    let mut frames: Vec<&str> = Vec::new();
+    for m in &robot.meshes {
+        if !frames.contains(&m.frame.as_str()) {
+            frames.push(&m.frame);
+        }
+    }
+    let entities: Vec<Value> = frames
+        .iter()
+        .map(|frame| {
+            let models: Vec<Value> = robot
+                .meshes
+                .iter()
+                .filter(|m| m.frame == *frame)
+                .map(|m| {
+                    json!({
+                        "pose": pose(m.position, m.rotation),
+                        "scale": { "x": 1.0, "y": 1.0, "z": 1.0 },
+                        "color": { "r": 0.22, "g": 0.22, "b": 0.24, "a": 1.0 },
+                        "override_color": true,
+                        "url": "",
+                        "media_type": STL,
+                        "data": base64::engine::general_purpose::STANDARD.encode(&m.stl),
+                    })
+                })
+                .collect();
+            json!({
+                "timestamp": time(ns),
+                "frame_id": frame,
+                "id": format!("robot/{frame}"),
+                "lifetime": { "sec": 0, "nsec": 0 },
+                "frame_locked": true,
+                "metadata": [],
+                "arrows": [], "cubes": [], "spheres": [], "cylinders": [],
+                "lines": [], "triangles": [], "texts": [],
+                "models": models,
+            })
+        })
+        .collect();
+    json!({ "deletions": [], "entities": entities })
+}
+
+/// JSON Schema of `foxglove.SceneUpdate` (the parts [`robot_scene`] fills; `data` is base64
+/// text in JSON).
+pub fn scene_update_schema() -> Value {
+    let xyz = xyz_schema(&["x", "y", "z"]);
+    let pose = json!({
+        "type": "object",
+        "properties": { "position": xyz, "orientation": xyz_schema(&["x", "y", "z", "w"]) }
+    });
+    let empty_list = json!({ "type": "array", "items": { "type": "object" } });
+    let model = json!({
+        "title": "foxglove.ModelPrimitive",
+        "type": "object",
+        "properties": {
+            "pose": pose,
+            "scale": xyz,
+            "color": xyz_schema(&["r", "g", "b", "a"]),
+            "override_color": { "type": "boolean" },
+            "url": { "type": "string" },
+            "media_type": { "type": "string" },
+            "data": { "type": "string", "contentEncoding": "base64" }
+        }
+    });
+    json!({
+        "title": SCENE_UPDATE,
+        "type": "object",
+        "properties": {
+            "deletions": empty_list,
+            "entities": {
+                "type": "array",
+                "items": {
+                    "title": "foxglove.SceneEntity",
+                    "type": "object",
+                    "properties": {
+                        "timestamp": time_schema(),
+                        "frame_id": { "type": "string" },
+                        "id": { "type": "string" },
+                        "lifetime": time_schema(),
+                        "frame_locked": { "type": "boolean" },
+                        "metadata": empty_list,
+                        "arrows": empty_list,
+                        "cubes": empty_list,
+                        "spheres": empty_list,
+                        "cylinders": empty_list,
+                        "lines": empty_list,
+                        "triangles": empty_list,
+                        "texts": empty_list,
+                        "models": { "type": "array", "items": model }
+                    }
+                }
+            }
+        }
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -208,6 +387,25 @@ mod tests {
         // Optical x (image right) is the robot's right: −y of the base.
         let x = m.rotation * DVec3::X;
         assert!((x.y + 1.0).abs() < 1e-6, "{x}");
+    }
+
+    #[test]
+    fn a_joint_turns_its_child_about_the_axis_through_its_anchor() {
+        let j = ModelJoint {
+            joint: 0,
+            parent: "base".into(),
+            child: "leg".into(),
+            offset: DVec3::new(0.2, 0.0, 0.0),
+            rest: DQuat::IDENTITY,
+            axis: DVec3::Y,
+            anchor: DVec3::new(0.0, 0.0, 0.1),
+        };
+        let (t, r) = j.at(std::f64::consts::FRAC_PI_2);
+        // The anchor stays put: offset + anchor in the parent at any angle.
+        let anchor_in_parent = t + r * j.anchor;
+        assert!((anchor_in_parent - DVec3::new(0.2, 0.0, 0.1)).length() < 1e-12);
+        // A quarter turn about y takes the child's x to the parent's −z.
+        assert!((r * DVec3::X - DVec3::NEG_Z).length() < 1e-12);
     }
 
     #[test]

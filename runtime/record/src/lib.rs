@@ -31,6 +31,8 @@
 //!     metadata: Default::default(),
 //!     // A topic of the graph beyond the task's own ports: a channel of its own.
 //!     extra: vec![(doggy_bus::Edge::of::<LowState>("state_raw"), LowState::TYPE_NAME)],
+//!     // No robot drawn: the base, camera, mouth and ball frames only.
+//!     robot: None,
 //! };
 //! let mut task = RecordTask::new(&doggy_bus::Ports::open(&instance)?, &path, &options)?;
 //! let bus = doggy_bus::Bus::open(&instance)?;
@@ -69,7 +71,7 @@ pub use live::CLIENT_BACKLOG;
 pub use task::{recordable, tap_edge, RecordOptions, RecordTask};
 pub use writer::{
     channel_topic, Destination, TransformSource, CALIBRATION_TOPIC, IMAGE_TOPIC, RGBD_ENCODING,
-    RGBD_TOPIC, TF_TOPIC,
+    RGBD_TOPIC, ROBOT_TOPIC, TF_TOPIC,
 };
 
 /// `[record]` in the runtime configuration: what a recording samples.

@@ -11,6 +11,9 @@
 use std::net::SocketAddr;
 use std::sync::Arc;
 
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use foxglove::websocket::{ChannelView, Client, ServerListener};
 use foxglove::{Context, PartialMetadata, RawChannel, Schema, WebSocketServerHandle};
 
 use crate::RecordError;
@@ -24,6 +27,7 @@ const LINGER: std::time::Duration = std::time::Duration::from_millis(300);
 pub(crate) struct LiveServer {
     // Field order is drop order: channels and server before the runtime they run on.
     channels: Vec<Arc<RawChannel>>,
+    latch: Arc<Latch>,
     server: Option<WebSocketServerHandle>,
     context: Arc<Context>,
     runtime: Option<tokio::runtime::Runtime>,
@@ -35,6 +39,31 @@ pub(crate) struct LiveServer {
 // client, so a client that subscribes at once may be told "unknown channel" and never get
 // its messages (seen in CI on a loaded machine: no image reached the viewer). Channels that
 // exist when a client connects are advertised before the SDK reads anything from it.
+
+/// Messages that do not change during a run (the robot's meshes), sent to each client when
+/// it subscribes to their channel, stamped with the newest log time sent so far.
+#[derive(Default)]
+struct Latch {
+    messages: Vec<(Arc<RawChannel>, Vec<u8>)>,
+    last_log_ns: AtomicU64,
+}
+
+impl ServerListener for Latch {
+    fn on_subscribe(&self, client: Client, channel: ChannelView) {
+        for (c, message) in &self.messages {
+            if c.id() == channel.id() {
+                // Queued on this client's backlog like any message: the SDK's task sends it.
+                c.log_with_meta_to_sink(
+                    message,
+                    PartialMetadata {
+                        log_time: Some(self.last_log_ns.load(Ordering::Relaxed)),
+                    },
+                    client.sink_id(),
+                );
+            }
+        }
+    }
+}
 
 fn io(addr: SocketAddr, reason: impl std::fmt::Display) -> RecordError {
     RecordError::Io {
@@ -65,6 +94,7 @@ impl LiveServer {
             .map_err(|e| io(addr, format!("cannot start the live view's runtime: {e}")))?;
         Ok(Self {
             channels: Vec::new(),
+            latch: Arc::new(Latch::default()),
             server: None,
             context: Context::new(),
             runtime: Some(runtime),
@@ -85,6 +115,7 @@ impl LiveServer {
             .name("doggy-rt")
             .bind(addr.ip().to_string(), addr.port())
             .message_backlog_size(CLIENT_BACKLOG)
+            .listener(self.latch.clone())
             .tokio_runtime(runtime.handle())
             .start_blocking()
             .map_err(|e| io(addr, format!("cannot serve the live view: {e}")))?;
@@ -116,6 +147,29 @@ impl LiveServer {
         u16::try_from(self.channels.len() - 1).map_err(|_| io(self.addr, "too many channels"))
     }
 
+    /// Advertise a channel whose one message, `message`, each client gets when it subscribes
+    /// (before [`LiveServer::listen`]).
+    pub(crate) fn add_latched_channel(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        schema: Vec<u8>,
+        message: Vec<u8>,
+    ) -> Result<(), RecordError> {
+        let id = self.add_channel(topic, schema_name, schema)?;
+        let channel = self.channels[usize::from(id)].clone();
+        Arc::get_mut(&mut self.latch)
+            .ok_or_else(|| {
+                io(
+                    self.addr,
+                    "latched channels are added before the server listens",
+                )
+            })?
+            .messages
+            .push((channel, message));
+        Ok(())
+    }
+
     /// True when a client is subscribed to channel `id`.
     pub(crate) fn wants(&self, id: u16) -> bool {
         self.channels
@@ -125,6 +179,7 @@ impl LiveServer {
 
     /// Send one message on channel `id`, stamped `log_ns`.
     pub(crate) fn log(&self, id: u16, log_ns: u64, data: &[u8]) {
+        self.latch.last_log_ns.fetch_max(log_ns, Ordering::Relaxed);
         if let Some(c) = self.channels.get(usize::from(id)) {
             c.log_with_meta(
                 data,

@@ -183,6 +183,20 @@ impl Recording {
         Ok(n)
     }
 
+    /// Every JSON message on `topic` as JSON (the writer's own channels: `/tf`, `/robot`…).
+    pub fn json(&self, topic: &str) -> Result<Vec<serde_json::Value>, RecordError> {
+        let mut out = Vec::new();
+        self.each(|m| {
+            if m.channel.topic == topic {
+                out.push(serde_json::from_slice(&m.data).map_err(|e| {
+                    RecordError::Encode(format!("{}: {topic}: {e}", self.path.display()))
+                })?);
+            }
+            Ok(())
+        })?;
+        Ok(out)
+    }
+
     /// Every message on `topic`, decoded.
     pub fn messages<T: JsonRecord>(&self, topic: &str) -> Result<Vec<T>, RecordError> {
         Ok(self.stamped(topic)?.into_iter().map(|s| s.msg).collect())

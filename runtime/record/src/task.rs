@@ -83,6 +83,9 @@ pub struct RecordOptions {
     /// rewired state), each recorded on a channel of its own: `(edge, Message::TYPE_NAME)`,
     /// of a type [`recordable`] says yes to.
     pub extra: Vec<(Edge, &'static str)>,
+    /// The robot to draw in the 3-D panel: its legs' frames from each state on `/tf`, its
+    /// meshes on `/robot`. `None`: the base, camera, mouth and ball frames only.
+    pub robot: Option<Arc<crate::foxglove::RobotModel>>,
 }
 
 /// Whether an extra topic of type `type_name` can be recorded: every contract message but
@@ -291,6 +294,7 @@ impl RecordTask {
                 w * h * 3
             },
             channels,
+            robot: options.robot.clone(),
         })?;
         let served = sink.destination().clone();
         let image_period_ns = if options.config.image_hz > 0.0 {
@@ -584,6 +588,7 @@ mod tests {
             core: None,
             metadata: BTreeMap::new(),
             extra: vec![(Edge::of::<LowState>("tf"), LowState::TYPE_NAME)],
+            robot: None,
         };
         let ports = Ports::open(&instance).unwrap();
         let e = RecordTask::new(&ports, &dir.path().join("r.mcap"), &options)
@@ -611,6 +616,7 @@ mod tests {
             core: None,
             metadata: BTreeMap::new(),
             extra: vec![],
+            robot: None,
         };
         let ports = Ports::open(&instance).unwrap();
         let mut task = RecordTask::new(&ports, &dir.path().join("f.mcap"), &options).unwrap();
@@ -631,6 +637,84 @@ mod tests {
         let s = task.finish_recording().unwrap();
         assert_eq!(s.frames_refused, 2, "{s:?}");
         assert_eq!(s.images, 2, "the good frames are still recorded: {s:?}");
+    }
+
+    #[test]
+    fn a_recording_draws_the_robot_its_meshes_once_and_its_legs_at_every_state() {
+        use crate::foxglove::{ModelJoint, ModelMesh, RobotModel};
+        use glam::{DQuat, DVec3};
+        let instance = format!("record-robot-{}", std::process::id());
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("robot.mcap");
+        let hip = ModelJoint {
+            joint: 3,
+            parent: "base".into(),
+            child: "FL_hip".into(),
+            offset: DVec3::new(0.19, 0.05, 0.0),
+            rest: DQuat::IDENTITY,
+            axis: DVec3::X,
+            anchor: DVec3::ZERO,
+        };
+        let robot = RobotModel {
+            joints: vec![hip],
+            meshes: vec![ModelMesh {
+                frame: "FL_hip".into(),
+                position: DVec3::ZERO,
+                rotation: DQuat::IDENTITY,
+                stl: vec![7u8; 84],
+            }],
+        };
+        let options = RecordOptions {
+            config: RecordConfig::default(),
+            tf_source: TransformSource::LowState,
+            mount: CameraMount::builtin(),
+            lossless: true,
+            core: None,
+            metadata: BTreeMap::new(),
+            extra: vec![],
+            robot: Some(Arc::new(robot)),
+        };
+        let ports = Ports::open(&instance).unwrap();
+        let mut task = RecordTask::new(&ports, &path, &options).unwrap();
+        let bus = doggy_bus::Bus::open(&instance).unwrap();
+        let mut publisher = bus.publisher::<LowState>().unwrap();
+        for seq in 1..=4u64 {
+            let mut s = LowState::default();
+            s.seq = seq;
+            s.stamp_ns = seq * 2_000_000;
+            s.q[3] = 0.1 * seq as f32;
+            publisher.publish(&s).unwrap();
+        }
+        task.finish_recording().unwrap();
+        let rec = crate::read::Recording::open(&path).unwrap();
+        let scenes = rec.json(crate::ROBOT_TOPIC).unwrap();
+        assert_eq!(scenes.len(), 1, "the meshes once");
+        let model = &scenes[0]["entities"][0]["models"][0];
+        assert_eq!(scenes[0]["entities"][0]["frame_id"], "FL_hip");
+        assert_eq!(model["media_type"], "model/stl");
+        assert_eq!(
+            model["data"].as_str().unwrap().len(),
+            112,
+            "84 bytes in base64"
+        );
+        // Each state: the base's frames and the legs' frames, the hip turned by its q.
+        let transforms = rec.json(crate::TF_TOPIC).unwrap();
+        let legs: Vec<&serde_json::Value> = transforms
+            .iter()
+            .filter(|m| m["transforms"][0]["child_frame_id"] == "FL_hip")
+            .collect();
+        assert_eq!(legs.len(), 4);
+        let r = &legs[3]["transforms"][0]["rotation"];
+        let angle = 2.0 * r["x"].as_f64().unwrap().atan2(r["w"].as_f64().unwrap());
+        assert!((angle - 0.4).abs() < 1e-6, "the hip at q = 0.4: {angle}");
+        assert!(
+            (legs[3]["transforms"][0]["translation"]["x"]
+                .as_f64()
+                .unwrap()
+                - 0.19)
+                .abs()
+                < 1e-12
+        );
     }
 
     #[test]

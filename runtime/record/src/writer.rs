@@ -20,7 +20,7 @@ use doggy_contract::{
 use mcap::records::MessageHeader;
 use serde_json::Value;
 
-use crate::foxglove::{self, CameraMount};
+use crate::foxglove::{self, CameraMount, RobotModel};
 use crate::json::JsonRecord;
 use crate::{RecordConfig, RecordError, RecordSummary};
 
@@ -175,6 +175,9 @@ pub const TF_TOPIC: &str = "/tf";
 pub const IMAGE_TOPIC: &str = "/camera/image";
 /// Camera intrinsics beside each image.
 pub const CALIBRATION_TOPIC: &str = "/camera/calibration";
+/// The robot's meshes (a `foxglove.SceneUpdate`): once at the start of a file, to each
+/// live client as it subscribes.
+pub const ROBOT_TOPIC: &str = "/robot";
 /// Whole camera frames (`[record] rgbd`).
 pub const RGBD_TOPIC: &str = "/camera/rgbd";
 /// Their message encoding: the contract's `CameraFrame`, its bytes as they are in shared
@@ -198,6 +201,10 @@ struct Encoder {
     tf_source: TransformSource,
     tf_every: u64,
     tf_seen: u64,
+    /// The legs' frames and meshes, when the robot is drawn.
+    robot: Option<Arc<RobotModel>>,
+    joint_tf_seen: u64,
+    scene_written: bool,
     scale: u32,
     quality: u8,
     jpeg: Vec<u8>,
@@ -291,6 +298,38 @@ impl Encoder {
         )
     }
 
+    /// The legs' frames from a robot state (at the transforms' rate), and in a file the
+    /// robot's meshes once, before the first of them.
+    fn robot(&mut self, sent_ns: u64, m: &LowState) -> Result<(), RecordError> {
+        let Some(robot) = self.robot.clone() else {
+            return Ok(());
+        };
+        if !self.scene_written && matches!(self.out, Out::Mcap(_)) {
+            self.scene_written = true;
+            let r = robot.clone();
+            self.write(
+                ROBOT_TOPIC,
+                foxglove::SCENE_UPDATE,
+                foxglove::scene_update_schema,
+                sent_ns,
+                m.stamp_ns,
+                || foxglove::robot_scene(m.stamp_ns, &r),
+            )?;
+        }
+        self.joint_tf_seen += 1;
+        if !(self.joint_tf_seen - 1).is_multiple_of(self.tf_every) {
+            return Ok(());
+        }
+        self.write(
+            TF_TOPIC,
+            foxglove::FRAME_TRANSFORMS,
+            foxglove::frame_transforms_schema,
+            sent_ns,
+            m.stamp_ns,
+            || foxglove::joint_transforms(m.stamp_ns, &m.q, &robot),
+        )
+    }
+
     fn item(&mut self, item: &Item) -> Result<(), RecordError> {
         match item {
             Item::Frame {
@@ -334,6 +373,9 @@ impl Encoder {
                 match payload {
                     Payload::LowState(m) => {
                         self.record(topic, t, m)?;
+                        if !tapped {
+                            self.robot(t, m)?;
+                        }
                         if !tapped && transforms == TransformSource::LowState {
                             let mount = self.mount;
                             self.transforms(t, m.stamp_ns, || {
@@ -488,6 +530,8 @@ pub(crate) struct SinkOptions<'a> {
     pub(crate) image_bytes: usize,
     /// The channels the live view advertises before it listens.
     pub(crate) channels: Vec<ChannelDecl>,
+    /// The robot to draw (its legs' frames and meshes), if any.
+    pub(crate) robot: Option<Arc<RobotModel>>,
 }
 
 impl Sink {
@@ -511,6 +555,9 @@ impl Sink {
             tf_source: o.tf_source,
             tf_every: o.config.tf_every.max(1) as u64,
             tf_seen: 0,
+            robot: o.robot.clone(),
+            joint_tf_seen: 0,
+            scene_written: false,
             scale: o.config.image_downscale.max(1),
             quality: o.config.jpeg_quality,
             jpeg: Vec::with_capacity(256 << 10),
@@ -521,6 +568,14 @@ impl Sink {
             for c in &o.channels {
                 enc.channel(&c.topic, c.schema, c.doc)?;
             }
+        }
+        if let (Out::Live(live), Some(robot)) = (&mut enc.out, &o.robot) {
+            // A client that connects later must still get the meshes: the server sends the
+            // scene to each client as it subscribes.
+            let enc_err = |e: serde_json::Error| RecordError::Encode(e.to_string());
+            let schema = serde_json::to_vec(&foxglove::scene_update_schema()).map_err(enc_err)?;
+            let scene = serde_json::to_vec(&foxglove::robot_scene(0, robot)).map_err(enc_err)?;
+            live.add_latched_channel(ROBOT_TOPIC, foxglove::SCENE_UPDATE, schema, scene)?;
         }
         if let Out::Live(live) = &mut enc.out {
             live.listen()?;

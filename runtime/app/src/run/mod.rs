@@ -4,8 +4,6 @@
 //! every task of the graph through the kind registry ([`crate::wiring::factories`]), run the
 //! executor, [`collect`] the outcome (`collect.rs`).
 
-use std::path::PathBuf;
-
 use anyhow::{bail, Context, Result};
 use doggy_graph::Graph;
 use doggy_sched::{Mode, RunLimit, Schedule, StopFlag};
@@ -195,14 +193,6 @@ fn plan(opts: &StartOptions) -> Result<Plan> {
     })
 }
 
-/// Where `./scripts/setup.sh` puts Unitree's Go2 meshes (`DOGGY_GO2_MESHES` to move it).
-fn go2_meshes_dir() -> PathBuf {
-    std::env::var_os("DOGGY_GO2_MESHES").map_or_else(
-        || PathBuf::from("/var/cache/doggy-rt/go2-meshes"),
-        PathBuf::from,
-    )
-}
-
 /// A chase view draws the Go2's meshes on the built-in model when they are installed, and says
 /// so when they are not.
 fn dress_the_chase_view(config: &mut RuntimeConfig) {
@@ -212,7 +202,7 @@ fn dress_the_chase_view(config: &mut RuntimeConfig) {
     {
         return;
     }
-    let dir = go2_meshes_dir();
+    let dir = crate::viewer::go2_meshes_dir();
     if dir.join("visuals.toml").is_file() {
         config.mujoco.visual_meshes = Some(dir);
     } else {
