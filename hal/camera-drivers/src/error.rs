@@ -36,4 +36,10 @@ pub enum CameraError {
     /// A bad value in the configuration.
     #[error("[realsense] {0}")]
     Config(String),
+    /// A bad value in `[v4l2]`.
+    #[error("[v4l2] {0}")]
+    V4l2Config(String),
+    /// The V4L2 device named does not exist.
+    #[error("no V4L2 device {}: is the camera plugged in (`ls /dev/video*`)?", .0.display())]
+    NoV4l2Device(std::path::PathBuf),
 }

@@ -7,6 +7,8 @@
 //!
 //! - [`realsense`]: an Intel RealSense (DoggyBot's D435i) or a RealSense recording, through
 //!   librealsense2 loaded at run time.
+//! - [`v4l2`]: any UVC colour camera (plus an optional registered depth node) through
+//!   OpenCV's V4L2 backend, intrinsics from `[v4l2]`.
 //! - [`clock`]: device time onto the runtime clock.
 //!
 //! ```no_run
@@ -23,5 +25,6 @@
 pub mod clock;
 mod error;
 pub mod realsense;
+pub mod v4l2;
 
 pub use error::CameraError;

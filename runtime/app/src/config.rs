@@ -36,6 +36,10 @@ pub struct RuntimeConfig {
     /// The RealSense of `doggy-rt camera --source realsense` (size, rate, fixed exposure).
     #[serde(default)]
     pub realsense: doggy_camera_drivers::realsense::RealSenseConfig,
+    /// The UVC camera of `doggy-rt camera --source v4l2:DEVICE` (size, rate, format,
+    /// exposure, intrinsics, depth node).
+    #[serde(default)]
+    pub v4l2: doggy_camera_drivers::v4l2::V4l2Config,
     /// Ball detector and camera→gripper transform.
     #[serde(default)]
     pub perception: doggy_perception::PerceptionConfig,

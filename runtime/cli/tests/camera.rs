@@ -180,6 +180,28 @@ fn a_realsense_that_is_not_there_is_one_line_and_a_failure() {
     );
 }
 
+#[test]
+fn a_v4l2_source_that_is_not_a_camera_is_one_line_and_a_failure() {
+    for (device, says) in [
+        (
+            "/dev/video-doggy-none",
+            "no V4L2 device /dev/video-doggy-none",
+        ),
+        // A file that exists but is no video node: OpenCV's V4L2 backend refuses it.
+        ("/dev/null", "cannot be opened as a V4L2 capture device"),
+    ] {
+        let out = doggy()
+            .args(["camera", "--source", &format!("v4l2:{device}")])
+            .args(["--instance", "nobody-cam"])
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{device}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+        assert!(err.contains(says), "{err}");
+    }
+}
+
 /// The venv `./scripts/setup.sh` makes with Intel's pyrealsense2 (and numpy).
 fn realsense_python() -> std::path::PathBuf {
     let venv = std::env::var("DOGGY_REALSENSE_VENV")

@@ -12,7 +12,9 @@
 //!   binary builds and runs without it; `doggy_camera_drivers::realsense`), streaming as
 //!   `[realsense]` says; `realsense:PATH` plays a RealSense recording (`.bag`, `.db3`) through
 //!   the same pipeline at its recorded rate.
-//! - `v4l2:DEVICE` — a UVC camera: the device is checked.
+//! - `v4l2:DEVICE` — a UVC colour camera (and `[v4l2] depth_device`, a depth node registered
+//!   to it) through OpenCV's V4L2 backend, intrinsics from `[v4l2]`
+//!   (`doggy_camera_drivers::v4l2`).
 //!
 //! Frames are written straight into a loaned shared-memory sample (one copy, from the
 //! recording's decoded message or the SDK's buffer), sent, and counted; frames that find no
@@ -21,9 +23,12 @@
 
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
+use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
 use doggy_camera_drivers::realsense::{Next, RealSense, RealSenseConfig};
+use doggy_camera_drivers::v4l2::{V4l2Camera, V4l2Config};
+use doggy_camera_drivers::CameraError;
 use doggy_contract::CameraFrame;
 use doggy_sched::realtime::{monotonic_ns, sleep_until_ns};
 use doggy_sched::StopFlag;
@@ -79,13 +84,70 @@ impl std::fmt::Display for CameraSummary {
     }
 }
 
+/// How each source's settings are given (`[realsense]`, `[v4l2]`).
+#[derive(Debug, Clone, Default)]
+pub struct Settings {
+    /// A RealSense's.
+    pub realsense: RealSenseConfig,
+    /// A V4L2 camera's.
+    pub v4l2: V4l2Config,
+}
+
+/// A camera the streaming loop can run: a frame at a time.
+trait LiveCamera {
+    /// Wait up to `timeout` for the next frame and write it into `frame`.
+    fn next_into(
+        &mut self,
+        frame: &mut CameraFrame,
+        timeout: Duration,
+    ) -> Result<Next, CameraError>;
+    /// Frames the camera numbered but never delivered.
+    fn lost(&self) -> u64;
+    /// What streams, for the log.
+    fn describe(&self) -> String;
+}
+
+impl LiveCamera for RealSense {
+    fn next_into(
+        &mut self,
+        frame: &mut CameraFrame,
+        timeout: Duration,
+    ) -> Result<Next, CameraError> {
+        RealSense::next_into(self, frame, timeout)
+    }
+    fn lost(&self) -> u64 {
+        RealSense::lost(self)
+    }
+    fn describe(&self) -> String {
+        format!("{} ({})", self.description(), self.library().display())
+    }
+}
+
+impl LiveCamera for V4l2Camera {
+    fn next_into(
+        &mut self,
+        frame: &mut CameraFrame,
+        _timeout: Duration,
+    ) -> Result<Next, CameraError> {
+        // V4L2 delivers at the camera's rate: the wait is one frame period.
+        V4l2Camera::next_into(self, frame).map(|()| Next::Frame)
+    }
+    fn lost(&self) -> u64 {
+        0
+    }
+    fn describe(&self) -> String {
+        self.description()
+    }
+}
+
 /// Run `source` into `instance` until it ends (a recording) or `stop` is raised.
 pub fn run(
     instance: &str,
     source: &Source,
-    realsense: &RealSenseConfig,
+    settings: &Settings,
     stop: &StopFlag,
 ) -> Result<CameraSummary> {
+    let realsense = &settings.realsense;
     match source {
         Source::Mcap(path) => play(instance, path, stop),
         Source::RealSense => stream(
@@ -99,33 +161,22 @@ pub fn run(
                 .with_context(|| format!("cannot play {}", path.display()))?,
             stop,
         ),
-        Source::V4l2(dev) => {
-            if !dev.exists() {
-                bail!(
-                    "no V4L2 device {}: is the camera plugged in (`ls /dev/video*`)?",
-                    dev.display()
-                );
-            }
-            bail!(
-                "V4L2 capture from {} is not built into this doggy-rt yet",
-                dev.display()
-            )
-        }
+        Source::V4l2(dev) => stream(
+            instance,
+            V4l2Camera::open(dev, &settings.v4l2, monotonic_ns)?,
+            stop,
+        ),
     }
 }
 
 /// How long one wait for a camera frame lasts: `stop` is looked at between waits.
 const FRAME_WAIT: std::time::Duration = std::time::Duration::from_millis(200);
 
-/// Publish a RealSense's frames into `instance` until its recording ends or `stop`.
-fn stream(instance: &str, mut camera: RealSense, stop: &StopFlag) -> Result<CameraSummary> {
+/// Publish a camera's frames into `instance` until its recording ends or `stop`.
+fn stream(instance: &str, mut camera: impl LiveCamera, stop: &StopFlag) -> Result<CameraSummary> {
     let bus = doggy_bus::Bus::open(instance)?;
     let mut frames = publisher(&bus, instance)?;
-    eprintln!(
-        "camera: {} ({})",
-        camera.description(),
-        camera.library().display()
-    );
+    eprintln!("camera: {}", camera.describe());
     // Where a frame goes when every sample is held: read (so the camera's queue moves on)
     // and dropped.
     let mut scratch: Box<CameraFrame> = bytemuck::zeroed_box();

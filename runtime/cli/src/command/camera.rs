@@ -17,7 +17,8 @@ pub struct Args {
     /// Instance to publish into (start it with --no-camera: one camera per instance).
     #[arg(long, default_value = "doggy")]
     instance: String,
-    /// TOML configuration for `[realsense]` (size, rate, fixed exposure, serial).
+    /// TOML configuration for `[realsense]` (size, rate, fixed exposure, serial) and `[v4l2]`
+    /// (size, rate, format, exposure, intrinsics, depth node).
     #[arg(long)]
     config: Option<PathBuf>,
     /// Core to pin the driver (and the SDK's threads) to; default: the `[schedule.camera]`
@@ -34,6 +35,10 @@ pub fn run(args: Args) -> Result<()> {
         .realsense
         .validate()
         .context("the configuration's [realsense]")?;
+    config
+        .v4l2
+        .validate()
+        .context("the configuration's [v4l2]")?;
     let core = args
         .core
         .or_else(|| config.schedule.get("camera").map(|t| t.core));
@@ -50,7 +55,11 @@ pub fn run(args: Args) -> Result<()> {
         }
     }
     let stop = stop_on_ctrl_c()?;
-    let summary = doggy_tools::camera::run(&args.instance, &args.source, &config.realsense, &stop)
+    let settings = doggy_tools::camera::Settings {
+        realsense: config.realsense.clone(),
+        v4l2: config.v4l2.clone(),
+    };
+    let summary = doggy_tools::camera::run(&args.instance, &args.source, &settings, &stop)
         .with_context(|| format!("camera into instance `{}`", args.instance))?;
     println!("{summary}");
     Ok(())
