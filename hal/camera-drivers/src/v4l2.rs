@@ -169,6 +169,22 @@ fn open_node(path: &Path, what: &str) -> Result<VideoCapture, CameraError> {
     Ok(cap)
 }
 
+/// Ask a node for `[v4l2]`'s width, height and rate (the driver picks the nearest it has).
+fn request_size(
+    cap: &mut VideoCapture,
+    config: &V4l2Config,
+    what: &str,
+) -> Result<(), CameraError> {
+    for (prop, v) in [
+        (videoio::CAP_PROP_FRAME_WIDTH, config.width as f64),
+        (videoio::CAP_PROP_FRAME_HEIGHT, config.height as f64),
+        (videoio::CAP_PROP_FPS, config.fps as f64),
+    ] {
+        cap.set(prop, v).map_err(cv(what))?;
+    }
+    Ok(())
+}
+
 impl V4l2Camera {
     /// Open `device` (and `[v4l2] depth_device`) as `config` asks; `now_ns` is the runtime
     /// clock the stamps are mapped onto.
@@ -187,13 +203,7 @@ impl V4l2Camera {
                 .set(videoio::CAP_PROP_FOURCC, f64::from(code))
                 .map_err(cv("fourcc"))?;
         }
-        for (prop, v) in [
-            (videoio::CAP_PROP_FRAME_WIDTH, config.width as f64),
-            (videoio::CAP_PROP_FRAME_HEIGHT, config.height as f64),
-            (videoio::CAP_PROP_FPS, config.fps as f64),
-        ] {
-            color.set(prop, v).map_err(cv("size"))?;
-        }
+        request_size(&mut color, config, "size")?;
         if let Some(e) = config.exposure {
             // V4L2's V4L2_EXPOSURE_MANUAL is 1 (OpenCV passes the value through).
             color
@@ -210,13 +220,7 @@ impl V4l2Camera {
                 // The 16-bit values as they are, not turned into colour.
                 d.set(videoio::CAP_PROP_CONVERT_RGB, 0.0)
                     .map_err(cv("depth format"))?;
-                for (prop, v) in [
-                    (videoio::CAP_PROP_FRAME_WIDTH, config.width as f64),
-                    (videoio::CAP_PROP_FRAME_HEIGHT, config.height as f64),
-                    (videoio::CAP_PROP_FPS, config.fps as f64),
-                ] {
-                    d.set(prop, v).map_err(cv("depth size"))?;
-                }
+                request_size(&mut d, config, "depth size")?;
                 Some(d)
             }
         };

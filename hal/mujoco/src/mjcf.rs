@@ -391,12 +391,8 @@ pub struct PlacedMesh {
 /// The meshes of `dir` (its `visuals.toml`, [`with_mesh_visuals`]'s input) as a viewer
 /// places them: the simplified copies, each file checked to exist.
 pub fn placed_meshes(dir: &std::path::Path) -> Result<Vec<PlacedMesh>, MujocoError> {
-    let bad =
-        |what: String| MujocoError::Config(format!("mesh visuals in {}: {what}", dir.display()));
-    let list = dir.join("visuals.toml");
-    let text =
-        std::fs::read_to_string(&list).map_err(|e| bad(format!("{}: {e}", list.display())))?;
-    let visuals: MeshVisuals = toml::from_str(&text).map_err(|e| bad(e.to_string()))?;
+    let bad = |what: String| mesh_error(dir, what);
+    let visuals = read_visuals(dir)?;
     visuals
         .visual
         .into_iter()
@@ -422,6 +418,18 @@ pub fn placed_meshes(dir: &std::path::Path) -> Result<Vec<PlacedMesh>, MujocoErr
         .collect()
 }
 
+fn mesh_error(dir: &std::path::Path, what: String) -> MujocoError {
+    MujocoError::Config(format!("mesh visuals in {}: {what}", dir.display()))
+}
+
+/// `dir`'s `visuals.toml`, parsed.
+fn read_visuals(dir: &std::path::Path) -> Result<MeshVisuals, MujocoError> {
+    let list = dir.join("visuals.toml");
+    let text = std::fs::read_to_string(&list)
+        .map_err(|e| mesh_error(dir, format!("{}: {e}", list.display())))?;
+    toml::from_str(&text).map_err(|e| mesh_error(dir, e.to_string()))
+}
+
 /// The quaternion (w, x, y, z) of URDF roll-pitch-yaw (about the fixed x, then y, then z).
 fn rpy_quat([r, p, y]: [f64; 3]) -> [f64; 4] {
     let (cr, sr) = ((r / 2.0).cos(), (r / 2.0).sin());
@@ -443,12 +451,8 @@ pub fn with_mesh_visuals(
     xml: &str,
     dir: &std::path::Path,
 ) -> Result<(String, Vec<String>), MujocoError> {
-    let bad =
-        |what: String| MujocoError::Config(format!("mesh visuals in {}: {what}", dir.display()));
-    let list = dir.join("visuals.toml");
-    let text =
-        std::fs::read_to_string(&list).map_err(|e| bad(format!("{}: {e}", list.display())))?;
-    let visuals: MeshVisuals = toml::from_str(&text).map_err(|e| bad(e.to_string()))?;
+    let bad = |what: String| mesh_error(dir, what);
+    let visuals = read_visuals(dir)?;
     let mut assets = String::from("\n  <asset>\n");
     let mut meshes: Vec<&str> = Vec::new();
     for v in &visuals.visual {

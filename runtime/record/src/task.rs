@@ -576,20 +576,33 @@ impl Traced for RecordTask {
 mod tests {
     use super::*;
 
-    #[test]
-    fn an_extra_topic_on_the_transforms_channel_is_refused_by_name() {
-        let instance = format!("record-tf-{}", std::process::id());
-        let dir = tempfile::tempdir().unwrap();
-        let options = RecordOptions {
-            config: RecordConfig::default(),
+    /// A lockstep recording's options, transforms from the robot state.
+    fn lossless(
+        config: RecordConfig,
+        extra: Vec<(Edge, &'static str)>,
+        robot: Option<Arc<crate::foxglove::RobotModel>>,
+    ) -> RecordOptions {
+        RecordOptions {
+            config,
             tf_source: TransformSource::LowState,
             mount: CameraMount::builtin(),
             lossless: true,
             core: None,
             metadata: BTreeMap::new(),
-            extra: vec![(Edge::of::<LowState>("tf"), LowState::TYPE_NAME)],
-            robot: None,
-        };
+            extra,
+            robot,
+        }
+    }
+
+    #[test]
+    fn an_extra_topic_on_the_transforms_channel_is_refused_by_name() {
+        let instance = format!("record-tf-{}", std::process::id());
+        let dir = tempfile::tempdir().unwrap();
+        let options = lossless(
+            RecordConfig::default(),
+            vec![(Edge::of::<LowState>("tf"), LowState::TYPE_NAME)],
+            None,
+        );
         let ports = Ports::open(&instance).unwrap();
         let e = RecordTask::new(&ports, &dir.path().join("r.mcap"), &options)
             .err()
@@ -605,19 +618,14 @@ mod tests {
     fn a_frame_header_claiming_a_huge_image_is_refused_not_indexed() {
         let instance = format!("record-frame-{}", std::process::id());
         let dir = tempfile::tempdir().unwrap();
-        let options = RecordOptions {
-            config: RecordConfig {
+        let options = lossless(
+            RecordConfig {
                 image_hz: 30.0,
                 ..RecordConfig::default()
             },
-            tf_source: TransformSource::LowState,
-            mount: CameraMount::builtin(),
-            lossless: true,
-            core: None,
-            metadata: BTreeMap::new(),
-            extra: vec![],
-            robot: None,
-        };
+            vec![],
+            None,
+        );
         let ports = Ports::open(&instance).unwrap();
         let mut task = RecordTask::new(&ports, &dir.path().join("f.mcap"), &options).unwrap();
         let bus = doggy_bus::Bus::open(&instance).unwrap();
@@ -664,16 +672,7 @@ mod tests {
                 stl: vec![7u8; 84],
             }],
         };
-        let options = RecordOptions {
-            config: RecordConfig::default(),
-            tf_source: TransformSource::LowState,
-            mount: CameraMount::builtin(),
-            lossless: true,
-            core: None,
-            metadata: BTreeMap::new(),
-            extra: vec![],
-            robot: Some(Arc::new(robot)),
-        };
+        let options = lossless(RecordConfig::default(), vec![], Some(Arc::new(robot)));
         let ports = Ports::open(&instance).unwrap();
         let mut task = RecordTask::new(&ports, &path, &options).unwrap();
         let bus = doggy_bus::Bus::open(&instance).unwrap();

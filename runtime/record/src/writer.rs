@@ -278,14 +278,22 @@ impl Encoder {
         )
     }
 
+    /// Write frame transforms every `tf_every`-th call counted by `seen` (the base's frames
+    /// and the legs' keep counts of their own).
     fn transforms(
         &mut self,
+        legs: bool,
         sent_ns: u64,
         stamp_ns: u64,
         doc: impl FnOnce() -> Value,
     ) -> Result<(), RecordError> {
-        self.tf_seen += 1;
-        if !(self.tf_seen - 1).is_multiple_of(self.tf_every) {
+        let seen = if legs {
+            &mut self.joint_tf_seen
+        } else {
+            &mut self.tf_seen
+        };
+        *seen += 1;
+        if !(*seen - 1).is_multiple_of(self.tf_every) {
             return Ok(());
         }
         self.write(
@@ -316,18 +324,9 @@ impl Encoder {
                 || foxglove::robot_scene(m.stamp_ns, &r),
             )?;
         }
-        self.joint_tf_seen += 1;
-        if !(self.joint_tf_seen - 1).is_multiple_of(self.tf_every) {
-            return Ok(());
-        }
-        self.write(
-            TF_TOPIC,
-            foxglove::FRAME_TRANSFORMS,
-            foxglove::frame_transforms_schema,
-            sent_ns,
-            m.stamp_ns,
-            || foxglove::joint_transforms(m.stamp_ns, &m.q, &robot),
-        )
+        self.transforms(true, sent_ns, m.stamp_ns, || {
+            foxglove::joint_transforms(m.stamp_ns, &m.q, &robot)
+        })
     }
 
     fn item(&mut self, item: &Item) -> Result<(), RecordError> {
@@ -378,7 +377,7 @@ impl Encoder {
                         }
                         if !tapped && transforms == TransformSource::LowState {
                             let mount = self.mount;
-                            self.transforms(t, m.stamp_ns, || {
+                            self.transforms(false, t, m.stamp_ns, || {
                                 foxglove::transforms_from_state(m.stamp_ns, m, &mount)
                             })?;
                         }
@@ -387,7 +386,7 @@ impl Encoder {
                         self.record(topic, t, m)?;
                         if !tapped && transforms == TransformSource::GroundTruth {
                             let mount = self.mount;
-                            self.transforms(t, m.stamp_ns, || {
+                            self.transforms(false, t, m.stamp_ns, || {
                                 foxglove::transforms_from_truth(m.stamp_ns, m, &mount)
                             })?;
                         }
