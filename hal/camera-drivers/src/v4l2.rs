@@ -1,37 +1,46 @@
 //! A V4L2 camera (any UVC colour camera, plus an optional depth node) for labs without a
-//! RealSense: captured through OpenCV's V4L2 backend (Debian's OpenCV, already linked for
-//! perception), which negotiates the pixel format and turns YUYV or MJPG into BGR. A UVC
-//! camera reports no intrinsics: they come from `[v4l2]` (a calibration's fx, fy, cx, cy, or
+//! RealSense: captured with the kernel's V4L2 ioctls and memory-mapped buffers (the `v4l`
+//! crate; no library at run time), YUYV turned into BGR by OpenCV's imgproc (linked for
+//! perception anyway) and MJPG decoded in Rust (`jpeg-decoder`). A UVC camera reports no
+//! intrinsics: they come from `[v4l2]` (a calibration's fx, fy, cx, cy, or
 //! a horizontal field of view). A depth node (`depth_device`, 16-bit, e.g. a depth camera's
 //! Z16 node through uvcvideo) must already be registered to the colour image — nothing here
 //! aligns it; without one, depth is 0 ("no measurement") and perception sees the ball in
 //! the image but cannot place it.
 //!
 //! Stamps: the V4L2 buffer's timestamp (the driver's, taken at the start of the frame)
-//! moved onto the runtime clock by [`ClockMap`]; arrival is when OpenCV handed the frame
-//! over. OpenCV does not expose V4L2's frame counter, so frames the camera dropped are not
-//! counted.
+//! moved onto the runtime clock by [`ClockMap`]; arrival is when the buffer was dequeued.
+//! `seq` is V4L2's frame counter plus one, so a frame the driver dropped is a gap, counted
+//! as lost.
 //!
 //! ```no_run
 //! use doggy_camera_drivers::v4l2::{V4l2Camera, V4l2Config};
 //! # fn now_ns() -> u64 { 0 }
 //! let mut camera = V4l2Camera::open("/dev/video0".as_ref(), &V4l2Config::default(), now_ns)?;
 //! let mut frame: Box<doggy_contract::CameraFrame> = bytemuck::zeroed_box();
-//! camera.next_into(&mut frame)?;
+//! camera.next_into(&mut frame, std::time::Duration::from_millis(200))?;
 //! # Ok::<(), doggy_camera_drivers::CameraError>(())
 //! ```
 
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use doggy_contract::{CameraFrame, CAMERA_HEIGHT, CAMERA_WIDTH};
 use opencv::core::{
-    Mat, MatTraitConst, MatTraitConstManual, MatTraitManual, Size, CV_16UC1, CV_8UC3,
+    Mat, MatTraitConst, MatTraitConstManual, MatTraitManual, Size, CV_16UC1, CV_8UC2, CV_8UC3,
 };
-use opencv::prelude::{VideoCaptureTrait, VideoCaptureTraitConst};
-use opencv::videoio::{self, VideoCapture};
 use serde::{Deserialize, Serialize};
+use v4l::buffer::Type;
+use v4l::capability::Flags;
+use v4l::control::{Control, Value};
+use v4l::io::traits::CaptureStream;
+use v4l::prelude::{Device, MmapStream};
+use v4l::video::capture::Parameters;
+use v4l::video::Capture;
+use v4l::FourCC;
 
 use crate::clock::ClockMap;
+use crate::realsense::Next;
 use crate::CameraError;
 
 /// `[v4l2]`: how a V4L2 camera is opened.
@@ -137,52 +146,132 @@ fn cv(what: &str) -> impl Fn(opencv::Error) -> CameraError + '_ {
     move |e| CameraError::Unsupported(format!("V4L2 {what}: {e}"))
 }
 
+// V4L2's control ids (videodev2.h) and the manual exposure mode.
+const CID_EXPOSURE_AUTO: u32 = 0x009a_0901;
+const CID_EXPOSURE_ABSOLUTE: u32 = 0x009a_0902;
+const EXPOSURE_MANUAL: i64 = 1;
+
+/// The colour formats this driver reads.
+const COLOR_FORMATS: [&[u8; 4]; 4] = [b"YUYV", b"MJPG", b"BGR3", b"RGB3"];
+
+/// One dequeued frame: its bytes in the mapped buffer, the driver's timestamp and counter.
+struct Captured<'a> {
+    bytes: &'a [u8],
+    device_ns: u64,
+    sequence: u32,
+}
+
+/// One open V4L2 node streaming into memory-mapped buffers.
+struct Node {
+    path: PathBuf,
+    // Field order is drop order: the stream (its buffers) before the device.
+    stream: MmapStream<'static>,
+    _device: Device,
+    width: u32,
+    height: u32,
+    fourcc: FourCC,
+}
+
+impl Node {
+    /// Open `path`, ask for `[v4l2]`'s size and rate and `fourcc` (or any of `accept`), and
+    /// map its buffers.
+    fn open(
+        path: &Path,
+        config: &V4l2Config,
+        fourcc: Option<FourCC>,
+        accept: &[&[u8; 4]],
+    ) -> Result<Self, CameraError> {
+        if !path.exists() {
+            return Err(CameraError::NoV4l2Device(path.to_path_buf()));
+        }
+        let not_a_camera = |why: String| {
+            CameraError::Unsupported(format!(
+                "{} cannot be opened as a V4L2 capture device ({why}; `v4l2-ctl -d {} --all` tells what it is)",
+                path.display(),
+                path.display()
+            ))
+        };
+        let device = Device::with_path(path).map_err(|e| not_a_camera(e.to_string()))?;
+        let caps = device
+            .query_caps()
+            .map_err(|e| not_a_camera(e.to_string()))?;
+        if !caps.capabilities.contains(Flags::VIDEO_CAPTURE) {
+            return Err(not_a_camera(format!("{} captures no video", caps.card)));
+        }
+        let io = |what: &'static str| {
+            move |e: std::io::Error| {
+                CameraError::Unsupported(format!("{}: {what}: {e}", path.display()))
+            }
+        };
+        let mut format = device.format().map_err(io("format"))?;
+        format.width = config.width;
+        format.height = config.height;
+        if let Some(f) = fourcc {
+            format.fourcc = f;
+        }
+        let format = device.set_format(&format).map_err(io("format"))?;
+        if !accept.iter().any(|a| format.fourcc.repr == **a) {
+            return Err(CameraError::Unsupported(format!(
+                "{} streams {} here, which this driver does not read (it reads {}): set [v4l2] fourcc",
+                path.display(),
+                format.fourcc,
+                accept
+                    .iter()
+                    .map(|a| String::from_utf8_lossy(*a).into_owned())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )));
+        }
+        device
+            .set_params(&Parameters::with_fps(config.fps))
+            .map_err(io("frame rate"))?;
+        let stream =
+            MmapStream::with_buffers(&device, Type::VideoCapture, 4).map_err(io("buffers"))?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            stream,
+            _device: device,
+            width: format.width,
+            height: format.height,
+            fourcc: format.fourcc,
+        })
+    }
+
+    /// The next frame, or `None` when none came within the stream's timeout.
+    fn next(&mut self) -> Result<Option<Captured<'_>>, CameraError> {
+        match self.stream.next() {
+            Ok((bytes, meta)) => {
+                let ts = meta.timestamp;
+                let used = (meta.bytesused as usize).min(bytes.len());
+                Ok(Some(Captured {
+                    bytes: &bytes[..used],
+                    device_ns: (ts.sec as u64) * 1_000_000_000 + (ts.usec as u64) * 1_000,
+                    sequence: meta.sequence,
+                }))
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::TimedOut => Ok(None),
+            Err(e) => Err(CameraError::Unsupported(format!(
+                "{}: no frame ({e}): unplugged?",
+                self.path.display()
+            ))),
+        }
+    }
+}
+
 /// An open V4L2 camera.
 pub struct V4l2Camera {
-    color: VideoCapture,
-    depth: Option<VideoCapture>,
+    color: Node,
+    depth: Option<Node>,
     config: V4l2Config,
-    device: PathBuf,
     clock: ClockMap,
     now_ns: fn() -> u64,
+    frame_wait: Duration,
     seq: u64,
-    color_mat: Mat,
+    last_sequence: Option<u32>,
+    lost: u64,
+    bgr: Mat,
     depth_mat: Mat,
     scaled: Mat,
-}
-
-fn open_node(path: &Path, what: &str) -> Result<VideoCapture, CameraError> {
-    if !path.exists() {
-        return Err(CameraError::NoV4l2Device(path.to_path_buf()));
-    }
-    let name = path
-        .to_str()
-        .ok_or_else(|| CameraError::V4l2Config(format!("{} is not UTF-8", path.display())))?;
-    let cap = VideoCapture::from_file(name, videoio::CAP_V4L2).map_err(cv(what))?;
-    if !cap.is_opened().map_err(cv(what))? {
-        return Err(CameraError::Unsupported(format!(
-            "{} cannot be opened as a V4L2 capture device (is it a video node this user may read: `v4l2-ctl -d {} --all`?)",
-            path.display(),
-            path.display()
-        )));
-    }
-    Ok(cap)
-}
-
-/// Ask a node for `[v4l2]`'s width, height and rate (the driver picks the nearest it has).
-fn request_size(
-    cap: &mut VideoCapture,
-    config: &V4l2Config,
-    what: &str,
-) -> Result<(), CameraError> {
-    for (prop, v) in [
-        (videoio::CAP_PROP_FRAME_WIDTH, config.width as f64),
-        (videoio::CAP_PROP_FRAME_HEIGHT, config.height as f64),
-        (videoio::CAP_PROP_FPS, config.fps as f64),
-    ] {
-        cap.set(prop, v).map_err(cv(what))?;
-    }
-    Ok(())
 }
 
 impl V4l2Camera {
@@ -194,45 +283,48 @@ impl V4l2Camera {
         now_ns: fn() -> u64,
     ) -> Result<Self, CameraError> {
         config.validate()?;
-        let mut color = open_node(device, "colour")?;
-        if let Some(f) = &config.fourcc {
-            let c: Vec<char> = f.chars().collect();
-            let code =
-                videoio::VideoWriter::fourcc(c[0], c[1], c[2], c[3]).map_err(cv("fourcc"))?;
-            color
-                .set(videoio::CAP_PROP_FOURCC, f64::from(code))
-                .map_err(cv("fourcc"))?;
-        }
-        request_size(&mut color, config, "size")?;
+        let wanted = config
+            .fourcc
+            .as_deref()
+            .map(|f| FourCC::new(&f.as_bytes().try_into().unwrap_or(*b"    ")));
+        let color = Node::open(device, config, wanted, &COLOR_FORMATS)?;
         if let Some(e) = config.exposure {
-            // V4L2's V4L2_EXPOSURE_MANUAL is 1 (OpenCV passes the value through).
-            color
-                .set(videoio::CAP_PROP_AUTO_EXPOSURE, 1.0)
-                .map_err(cv("auto-exposure"))?;
-            color
-                .set(videoio::CAP_PROP_EXPOSURE, e)
-                .map_err(cv("exposure"))?;
+            let set = |id, v| {
+                color._device.set_control(Control {
+                    id,
+                    value: Value::Integer(v),
+                })
+            };
+            set(CID_EXPOSURE_AUTO, EXPOSURE_MANUAL)
+                .and_then(|()| set(CID_EXPOSURE_ABSOLUTE, e.round() as i64))
+                .map_err(|err| {
+                    CameraError::Unsupported(format!(
+                        "{}: a fixed exposure of {e}: {err}",
+                        device.display()
+                    ))
+                })?;
         }
         let depth = match &config.depth_device {
             None => None,
-            Some(path) => {
-                let mut d = open_node(path, "depth")?;
-                // The 16-bit values as they are, not turned into colour.
-                d.set(videoio::CAP_PROP_CONVERT_RGB, 0.0)
-                    .map_err(cv("depth format"))?;
-                request_size(&mut d, config, "depth size")?;
-                Some(d)
-            }
+            Some(path) => Some(Node::open(
+                path,
+                config,
+                Some(FourCC::new(b"Z16 ")),
+                &[b"Z16 "],
+            )?),
         };
         Ok(Self {
+            // One frame period and a half: a camera that stopped is told from one that is slow.
+            frame_wait: Duration::from_secs_f64(1.5 / f64::from(config.fps)),
             color,
             depth,
             config: config.clone(),
-            device: device.to_path_buf(),
             clock: ClockMap::new((config.min_latency_ms * 1e6) as u64),
             now_ns,
             seq: 0,
-            color_mat: Mat::default(),
+            last_sequence: None,
+            lost: 0,
+            bgr: Mat::default(),
             depth_mat: Mat::default(),
             scaled: Mat::default(),
         })
@@ -240,63 +332,160 @@ impl V4l2Camera {
 
     /// What is streaming, for the log.
     pub fn description(&self) -> String {
-        let w = self.color.get(videoio::CAP_PROP_FRAME_WIDTH).unwrap_or(0.0);
-        let h = self
-            .color
-            .get(videoio::CAP_PROP_FRAME_HEIGHT)
-            .unwrap_or(0.0);
-        let fps = self.color.get(videoio::CAP_PROP_FPS).unwrap_or(0.0);
-        let depth = match &self.config.depth_device {
-            Some(d) => format!(", depth {}", d.display()),
+        let c = &self.color;
+        let depth = match &self.depth {
+            Some(d) => format!(", depth {} {}×{}", d.path.display(), d.width, d.height),
             None => ", no depth".into(),
         };
-        format!("V4L2 {} {w}×{h} @ {fps} fps{depth}", self.device.display())
+        format!(
+            "V4L2 {} {} {}×{} @ {} fps{depth}",
+            c.path.display(),
+            c.fourcc,
+            c.width,
+            c.height,
+            self.config.fps
+        )
     }
 
-    /// Wait for the next frame (V4L2 delivers at the camera's rate) and write it into
-    /// `frame`: colour (scaled down to fit the contract if larger), depth or zeros, the
-    /// configured intrinsics, `seq` counting from 1, capture and arrival stamps.
-    pub fn next_into(&mut self, frame: &mut CameraFrame) -> Result<(), CameraError> {
-        if !self.color.read(&mut self.color_mat).map_err(cv("read"))? {
-            return Err(CameraError::Unsupported(format!(
-                "{} gave no frame (unplugged?)",
-                self.device.display()
-            )));
-        }
+    /// Frames the driver numbered but never delivered.
+    pub fn lost(&self) -> u64 {
+        self.lost
+    }
+
+    /// Wait up to `timeout` (at least the stream's own, 1.5 frame periods) for the next
+    /// frame and write it into `frame`: colour (scaled down to fit the contract if larger),
+    /// depth or zeros, the configured intrinsics, `seq` from the driver's counter, capture
+    /// and arrival stamps.
+    pub fn next_into(
+        &mut self,
+        frame: &mut CameraFrame,
+        timeout: Duration,
+    ) -> Result<Next, CameraError> {
+        self.color.stream.set_timeout(timeout.max(self.frame_wait));
+        let (w, h, fourcc) = (self.color.width, self.color.height, self.color.fourcc);
+        let Some(Captured {
+            bytes,
+            device_ns,
+            sequence,
+        }) = self.color.next()?
+        else {
+            return Ok(Next::Pending);
+        };
         let arrival_ns = (self.now_ns)();
-        let device_ms = self
-            .color
-            .get(videoio::CAP_PROP_POS_MSEC)
-            .map_err(cv("timestamp"))?;
+        to_bgr(bytes, w, h, fourcc, &mut self.bgr)?;
+        if let Some(last) = self.last_sequence {
+            self.lost += u64::from(sequence.wrapping_sub(last).saturating_sub(1));
+        }
+        self.last_sequence = Some(sequence);
         let depth = match &mut self.depth {
             Some(d) => {
-                if !d.read(&mut self.depth_mat).map_err(cv("depth read"))? {
-                    return Err(CameraError::Unsupported(
-                        "the depth node gave no frame".into(),
-                    ));
-                }
+                let (dw, dh) = (d.width, d.height);
+                let Some(Captured { bytes, .. }) = d.next()? else {
+                    return Err(CameraError::Unsupported(format!(
+                        "{}: the depth node gave no frame beside the colour one",
+                        d.path.display()
+                    )));
+                };
+                depth16_from_bytes(bytes, dw, dh, &mut self.depth_mat)?;
                 Some(&self.depth_mat)
             }
             None => None,
         };
-        fill_frame(
-            &self.color_mat,
-            depth,
-            &self.config,
-            &mut self.scaled,
-            frame,
-        )?;
-        self.seq += 1;
-        let h = &mut frame.header;
-        h.seq = self.seq;
-        h.capture_ns = if device_ms > 0.0 {
-            self.clock.capture_ns((device_ms * 1e6) as u64, arrival_ns)
-        } else {
-            arrival_ns
-        };
-        h.ready_ns = arrival_ns;
-        Ok(())
+        fill_frame(&self.bgr, depth, &self.config, &mut self.scaled, frame)?;
+        self.seq = u64::from(sequence) + 1;
+        let hd = &mut frame.header;
+        hd.seq = self.seq;
+        hd.capture_ns = self.clock.capture_ns(device_ns, arrival_ns);
+        hd.ready_ns = arrival_ns;
+        Ok(Next::Frame)
     }
+}
+
+/// A frame of `fourcc` (one of [`COLOR_FORMATS`]) as a BGR image in `out`.
+fn to_bgr(bytes: &[u8], w: u32, h: u32, fourcc: FourCC, out: &mut Mat) -> Result<(), CameraError> {
+    let (wi, hi) = (w as i32, h as i32);
+    let short = |need: usize| {
+        CameraError::Unsupported(format!(
+            "a {fourcc} frame of {} bytes is short of the {need} that {w}×{h} takes",
+            bytes.len()
+        ))
+    };
+    let image = |data: &[u8], typ: i32, channels: usize| -> Result<Mat, CameraError> {
+        let need = w as usize * h as usize * channels;
+        if data.len() < need {
+            return Err(short(need));
+        }
+        let mut m = Mat::new_rows_cols_with_default(hi, wi, typ, opencv::core::Scalar::all(0.0))
+            .map_err(cv("frame"))?;
+        m.data_bytes_mut()
+            .map_err(cv("frame"))?
+            .copy_from_slice(&data[..need]);
+        Ok(m)
+    };
+    let packed = |typ: i32, channels: usize| image(bytes, typ, channels);
+    let convert = |m: &Mat, code: i32, out: &mut Mat| {
+        opencv::imgproc::cvt_color_def(m, out, code).map_err(cv("colour conversion"))
+    };
+    match &fourcc.repr {
+        b"YUYV" => convert(
+            &packed(CV_8UC2, 2)?,
+            opencv::imgproc::COLOR_YUV2BGR_YUYV,
+            out,
+        ),
+        b"BGR3" => {
+            *out = packed(CV_8UC3, 3)?;
+            Ok(())
+        }
+        b"RGB3" => convert(&packed(CV_8UC3, 3)?, opencv::imgproc::COLOR_RGB2BGR, out),
+        b"MJPG" => {
+            let mut decoder = jpeg_decoder::Decoder::new(bytes);
+            let rgb = decoder
+                .decode()
+                .map_err(|e| CameraError::Unsupported(format!("an MJPG frame: {e}")))?;
+            let info = decoder
+                .info()
+                .ok_or_else(|| CameraError::Unsupported("an MJPG frame without a header".into()))?;
+            if info.pixel_format != jpeg_decoder::PixelFormat::RGB24
+                || (u32::from(info.width), u32::from(info.height)) != (w, h)
+            {
+                return Err(CameraError::Unsupported(format!(
+                    "an MJPG frame of {}×{} {:?}, not {w}×{h} colour",
+                    info.width, info.height, info.pixel_format
+                )));
+            }
+            convert(
+                &image(&rgb, CV_8UC3, 3)?,
+                opencv::imgproc::COLOR_RGB2BGR,
+                out,
+            )
+        }
+        other => Err(CameraError::Unsupported(format!(
+            "pixel format {} is not read",
+            String::from_utf8_lossy(other)
+        ))),
+    }
+}
+
+/// A Z16 frame (little-endian 16-bit values) as a 16-bit image in `out`.
+fn depth16_from_bytes(bytes: &[u8], w: u32, h: u32, out: &mut Mat) -> Result<(), CameraError> {
+    let need = w as usize * h as usize * 2;
+    if bytes.len() < need {
+        return Err(CameraError::Unsupported(format!(
+            "a depth frame of {} bytes is short of the {need} that {w}×{h} takes",
+            bytes.len()
+        )));
+    }
+    *out = Mat::new_rows_cols_with_default(
+        h as i32,
+        w as i32,
+        CV_16UC1,
+        opencv::core::Scalar::all(0.0),
+    )
+    .map_err(cv("depth"))?;
+    out.data_bytes_mut()
+        .map_err(cv("depth"))?
+        .copy_from_slice(&bytes[..need]);
+    Ok(())
 }
 
 /// Write a BGR colour image and an optional 16-bit depth image (same size) into `frame`
@@ -483,6 +672,44 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.to_string().contains("registered"), "{e}");
+    }
+
+    #[test]
+    fn yuyv_and_mjpg_frames_become_bgr() {
+        // YUYV: a mid-grey (Y 128, U = V = 128) 4×2 frame.
+        let yuyv = vec![128u8; 4 * 2 * 2];
+        let mut out = Mat::default();
+        to_bgr(&yuyv, 4, 2, FourCC::new(b"YUYV"), &mut out).unwrap();
+        assert_eq!((out.cols(), out.rows(), out.typ()), (4, 2, CV_8UC3));
+        let px = out.at_2d::<Vec3b>(1, 3).unwrap();
+        assert!(px.iter().all(|&c| (126..=130).contains(&c)), "{px:?}");
+        // MJPG: a 16×8 orange frame (R 240, G 120, B 20), decoded and turned into BGR.
+        let rgb: Vec<u8> = [240u8, 120, 20].repeat(16 * 8);
+        let mut jpeg = Vec::new();
+        jpeg_encoder::Encoder::new(&mut jpeg, 95)
+            .encode(&rgb, 16, 8, jpeg_encoder::ColorType::Rgb)
+            .unwrap();
+        to_bgr(&jpeg, 16, 8, FourCC::new(b"MJPG"), &mut out).unwrap();
+        let px = out.at_2d::<Vec3b>(4, 9).unwrap();
+        for (got, want) in px.iter().zip([20u8, 120, 240]) {
+            assert!(got.abs_diff(want) <= 4, "{px:?}");
+        }
+        // A frame of another size than the format said is refused.
+        assert!(to_bgr(&jpeg, 32, 8, FourCC::new(b"MJPG"), &mut out).is_err());
+        // A short buffer is refused, naming the sizes.
+        let e = to_bgr(&yuyv[..10], 4, 2, FourCC::new(b"YUYV"), &mut out).unwrap_err();
+        assert!(e.to_string().contains("short"), "{e}");
+        // A format it does not read.
+        let e = to_bgr(&yuyv, 4, 2, FourCC::new(b"NV12"), &mut out).unwrap_err();
+        assert!(e.to_string().contains("NV12"), "{e}");
+    }
+
+    #[test]
+    fn z16_bytes_are_little_endian_depth() {
+        let mut m = Mat::default();
+        depth16_from_bytes(&[0x34, 0x12, 0xff, 0x00], 2, 1, &mut m).unwrap();
+        assert_eq!(*m.at_2d::<u16>(0, 0).unwrap(), 0x1234);
+        assert_eq!(*m.at_2d::<u16>(0, 1).unwrap(), 255);
     }
 
     #[test]

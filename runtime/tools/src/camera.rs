@@ -127,13 +127,12 @@ impl LiveCamera for V4l2Camera {
     fn next_into(
         &mut self,
         frame: &mut CameraFrame,
-        _timeout: Duration,
+        timeout: Duration,
     ) -> Result<Next, CameraError> {
-        // V4L2 delivers at the camera's rate: the wait is one frame period.
-        V4l2Camera::next_into(self, frame).map(|()| Next::Frame)
+        V4l2Camera::next_into(self, frame, timeout)
     }
     fn lost(&self) -> u64 {
-        0
+        V4l2Camera::lost(self)
     }
     fn describe(&self) -> String {
         self.description()
