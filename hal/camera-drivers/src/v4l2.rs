@@ -23,9 +23,12 @@
 //! ```
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use doggy_contract::{CameraFrame, CAMERA_HEIGHT, CAMERA_WIDTH};
+use doggy_contract::{CameraFrame, CameraHeader, CAMERA_HEIGHT, CAMERA_WIDTH};
+use doggy_hal::{CameraHal, HalError};
 use opencv::core::{
     Mat, MatTraitConst, MatTraitConstManual, MatTraitManual, Size, CV_16UC1, CV_8UC2, CV_8UC3,
 };
@@ -47,6 +50,9 @@ use crate::CameraError;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct V4l2Config {
+    /// The colour node, when the V4L2 camera is the run's own (`[graph.tasks.camera] kind =
+    /// "v4l2"`); `doggy-rt camera --source v4l2:DEVICE` names it on the command line.
+    pub device: Option<PathBuf>,
     /// Requested width, pixels (the driver may pick the nearest it has; larger than the
     /// contract's 640 × 480 is scaled down).
     pub width: u32,
@@ -82,6 +88,7 @@ pub struct V4l2Config {
 impl Default for V4l2Config {
     fn default() -> Self {
         Self {
+            device: None,
             width: 640,
             height: 480,
             fps: 30,
@@ -401,6 +408,160 @@ impl V4l2Camera {
     }
 }
 
+/// A V4L2 camera as the run's camera (`[graph.tasks.camera] kind = "v4l2"`, `[v4l2]
+/// device`): V4L2 blocks until the next frame, so a thread of its own waits on the driver and
+/// leaves the newest frame in a slot; the camera task takes it when its tick finds one new.
+pub struct V4l2RunCamera {
+    shared: Arc<Slot>,
+    thread: Option<std::thread::JoinHandle<()>>,
+    geometry: CameraHeader,
+    description: String,
+    held_ready_ns: u64,
+}
+
+/// Where the capture thread leaves its newest frame.
+struct Slot {
+    newest: Mutex<Newest>,
+    stop: AtomicBool,
+}
+
+struct Newest {
+    frame: Box<CameraFrame>,
+    fresh: bool,
+    /// Why the capture thread stopped, if it did.
+    error: Option<String>,
+}
+
+/// How long start-up waits for the first frame.
+const FIRST_FRAME_WAIT: Duration = Duration::from_secs(5);
+
+impl V4l2RunCamera {
+    /// Open `[v4l2] device` (and its depth node) and start the capture thread.
+    pub fn open(config: &V4l2Config, now_ns: fn() -> u64) -> Result<Self, CameraError> {
+        let device = config.device.as_deref().ok_or_else(|| {
+            CameraError::V4l2Config(
+                "device is not set: the run's camera kind `v4l2` needs the camera's node (device = \"/dev/video0\")".into(),
+            )
+        })?;
+        let mut camera = V4l2Camera::open(device, config, now_ns)?;
+        let geometry = fitted_geometry(config, camera.color.width, camera.color.height);
+        let description = camera.description();
+        let shared = Arc::new(Slot {
+            newest: Mutex::new(Newest {
+                frame: zeroed_frame(),
+                fresh: false,
+                error: None,
+            }),
+            stop: AtomicBool::new(false),
+        });
+        let slot = shared.clone();
+        let thread = std::thread::Builder::new()
+            .name("v4l2-capture".into())
+            .spawn(move || {
+                let mut spare = zeroed_frame();
+                while !slot.stop.load(Ordering::Relaxed) {
+                    match camera.next_into(&mut spare, Duration::ZERO) {
+                        Ok(Next::Frame) => {
+                            let mut newest = slot.newest.lock().unwrap_or_else(|p| p.into_inner());
+                            std::mem::swap(&mut newest.frame, &mut spare);
+                            newest.fresh = true;
+                        }
+                        Ok(_) => {}
+                        Err(e) => {
+                            slot.newest.lock().unwrap_or_else(|p| p.into_inner()).error =
+                                Some(e.to_string());
+                            return;
+                        }
+                    }
+                }
+            })
+            .map_err(|e| {
+                CameraError::Unsupported(format!("cannot start the capture thread: {e}"))
+            })?;
+        Ok(Self {
+            shared,
+            thread: Some(thread),
+            geometry,
+            description,
+            held_ready_ns: 0,
+        })
+    }
+
+    fn newest(&self) -> std::sync::MutexGuard<'_, Newest> {
+        self.shared.newest.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+fn zeroed_frame() -> Box<CameraFrame> {
+    // 1.5 MB: built on the heap, not on the stack.
+    bytemuck::zeroed_box()
+}
+
+impl Drop for V4l2RunCamera {
+    fn drop(&mut self) {
+        self.shared.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            // The thread wakes within 1.5 frame periods (its wait on the driver).
+            let _ = t.join();
+        }
+    }
+}
+
+impl CameraHal for V4l2RunCamera {
+    fn header(&self) -> CameraHeader {
+        self.geometry
+    }
+
+    fn warm_up(&mut self) -> Result<(), HalError> {
+        let deadline = std::time::Instant::now() + FIRST_FRAME_WAIT;
+        loop {
+            {
+                let n = self.newest();
+                if let Some(e) = &n.error {
+                    return Err(HalError::Camera(e.clone()));
+                }
+                if n.fresh {
+                    return Ok(());
+                }
+            }
+            if std::time::Instant::now() > deadline {
+                return Err(HalError::Camera(format!(
+                    "{}: no frame within {} s",
+                    self.description,
+                    FIRST_FRAME_WAIT.as_secs()
+                )));
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    fn frame_ready(&mut self) -> Result<bool, HalError> {
+        let n = self.newest();
+        match &n.error {
+            Some(e) => Err(HalError::Camera(e.clone())),
+            None => Ok(n.fresh),
+        }
+    }
+
+    fn capture(&mut self, frame: &mut CameraFrame) -> Result<Option<u64>, HalError> {
+        {
+            let mut n = self.newest();
+            if !n.fresh {
+                return Err(HalError::Camera("no new frame to capture".into()));
+            }
+            *frame = *n.frame;
+            n.fresh = false;
+        }
+        self.held_ready_ns = frame.header.ready_ns;
+        Ok(Some(frame.header.capture_ns))
+    }
+
+    fn modelled_ready_ns(&mut self, _capture_ns: u64) -> u64 {
+        // The real arrival of the frame just taken, not a model.
+        self.held_ready_ns
+    }
+}
+
 /// A frame of `fourcc` (one of [`COLOR_FORMATS`]) as a BGR image in `out`.
 fn to_bgr(bytes: &[u8], w: u32, h: u32, fourcc: FourCC, out: &mut Mat) -> Result<(), CameraError> {
     let (wi, hi) = (w as i32, h as i32);
@@ -506,34 +667,24 @@ pub fn fill_frame(
         )));
     }
     let (w, h) = (color.cols() as u32, color.rows() as u32);
-    let [mut fx, mut fy, mut cx, mut cy] = config.intrinsics(w, h);
-    let scale = (CAMERA_WIDTH as f64 / w as f64)
-        .min(CAMERA_HEIGHT as f64 / h as f64)
-        .min(1.0);
+    let geometry = fitted_geometry(config, w, h);
+    let (fw, fh) = (geometry.width as usize, geometry.height as usize);
+    let scaled = (fw, fh) != (w as usize, h as usize);
     let fit = |m: &Mat, out: &mut Mat, interpolation: i32| -> Result<(), CameraError> {
-        let size = Size::new(
-            ((w as f64 * scale).floor() as i32).max(1),
-            ((h as f64 * scale).floor() as i32).max(1),
-        );
+        let size = Size::new(fw as i32, fh as i32);
         opencv::imgproc::resize(m, out, size, 0.0, 0.0, interpolation).map_err(cv("resize"))
     };
-    let color = if scale < 1.0 {
+    let color = if scaled {
         fit(color, scratch, opencv::imgproc::INTER_AREA)?;
-        fx *= scale;
-        fy *= scale;
-        // Pixel centres at integer coordinates: c ↦ (c + 0.5)·s − 0.5.
-        cx = (cx + 0.5) * scale - 0.5;
-        cy = (cy + 0.5) * scale - 0.5;
         &*scratch
     } else {
         color
     };
-    let (fw, fh) = (color.cols() as usize, color.rows() as usize);
     copy_rows(color, fw * 3, &mut frame.bgr)?;
     match depth {
         Some(d) => {
             let d16 = as_depth16(d, w as usize, h as usize)?;
-            if scale < 1.0 {
+            if scaled {
                 // Nearest: averaging depths across the ball's edge would invent distances.
                 let mut small = Mat::default();
                 fit(&d16, &mut small, opencv::imgproc::INTER_NEAREST)?;
@@ -545,14 +696,34 @@ pub fn fill_frame(
         None => frame.depth[..fw * fh].fill(0),
     }
     let hd = &mut frame.header;
-    hd.width = fw as u32;
-    hd.height = fh as u32;
-    hd.fx = fx as f32;
-    hd.fy = fy as f32;
-    hd.cx = cx as f32;
-    hd.cy = cy as f32;
-    hd.depth_scale = config.depth_scale_m as f32;
+    hd.width = geometry.width;
+    hd.height = geometry.height;
+    hd.fx = geometry.fx;
+    hd.fy = geometry.fy;
+    hd.cx = geometry.cx;
+    hd.cy = geometry.cy;
+    hd.depth_scale = geometry.depth_scale;
     Ok(())
+}
+
+/// The frames' geometry for a camera delivering `w` × `h`: scaled down to fit the contract's
+/// 640 × 480 if larger (aspect kept), the intrinsics `config` gives scaled alike; sequence
+/// and time fields zero.
+pub fn fitted_geometry(config: &V4l2Config, w: u32, h: u32) -> CameraHeader {
+    let [fx, fy, cx, cy] = config.intrinsics(w, h);
+    let scale = (CAMERA_WIDTH as f64 / w as f64)
+        .min(CAMERA_HEIGHT as f64 / h as f64)
+        .min(1.0);
+    let mut g = CameraHeader::default();
+    g.width = ((w as f64 * scale).floor() as u32).max(1);
+    g.height = ((h as f64 * scale).floor() as u32).max(1);
+    g.fx = (fx * scale) as f32;
+    g.fy = (fy * scale) as f32;
+    // Pixel centres at integer coordinates: c ↦ (c + 0.5)·s − 0.5.
+    g.cx = ((cx + 0.5) * scale - 0.5) as f32;
+    g.cy = ((cy + 0.5) * scale - 0.5) as f32;
+    g.depth_scale = config.depth_scale_m as f32;
+    g
 }
 
 /// Rows of `m` (`row_bytes` each) packed into `out`.

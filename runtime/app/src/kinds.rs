@@ -208,6 +208,19 @@ impl Registry {
                 doggy_camera::CameraTask::new(p, Box::new(camera))
             }))
         });
+        // A V4L2 camera as the run's camera (`[graph.tasks.camera] kind = "v4l2"`, `[v4l2]
+        // device`): any UVC camera, on the camera slot's schedule.
+        r.insert("v4l2", doggy_camera::CameraTask::PORTS, |cx| {
+            let cfg = cx.config.v4l2.clone();
+            Ok(job(move |p| {
+                let camera = doggy_camera_drivers::v4l2::V4l2RunCamera::open(
+                    &cfg,
+                    doggy_sched::realtime::monotonic_ns,
+                )
+                .map_err(|e| TaskError::new(format!("camera: {e}")))?;
+                doggy_camera::CameraTask::new(p, Box::new(camera))
+            }))
+        });
         r.insert(
             "command_schedule",
             doggy_operator::CommandTask::PORTS,

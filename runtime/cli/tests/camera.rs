@@ -202,6 +202,46 @@ fn a_v4l2_source_that_is_not_a_camera_is_one_line_and_a_failure() {
     }
 }
 
+#[test]
+fn a_v4l2_camera_slot_names_what_it_lacks_in_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    for (n, (extra, says)) in [
+        ("", "[v4l2] device is not set"),
+        (
+            "\n[v4l2]\ndevice = \"/dev/null\"\n",
+            "/dev/null cannot be opened as a V4L2 capture device",
+        ),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let config = dir.path().join(format!("v4l2-{n}.toml"));
+        std::fs::write(
+            &config,
+            format!("[graph.tasks.camera]\nkind = \"v4l2\"\n{extra}"),
+        )
+        .unwrap();
+        let out = doggy()
+            .args(["start", "--backend", "mujoco", "--duration", "2"])
+            .args([
+                "--instance",
+                &format!("v4l2-slot-{n}-{}", std::process::id()),
+            ])
+            .arg("--config")
+            .arg(&config)
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        let last = err.trim().lines().last().unwrap_or("");
+        assert!(
+            last.starts_with("error: task `camera` failed to start"),
+            "{err}"
+        );
+        assert!(last.contains(says), "{err}");
+    }
+}
+
 /// The venv `./scripts/setup.sh` makes with Intel's pyrealsense2 (and numpy).
 fn realsense_python() -> std::path::PathBuf {
     let venv = std::env::var("DOGGY_REALSENSE_VENV")
@@ -329,10 +369,20 @@ fn check_against_truth(recorded: &std::path::Path, truth: &[serde_json::Value], 
 }
 
 #[test]
-fn a_realsense_camera_slot_is_refused_under_lockstep() {
+fn a_real_camera_slot_is_refused_under_lockstep() {
     let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("realsense.toml");
-    std::fs::write(&config, "[graph.tasks.camera]\nkind = \"realsense\"\n").unwrap();
+    for kind in ["realsense", "v4l2"] {
+        let config = dir.path().join(format!("{kind}.toml"));
+        std::fs::write(
+            &config,
+            format!("[graph.tasks.camera]\nkind = \"{kind}\"\n"),
+        )
+        .unwrap();
+        lockstep_refuses(&config, kind);
+    }
+}
+
+fn lockstep_refuses(config: &std::path::Path, kind: &str) {
     let out = doggy()
         .args([
             "start",
@@ -343,12 +393,13 @@ fn a_realsense_camera_slot_is_refused_under_lockstep() {
             "1",
         ])
         .arg("--config")
-        .arg(&config)
+        .arg(config)
         .output()
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("delivers frames in real time"), "{err}");
+    assert!(err.contains(&format!("kind = \"{kind}\"")), "{err}");
 }
 
 #[test]

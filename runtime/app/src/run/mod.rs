@@ -163,11 +163,12 @@ fn plan(opts: &StartOptions) -> Result<Plan> {
     // `realsense`) runs on either backend.
     let simulated_camera =
         crate::wiring::slot_kind(&config, "camera").is_ok_and(|kind| kind == "camera");
-    if opts.lockstep
-        && !opts.no_camera
-        && crate::wiring::slot_kind(&config, "camera").is_ok_and(|kind| kind == "realsense")
-    {
-        bail!("[graph.tasks.camera] kind = \"realsense\" delivers frames in real time: --lockstep runs on simulated time (use `doggy-rt camera --source realsense:FILE` into a real-time run, or --no-camera)");
+    if opts.lockstep && !opts.no_camera {
+        if let Ok(kind @ ("realsense" | "v4l2")) =
+            crate::wiring::slot_kind(&config, "camera").as_deref()
+        {
+            bail!("[graph.tasks.camera] kind = \"{kind}\" delivers frames in real time: --lockstep runs on simulated time (play a recording with `doggy-rt camera --source realsense:FILE` or `mcap:FILE` into a real-time run, or give --no-camera)");
+        }
     }
     if (opts.no_camera || !reads_frames || (opts.backend == Backend::Go2 && simulated_camera))
         && schedule.task("camera").is_some()
