@@ -695,14 +695,8 @@ pub fn fill_frame(
         }
         None => frame.depth[..fw * fh].fill(0),
     }
-    let hd = &mut frame.header;
-    hd.width = geometry.width;
-    hd.height = geometry.height;
-    hd.fx = geometry.fx;
-    hd.fy = geometry.fy;
-    hd.cx = geometry.cx;
-    hd.cy = geometry.cy;
-    hd.depth_scale = geometry.depth_scale;
+    // Sequence and stamps zero: the caller's.
+    frame.header = geometry;
     Ok(())
 }
 
