@@ -173,7 +173,7 @@ struct Node {
     path: PathBuf,
     // Field order is drop order: the stream (its buffers) before the device.
     stream: MmapStream<'static>,
-    _device: Device,
+    device: Device,
     width: u32,
     height: u32,
     fourcc: FourCC,
@@ -237,7 +237,7 @@ impl Node {
         Ok(Self {
             path: path.to_path_buf(),
             stream,
-            _device: device,
+            device,
             width: format.width,
             height: format.height,
             fourcc: format.fourcc,
@@ -297,7 +297,7 @@ impl V4l2Camera {
         let color = Node::open(device, config, wanted, &COLOR_FORMATS)?;
         if let Some(e) = config.exposure {
             let set = |id, v| {
-                color._device.set_control(Control {
+                color.device.set_control(Control {
                     id,
                     value: Value::Integer(v),
                 })
@@ -368,7 +368,12 @@ impl V4l2Camera {
         frame: &mut CameraFrame,
         timeout: Duration,
     ) -> Result<Next, CameraError> {
-        self.color.stream.set_timeout(timeout.max(self.frame_wait));
+        let wait = timeout.max(self.frame_wait);
+        self.color.stream.set_timeout(wait);
+        if let Some(d) = &mut self.depth {
+            // A depth node that stops must not hold the colour stream up for ever.
+            d.stream.set_timeout(wait);
+        }
         let (w, h, fourcc) = (self.color.width, self.color.height, self.color.fourcc);
         let Some(Captured {
             bytes,
