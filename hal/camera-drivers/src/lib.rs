@@ -12,7 +12,8 @@
 //! - [`clock`]: device time onto the runtime clock.
 //!
 //! ```no_run
-//! use doggy_camera_drivers::realsense::{Next, RealSense, RealSenseConfig};
+//! use doggy_camera_drivers::realsense::{RealSense, RealSenseConfig};
+//! use doggy_camera_drivers::Next;
 //! # fn now_ns() -> u64 { 0 }
 //! let mut camera = RealSense::open(&RealSenseConfig::default(), None, now_ns)?;
 //! let mut frame: Box<doggy_contract::CameraFrame> = bytemuck::zeroed_box();
@@ -28,3 +29,14 @@ pub mod realsense;
 pub mod v4l2;
 
 pub use error::CameraError;
+
+/// What one wait for a camera's next frame gave (every driver's `next_into`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Next {
+    /// A frame was written.
+    Frame,
+    /// None arrived within the timeout.
+    Pending,
+    /// A recording has played to its end.
+    Ended,
+}

@@ -107,16 +107,7 @@ impl RealSenseConfig {
     }
 }
 
-/// What one call to [`RealSense::next_into`] gave.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Next {
-    /// A frame was written.
-    Frame,
-    /// None arrived within the timeout.
-    Pending,
-    /// A recording has played to its end.
-    Ended,
-}
+pub use crate::Next;
 
 // librealsense2's enums (rs_sensor.h, rs_option.h, rs_types.h, rs_record_playback.h).
 const STREAM_DEPTH: i32 = 1;

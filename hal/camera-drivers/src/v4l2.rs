@@ -43,8 +43,8 @@ use v4l::video::Capture;
 use v4l::FourCC;
 
 use crate::clock::ClockMap;
-use crate::realsense::Next;
 use crate::CameraError;
+use crate::Next;
 
 /// `[v4l2]`: how a V4L2 camera is opened.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -688,14 +688,14 @@ pub fn fill_frame(
     copy_rows(color, fw * 3, &mut frame.bgr)?;
     match depth {
         Some(d) => {
-            let d16 = as_depth16(d, w as usize, h as usize)?;
+            check_depth16(d, w as usize, h as usize)?;
             if scaled {
                 // Nearest: averaging depths across the ball's edge would invent distances.
                 let mut small = Mat::default();
-                fit(&d16, &mut small, opencv::imgproc::INTER_NEAREST)?;
+                fit(d, &mut small, opencv::imgproc::INTER_NEAREST)?;
                 copy_depth(&small, fw, &mut frame.depth)?;
             } else {
-                copy_depth(&d16, fw, &mut frame.depth)?;
+                copy_depth(d, fw, &mut frame.depth)?;
             }
         }
         None => frame.depth[..fw * fh].fill(0),
@@ -746,31 +746,16 @@ fn copy_depth(m: &Mat, width: usize, out: &mut [u16]) -> Result<(), CameraError>
     Ok(())
 }
 
-/// A depth node's image as 16-bit values of the colour image's size: OpenCV gives a
-/// 16-bit image, or (formats it does not know) the raw buffer as bytes.
-fn as_depth16(d: &Mat, w: usize, h: usize) -> Result<Mat, CameraError> {
+/// A depth image must be 16-bit values of the colour image's size (registered to it).
+fn check_depth16(d: &Mat, w: usize, h: usize) -> Result<(), CameraError> {
     if d.typ() == CV_16UC1 && d.cols() as usize == w && d.rows() as usize == h {
-        return d.try_clone().map_err(cv("depth"));
-    }
-    let bytes = d.data_bytes().map_err(cv("depth"))?;
-    if d.is_continuous() && bytes.len() == w * h * 2 {
-        let mut out = Mat::new_rows_cols_with_default(
-            h as i32,
-            w as i32,
-            CV_16UC1,
-            opencv::core::Scalar::all(0.0),
-        )
-        .map_err(cv("depth"))?;
-        let dst = out.data_bytes_mut().map_err(cv("depth"))?;
-        dst.copy_from_slice(bytes);
-        return Ok(out);
+        return Ok(());
     }
     Err(CameraError::Unsupported(format!(
-        "the depth node gives {}×{} of OpenCV type {} ({} bytes), not 16-bit values of the colour image's {w}×{h}: is it registered to the colour camera?",
+        "the depth node gives {}×{} of OpenCV type {}, not 16-bit values of the colour image's {w}×{h}: is it registered to the colour camera?",
         d.cols(),
         d.rows(),
-        d.typ(),
-        bytes.len()
+        d.typ()
     )))
 }
 

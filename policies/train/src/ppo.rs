@@ -199,6 +199,15 @@ pub struct Trainer {
     behaviour: Option<ActorCritic>,
 }
 
+/// Where an iteration's time went (wall and CPU seconds).
+struct PhaseTimes {
+    rollout_s: f64,
+    physics_cpu_s: f64,
+    update_s: f64,
+    rollout_cpu_s: f64,
+    update_cpu_s: f64,
+}
+
 struct Batch {
     obs: Vec<f32>,
     critic: Vec<f32>,
@@ -345,29 +354,56 @@ impl Trainer {
         let (policy_loss, value_loss, kl) = self.update(&batch)?;
         let update_s = started.elapsed().as_secs_f64() - rollout_s;
         let cpu_update_end = process_cpu_ns();
-        // Statistics move after the update, so rollout and update saw the same ones.
+        let steps = (self.cfg.ppo.rollout_steps * self.cfg.env.num_envs) as u64;
+        let times = PhaseTimes {
+            rollout_s,
+            physics_cpu_s,
+            update_s,
+            rollout_cpu_s: cpu_rollout_end.saturating_sub(cpu_start) as f64 * 1e-9,
+            update_cpu_s: cpu_update_end.saturating_sub(cpu_rollout_end) as f64 * 1e-9,
+        };
+        Ok(self.finish_iteration(
+            started,
+            &batch,
+            &infos,
+            steps,
+            (policy_loss, value_loss, kl),
+            times,
+        ))
+    }
+
+    /// After an update from `batch`: move the normalisers (after, so rollout and update saw
+    /// the same statistics), count the iteration and its `steps`, and say what it measured.
+    fn finish_iteration(
+        &mut self,
+        started: std::time::Instant,
+        batch: &Batch,
+        infos: &[EpisodeInfo],
+        steps: u64,
+        (policy_loss, value_loss, kl): (f64, f64, f64),
+        times: PhaseTimes,
+    ) -> IterStats {
         self.ac.obs_norm.update(&batch.obs);
         self.ac.critic_norm.update(&batch.critic);
         self.iteration += 1;
-        let steps = (self.cfg.ppo.rollout_steps * self.cfg.env.num_envs) as u64;
         self.env_steps += steps;
         let iter_s = started.elapsed().as_secs_f64();
         self.wall_before_s += iter_s;
         let mut s = self.stats(
-            &infos,
+            infos,
             steps,
             iter_s,
-            rollout_s,
+            times.rollout_s,
             policy_loss,
             value_loss,
             kl,
         );
-        s.physics_cpu_s = physics_cpu_s;
+        s.physics_cpu_s = times.physics_cpu_s;
         s.forward_s = self.forward_s;
-        s.update_s = update_s;
-        s.rollout_cpu_s = cpu_rollout_end.saturating_sub(cpu_start) as f64 * 1e-9;
-        s.update_cpu_s = cpu_update_end.saturating_sub(cpu_rollout_end) as f64 * 1e-9;
-        Ok(s)
+        s.update_s = times.update_s;
+        s.rollout_cpu_s = times.rollout_cpu_s;
+        s.update_cpu_s = times.update_cpu_s;
+        s
     }
 
     /// One iteration with the update beside the rollout. On two cores neither keeps both
@@ -435,19 +471,24 @@ impl Trainer {
         let (policy_loss, value_loss, kl) = updated?;
         let (next, collected_infos) = collected?;
         infos.extend(collected_infos);
-        self.ac.obs_norm.update(&batch.obs);
-        self.ac.critic_norm.update(&batch.critic);
-        self.pending = Some(next);
         steps += per_rollout;
-        self.iteration += 1;
-        self.env_steps += steps;
-        let iter_s = started.elapsed().as_secs_f64();
-        self.wall_before_s += iter_s;
-        let mut s = self.stats(&infos, steps, iter_s, both_s, policy_loss, value_loss, kl);
-        s.physics_cpu_s = physics_cpu_s;
-        s.forward_s = self.forward_s;
-        s.update_s = update_s;
-        s.rollout_cpu_s = cpu_s;
+        let times = PhaseTimes {
+            rollout_s: both_s,
+            physics_cpu_s,
+            update_s,
+            // The two ran at once: their CPU time is one figure.
+            rollout_cpu_s: cpu_s,
+            update_cpu_s: 0.0,
+        };
+        let s = self.finish_iteration(
+            started,
+            &batch,
+            &infos,
+            steps,
+            (policy_loss, value_loss, kl),
+            times,
+        );
+        self.pending = Some(next);
         Ok(s)
     }
 

@@ -26,9 +26,9 @@ use std::str::FromStr;
 use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
-use doggy_camera_drivers::realsense::{Next, RealSense, RealSenseConfig};
+use doggy_camera_drivers::realsense::{RealSense, RealSenseConfig};
 use doggy_camera_drivers::v4l2::{V4l2Camera, V4l2Config};
-use doggy_camera_drivers::CameraError;
+use doggy_camera_drivers::{CameraError, Next};
 use doggy_contract::CameraFrame;
 use doggy_sched::realtime::{monotonic_ns, sleep_until_ns};
 use doggy_sched::StopFlag;
